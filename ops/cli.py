@@ -1,4 +1,130 @@
-"""The `imrisk` command line (placeholder until the foundation lands)."""
-def main(argv=None) -> int:
-    print("imrisk")
-    return 0
+"""The `imrisk` command line. Argument parsing lives here only; each command's work is
+a typed function in its own module, imported when the command runs (so --help is fast).
+
+Exit codes: 0 ok, 1 the work failed, 2 bad arguments/config (a typed ImriskError),
+3 the command is not built yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Callable, Sequence
+
+from imrisk.schemas.errors import ImriskError
+
+# command → (help, "module:function" or None while not built, argument adder)
+_COMMANDS: dict[str, tuple[str, str | None, Callable[[argparse.ArgumentParser], None]]] = {}
+
+
+def command(name: str, help: str, target: str | None):
+    def deco(add_args: Callable[[argparse.ArgumentParser], None]):
+        _COMMANDS[name] = (help, target, add_args)
+        return add_args
+    return deco
+
+
+def _bus_args(p: argparse.ArgumentParser, listen_default: str | None = None) -> None:
+    g = p.add_argument_group("bus (zenoh)")
+    g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh session mode (default peer)")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable){' (default ' + listen_default + ')' if listen_default else ''}")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh json5 config file (loaded first)")
+
+
+@command("router", "run a zenoh router (this Python process routes; no zenohd needed)", "imrisk.ops.router:main")
+def _router(p):
+    _bus_args(p, "tcp/127.0.0.1:7447")
+
+
+@command("mission", "run a whole mission: detections -> predictions -> simulated outcomes -> store", None)
+def _mission(p):
+    p.add_argument("action", choices=["run"])
+
+
+@command("sim-worker", "a pybullet simulation worker that joins missions over zenoh", None)
+def _sim_worker(p):
+    _bus_args(p)
+
+
+@command("predictor", "the streaming online GNB predictor", None)
+def _predictor(p):
+    _bus_args(p)
+
+
+@command("recorder", "record every event to the store (Parquet + MCAP) and serve history", None)
+def _recorder(p):
+    _bus_args(p)
+
+
+@command("up", "start router, recorder, predictor and sim workers as supervised processes", None)
+def _up(p):
+    pass
+
+
+@command("report", "the paper's tables and figures for missions in a store", None)
+def _report(p):
+    pass
+
+
+@command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", None)
+def _sql(p):
+    pass
+
+
+@command("replay", "replay a recorded mission to the bus or into a rerun .rrd", None)
+def _replay(p):
+    pass
+
+
+@command("bench", "run the benchmarks and print ratios against their baselines", None)
+def _bench(p):
+    pass
+
+
+@command("status", "live health and counters of every component", None)
+def _status(p):
+    pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="imrisk",
+        description="Probability that a robotic subsea interaction fails, from pose uncertainty σ; "
+                    "learned online (river GaussianNB) over a zenoh event bus.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (help_, target, add_args) in _COMMANDS.items():
+        sp = sub.add_parser(name, help=help_ + ("" if target else " [not built yet]"), description=help_)
+        add_args(sp)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import logging
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if not args.command:
+        parser.print_help()
+        return 2
+    help_, target, _ = _COMMANDS[args.command]
+    if target is None:
+        print(f"imrisk {args.command}: not built yet", file=sys.stderr)
+        return 3
+    mod, fn = target.split(":")
+    try:
+        return int(getattr(importlib.import_module(mod), fn)(args) or 0)
+    except ImriskError as err:
+        print(f"imrisk {args.command}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,222 @@
+"""The zenoh bus: sessions, typed publishers and subscribers.
+
+Lives beside the wire contract because every layer (storage, producers, consumers, ops)
+talks over it; domain modules never import it.
+
+Guarantees and limits:
+
+- **Sessions** default to an embedded *peer* on loopback with multicast scouting off;
+  endpoints are explicit (`listen`, `connect`). `mode="router"` makes this Python
+  process the router (there is no zenohd here). A zenoh json5 file can be loaded whole.
+- **Publishing** is RELIABLE with congestion control BLOCK: a slow subscriber slows the
+  publisher instead of losing events. Reliability is per hop, so every event also
+  carries a gap-free ``seq`` per ``source``, assigned here.
+- **Subscribing** decodes and validates every payload. A payload that fails is never
+  delivered: it is counted by reason and kept as a `DeadLetter`. Events already seen
+  (same ``(source, seq)``) are dropped and counted; a jump in ``seq`` is reported as a
+  `Gap` (a late arrival that fills a gap is still delivered, once).
+- Handlers run on zenoh's threads; `EventSubscriber` can also feed a `queue.Queue` so a
+  consumer folds events on one thread. `close()` undeclares everything (no hang at exit).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import uuid
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import zenoh
+
+from .codec import MEDIA_TYPE, encode
+from .errors import BusError, ImriskError, SchemaError
+from .events import Event
+from .intake import Counters, Intake, SeqTracker
+from .keys import check_id, event_key
+
+log = logging.getLogger("imrisk.bus")
+
+__all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK"]
+
+LOOPBACK = "tcp/127.0.0.1:7447"
+
+
+def incarnation_id(name: str) -> str:
+    """A source id unique to this process run: `<name>-<6 hex>` (seq restarts at 1 safely)."""
+    return check_id("source", f"{name}-{uuid.uuid4().hex[:6]}")
+
+
+def _check_endpoint(ep: str) -> str:
+    if not isinstance(ep, str) or "/" not in ep or not ep.split("/", 1)[1]:
+        raise BusError("an endpoint looks like tcp/127.0.0.1:7447", reason="bad_endpoint", field="endpoint", value=ep)
+    return ep
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How to open a zenoh session.
+
+    mode: "peer" (default), "client" or "router". listen/connect: endpoints such as
+    ``tcp/127.0.0.1:7447``. config_file: a zenoh json5 config; when given it is loaded
+    first and the other fields override only what they set explicitly.
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None
+    gossip: bool = True
+    extra: dict = field(default_factory=dict)
+
+    def to_zenoh(self) -> zenoh.Config:
+        if self.mode not in ("peer", "client", "router"):
+            raise BusError("mode must be peer, client or router", reason="bad_mode", field="mode", value=self.mode)
+        if self.config_file:
+            path = Path(self.config_file)
+            if not path.is_file():
+                raise BusError("config file not found", reason="bad_config", field="config_file", value=str(path))
+            try:
+                cfg = zenoh.Config.from_file(str(path))
+            except Exception as exc:  # zenoh raises its own ZError
+                raise BusError(f"zenoh cannot load it: {exc}", reason="bad_config", field="config_file", value=str(path)) from None
+        else:
+            cfg = zenoh.Config()
+            cfg.insert_json5("scouting/multicast/enabled", "false")
+            cfg.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
+        try:
+            cfg.insert_json5("mode", json.dumps(self.mode))
+            if self.listen or not self.config_file:
+                cfg.insert_json5("listen/endpoints", json.dumps([_check_endpoint(e) for e in self.listen]))
+            if self.connect:
+                cfg.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in self.connect]))
+            for k, v in self.extra.items():
+                cfg.insert_json5(k, json.dumps(v))
+        except ImriskError:
+            raise
+        except Exception as exc:
+            raise BusError(f"zenoh rejects the config: {exc}", reason="bad_config", field="config", value=str(self)) from None
+        return cfg
+
+
+class EventPublisher:
+    """Publishes events of one kind for one mission as one source, assigning ``seq``."""
+
+    def __init__(self, bus: "Bus", mission_id: str, kind: str, source: str, first_seq: int = 1):
+        self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
+        self.key = event_key(mission_id, kind, source)
+        self.next_seq = first_seq
+        self._lock = threading.Lock()
+        self._pub = bus.session.declare_publisher(
+            self.key, encoding=zenoh.Encoding(MEDIA_TYPE),
+            congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+
+    def put(self, events: Event | Sequence[Event]) -> list[Event]:
+        """Stamp source/seq/mission on the events, encode them as one payload, publish.
+
+        Returns the stamped events. Raises SchemaError (nothing sent, no seq consumed)
+        if an event violates the contract.
+        """
+        evs = [events] if isinstance(events, Event) else list(events)
+        with self._lock:
+            stamped = [replace(e, source=self.source, seq=self.next_seq + i, mission_id=self.mission_id)
+                       for i, e in enumerate(evs)]
+            for e in stamped:
+                if e.KIND != self.kind:
+                    raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind", value=e.KIND)
+            payload = encode(stamped)
+            self._pub.put(payload)
+            self.next_seq += len(stamped)
+        self.bus.counters.add(f"out.{self.kind}", len(stamped))
+        return stamped
+
+    def close(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:
+            pass
+
+
+class EventSubscriber(Intake):
+    """Decoded, validated, deduplicated events from a key expression (see `Intake`).
+
+    ``handler(event, key_expr)`` is called once per accepted event on a zenoh thread;
+    with ``handler=None`` events go to ``self.queue`` (``(event, key_expr)`` tuples) so a
+    consumer can fold them on one thread.
+    """
+
+    def __init__(self, bus: "Bus", key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw):
+        super().__init__(handler, component=bus.component, **kw)
+        self.bus, self.key_expr = bus, key_expr
+        self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            self.feed(sample.payload.to_bytes(), key)
+        except Exception:  # a handler bug must not kill zenoh's thread silently
+            log.exception("handler failed for %s", key)
+            self.counters.add("handler_errors")
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+class Bus:
+    """One zenoh session plus the publishers/subscribers declared on it."""
+
+    def __init__(self, session: zenoh.Session, component: str = "imrisk"):
+        self.session = session
+        self.component = check_id("component", component)
+        self.counters = Counters()
+        self._closeables: list = []
+        self._closed = False
+
+    @classmethod
+    def open(cls, config: BusConfig | None = None, component: str = "imrisk") -> "Bus":
+        cfg = (config or BusConfig()).to_zenoh()
+        try:
+            session = zenoh.open(cfg)
+        except Exception as exc:
+            raise BusError(f"zenoh.open failed: {exc}", reason="open_failed", field="config", value=str(config)) from None
+        return cls(session, component)
+
+    def publisher(self, mission_id: str, kind: str, source: str, first_seq: int = 1) -> EventPublisher:
+        p = EventPublisher(self, mission_id, kind, source, first_seq)
+        self._closeables.append(p)
+        return p
+
+    def subscribe(self, key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw) -> EventSubscriber:
+        s = EventSubscriber(self, key_expr, handler, **kw)
+        self._closeables.append(s)
+        return s
+
+    def declare(self, thing):
+        """Track any zenoh entity (queryable, token, ...) so close() undeclares it."""
+        self._closeables.append(thing)
+        return thing
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for c in reversed(self._closeables):
+            try:
+                (c.close if hasattr(c, "close") else c.undeclare)()
+            except Exception:
+                pass
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,414 @@
+"""Arrow wire format: schemas, encode, decode and validate.
+
+A payload is one Arrow IPC *stream* (``application/vnd.apache.arrow.stream``): the schema
+then one or more record batches, one row per event, all of one kind. The schema's
+metadata carries ``imrisk.kind`` and ``imrisk.schema_version``; any Arrow library in any
+language can read it. Decoding trusts nothing: the bytes must be Arrow, the schema must
+equal the contract of its kind and version column for column, the buffers must pass
+``validate(full=True)``, and the values must be in range (finite floats, σ ≥ 0, unit
+quaternions, probabilities in [0, 1], ids that are key chunks). The first violation
+raises `SchemaError` naming the field and the value; a rejected payload yields no event.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+
+from .errors import SchemaError
+from .events import (
+    EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
+)
+
+MEDIA_TYPE = "application/vnd.apache.arrow.stream"
+SUPPORTED_VERSIONS = (1,)
+QUAT_TOL = 1e-6
+_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+
+__all__ = [
+    "MEDIA_TYPE", "SUPPORTED_VERSIONS", "arrow_schema", "encode", "decode", "decode_one",
+    "to_table", "from_table", "validate_table", "kind_of_schema",
+]
+
+STR, U64, I64, U32, U16, F64, BOOL, BIN = (
+    pa.string(), pa.uint64(), pa.int64(), pa.uint32(), pa.uint16(), pa.float64(), pa.bool_(), pa.binary())
+COV = pa.list_(pa.float64(), 36)
+Q = pa.list_(pa.float64(), JOINTS)
+P7 = pa.list_(pa.float64(), 7)
+
+
+@dataclass(frozen=True)
+class Col:
+    name: str
+    type: pa.DataType
+    nullable: bool = False
+    check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov"
+
+
+@dataclass(frozen=True)
+class Part:
+    """How one dataclass attribute maps to Arrow columns."""
+
+    attr: str
+    cols: tuple[Col, ...]
+    shape: str = "scalar"  # "scalar" | "pose" | "sigma" | "tuple"
+
+
+def _scalar(attr, typ, nullable=False, check=None) -> Part:
+    return Part(attr, (Col(attr, typ, nullable, check),))
+
+
+def _pose(attr, prefix) -> Part:
+    return Part(attr, tuple(Col(prefix + n, F64) for n in POSE_NAMES), "pose")
+
+
+ENVELOPE = (
+    _scalar("source", STR, check="id"),
+    _scalar("seq", U64),
+    _scalar("mission_id", STR, check="id"),
+    _scalar("interaction_id", U64),
+    _scalar("t_ns", I64),
+    _scalar("schema_version", U16),
+)
+
+PAYLOAD: dict[str, tuple[Part, ...]] = {
+    "detection": (
+        _scalar("object_key", STR, check="id"), _scalar("task_key", STR, check="id"),
+        _scalar("config_key", STR, check="id"),
+        _pose("estimated_pose", "est_"),
+        Part("sigma", tuple(Col(n, F64, check="sigma") for n in SIGMA_NAMES), "sigma"),
+        Part("covariance", (Col("covariance", COV, nullable=True, check="cov"),), "tuple"),
+        _scalar("n_candidates", U32), _scalar("perception", STR), _scalar("frame_id", STR),
+    ),
+    "prediction": (
+        _scalar("detection_source", STR, check="id"), _scalar("detection_seq", U64),
+        _scalar("model_key", STR), _scalar("model_version", U64), _scalar("status", STR),
+        _scalar("p_success", F64, True, "prob"), _scalar("p_failure", F64, True, "prob"),
+        _scalar("p_success_calibrated", F64, True, "prob"),
+        _scalar("ood_score", F64, True), _scalar("ood_flag", BOOL),
+        _scalar("expected_cost", F64, True, "nonneg"), _scalar("recommendation", STR),
+        _scalar("reason", STR), _scalar("protocol", STR),
+    ),
+    "outcome": (
+        _scalar("success", BOOL), _scalar("failure_mode", STR),
+        _scalar("fa_distance_m", F64, check="nonneg"),
+        _pose("end_pose", "end_"), _pose("desired_pose", "desired_"), _pose("true_start_pose", "true_"),
+        _scalar("sim_steps", U32), _scalar("worker", STR),
+    ),
+    "trajectory": (
+        Part("t_s", (Col("t_s", pa.list_(F64)),), "tuple"),
+        Part("q_rad", (Col("q_rad", pa.list_(Q)),), "tuple"),
+        Part("object_pose", (Col("object_pose", pa.list_(P7)),), "tuple"),
+    ),
+    "metrics": (
+        _scalar("model_key", STR), _scalar("n_outcomes", U64), _scalar("n_predicted", U64),
+        _scalar("accuracy", F64, True, "prob"), _scalar("brier", F64, True, "nonneg"),
+        _scalar("log_loss", F64, True, "nonneg"), _scalar("ece", F64, True, "nonneg"),
+        _scalar("cm_ff", U64), _scalar("cm_fs", U64), _scalar("cm_sf", U64), _scalar("cm_ss", U64),
+        _scalar("calibration_json", STR), _scalar("final", BOOL),
+    ),
+    "alert": (
+        _scalar("model_key", STR), _scalar("alert_kind", STR), _scalar("message", STR),
+        _scalar("value", F64, True),
+    ),
+    "deadletter": (
+        _scalar("key_expr", STR), _scalar("reason", STR), _scalar("field_name", STR),
+        _scalar("value", STR), _scalar("message", STR), _scalar("payload", BIN),
+    ),
+    "gap": (
+        _scalar("observed_source", STR), _scalar("observed_kind", STR),
+        _scalar("expected_seq", U64), _scalar("received_seq", U64),
+    ),
+}
+
+_PARTS: dict[str, tuple[Part, ...]] = {k: ENVELOPE + v for k, v in PAYLOAD.items()}
+_SCHEMAS: dict[str, pa.Schema] = {}
+
+
+def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
+    """The Arrow schema of `kind` (with its kind/version metadata)."""
+    key = f"{kind}@{version}"
+    if key not in _SCHEMAS:
+        if kind not in _PARTS:
+            raise SchemaError(f"known kinds: {', '.join(_PARTS)}", reason="unknown_kind", field="imrisk.kind", value=kind)
+        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS[kind] for c in p.cols]
+        _SCHEMAS[key] = pa.schema(fields, metadata={"imrisk.kind": kind, "imrisk.schema_version": str(version)})
+    return _SCHEMAS[key]
+
+
+def kind_of_schema(schema: pa.Schema) -> tuple[str, int]:
+    meta = schema.metadata or {}
+    kind = meta.get(b"imrisk.kind", b"").decode("utf-8", "replace")
+    if kind not in _PARTS:
+        raise SchemaError("schema metadata imrisk.kind is missing or unknown", reason="unknown_kind",
+                          field="imrisk.kind", value=kind or None)
+    raw = meta.get(b"imrisk.schema_version", b"").decode("utf-8", "replace")
+    try:
+        version = int(raw)
+    except ValueError:
+        raise SchemaError("schema metadata imrisk.schema_version is not an integer", reason="unknown_version",
+                          field="imrisk.schema_version", value=raw) from None
+    if version not in SUPPORTED_VERSIONS:
+        raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
+                          field="imrisk.schema_version", value=version)
+    return kind, version
+
+
+# ----------------------------------------------------------------------------- encode
+
+def _row(ev: Event, parts: Sequence[Part]) -> dict[str, Any]:
+    row: dict[str, Any] = {}
+    for p in parts:
+        v = getattr(ev, p.attr)
+        if p.shape == "scalar":
+            row[p.attr] = v
+        elif p.shape == "pose":
+            for c, x in zip(p.cols, (v.x_m, v.y_m, v.z_m, v.qx, v.qy, v.qz, v.qw)):
+                row[c.name] = x
+        elif p.shape == "sigma":
+            for c, x in zip(p.cols, v):
+                row[c.name] = x
+        else:  # tuple
+            row[p.attr] = None if v is None else [list(x) if isinstance(x, (tuple, list, np.ndarray)) else x for x in v]
+    return row
+
+
+def _rows(events: Sequence[Event]) -> tuple[str, list[dict[str, Any]]]:
+    if not events:
+        raise SchemaError("nothing to encode", reason="empty", field="events", value=0)
+    kind = events[0].KIND
+    for e in events:
+        if e.KIND != kind:
+            raise SchemaError("one payload holds one kind", reason="wrong_type", field="kind", value=e.KIND)
+    parts = _PARTS[kind]
+    return kind, [_row(e, parts) for e in events]
+
+
+def _table(kind: str, rows: list[dict[str, Any]]) -> pa.Table:
+    try:
+        return pa.Table.from_pylist(rows, schema=arrow_schema(kind))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, OverflowError) as exc:
+        raise SchemaError(str(exc), reason="wrong_type", field=kind) from exc
+
+
+def to_table(events: Sequence[Event]) -> pa.Table:
+    """Events of one kind → an Arrow table with the contract schema (no value checks)."""
+    return _table(*_rows(events))
+
+
+def encode(events: Event | Sequence[Event]) -> bytes:
+    """Events (one kind) → Arrow IPC stream bytes. Values are validated before sending,
+    so a producer learns of a contract violation at its own boundary."""
+    kind, rows = _rows([events] if isinstance(events, Event) else list(events))
+    table = _table(kind, rows)
+    validate_rows(rows, kind, table)
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as w:
+        w.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+# ----------------------------------------------------------------------------- decode
+
+def _first_bad(mask: np.ndarray, values: np.ndarray) -> Any:
+    i = int(np.argmax(mask))
+    v = values[i]
+    return v.item() if hasattr(v, "item") else v
+
+
+def _check_floats(name: str, arr: np.ndarray, check: str | None) -> None:
+    if arr.size == 0:
+        return
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        raise SchemaError("must be finite", reason="non_finite", field=name, value=_first_bad(bad, arr))
+    if check in ("sigma", "nonneg"):
+        bad = arr < 0
+        if bad.any():
+            raise SchemaError("must be >= 0", reason="negative_sigma" if check == "sigma" else "out_of_range",
+                              field=name, value=_first_bad(bad, arr))
+    elif check == "prob":
+        bad = (arr < 0) | (arr > 1)
+        if bad.any():
+            raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=_first_bad(bad, arr))
+
+
+def _plan(kind: str):
+    """Per kind: (name, nullable, check, is_float, is_list) for every column, computed once."""
+    plan = _PLANS.get(kind)
+    if plan is None:
+        plan = _PLANS[kind] = tuple(
+            (c.name, c.nullable, c.check, c.type == F64, pa.types.is_list(c.type) and c.check != "cov")
+            for p in _PARTS[kind] for c in p.cols)
+    return plan
+
+
+_PLANS: dict[str, tuple] = {}
+
+
+def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
+    if is_float:
+        if not math.isfinite(v):
+            raise SchemaError("must be finite", reason="non_finite", field=name, value=v)
+        if check == "sigma" and v < 0:
+            raise SchemaError("must be >= 0", reason="negative_sigma", field=name, value=v)
+        if check == "nonneg" and v < 0:
+            raise SchemaError("must be >= 0", reason="out_of_range", field=name, value=v)
+        if check == "prob" and not 0.0 <= v <= 1.0:
+            raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=v)
+    elif check == "id" and not _ID.match(v):
+        raise SchemaError("must be 1-64 chars of [A-Za-z0-9._-]", reason="bad_key", field=name, value=v)
+    elif check == "cov":
+        check_covariance(v)
+
+
+def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None) -> None:
+    """Value checks of the contract on rows (dicts of column → Python value) of `kind`."""
+    plan = _plan(kind)
+    for row in rows:
+        for name, nullable, check, is_float, is_list in plan:
+            v = row[name]
+            if v is None:
+                if not nullable:
+                    raise SchemaError("must not be null", reason="null", field=name, value=None)
+            elif not is_list:
+                _check_value(name, v, check, is_float)
+        if row["schema_version"] not in SUPPORTED_VERSIONS:
+            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
+                              field="schema_version", value=row["schema_version"])
+        for p in _PARTS[kind]:
+            if p.shape == "pose":
+                q = [row[c.name] for c in p.cols[3:]]
+                norm = math.sqrt(sum(x * x for x in q))
+                if abs(norm - 1.0) > QUAT_TOL:
+                    raise SchemaError(f"quaternion norm {norm:.9g} is not 1 (tol {QUAT_TOL})",
+                                      reason="non_unit_quaternion", field=p.attr, value=q)
+        if kind == "trajectory":
+            lens = (len(row["t_s"]), len(row["q_rad"]), len(row["object_pose"]))
+            if len(set(lens)) != 1:
+                raise SchemaError("t_s, q_rad and object_pose need one entry per sample", reason="out_of_range",
+                                  field="t_s", value=lens)
+    if table is not None:
+        for name, _, check, _, is_list in plan:
+            if is_list:  # nested float lists: checked vectorised, with nulls inside rejected
+                col = table.column(name).combine_chunks()
+                while pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type):
+                    col = col.flatten()
+                if col.null_count:
+                    raise SchemaError("must not hold nulls", reason="null", field=name, value=None)
+                _check_floats(name, col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False), check)
+
+
+def validate_table(table: pa.Table, kind: str) -> None:
+    """Value checks of the contract on a table already known to have `kind`'s schema."""
+    validate_rows(table.to_pylist(), kind, table)
+
+
+def check_covariance(cov: Sequence[float]) -> np.ndarray:
+    """A 6x6 row-major covariance: finite, symmetric, non-negative diagonal. Returns it as (6, 6)."""
+    c = np.asarray(cov, dtype=np.float64)
+    if c.size != 36:
+        raise SchemaError("a covariance has 36 values (6x6 row-major)", reason="out_of_range", field="covariance", value=c.size)
+    c = c.reshape(6, 6)
+    if not np.isfinite(c).all():
+        raise SchemaError("must be finite", reason="non_finite", field="covariance", value=_first_bad(~np.isfinite(c.ravel()), c.ravel()))
+    if (np.diag(c) < 0).any():
+        i = int(np.argmax(np.diag(c) < 0))
+        raise SchemaError("variances (diagonal) must be >= 0", reason="negative_sigma", field=f"covariance[{i},{i}]", value=float(c[i, i]))
+    asym = np.abs(c - c.T)
+    tol = 1e-9 * max(1.0, float(np.abs(c).max()))
+    if (asym > tol).any():
+        i, j = np.unravel_index(int(np.argmax(asym)), asym.shape)
+        raise SchemaError(f"not symmetric: [{i},{j}]={c[i, j]!r} vs [{j},{i}]={c[j, i]!r}", reason="not_symmetric",
+                          field="covariance", value=float(asym[i, j]))
+    return c
+
+
+def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
+    want = arrow_schema(kind, version)
+    if schema.equals(want, check_metadata=False):
+        return
+    have = {f.name: f for f in schema}
+    for f in want:
+        g = have.get(f.name)
+        if g is None:
+            raise SchemaError(f"{kind} v{version} needs it", reason="missing_field", field=f.name, value=None)
+        if g.type != f.type:
+            raise SchemaError(f"expected {f.type}", reason="wrong_type", field=f.name, value=str(g.type))
+        if g.nullable and not f.nullable:
+            pass  # nullability of the wire schema is advisory; null values are checked per row
+    wanted = set(want.names)
+    extra = [n for n in have if n not in wanted]
+    if extra:
+        raise SchemaError(f"{kind} v{version} has no such field", reason="wrong_type", field=extra[0], value=None)
+    if [f.name for f in schema] != want.names:
+        raise SchemaError("fields are out of order", reason="wrong_type", field="schema", value=[f.name for f in schema])
+
+
+def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
+    kw: dict[str, Any] = {}
+    for p in parts:
+        if p.shape == "scalar":
+            kw[p.attr] = row[p.attr]
+        elif p.shape == "pose":
+            kw[p.attr] = Pose(*(row[c.name] for c in p.cols))
+        elif p.shape == "sigma":
+            kw[p.attr] = tuple(row[c.name] for c in p.cols)
+        else:
+            v = row[p.attr]
+            kw[p.attr] = None if v is None else tuple(tuple(x) if isinstance(x, list) else x for x in v)
+    return EVENT_TYPES[kind](**kw)
+
+
+def from_table(table: pa.Table, kind: str) -> list[Event]:
+    parts = _PARTS[kind]
+    return [_event(kind, parts, r) for r in table.to_pylist()]
+
+
+def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str | None = None) -> list[Event]:
+    """Arrow IPC stream bytes → the events they hold, or SchemaError (nothing half-decoded)."""
+    try:
+        return _decode(payload, expect_kind)
+    except SchemaError:
+        raise
+    except Exception as exc:  # Arrow trusts its input; anything it trips over is a bad payload
+        raise SchemaError(f"payload cannot be read ({type(exc).__name__}: {exc})", reason="invalid_arrow",
+                          field="payload", value=None) from None
+
+
+def _decode(payload, expect_kind: str | None) -> list[Event]:
+    try:
+        reader = pa.ipc.open_stream(pa.py_buffer(payload) if not isinstance(payload, pa.Buffer) else payload)
+        schema = reader.schema
+        batches = list(reader)
+    except (pa.ArrowInvalid, pa.ArrowException, OSError, ValueError, TypeError, IndexError, OverflowError, MemoryError) as exc:
+        raise SchemaError(f"not an Arrow IPC stream ({exc})", reason="not_arrow", field="payload",
+                          value=bytes(payload[:16]) if not isinstance(payload, pa.Buffer) else None) from None
+    kind, version = kind_of_schema(schema)
+    if expect_kind is not None and kind != expect_kind:
+        raise SchemaError(f"expected a {expect_kind} payload", reason="unknown_kind", field="imrisk.kind", value=kind)
+    _check_schema(schema, kind, version)
+    for b in batches:
+        try:
+            b.validate(full=True)
+        except pa.ArrowException as exc:
+            raise SchemaError(f"Arrow buffers are invalid ({exc})", reason="invalid_arrow", field="payload", value=None) from None
+    table = pa.Table.from_batches(batches, schema=schema)
+    if table.num_rows == 0:
+        raise SchemaError("payload holds no event", reason="empty", field="payload", value=0)
+    rows = table.to_pylist()
+    validate_rows(rows, kind, table)
+    parts = _PARTS[kind]
+    return [_event(kind, parts, r) for r in rows]
+
+
+def decode_one(payload, expect_kind: str | None = None) -> Event:
+    events = decode(payload, expect_kind)
+    if len(events) != 1:
+        raise SchemaError("expected exactly one event", reason="out_of_range", field="rows", value=len(events))
+    return events[0]

@@ -1,0 +1,66 @@
+"""The project's error types: one root, values in the message.
+
+Every boundary (bus payloads, files, CLI arguments, configs) raises a subclass of
+`ImriskError` that names *what* was wrong (`field`), *which value* and a short machine
+`reason` used as the counter key (e.g. ``rejects{reason="negative_sigma"}``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["ImriskError", "SchemaError", "ConfigError", "StoreError", "BusError"]
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class ImriskError(Exception):
+    """Root of every error imrisk raises on purpose.
+
+    Attributes:
+        reason: a stable snake_case code, the key under which the error is counted.
+        field: the field, option or path at fault ("" when the whole input is at fault).
+        value: the offending value (kept as given; the message shows a shortened repr).
+    """
+
+    reason: str = "error"
+
+    def __init__(self, message: str, *, reason: str | None = None, field: str = "", value: Any = None):
+        if reason is not None:
+            self.reason = reason
+        self.field = field
+        self.value = value
+        detail = f"{field}={_short(value)}: " if field else ""
+        super().__init__(f"[{self.reason}] {detail}{message}")
+
+
+class SchemaError(ImriskError):
+    """A payload or record does not satisfy the wire contract (see schemas/README.md).
+
+    Reasons: not_arrow, unknown_kind, unknown_version, missing_field, wrong_type,
+    invalid_arrow, null, non_finite, negative_sigma, non_unit_quaternion,
+    out_of_range, bad_key, not_symmetric, empty.
+    """
+
+    reason = "schema"
+
+
+class ConfigError(ImriskError):
+    """A configuration file or command-line argument is not acceptable."""
+
+    reason = "config"
+
+
+class StoreError(ImriskError):
+    """The store (Parquet segments, MCAP recordings, snapshots) cannot be read or written."""
+
+    reason = "store"
+
+
+class BusError(ImriskError):
+    """The zenoh bus cannot be opened or used as configured."""
+
+    reason = "bus"

@@ -1,0 +1,241 @@
+"""Events: frozen values of the domain, one class per kind.
+
+Every event carries the envelope of DESIGN.md:
+
+- ``source``: producer id (a key chunk); ``seq``: uint64 starting at 1, gap-free per
+  stream = key expression (mission, kind, source) (0 = "not yet assigned": the
+  publisher assigns it);
+- ``mission_id``; ``interaction_id``: uint64, the interaction's ordinal in its mission
+  (mission order = interaction_id order; 0 for events not about one interaction);
+- ``t_ns``: UTC wall time in integer nanoseconds at creation; ``schema_version``.
+
+``(mission, kind, source, seq)`` is an event's identity (DESIGN's ``(source, seq)``
+per stream). Units are in the names (``_m``, ``_rad``,
+``_ns``, ``_s``); poses are in the world frame, quaternions scipy-style (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+SIGMA_NAMES = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_roll_rad", "sigma_pitch_rad", "sigma_yaw_rad")
+POSE_NAMES = ("x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
+JOINTS = 9  # Panda: 7 arm joints + 2 fingers
+
+__all__ = [
+    "SCHEMA_VERSION", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
+    "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
+    "EVENT_TYPES", "now_ns",
+]
+
+
+def now_ns() -> int:
+    """UTC wall clock, integer nanoseconds."""
+    return time.time_ns()
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A 6-DOF pose: position in metres, orientation as a unit quaternion (x, y, z, w)."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    qx: float = 0.0
+    qy: float = 0.0
+    qz: float = 0.0
+    qw: float = 1.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x_m, self.y_m, self.z_m, self.qx, self.qy, self.qz, self.qw], dtype=np.float64)
+
+    @classmethod
+    def from_array(cls, a) -> "Pose":
+        v = [float(x) for x in a]
+        if len(v) != 7:
+            raise ValueError(f"a pose has 7 values (x y z qx qy qz qw), got {len(v)}")
+        return cls(*v)
+
+    def position_distance_m(self, other: "Pose") -> float:
+        return math.dist((self.x_m, self.y_m, self.z_m), (other.x_m, other.y_m, other.z_m))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Event:
+    """The envelope. Subclasses add the payload; all fields are keyword-only."""
+
+    KIND: ClassVar[str] = ""
+
+    mission_id: str
+    interaction_id: int = 0
+    source: str = ""
+    seq: int = 0
+    t_ns: int = field(default_factory=now_ns)
+    schema_version: int = SCHEMA_VERSION
+
+    @property
+    def identity(self) -> tuple[str, str, str, int]:
+        return (self.mission_id, self.KIND, self.source, self.seq)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Detection(Event):
+    """Perception's estimate of an object's pose and its uncertainty, before the task.
+
+    ``sigma``: 6 standard deviations (x y z in m, roll pitch yaw in rad; eq. 2), the
+    classifier's features. ``covariance``: optional full 6x6 row-major (36 values, same
+    axis order). ``n_candidates``: pose candidates behind the estimate (0 = not a set).
+    """
+
+    KIND: ClassVar[str] = "detection"
+
+    object_key: str
+    task_key: str
+    config_key: str
+    estimated_pose: Pose
+    sigma: tuple[float, float, float, float, float, float]
+    covariance: tuple[float, ...] | None = None
+    n_candidates: int = 0
+    perception: str = "sampled"
+    frame_id: str = "world"
+
+    @property
+    def model_key(self) -> str:
+        """One model per (object, task, configuration) — paper 5.4."""
+        return f"{self.object_key}/{self.task_key}/{self.config_key}"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Prediction(Event):
+    """The predictor's answer for one Detection, published before the task runs.
+
+    ``status``: "ok"; "untrained" (no outcome learned yet for this model key: the
+    probabilities are null, not invented); "one_class" (only one outcome class seen so
+    far: river's GNB would answer 1.0 for it; we publish null probabilities instead).
+    ``model_version``: outcomes learned into this model before this prediction.
+    """
+
+    KIND: ClassVar[str] = "prediction"
+
+    detection_source: str
+    detection_seq: int
+    model_key: str
+    model_version: int
+    status: str
+    p_success: float | None = None
+    p_failure: float | None = None
+    p_success_calibrated: float | None = None
+    ood_score: float | None = None
+    ood_flag: bool = False
+    expected_cost: float | None = None
+    recommendation: str = "re-observe"
+    reason: str = ""
+    protocol: str = "prequential"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Outcome(Event):
+    """What happened: f_a (eq. 5-6) applied to the end pose, and how it failed.
+
+    ``failure_mode``: "none", "missed_grasp", "dropped", "inaccurate", "tipped", or
+    "aborted" (the task was not executed). ``fa_distance_m``: the acceptance distance.
+    ``true_start_pose`` is known in simulation; a real operation may repeat the estimate.
+    """
+
+    KIND: ClassVar[str] = "outcome"
+
+    success: bool
+    failure_mode: str
+    fa_distance_m: float
+    end_pose: Pose
+    desired_pose: Pose
+    true_start_pose: Pose
+    sim_steps: int = 0
+    worker: str = ""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Trajectory(Event):
+    """Robot joint states and object poses of one interaction, batched for replay.
+
+    ``t_s``: sim time since the task started (s); ``q_rad``: per sample 9 joint
+    positions (7 arm + 2 finger joints, fingers in m); ``object_pose``: per sample 7
+    values (x y z qx qy qz qw), world frame.
+    """
+
+    KIND: ClassVar[str] = "trajectory"
+
+    t_s: tuple[float, ...]
+    q_rad: tuple[tuple[float, ...], ...]
+    object_pose: tuple[tuple[float, ...], ...]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Metrics(Event):
+    """Online prequential metrics of one model; ``calibration_json`` holds Table 2 bins."""
+
+    KIND: ClassVar[str] = "metrics"
+
+    model_key: str
+    n_outcomes: int
+    n_predicted: int
+    accuracy: float | None = None
+    brier: float | None = None
+    log_loss: float | None = None
+    ece: float | None = None
+    cm_ff: int = 0
+    cm_fs: int = 0
+    cm_sf: int = 0
+    cm_ss: int = 0
+    calibration_json: str = "[]"
+    final: bool = False
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Alert(Event):
+    """Something an operator should see: "drift" in the prediction error, "ood" detection."""
+
+    KIND: ClassVar[str] = "alert"
+
+    model_key: str
+    alert_kind: str
+    message: str
+    value: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DeadLetter(Event):
+    """A payload a component rejected, kept whole with why (never learned from)."""
+
+    KIND: ClassVar[str] = "deadletter"
+
+    key_expr: str
+    reason: str
+    field_name: str
+    value: str
+    message: str
+    payload: bytes
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Gap(Event):
+    """A subscriber saw ``observed_source`` jump: seqs [expected_seq, received_seq) are missing."""
+
+    KIND: ClassVar[str] = "gap"
+
+    observed_source: str
+    observed_kind: str
+    expected_seq: int
+    received_seq: int
+
+
+EVENT_TYPES: dict[str, type[Event]] = {
+    c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap)
+}

@@ -1,0 +1,87 @@
+"""Key expressions, built and parsed in exactly one place.
+
+Layout (see schemas/README.md):
+
+    imrisk/<mission>/<kind>/<source>         events (kind: detection, prediction, outcome, ...)
+    imrisk/<mission>/history/<kind>          recorder's history queryable (?since=<seq>)
+    imrisk/<mission>/rank                    predictor queryable: rank alternatives
+    imrisk/@health/<component>               component health and counters
+
+A mission or source id is one key chunk: 1-64 chars of ``[A-Za-z0-9._-]`` (no ``/``,
+no wildcards ``*``/``$``, no ``#``/``?``, not starting with ``@``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from .errors import SchemaError
+
+ROOT = "imrisk"
+EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "alert", "deadletter", "gap")
+_CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+
+__all__ = [
+    "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
+    "mission_events", "all_events", "history_key", "rank_key", "health_key",
+]
+
+
+def check_id(field: str, value: object) -> str:
+    """Return `value` if it is a valid id chunk, else raise SchemaError(reason="bad_key")."""
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise SchemaError("must be 1-64 chars of [A-Za-z0-9._-]", reason="bad_key", field=field, value=value)
+    return value
+
+
+def _check_kind(kind: str) -> str:
+    if kind not in EVENT_KINDS:
+        raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_key", field="kind", value=kind)
+    return kind
+
+
+@dataclass(frozen=True, slots=True)
+class EventKey:
+    mission_id: str
+    kind: str
+    source: str
+
+    def __str__(self) -> str:
+        return f"{ROOT}/{self.mission_id}/{self.kind}/{self.source}"
+
+
+def event_key(mission_id: str, kind: str, source: str) -> str:
+    """`imrisk/<mission>/<kind>/<source>` after validating each chunk."""
+    return str(EventKey(check_id("mission_id", mission_id), _check_kind(kind), check_id("source", source)))
+
+
+def parse_event_key(key: str) -> EventKey:
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        raise SchemaError("expected imrisk/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
+    return EventKey(check_id("mission_id", parts[1]), _check_kind(parts[2]), check_id("source", parts[3]))
+
+
+def mission_events(mission_id: str | None = None, kind: str | None = None) -> str:
+    """Subscription key for the events of one mission (or all missions with None) and kind."""
+    m = "*" if mission_id is None else check_id("mission_id", mission_id)
+    k = "*" if kind is None else _check_kind(kind)
+    return f"{ROOT}/{m}/{k}/*"
+
+
+def all_events() -> str:
+    return mission_events(None, None)
+
+
+def history_key(mission_id: str | None, kind: str | None = None) -> str:
+    m = "*" if mission_id is None else check_id("mission_id", mission_id)
+    return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
+
+
+def rank_key(mission_id: str) -> str:
+    return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+
+
+def health_key(component: str | None = None) -> str:
+    return f"{ROOT}/@health/" + ("*" if component is None else check_id("component", component))

@@ -1,0 +1,128 @@
+"""Every event round-trips encode → decode unchanged (property tests)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from imrisk.schemas import (
+    Detection, Outcome, Pose, Prediction, SchemaError, Trajectory, arrow_schema, decode, decode_one, encode,
+    event_key, parse_event_key,
+)
+from imrisk.schemas.testing import example_events
+
+ids = st.from_regex(r"^[A-Za-z0-9._-]{1,20}$", fullmatch=True)
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+u64 = st.integers(0, 2**64 - 1)
+
+
+@st.composite
+def unit_quats(draw):
+    v = np.array([draw(st.floats(-1, 1)) for _ in range(4)])
+    n = np.linalg.norm(v)
+    if n < 1e-3:
+        v, n = np.array([0.0, 0.0, 0.0, 1.0]), 1.0
+    return tuple(float(x) for x in v / n)
+
+
+@st.composite
+def poses(draw):
+    q = draw(unit_quats())
+    return Pose(draw(finite), draw(finite), draw(finite), *q)
+
+
+def envelope(draw):
+    return dict(mission_id=draw(ids), interaction_id=draw(u64), source=draw(ids), seq=draw(u64),
+                t_ns=draw(st.integers(-2**63, 2**63 - 1)))
+
+
+@st.composite
+def detections(draw):
+    sigma = tuple(draw(st.floats(0, 10, allow_nan=False)) for _ in range(6))
+    cov = draw(st.none() | st.just(tuple(float(i == j) * 0.01 for i in range(6) for j in range(6))))
+    return Detection(**envelope(draw), object_key=draw(ids), task_key=draw(ids), config_key=draw(ids),
+                     estimated_pose=draw(poses()), sigma=sigma, covariance=cov,
+                     n_candidates=draw(st.integers(0, 2**32 - 1)), perception=draw(st.text(max_size=10)))
+
+
+probs = st.none() | st.floats(0, 1)
+
+
+@st.composite
+def predictions(draw):
+    return Prediction(**envelope(draw), detection_source=draw(ids), detection_seq=draw(u64), model_key=draw(st.text()),
+                      model_version=draw(u64), status=draw(st.sampled_from(["ok", "untrained", "one_class"])),
+                      p_success=draw(probs), p_failure=draw(probs), p_success_calibrated=draw(probs),
+                      ood_score=draw(st.none() | finite), ood_flag=draw(st.booleans()),
+                      expected_cost=draw(st.none() | st.floats(0, 1e9)), recommendation=draw(st.text()),
+                      reason=draw(st.text()))
+
+
+@st.composite
+def outcomes(draw):
+    return Outcome(**envelope(draw), success=draw(st.booleans()), failure_mode=draw(st.text(max_size=12)),
+                   fa_distance_m=draw(st.floats(0, 100)), end_pose=draw(poses()), desired_pose=draw(poses()),
+                   true_start_pose=draw(poses()), sim_steps=draw(st.integers(0, 2**32 - 1)), worker=draw(st.text()))
+
+
+@st.composite
+def trajectories(draw):
+    n = draw(st.integers(0, 5))
+    q = tuple(tuple(draw(st.floats(-3, 3)) for _ in range(9)) for _ in range(n))
+    o = tuple(tuple([draw(finite) for _ in range(3)] + list(draw(unit_quats()))) for _ in range(n))
+    return Trajectory(**envelope(draw), t_s=tuple(draw(finite) for _ in range(n)), q_rad=q, object_pose=o)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.one_of(detections(), predictions(), outcomes(), trajectories()))
+def test_every_event_roundtrips_unchanged(ev):
+    assert decode_one(encode(ev)) == ev
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(detections(), min_size=1, max_size=8))
+def test_a_payload_of_many_events_roundtrips(evs):
+    assert decode(encode(evs)) == evs
+
+
+@pytest.mark.parametrize("kind", list(example_events()))
+def test_example_of_each_kind_roundtrips(kind):
+    ev = example_events()[kind]
+    assert decode_one(encode(ev), expect_kind=kind) == ev
+
+
+def test_schema_carries_kind_and_version_metadata():
+    s = arrow_schema("detection")
+    assert s.metadata[b"imrisk.kind"] == b"detection"
+    assert s.metadata[b"imrisk.schema_version"] == b"1"
+    assert s.names[:6] == ["source", "seq", "mission_id", "interaction_id", "t_ns", "schema_version"]
+
+
+def test_keys_build_and_parse_in_one_place():
+    k = event_key("m-2026-12-13", "detection", "perception-1")
+    assert k == "imrisk/m-2026-12-13/detection/perception-1"
+    p = parse_event_key(k)
+    assert (p.mission_id, p.kind, p.source) == ("m-2026-12-13", "detection", "perception-1")
+    for bad in ["imrisk/m/*/x", "imrisk/m/detection", "other/m/detection/x", "imrisk/m/bogus/x", "imrisk/a b/detection/x"]:
+        with pytest.raises(SchemaError) as e:
+            parse_event_key(bad)
+        assert e.value.reason == "bad_key"
+    with pytest.raises(SchemaError, match="mission_id"):
+        event_key("m/1", "detection", "x")
+
+
+def test_encode_refuses_invalid_values_naming_the_field():
+    d = example_events()["detection"]
+    from dataclasses import replace
+    with pytest.raises(SchemaError) as e:
+        encode(replace(d, sigma=(0.01, -0.1, 0, 0, 0, 0)))
+    assert e.value.reason == "negative_sigma" and e.value.field == "sigma_y_m" and e.value.value == -0.1
+    with pytest.raises(SchemaError) as e:
+        encode(replace(d, estimated_pose=Pose(0, 0, 0, 0, 0, 0, 2.0)))
+    assert e.value.reason == "non_unit_quaternion" and e.value.field == "estimated_pose"
+    with pytest.raises(SchemaError) as e:
+        encode(replace(d, sigma=(math.nan, 0, 0, 0, 0, 0)))
+    assert e.value.reason == "non_finite" and e.value.field == "sigma_x_m"
