@@ -1,0 +1,86 @@
+"""DuckDB over the Parquet store: the views analysts query.
+
+Views (one per kind, plus the join):
+
+- ``detections``, ``predictions``, ``outcomes``, ``trajectories``, ``metrics``,
+  ``alerts``, ``deadletters``, ``gaps``: every stored event of that kind, columns as in
+  schemas/README.md (the hive column ``mission`` is dropped; use ``mission_id``).
+- ``interactions``: one row per (mission_id, interaction_id) that has a detection: σ,
+  estimated pose, the first prediction published for it, and its outcome (if any).
+
+A kind with no segment yet gives an empty view with the right columns. The connection
+is in-process; the views read the files at query time (new segments show up without
+reopening).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import duckdb
+import pyarrow as pa
+
+from imrisk.schemas import EVENT_KINDS, SIGMA_NAMES, arrow_schema
+from imrisk.schemas.errors import StoreError
+
+from .layout import events_dir, segment_glob
+
+__all__ = ["VIEW_OF_KIND", "connect", "INTERACTIONS_SQL"]
+
+VIEW_OF_KIND = {"detection": "detections", "prediction": "predictions", "outcome": "outcomes",
+                "trajectory": "trajectories", "metrics": "metrics", "alert": "alerts",
+                "deadletter": "deadletters", "gap": "gaps"}
+
+_SIGMA = ", ".join(f"d.{n}" for n in SIGMA_NAMES)
+INTERACTIONS_SQL = f"""
+CREATE OR REPLACE VIEW interactions AS
+WITH d AS (
+  SELECT * FROM detections QUALIFY row_number() OVER (PARTITION BY mission_id, interaction_id ORDER BY t_ns, source, seq) = 1
+), p AS (
+  SELECT * FROM predictions QUALIFY row_number() OVER (PARTITION BY mission_id, interaction_id ORDER BY t_ns, source, seq) = 1
+), o AS (
+  SELECT * FROM outcomes QUALIFY row_number() OVER (PARTITION BY mission_id, interaction_id ORDER BY t_ns, source, seq) = 1
+)
+SELECT d.mission_id, d.interaction_id, d.object_key, d.task_key, d.config_key, d.perception, d.n_candidates,
+       {_SIGMA},
+       d.sigma_x_m + d.sigma_y_m + d.sigma_z_m AS sigma_xyz_sum_m,
+       d.sigma_roll_rad + d.sigma_pitch_rad + d.sigma_yaw_rad AS sigma_rpy_sum_rad,
+       d.est_x_m, d.est_y_m, d.est_z_m, d.est_qx, d.est_qy, d.est_qz, d.est_qw,
+       d.t_ns AS detection_t_ns,
+       p.model_key, p.model_version, p.status AS prediction_status, p.p_success, p.p_failure,
+       p.p_success_calibrated, p.ood_score, p.ood_flag, p.expected_cost, p.recommendation, p.protocol,
+       p.t_ns AS prediction_t_ns,
+       o.success, o.failure_mode, o.fa_distance_m,
+       o.true_x_m, o.true_y_m, o.true_z_m, o.true_qx, o.true_qy, o.true_qz, o.true_qw,
+       o.end_x_m, o.end_y_m, o.end_z_m, o.end_qx, o.end_qy, o.end_qz, o.end_qw,
+       o.desired_x_m, o.desired_y_m, o.desired_z_m,
+       o.worker, o.sim_steps, o.t_ns AS outcome_t_ns
+FROM d
+LEFT JOIN p USING (mission_id, interaction_id)
+LEFT JOIN o USING (mission_id, interaction_id)
+"""
+
+
+def _has_segments(store: Path, kind: str) -> bool:
+    d = events_dir(store, kind)
+    return d.is_dir() and any(d.glob("mission=*/part-*.parquet"))
+
+
+def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None) -> duckdb.DuckDBPyConnection:
+    """An in-process DuckDB connection with the store's views created."""
+    store = Path(store)
+    if not store.exists():
+        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    con = con or duckdb.connect()
+    for kind in EVENT_KINDS:
+        view = VIEW_OF_KIND[kind]
+        if _has_segments(store, kind):
+            glob = segment_glob(store, kind).replace("'", "''")
+            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', "
+                        f"hive_partitioning = true, hive_types = {{'mission': VARCHAR}}, union_by_name = true)")
+        else:
+            empty = pa.Table.from_batches([], schema=arrow_schema(kind))
+            con.register(f"_empty_{view}", empty)
+            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+    con.execute(INTERACTIONS_SQL)
+    return con
