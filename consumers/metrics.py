@@ -1,0 +1,243 @@
+"""Prequential metrics of P(success) predictions (paper section 4, Tables 1 and 2).
+
+Pure and incremental: feed ``(p_success or None, actual)`` in interaction order, the
+prediction being the one made *before* the outcome was learned (prequential, "test then
+train"). ``None`` means "no prediction" (the model was untrained or had one class): the
+outcome is counted in ``n_outcomes`` but in no score — the paper's first interaction,
+which is why it reports 670 of 999.
+
+Conventions
+-----------
+* Predicted class: success iff ``p_success >= 0.5`` (a tie goes to success).
+* Confusion matrix keys are *actual* then *predicted*: ``"FS"`` = actual failure,
+  predicted success. Paper Table 1: FF 127, FS 231, SF 98, SS 543.
+* Precision/recall are for the success class (paper 5.2: precision 543/774).
+* Brier score = mean (p_success - y)^2 with y = 1 for success.
+* Log loss = mean -[y log p + (1-y) log(1-p)], p clipped to [eps, 1-eps], eps = 1e-15.
+* ECE = Σ_b (n_b/N) |mean(P̂_b) - R_b| over ``ece_bins`` equal-count bins of the predictions
+  sorted by P̂ (the *mean* prediction per bin, the usual ECE; Table 2 reports the
+  *median*). Computed over every prediction (no warm-up discarded); for the paper's
+  view use :func:`calibration_table`.
+
+Equal-count bins: N sorted predictions cut at ``b_i = floor(i N / k + 1/2)``, i = 0..k,
+so bin sizes differ by at most one. For N = 899 (999 predictions minus the first 100)
+this gives 90,90,90,90,90,89,90,90,90,90 — the paper's Table 2 pattern.
+
+Memory: scores are running sums; ECE and the calibration table need the predictions
+themselves, so ``PrequentialMetrics`` keeps ``(p, y)`` pairs (16 B each).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+__all__ = [
+    "MetricsInputError",
+    "PrequentialMetrics",
+    "equal_count_bounds",
+    "expected_calibration_error",
+    "calibration_table",
+]
+
+LOG_LOSS_EPS = 1e-15
+
+
+class MetricsInputError(ValueError):
+    """A prediction or outcome the metrics refuse; ``field`` and ``value`` say which."""
+
+    def __init__(self, message: str, *, field: str, value: Any):
+        self.field = field
+        self.value = value
+        super().__init__(f"{field}={value!r}: {message}")
+
+
+def _check_p(p: Any, field: str = "p_success") -> float:
+    try:
+        f = float(p)
+    except (TypeError, ValueError):
+        raise MetricsInputError("a probability must be a number", field=field, value=p) from None
+    if not (0.0 <= f <= 1.0):  # also refuses NaN
+        raise MetricsInputError("a probability must be in [0, 1]", field=field, value=p)
+    return f
+
+
+def _check_actual(a: Any) -> bool:
+    if isinstance(a, (bool, np.bool_)):
+        return bool(a)
+    raise MetricsInputError("the outcome must be a bool (True = success)", field="actual", value=a)
+
+
+def equal_count_bounds(n: int, n_bins: int) -> list[int]:
+    """Cut points ``[b_0 = 0, ..., b_k = n]`` of ``n_bins`` equal-count bins (sizes differ by <= 1)."""
+    if n_bins < 1:
+        raise MetricsInputError("must be >= 1", field="n_bins", value=n_bins)
+    if n < n_bins:
+        raise MetricsInputError(f"need at least n_bins={n_bins} predictions", field="n", value=n)
+    return [(2 * i * n + n_bins) // (2 * n_bins) for i in range(n_bins + 1)]
+
+
+def _sorted(p: Sequence[float], y: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
+    pa = np.asarray(p, dtype=float)
+    ya = np.asarray(y, dtype=bool)
+    order = np.argsort(pa, kind="stable")  # ties keep arrival order
+    return pa[order], ya[order]
+
+
+def expected_calibration_error(p_success: Sequence[float], actual: Sequence[bool], n_bins: int = 10) -> float | None:
+    """ECE over equal-count bins with the mean prediction per bin; None if fewer than ``n_bins``."""
+    if len(p_success) != len(actual):
+        raise MetricsInputError(f"lengths differ ({len(p_success)} vs {len(actual)})", field="actual", value=len(actual))
+    if len(p_success) < n_bins:
+        return None
+    ps, ys = _sorted(p_success, actual)
+    b = equal_count_bounds(len(ps), n_bins)
+    total = 0.0
+    for lo, hi in zip(b[:-1], b[1:]):
+        total += (hi - lo) * abs(float(ps[lo:hi].mean()) - float(ys[lo:hi].mean()))
+    return total / len(ps)
+
+
+def calibration_table(
+    p_success_list: Sequence[float | None],
+    actual_list: Sequence[bool],
+    n_bins: int = 10,
+    discard_first: int = 100,
+) -> list[dict[str, Any]]:
+    """The paper's Table 2.
+
+    ``None`` entries (no prediction) are dropped first, then the first ``discard_first``
+    predictions *in arrival order* (the initial learning phase). The rest are sorted by
+    P̂(success) (stable) and cut into ``n_bins`` equal-count bins. Per bin (1-based
+    ``bin``): ``lower``/``upper`` bounds of P̂ as the paper prints them (bin 1:
+    ``[min, max]``, later bins ``(previous max, max]``; ``lower_inclusive`` says which),
+    ``p_min``/``p_max``, ``n``, ``s`` (successes), ``median_p`` = M(P̂), ``rate`` = R = s/n
+    (eq. 12) and ``delta`` = M(P̂) - R.
+    """
+    if len(p_success_list) != len(actual_list):
+        raise MetricsInputError(f"lengths differ ({len(p_success_list)} vs {len(actual_list)})", field="actual_list", value=len(actual_list))
+    if discard_first < 0:
+        raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
+    pairs = [(_check_p(p), _check_actual(a)) for p, a in zip(p_success_list, actual_list) if p is not None]
+    pairs = pairs[discard_first:]
+    b = equal_count_bounds(len(pairs), n_bins)
+    ps, ys = _sorted([p for p, _ in pairs], [a for _, a in pairs])
+    rows: list[dict[str, Any]] = []
+    for i, (lo, hi) in enumerate(zip(b[:-1], b[1:])):
+        bp, by = ps[lo:hi], ys[lo:hi]
+        n = hi - lo
+        s = int(by.sum())
+        med = float(np.median(bp))
+        rate = s / n
+        rows.append(
+            {
+                "bin": i + 1,
+                "lower": float(bp[0]) if i == 0 else rows[-1]["p_max"],
+                "upper": float(bp[-1]),
+                "lower_inclusive": i == 0,
+                "p_min": float(bp[0]),
+                "p_max": float(bp[-1]),
+                "n": n,
+                "s": s,
+                "median_p": med,
+                "rate": rate,
+                "delta": med - rate,
+            }
+        )
+    return rows
+
+
+class PrequentialMetrics:
+    """Running accuracy, confusion, precision/recall, Brier, log loss and ECE (module docstring)."""
+
+    def __init__(self, *, ece_bins: int = 10) -> None:
+        if ece_bins < 1:
+            raise MetricsInputError("must be >= 1", field="ece_bins", value=ece_bins)
+        self.ece_bins = ece_bins
+        self.n_outcomes = 0
+        self.n_predicted = 0
+        self._correct = 0
+        self._cm = {"FF": 0, "FS": 0, "SF": 0, "SS": 0}
+        self._brier_sum = 0.0
+        self._log_loss_sum = 0.0
+        self._p: list[float] = []
+        self._y: list[bool] = []
+
+    def update(self, p_success: float | None, actual: bool) -> None:
+        """Account one outcome and the prediction made before it (None = no prediction)."""
+        y = _check_actual(actual)
+        if p_success is None:
+            self.n_outcomes += 1
+            return
+        p = _check_p(p_success)
+        self.n_outcomes += 1
+        self.n_predicted += 1
+        pred = p >= 0.5
+        self._correct += pred == y
+        self._cm[("S" if y else "F") + ("S" if pred else "F")] += 1
+        t = 1.0 if y else 0.0
+        self._brier_sum += (p - t) ** 2
+        pc = min(max(p, LOG_LOSS_EPS), 1.0 - LOG_LOSS_EPS)
+        self._log_loss_sum -= math.log(pc) if y else math.log(1.0 - pc)
+        self._p.append(p)
+        self._y.append(y)
+
+    def update_many(self, pairs: Iterable[tuple[float | None, bool]]) -> None:
+        for p, a in pairs:
+            self.update(p, a)
+
+    # --------------------------------------------------------------- scores
+    @property
+    def confusion(self) -> dict[str, int]:
+        """Actual→predicted counts ``{"FF", "FS", "SF", "SS"}`` (a copy)."""
+        return dict(self._cm)
+
+    @property
+    def accuracy(self) -> float | None:
+        return self._correct / self.n_predicted if self.n_predicted else None
+
+    @property
+    def precision_success(self) -> float | None:
+        d = self._cm["SS"] + self._cm["FS"]
+        return self._cm["SS"] / d if d else None
+
+    @property
+    def recall_success(self) -> float | None:
+        d = self._cm["SS"] + self._cm["SF"]
+        return self._cm["SS"] / d if d else None
+
+    @property
+    def brier(self) -> float | None:
+        return self._brier_sum / self.n_predicted if self.n_predicted else None
+
+    @property
+    def log_loss(self) -> float | None:
+        return self._log_loss_sum / self.n_predicted if self.n_predicted else None
+
+    @property
+    def ece(self) -> float | None:
+        return expected_calibration_error(self._p, self._y, self.ece_bins)
+
+    def calibration_table(self, n_bins: int = 10, discard_first: int = 100) -> list[dict[str, Any]]:
+        """Table 2 over the predictions seen so far (see :func:`calibration_table`)."""
+        return calibration_table(self._p, self._y, n_bins=n_bins, discard_first=discard_first)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Plain dict; keys follow the ``Metrics`` event (``cm_fs`` = actual F, predicted S)."""
+        cm = self._cm
+        return {
+            "n_outcomes": self.n_outcomes,
+            "n_predicted": self.n_predicted,
+            "accuracy": self.accuracy,
+            "precision_success": self.precision_success,
+            "recall_success": self.recall_success,
+            "brier": self.brier,
+            "log_loss": self.log_loss,
+            "ece": self.ece,
+            "cm_ff": cm["FF"],
+            "cm_fs": cm["FS"],
+            "cm_sf": cm["SF"],
+            "cm_ss": cm["SS"],
+        }

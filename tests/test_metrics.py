@@ -1,0 +1,182 @@
+"""Prequential metrics checked against the paper's numbers and a numpy recomputation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from imrisk.consumers.metrics import (
+    MetricsInputError,
+    PrequentialMetrics,
+    calibration_table,
+    equal_count_bounds,
+    expected_calibration_error,
+)
+from imrisk.consumers.model import RiskModel
+from test_model_support import eq8_stream
+
+TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
+
+
+def _table1_stream(seed=0):
+    """1000 outcomes: the first unpredicted, then Table 1's cells in random order."""
+    rng = np.random.default_rng(seed)
+    cells = [k for k, n in TABLE1.items() for _ in range(n)]
+    rng.shuffle(cells)
+    out = [(None, True)]
+    for c in cells:
+        actual = c[0] == "S"
+        p = rng.uniform(0.5, 1.0) if c[1] == "S" else rng.uniform(0.0, 0.5)
+        out.append((float(p), actual))
+    return out
+
+
+def test_table1_confusion_counts():
+    m = PrequentialMetrics()
+    m.update_many(_table1_stream())
+    assert m.confusion == TABLE1
+    assert (m.n_outcomes, m.n_predicted) == (1000, 999)
+    assert m.accuracy == 670 / 999  # paper 4.1: 670 of 999
+    assert m.precision_success == 543 / 774  # paper 5.2: 543 of 774 predicted successes
+    assert m.recall_success == 543 / 641
+    snap = m.snapshot()
+    assert (snap["cm_ff"], snap["cm_fs"], snap["cm_sf"], snap["cm_ss"]) == (127, 231, 98, 543)
+
+
+def test_half_is_predicted_success():
+    m = PrequentialMetrics()
+    m.update(0.5, False)
+    assert m.confusion["FS"] == 1
+
+
+def _numpy_scores(p, y, n_bins=10):
+    p = np.asarray(p, float)
+    t = np.asarray(y, float)
+    pred = p >= 0.5
+    brier = np.mean((p - t) ** 2)
+    pc = np.clip(p, 1e-15, 1 - 1e-15)
+    ll = -np.mean(t * np.log(pc) + (1 - t) * np.log(1 - pc))
+    # ECE by hand: rank-based bin index, bin b holds ranks with floor(k*rank/N)... use
+    # the rounding rule of the docstring, recomputed independently from ranks.
+    order = np.argsort(p, kind="stable")
+    N = len(p)
+    ranks = np.empty(N, int)
+    ranks[order] = np.arange(N)
+    edges = np.floor(np.arange(n_bins + 1) * N / n_bins + 0.5).astype(int)
+    b = np.searchsorted(edges, ranks, side="right") - 1
+    ece = sum(
+        (b == k).sum() / N * abs(p[b == k].mean() - t[b == k].mean()) for k in range(n_bins)
+    )
+    acc = np.mean(pred == t.astype(bool))
+    return acc, brier, ll, ece
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_scores_match_a_numpy_recomputation(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(50, 2000))
+    p = rng.beta(2, 2, n)
+    p[:5] = [0.0, 1.0, 0.5, 1e-20, 1 - 1e-17]
+    y = rng.random(n) < p
+    m = PrequentialMetrics()
+    for pi, yi in zip(p, y):
+        m.update(float(pi), bool(yi))
+    acc, brier, ll, ece = _numpy_scores(p, y)
+    assert m.accuracy == pytest.approx(acc, abs=1e-15)
+    assert m.brier == pytest.approx(brier, rel=1e-12)
+    assert m.log_loss == pytest.approx(ll, rel=1e-12)
+    assert m.ece == pytest.approx(ece, rel=1e-12)
+
+
+def test_scores_are_none_before_any_prediction():
+    m = PrequentialMetrics()
+    m.update(None, True)
+    s = m.snapshot()
+    assert s["n_outcomes"] == 1 and s["n_predicted"] == 0
+    assert all(s[k] is None for k in ("accuracy", "brier", "log_loss", "ece", "precision_success", "recall_success"))
+
+
+@pytest.mark.parametrize("p", [-0.1, 1.5, float("nan"), "0.3x"])
+def test_bad_probability_is_refused(p):
+    m = PrequentialMetrics()
+    with pytest.raises(MetricsInputError, match="p_success="):
+        m.update(p, True)
+    assert m.n_outcomes == 0
+
+
+def test_bad_outcome_is_refused():
+    with pytest.raises(MetricsInputError, match="actual=1"):
+        PrequentialMetrics().update(0.3, 1)
+
+
+def test_table2_bins_are_equal_count():
+    # The paper: 999 predictions, first 100 discarded, 899 in ten bins; bin 6 has 89.
+    rng = np.random.default_rng(7)
+    p = [None] + list(rng.uniform(0, 1, 999))
+    y = [True] + list(rng.random(999) < 0.6)
+    rows = calibration_table(p, y)
+    assert [r["n"] for r in rows] == [90, 90, 90, 90, 90, 89, 90, 90, 90, 90]
+    for n in [10, 11, 99, 100, 101, 899, 1234]:
+        sizes = np.diff(equal_count_bounds(n, 10))
+        assert sizes.sum() == n and sizes.max() - sizes.min() <= 1
+
+
+def test_table2_columns_match_a_numpy_recomputation():
+    rng = np.random.default_rng(8)
+    p = list(np.round(rng.beta(3, 1.5, 999), 2))  # rounded: ties across bin edges
+    y = list(rng.random(999) < np.asarray(p))
+    rows = calibration_table(p, y, n_bins=10, discard_first=100)
+    kept_p = np.asarray(p[100:])
+    kept_y = np.asarray(y[100:])
+    order = np.argsort(kept_p, kind="stable")
+    sp, sy = kept_p[order], kept_y[order]
+    start = 0
+    for i, r in enumerate(rows):
+        bp, by = sp[start : start + r["n"]], sy[start : start + r["n"]]
+        start += r["n"]
+        assert r["bin"] == i + 1
+        assert r["s"] == int(by.sum())
+        assert r["median_p"] == float(np.median(bp))
+        assert r["rate"] == by.sum() / len(by)
+        assert r["delta"] == pytest.approx(np.median(bp) - by.mean(), abs=1e-15)
+        assert (r["p_min"], r["p_max"], r["upper"]) == (bp.min(), bp.max(), bp.max())
+        assert r["lower"] == (bp.min() if i == 0 else rows[i - 1]["p_max"])
+        assert r["lower_inclusive"] == (i == 0)
+    assert start == 899
+
+
+def test_table2_discards_the_first_predictions_in_time_not_the_lowest():
+    # The first 100 predictions say 0.99 and all fail; after discarding them no bin sees them.
+    p = [0.99] * 100 + [0.2] * 500 + [0.8] * 500
+    y = [False] * 100 + [False] * 500 + [True] * 500
+    rows = calibration_table(p, y, discard_first=100)
+    assert sum(r["n"] for r in rows) == 1000
+    assert max(r["p_max"] for r in rows) == 0.8
+    assert all(r["rate"] in (0.0, 1.0) for r in rows)
+
+
+def test_table2_refuses_too_few_predictions():
+    with pytest.raises(MetricsInputError, match="n=5"):
+        calibration_table([0.5] * 105, [True] * 105)
+
+
+def test_prequential_gnb_on_eq8_has_the_papers_shape():
+    # Not the paper's simulator: only that a prequential GNB on eq.-8 data beats the
+    # majority baseline and that the metrics and Table 2 compose end to end.
+    model, m = RiskModel(), PrequentialMetrics()
+    data = eq8_stream(1000, seed=31)
+    for s, y in data:
+        p = model.predict_proba_one(s)
+        m.update(None if p is None else p[True], y)
+        model.learn_one(s, y)
+    majority = max(sum(y for _, y in data), sum(not y for _, y in data)) / len(data)
+    # Predictions start once both classes were seen (river would answer 1.0 before).
+    k = next(i for i in range(1, len(data)) if len({y for _, y in data[:i]}) == 2)
+    assert m.n_predicted == 1000 - k
+    assert m.accuracy > majority
+    rows = m.calibration_table()
+    assert sum(r["n"] for r in rows) == 1000 - k - 100
+    assert rows[0]["median_p"] < rows[-1]["median_p"]
+    assert math.isfinite(m.log_loss) and 0 < m.brier < 0.25
