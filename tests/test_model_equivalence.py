@@ -110,3 +110,18 @@ def test_eq3_fast_path_property(stream, q):
         m.learn_one(s, y)
         _assert_identical(m, q)
     assert not any(math.isnan(v) for v in m.river_compatible_proba_one(q).values())
+
+
+def test_class_missing_a_feature_gaussian_matches_rivers_floor():
+    # Not reachable through learn_one (all six always learned), but a snapshot can lack
+    # a feature for one class: river then uses log(1e-9) for it, and so must we.
+    m = RiskModel()
+    for s, y in eq8_stream(200, seed=13):
+        m.learn_one(s, y)
+    state = m.to_state()
+    del state["classes"][0]["features"]["sigma_pitch_rad"]
+    r = RiskModel.from_state(state)
+    assert "sigma_pitch_rad" not in r._gnb.gaussians[state["classes"][0]["label"]]
+    for q, _ in eq8_stream(200, seed=14):
+        _assert_identical(r, q)
+    assert r.predict_proba_one(q) != m.predict_proba_one(q)
