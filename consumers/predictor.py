@@ -1,0 +1,268 @@
+"""The predictor's pure core: a fold over Detection and Outcome events.
+
+No zenoh, no files: `PredictorCore` takes events and returns the events to publish
+(Predictions, Alerts, Metrics). The bus shell is `consumers/predictor_service.py`.
+
+Semantics (DESIGN.md "Semantics that matter"):
+
+- **One model per (object, task, configuration)** = `Detection.model_key` (paper 5.4).
+- **Predict before learn.** An interaction is always predicted before its outcome is
+  learned.
+- **prequential** (the paper's protocol): interactions of a mission are learned strictly
+  in mission order (interaction_id 1, 2, …), and interaction *i* is predicted exactly
+  when the outcomes of 1 … i−1 are learned — its detection is held until then, however
+  many tasks run at once and in whatever order their outcomes arrive. The model a
+  prediction sees is therefore a function of the mission's events only, so a rebuild
+  from the log reproduces every published probability bit for bit.
+- **live**: a detection is predicted at once with whatever is learned; outcomes are
+  learned in arrival order; an interaction that never gets an outcome blocks nothing.
+- **Exactly once.** Each (mission, interaction) is learned at most once; repeated or
+  replayed outcomes are ignored (counted). An outcome with ``failure_mode="aborted"``
+  (task not executed) is never learned but does not block the mission order.
+- Rebuild: feed the history (detections, outcomes, predictions) with ``replaying=True``:
+  the state comes back, predictions already published are not repeated, and
+  metrics/alerts of the past are not re-published.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping
+
+from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
+
+from .calibration import OnlinePlatt
+from .decision import CostPolicy
+from .metrics import PrequentialMetrics
+from .model import RiskModel
+from .quality import DriftMonitor
+
+__all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
+
+PROTOCOLS = ("prequential", "live")
+DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_above=0.6)
+
+
+@dataclass
+class ModelState:
+    """Everything learned for one model key."""
+
+    model: RiskModel = field(default_factory=RiskModel)
+    metrics: PrequentialMetrics = field(default_factory=PrequentialMetrics)
+    metrics_calibrated: PrequentialMetrics = field(default_factory=PrequentialMetrics)
+    calibrator: OnlinePlatt = field(default_factory=OnlinePlatt)
+    drift: DriftMonitor = field(default_factory=DriftMonitor)
+    missions: set[str] = field(default_factory=set)
+    unpublished: int = 0
+
+
+@dataclass
+class MissionState:
+    detections: dict[int, Detection] = field(default_factory=dict)
+    outcomes: dict[int, Outcome] = field(default_factory=dict)
+    predicted: dict[int, Prediction] = field(default_factory=dict)
+    learned: set[int] = field(default_factory=set)
+    learned_through: int = 0  # prequential: outcomes 1..learned_through are learned
+
+
+class PredictorCore:
+    """Fold Detections and Outcomes into models; return the events to publish.
+
+    ``policies`` maps a model key or a task key to its `CostPolicy` (model key first);
+    anything else gets ``default_policy``. ``metrics_every``: publish a model's Metrics
+    after this many newly learned outcomes (and on `flush_metrics`).
+    """
+
+    def __init__(self, protocol: str = "prequential", *, policies: Mapping[str, CostPolicy] | None = None,
+                 default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100):
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"protocol={protocol!r}: must be one of {PROTOCOLS}")
+        self.protocol = protocol
+        self.policies = dict(policies or {})
+        self.default_policy = default_policy
+        self.metrics_every = metrics_every
+        self.models: dict[str, ModelState] = {}
+        self.missions: dict[str, MissionState] = {}
+        self.counts = {"detections": 0, "outcomes": 0, "learned": 0, "predicted": 0, "duplicate_outcomes": 0,
+                       "duplicate_detections": 0, "aborted": 0, "held": 0}
+
+    # ------------------------------------------------------------------ inputs
+    def on_event(self, ev: Event, *, replaying: bool = False) -> list[Event]:
+        if isinstance(ev, Detection):
+            return self.on_detection(ev, replaying=replaying)
+        if isinstance(ev, Outcome):
+            return self.on_outcome(ev, replaying=replaying)
+        if isinstance(ev, Prediction):
+            self.on_prediction_seen(ev)
+        return []
+
+    def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
+        ms = self.missions.setdefault(det.mission_id, MissionState())
+        iid = det.interaction_id
+        if iid in ms.detections:
+            self.counts["duplicate_detections"] += 1
+            return []
+        ms.detections[iid] = det
+        self.counts["detections"] += 1
+        self.models.setdefault(det.model_key, ModelState()).missions.add(det.mission_id)
+        out: list[Event] = []
+        if self.protocol == "live":
+            if iid not in ms.predicted:
+                out += self._predict(ms, det, replaying)
+            if iid in ms.outcomes and iid not in ms.learned:
+                out += self._learn(ms, iid, replaying)
+        else:
+            out += self._advance(ms, replaying)
+            if iid not in ms.predicted:
+                self.counts["held"] += 1
+        return out
+
+    def on_outcome(self, oc: Outcome, *, replaying: bool = False) -> list[Event]:
+        ms = self.missions.setdefault(oc.mission_id, MissionState())
+        iid = oc.interaction_id
+        if iid in ms.outcomes:
+            self.counts["duplicate_outcomes"] += 1
+            return []
+        ms.outcomes[iid] = oc
+        self.counts["outcomes"] += 1
+        if self.protocol == "live":
+            if iid in ms.detections and iid not in ms.learned:
+                return self._learn(ms, iid, replaying)
+            return []
+        return self._advance(ms, replaying)
+
+    def on_prediction_seen(self, pred: Prediction) -> None:
+        """A prediction already published (from history): never publish it again."""
+        ms = self.missions.setdefault(pred.mission_id, MissionState())
+        ms.predicted.setdefault(pred.interaction_id, pred)
+
+    # ------------------------------------------------------------------ queries
+    def policy_for(self, det: Detection) -> CostPolicy:
+        return self.policies.get(det.model_key) or self.policies.get(det.task_key) or self.default_policy
+
+    def assess(self, det: Detection, *, protocol: str | None = None) -> Prediction:
+        """The Prediction the current model gives `det`, changing no state."""
+        ms = self.models.get(det.model_key) or ModelState()
+        a = ms.model.assess(det.sigma)
+        d = self.policy_for(det).decide(a.p_failure, a.ood_flag)
+        reason = {"untrained": "no outcome learned yet for this model: re-observe or decide without it",
+                  "one_class": "only one outcome class learned so far: no discriminating evidence yet"
+                  }.get(a.status, d.reason)
+        return Prediction(
+            mission_id=det.mission_id, interaction_id=det.interaction_id, detection_source=det.source,
+            detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status=a.status,
+            p_success=a.p_success, p_failure=a.p_failure,
+            p_success_calibrated=ms.calibrator.calibrate_one(a.p_success),
+            ood_score=a.ood_score if a.ood_score is None or math.isfinite(a.ood_score) else None,
+            ood_flag=bool(a.ood_flag), expected_cost=d.expected_cost, recommendation=d.recommendation,
+            reason=reason, protocol=protocol or self.protocol)
+
+    def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
+        st = self.models[model_key]
+        m = st.metrics
+        s = m.snapshot()
+        n_after = m.n_predicted - 100
+        extra = {"bins": m.calibration_table() if n_after >= 10 else [], "ece_calibrated": st.metrics_calibrated.ece,
+                 "brier_calibrated": st.metrics_calibrated.brier,
+                 "precision_success": s["precision_success"], "recall_success": s["recall_success"]}
+        return Metrics(mission_id=mission_id, model_key=model_key, n_outcomes=s["n_outcomes"],
+                       n_predicted=s["n_predicted"], accuracy=_finite(s["accuracy"]), brier=_finite(s["brier"]),
+                       log_loss=_finite(s["log_loss"]), ece=_finite(s["ece"]), cm_ff=s["cm_ff"], cm_fs=s["cm_fs"],
+                       cm_sf=s["cm_sf"], cm_ss=s["cm_ss"], calibration_json=json.dumps(_clean(extra), allow_nan=False),
+                       final=final)
+
+    def flush_metrics(self, *, final: bool = False) -> list[Event]:
+        """Metrics for every model with unpublished learning (all models if final)."""
+        out: list[Event] = []
+        for key, st in self.models.items():
+            if st.unpublished or (final and st.metrics.n_outcomes):
+                for mission in sorted(st.missions):
+                    out.append(self.metrics_event(key, mission, final=final))
+                st.unpublished = 0
+        return out
+
+    def idle(self) -> bool:
+        """True when no detection is held and every known outcome is learned or aborted."""
+        for ms in self.missions.values():
+            if any(i not in ms.predicted for i in ms.detections):
+                return False
+            if any(i not in ms.learned and i in ms.detections and ms.outcomes[i].failure_mode != "aborted"
+                   for i in ms.outcomes):
+                return False
+        return True
+
+    # ------------------------------------------------------------------ fold steps
+    def _advance(self, ms: MissionState, replaying: bool) -> list[Event]:
+        """Prequential: predict/learn as far as mission order allows."""
+        out: list[Event] = []
+        while True:
+            j = ms.learned_through + 1
+            det = ms.detections.get(j)
+            if det is None:
+                break
+            if j not in ms.predicted:
+                out += self._predict(ms, det, replaying)
+            if j not in ms.outcomes:
+                break
+            out += self._learn(ms, j, replaying)
+            ms.learned_through = j
+        return out
+
+    def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
+        pred = self.assess(det)
+        ms.predicted[det.interaction_id] = pred
+        self.counts["predicted"] += 1
+        out: list[Event] = [pred]
+        if pred.ood_flag:
+            out.append(Alert(mission_id=det.mission_id, interaction_id=det.interaction_id, model_key=det.model_key,
+                             alert_kind="ood", value=pred.ood_score,
+                             message=f"detection unlike anything learned (ood score {pred.ood_score:.2f})"))
+        return out if not replaying else out[:1]
+
+    def _learn(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
+        oc = ms.outcomes[iid]
+        if iid in ms.learned:
+            return []
+        ms.learned.add(iid)
+        if oc.failure_mode == "aborted":
+            self.counts["aborted"] += 1
+            return []
+        det = ms.detections[iid]
+        st = self.models.setdefault(det.model_key, ModelState())
+        pred = ms.predicted.get(iid)
+        p = pred.p_success if pred is not None and pred.model_key == det.model_key else None
+        st.metrics.update(p, oc.success)
+        pc = st.calibrator.calibrate_one(p)
+        st.metrics_calibrated.update(pc, oc.success)
+        if p is not None:
+            st.calibrator.learn_one(p, oc.success)
+        alert = st.drift.update(p, oc.success)
+        st.model.learn_one(det.sigma, oc.success)
+        st.unpublished += 1
+        self.counts["learned"] += 1
+        out: list[Event] = []
+        if alert and not replaying:
+            out.append(Alert(mission_id=det.mission_id, interaction_id=iid, model_key=det.model_key,
+                             alert_kind="drift", message=str(alert.get("message", "drift")),
+                             value=_finite(alert.get("value"))))
+        if st.unpublished >= self.metrics_every and not replaying:
+            out.append(self.metrics_event(det.model_key, det.mission_id))
+            st.unpublished = 0
+        return out
+
+
+def _finite(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(float(x)) else None
+
+
+def _clean(x):
+    """JSON-safe: NaN/inf → None, recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
