@@ -1,0 +1,168 @@
+"""`imrisk predictor`: the predictor core on the bus.
+
+Subscribes to Detections and Outcomes of one mission (or all), folds them on ONE
+thread through `PredictorCore` (so the model sees events in one well-defined order),
+and publishes Predictions, Alerts and Metrics as ``imrisk/<mission>/<kind>/<source>``.
+
+Start-up: subscriptions are declared first (live events queue up), then the history
+(predictions, detections, outcomes — from the recorder's history queryable, or any
+callable) is folded with ``replaying=True``, then the queue is drained. Events seen in
+both are learned once (the core is idempotent per interaction), so nothing arriving
+during the catch-up is missed or double-learned.
+
+Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Detections
+(alternatives) is answered with their Predictions, best P(success) first (paper 5.3).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from typing import Callable, Iterable, Mapping
+
+import zenoh
+
+from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
+from imrisk.schemas.bus import Bus, incarnation_id
+from imrisk.schemas.keys import ROOT
+
+from .decision import CostPolicy, rank_alternatives
+from .predictor import DEFAULT_POLICY, PredictorCore
+
+log = logging.getLogger("imrisk.predictor")
+
+__all__ = ["PredictorService"]
+
+HistoryFn = Callable[[str], Iterable[Event]]
+
+
+class PredictorService:
+    def __init__(self, bus: Bus, *, mission_id: str | None = None, protocol: str = "prequential",
+                 policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
+                 metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
+                 source: str | None = None):
+        self.bus = bus
+        self.mission_id = mission_id
+        self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
+                                  metrics_every=metrics_every)
+        self.metrics_interval_s = metrics_interval_s
+        self.history = history
+        self.source = source or incarnation_id("predictor")
+        self._q: queue.Queue = queue.Queue()
+        self._pubs: dict[tuple[str, str], object] = {}
+        self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._busy = threading.Event()
+        self.subscribers = []
+        self.published = 0
+        self.last_event_ns = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "PredictorService":
+        for kind in ("detection", "outcome"):
+            self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
+                                                       lambda ev, key: self._q.put(ev)))
+        m = "*" if self.mission_id is None else self.mission_id
+        self.bus.declare(self.bus.session.declare_queryable(f"{ROOT}/{m}/rank", self._on_rank))
+        if self.history is not None:
+            self._rebuild()
+        self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)
+        self._thread.start()
+        return self
+
+    def _rebuild(self) -> None:
+        t0 = time.perf_counter()
+        n = 0
+        out: list[Event] = []
+        with self._lock:
+            for kind in ("prediction", "detection", "outcome"):  # predictions first: never re-published
+                for ev in self.history(kind):
+                    out += self.core.on_event(ev, replaying=True)
+                    n += 1
+        self._publish(out)
+        log.info("rebuilt from %d history events in %.2fs (%d learned)", n, time.perf_counter() - t0,
+                 self.core.counts["learned"])
+
+    def close(self, final_metrics: bool = True) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        if final_metrics:
+            with self._lock:
+                self._publish(self.core.flush_metrics(final=True))
+
+    # ------------------------------------------------------------------ fold thread
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                ev = self._q.get(timeout=0.05)
+            except queue.Empty:
+                self._busy.clear()
+                if time.monotonic() - last_flush >= self.metrics_interval_s:
+                    with self._lock:
+                        self._publish(self.core.flush_metrics())
+                    last_flush = time.monotonic()
+                continue
+            self._busy.set()
+            try:
+                with self._lock:
+                    out = self.core.on_event(ev)
+                self._publish(out)
+            except Exception:  # one bad event must not stop the predictor
+                log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
+            self.last_event_ns = time.time_ns()
+
+    def _publish(self, events: list[Event]) -> None:
+        for ev in events:
+            key = (ev.mission_id, ev.KIND)
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = self.bus.publisher(ev.mission_id, ev.KIND, self.source)
+            pub.put(ev)
+            self.published += 1
+
+    def wait_idle(self, timeout_s: float = 30.0) -> bool:
+        """Block until the queue is drained and the core holds nothing it could act on."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self._q.empty() and not self._busy.is_set():
+                with self._lock:
+                    if self.core.idle():
+                        return True
+            time.sleep(0.01)
+        return False
+
+    def counters(self) -> dict[str, int]:
+        c = dict(self.core.counts)
+        for s in self.subscribers:
+            for k, v in s.counters.snapshot().items():
+                c[k] = c.get(k, 0) + v
+        c["published"] = self.published
+        c["queue"] = self._q.qsize()
+        return c
+
+    # ------------------------------------------------------------------ rank
+    def _on_rank(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            dets = [d for d in decode(payload, expect_kind="detection") if isinstance(d, Detection)]
+            with self._lock:
+                preds = [self.core.assess(d) for d in dets]
+            order = rank_alternatives([(i, p.p_success) for i, p in enumerate(preds)])
+            ranked = [preds[i] for i, _ in order]
+            reply = encode([_stamp(p, self.source, n + 1, f"rank {n + 1} of {len(ranked)}") for n, p in enumerate(ranked)])
+            query.reply(str(query.key_expr), reply)
+        except SchemaError as err:
+            query.reply_err(str(err).encode())
+        except Exception as exc:  # never let a query kill the zenoh thread
+            log.exception("rank query failed")
+            query.reply_err(f"rank failed: {exc}".encode())
+
+
+def _stamp(p: Prediction, source: str, seq: int, note: str) -> Prediction:
+    from dataclasses import replace
+    return replace(p, source=source, seq=seq, reason=f"{note}; {p.reason}")
