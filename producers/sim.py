@@ -1,0 +1,274 @@
+"""Headless pybullet pick-and-place of the flanged part (the paper's section 3.2).
+
+The robot plans from the ESTIMATED start pose only; physics acts on the TRUE part.
+
+One interaction (:meth:`Simulator.run`)
+    0. reset (deterministic, see :meth:`World.reset`): part at the true pose, arm
+       *teleported* to the pre-grasp pose 8 cm above the estimated grasp (the
+       free-space approach is not simulated), fingers open;
+    1. guarded descent to the grasp pose (0.30 s); the descent stops when the
+       robot pushes on the ground or the part with more than ``stop_force_n``
+       (20 N) - a collision reflex, since physics alone lets fingers dig into the
+       ground with hundreds of newtons;
+    2. close the fingers (position control to 0 with ``grip_force_n`` 40 N per
+       finger, gear-coupled), until they stop moving (<= 0.5 s);
+    3. lift 10 cm (0.35 s); **lift check**: both fingers touch the part and the
+       part rose >= 5 cm, else ``missed_grasp`` (the gripper opens, the arm stays,
+       the part settles, end);
+    4. transport to 10 cm above the place pose ``ξ̂₀ ∘ ⁰T_d ∘ T_part_grasp``
+       (0.70 s) and guarded lowering (0.35 s; stops on > 20 N part-ground or
+       robot-ground force); **drop check** during both: no finger touches the part
+       for 3 consecutive control ticks (≈ 50 ms) -> ``dropped``;
+    5. open (0.20 s), retreat 8 cm along the hand axis (0.25 s), settle: until the
+       part moves < 2 mm/s and < 0.02 rad/s for 3 consecutive ticks (max 1.0 s);
+    6. read the part's end pose (its base pose = part frame, CoM origin), f_a.
+
+Failure mode: ``none`` iff f_a succeeds; else the first of ``missed_grasp``,
+``dropped`` (from the checks above), ``tipped`` (end tilt > 20° from upright),
+``inaccurate``.
+
+Motion: joint targets are interpolated linearly in joint space between iterated-IK
+way-points with a smoothstep time profile; position control (the URDF's effort
+limits) is commanded every ``control_every`` (4) physics steps.  Paths are planned
+up-front from the estimate; guarded moves freeze at the measured joint positions.
+
+Determinism: no randomness inside; every episode starts from a state that does not
+depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
+give bit-identical results in any order and in any process (tested).
+
+Settings and fidelity: dt = 1/240 s, 50 solver iterations, control every 4 steps.
+Agreement of outcomes between dt and dt/2 on 200 sampled Dataset-1 interactions:
+see ``tests/test_sim_fidelity.py`` (measured value in the report / ops bench).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
+from .world import FINGER_OPEN_M, FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
+
+__all__ = ["FAILURE_MODES", "SimResult", "Simulator"]
+
+FAILURE_MODES = ("none", "missed_grasp", "dropped", "inaccurate", "tipped")
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Outcome of one interaction.  Poses ``[x y z qx qy qz qw]`` (world, m)."""
+
+    success: bool
+    fa_distance_m: float
+    end_pose: np.ndarray
+    desired_pose: np.ndarray  # true start ∘ ⁰T_d: the goal the operator wanted
+    true_start_pose: np.ndarray
+    estimated_pose: np.ndarray
+    failure_mode: str
+    tilt_rad: float
+    steps: int
+    sim_time_s: float
+    traj_t_s: np.ndarray  # (N,)
+    traj_q_rad: np.ndarray  # (N, 9): 7 arm joints [rad] + 2 finger joints [m]
+    traj_object_pose: np.ndarray  # (N, 7)
+
+
+def _smoothstep(s: float) -> float:
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _lift(pose, dz: float) -> np.ndarray:
+    out = np.array(pose, dtype=float)
+    out[2] += dz
+    return out
+
+
+class Simulator:
+    """One pybullet world per instance (and per process); call :meth:`run` repeatedly."""
+
+    PRE_GRASP_M = 0.08
+    LIFT_M = 0.10
+    RETREAT_M = 0.08
+    DESCEND_S = 0.30
+    CLOSE_MAX_S = 0.50
+    LIFT_S = 0.35
+    TRANSPORT_S = 0.70
+    LOWER_S = 0.35
+    OPEN_S = 0.20
+    RETREAT_S = 0.25
+    SETTLE_MAX_S = 1.0
+    TIPPED_RAD = math.radians(20.0)
+
+    def __init__(self, task: TaskSpec = DEFAULT_TASK, dt: float = 1 / 240, solver_iterations: int = 50,
+                 trajectory_hz: float = 30.0, control_every: int = 4, stop_force_n: float = 20.0,
+                 grip_force_n: float = 40.0):
+        self.task = task
+        self.dt = dt
+        self.control_every = max(1, int(control_every))
+        self.stop_force_n = stop_force_n
+        self.grip_force_n = grip_force_n
+        self.record_every = max(1, int(math.floor(1.0 / (trajectory_hz * dt) + 1e-9)))
+        self.world = World(task.part, dt=dt, solver_iterations=solver_iterations)
+        self.T_part_grasp = task.part.grasp_in_body(FINGER_TIP_TO_GRASP_TARGET_M)
+        self._nominal = self._nominal_plan()
+
+    def close(self) -> None:
+        self.world.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------------ plumbing
+    def _step(self) -> None:
+        self.world.step()
+        self._steps += 1
+        if self._steps % self.record_every == 0:
+            self._record()
+
+    def _record(self) -> None:
+        q, _ = self.world.joint_state()
+        self._t.append(self._steps * self.dt)
+        self._q.append(q)
+        self._obj.append(self.world.part_pose())
+
+    def _move(self, q_to, duration_s: float, guard=None, watch=None) -> bool:
+        """Interpolate the arm to ``q_to``; return False if ``guard()`` stopped it."""
+        w = self.world
+        q_from = w.joint_state()[0][:7]
+        q_to = np.asarray(q_to, dtype=float)
+        n = max(1, int(round(duration_s / self.dt)))
+        for i in range(n):
+            if i % self.control_every == 0:
+                if guard is not None and i > 0 and guard():
+                    w.command_arm(w.joint_state()[0][:7])
+                    for _ in range(self.control_every):
+                        self._step()
+                    return False
+                if watch is not None and i > 0 and watch():
+                    return True
+                s = _smoothstep(min(1.0, (i + self.control_every) / n))
+                w.command_arm(q_from + s * (q_to - q_from))
+            self._step()
+        return True
+
+    def _wait(self, max_s: float, done, min_s: float = 0.0) -> None:
+        n = int(round(max_s / self.dt))
+        n_min = int(round(min_s / self.dt))
+        for i in range(n):
+            if i % self.control_every == 0 and i >= n_min and i > 0 and done():
+                return
+            self._step()
+
+    # ------------------------------------------------------------------ the task
+    def _waypoints(self, estimated_pose) -> dict[str, np.ndarray]:
+        grasp = compose(estimated_pose, self.T_part_grasp)
+        place = compose(compose(estimated_pose, self.task.T_0d), self.T_part_grasp)
+        return dict(
+            pre=compose(grasp, [0, 0, -self.PRE_GRASP_M, 0, 0, 0, 1]),
+            grasp=grasp,
+            lift=_lift(grasp, self.LIFT_M),
+            above=_lift(place, self.LIFT_M),
+            place=place,
+            retreat=compose(place, [0, 0, -self.RETREAT_M, 0, 0, 0, 1]),
+        )
+
+    def _nominal_plan(self) -> dict[str, np.ndarray]:
+        """Joint way-points for a perfect estimate, chained from ``HOME_Q``."""
+        q, out = np.asarray(HOME_Q, dtype=float), {}
+        for name, pose in self._waypoints(self.task.start_pose).items():
+            q, err = self.world.solve_ik(pose, q)
+            if err > 1e-3:
+                raise RuntimeError(f"nominal way-point {name!r} unreachable: IK error {err:.4f} m")
+            out[name] = q
+        return out
+
+    def plan(self, estimated_pose) -> dict[str, np.ndarray]:
+        """Joint way-points (7,) planned from the estimated pose only.
+
+        Each way-point's IK is seeded with, and pulled (null space) towards, the same
+        way-point of the nominal plan, so every estimate gets the same arm
+        configuration family (no elbow/wrist flips between pick and place).
+        """
+        return {name: self.world.solve_ik(pose, self._nominal[name], rest_q=self._nominal[name])[0]
+                for name, pose in self._waypoints(estimated_pose).items()}
+
+    def run(self, estimated_pose, true_pose) -> SimResult:
+        """Pick the part (truly at ``true_pose``) believed at ``estimated_pose``; place it."""
+        w = self.world
+        estimated_pose = np.asarray(estimated_pose, dtype=float)
+        true_pose = np.asarray(true_pose, dtype=float)
+        plan = self.plan(estimated_pose)
+        self._steps = 0
+        self._t, self._q, self._obj = [], [], []
+        w.reset(plan["pre"], FINGER_OPEN_M, true_pose)
+        self._record()
+
+        f_stop = self.stop_force_n
+        # 1. guarded descent
+        self._move(plan["grasp"], self.DESCEND_S,
+                   guard=lambda: w.robot_ground_n() > f_stop or w.robot_part_n() > f_stop)
+        # 2. close
+        w.command_fingers(0.0, self.grip_force_n)
+        self._wait(self.CLOSE_MAX_S, lambda: float(np.abs(w.joint_state()[1][7:]).max()) < 1e-3, min_s=0.05)
+        # 3. lift + check
+        self._move(plan["lift"], self.LIFT_S)
+        left, right = w.finger_contact_n()
+        lifted = left > 0 and right > 0 and w.part_pose()[2] - true_pose[2] >= 0.5 * self.LIFT_M
+        missed = not lifted
+        dropped = False
+        if lifted:
+            lost = [0]
+
+            def no_contact() -> bool:
+                lft, rgt = w.finger_contact_n()
+                lost[0] = lost[0] + 1 if (lft <= 0 and rgt <= 0) else 0
+                return lost[0] >= 3
+
+            # 4. transport + guarded lowering, watching for a drop
+            if self._move(plan["above"], self.TRANSPORT_S, watch=no_contact) and lost[0] < 3:
+                self._move(plan["place"], self.LOWER_S, watch=no_contact,
+                           guard=lambda: w.part_ground_n() > f_stop + 0.0 or w.robot_ground_n() > f_stop)
+            dropped = lost[0] >= 3
+        # 5. release, retreat, settle
+        w.command_fingers(FINGER_OPEN_M, self.grip_force_n)
+        self._wait(self.OPEN_S, lambda: False)
+        if lifted and not dropped:
+            self._move(plan["retreat"], self.RETREAT_S)
+
+        def settled() -> bool:
+            v, om = w.part_velocity()
+            ok = float(np.linalg.norm(v)) < 2e-3 and float(np.linalg.norm(om)) < 2e-2
+            calm[0] = calm[0] + 1 if ok else 0
+            return calm[0] >= 3
+
+        calm = [0]
+        self._wait(self.SETTLE_MAX_S, settled, min_s=0.05)
+        if self._steps % self.record_every != 0:
+            self._record()
+        # 6. outcome
+        end = w.part_pose()
+        desired = self.task.desired_from(true_pose)
+        d = self.task.distance(desired, end)
+        success = d <= self.task.threshold_m
+        tilt = tilt_from_upright_rad(end)
+        if success:
+            mode = "none"
+        elif missed:
+            mode = "missed_grasp"
+        elif dropped:
+            mode = "dropped"
+        elif tilt > self.TIPPED_RAD:
+            mode = "tipped"
+        else:
+            mode = "inaccurate"
+        return SimResult(
+            success=bool(success), fa_distance_m=float(d), end_pose=end, desired_pose=desired,
+            true_start_pose=true_pose.copy(), estimated_pose=estimated_pose.copy(), failure_mode=mode,
+            tilt_rad=tilt, steps=self._steps, sim_time_s=self._steps * self.dt,
+            traj_t_s=np.array(self._t), traj_q_rad=np.array(self._q), traj_object_pose=np.array(self._obj),
+        )
