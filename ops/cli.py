@@ -44,9 +44,15 @@ def _mission(p):
     p.add_argument("action", choices=["run"])
 
 
-@command("sim-worker", "a pybullet simulation worker that joins missions over zenoh", None)
-def _sim_worker(p):
-    _bus_args(p)
+def _lazy(module: str):
+    """Arguments defined by `module.add_arguments` (imported only to build the parser)."""
+    def add(p):
+        importlib.import_module(module).add_arguments(p)
+    return add
+
+
+command("sim-worker", "a pybullet simulation worker that joins missions over zenoh",
+        "imrisk.ops.cmd_sim_worker:run")(_lazy("imrisk.ops.cmd_sim_worker"))
 
 
 @command("predictor", "the streaming online GNB predictor", None)

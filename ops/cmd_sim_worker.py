@@ -1,0 +1,37 @@
+"""`imrisk sim-worker --connect tcp/HOST:PORT [--id NAME]`."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from .cli import _bus_args
+    p.add_argument("--id", default=None, help="worker id (a key chunk; default sim-<random>)")
+    p.add_argument("--max-tasks", type=int, default=None, help="exit after this many tasks (default: run until stopped)")
+    _bus_args(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from imrisk.producers.worker import SimWorker
+    from imrisk.schemas.bus import LOOPBACK, Bus
+    from imrisk.schemas.keys import check_id
+
+    from .busargs import bus_config
+
+    if args.id is not None:
+        check_id("id", args.id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    cfg = bus_config(args, connect=() if args.listen else (LOOPBACK,))
+    with Bus.open(cfg, component="sim-worker") as bus:
+        worker = SimWorker(bus, args.id)
+        print(f"sim-worker {worker.worker_id} joined via {', '.join(cfg.connect or cfg.listen)}", flush=True)
+        try:
+            worker.serve(stop, args.max_tasks)
+        finally:
+            worker.close()
+    return 0

@@ -1,0 +1,241 @@
+"""The mission driver: perception → Detection → simulated task → Outcome, in mission order.
+
+For each interaction i = 1 … N the driver makes the Detection (deterministically from
+``(seed, i)``: the same seed gives the same detections whatever the number of workers),
+publishes it, then hands it to a simulation worker, which publishes the Outcome and the
+Trajectory. At most ``in_flight`` interactions are between "detection published" and
+"outcome acknowledged" at once.
+
+Protocols (what the predictor's answer means for the task):
+
+- ``prequential`` (the paper's): the task runs at once; in simulation its outcome does
+  not depend on the prediction, so the predictor may hold the detection until every
+  earlier outcome is learned. Predictions still come before their outcomes are learned.
+- ``live`` (real operations): the task waits for the Prediction of its detection
+  (``prediction_timeout_s``), then runs.
+
+A worker that dies or times out is dropped and the task is sent to another; the list of
+workers is refreshed from their liveliness tokens, so a restarted worker rejoins.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from imrisk.schemas import Detection, Outcome, Pose, Prediction, decode_one, encode, mission_events
+from imrisk.schemas.bus import Bus
+from imrisk.schemas.errors import BusError, ConfigError
+from imrisk.schemas.keys import check_id
+
+from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
+from .tasks import CONFIG_KEY
+from .task import DEFAULT_TASK, TaskSpec
+from .worker import WORKER_TOKEN, run_key
+
+log = logging.getLogger("imrisk.mission")
+
+__all__ = ["MissionPlan", "MissionDriver", "plan_detections", "PERCEPTIONS", "PROTOCOLS"]
+
+PERCEPTIONS = ("sampled", "candidates", "perfect")
+PROTOCOLS = ("prequential", "live")
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    mission_id: str
+    interactions: int = 1000
+    seed: int = 0
+    perception: str = "sampled"
+    in_flight: int = 2
+    protocol: str = "prequential"
+    task: TaskSpec = DEFAULT_TASK
+    config_key: str = CONFIG_KEY
+    candidates_file: str | None = None
+    source: str = "perception-1"
+
+    def __post_init__(self):
+        check_id("mission_id", self.mission_id)
+        check_id("source", self.source)
+        if not isinstance(self.interactions, int) or self.interactions < 1:
+            raise ConfigError("must be a whole number >= 1", field="interactions", value=self.interactions)
+        if self.perception not in PERCEPTIONS:
+            raise ConfigError(f"must be one of {PERCEPTIONS}", field="perception", value=self.perception)
+        if self.protocol not in PROTOCOLS:
+            raise ConfigError(f"must be one of {PROTOCOLS}", field="protocol", value=self.protocol)
+        if not isinstance(self.in_flight, int) or self.in_flight < 1:
+            raise ConfigError("must be a whole number >= 1", field="in_flight", value=self.in_flight)
+        if self.seed < 0:
+            raise ConfigError("must be >= 0", field="seed", value=self.seed)
+
+
+def plan_detections(plan: MissionPlan) -> Iterator[Detection]:
+    """The mission's detections, 1 … N, a pure function of the plan (eq. 7–11)."""
+    true_pose = plan.task.start_pose
+    loaded = load_candidates(plan.candidates_file) if plan.candidates_file else None
+    for i in range(1, plan.interactions + 1):
+        rng = np.random.default_rng([plan.seed, i])
+        n_cand = 0
+        if plan.perception == "sampled":
+            d = sample_detection(rng, true_pose)
+        elif plan.perception == "perfect":
+            d = perfect(true_pose)
+        else:
+            cs = loaded if loaded is not None else generate_candidates(rng, true_pose)
+            d = detection_from_candidates(cs.candidates, cs.ground_truth, true_pose)
+            n_cand = len(cs.candidates)
+        q = np.asarray(d.estimated_pose[3:], dtype=float)
+        est = np.concatenate([d.estimated_pose[:3], q / np.linalg.norm(q)])
+        yield Detection(mission_id=plan.mission_id, interaction_id=i, object_key=plan.task.object_key,
+                        task_key=plan.task.task_key, config_key=plan.config_key,
+                        estimated_pose=Pose.from_array(est), sigma=tuple(float(x) for x in d.sigma),
+                        n_candidates=n_cand, perception=plan.perception)
+
+
+class MissionDriver:
+    """Runs one mission's interactions across the workers on the bus."""
+
+    def __init__(self, bus: Bus, plan: MissionPlan, *, progress: bool = True, task_timeout_s: float = 60.0,
+                 prediction_timeout_s: float = 30.0, max_attempts: int = 20,
+                 on_outcome: Callable[[Outcome], None] | None = None):
+        self.bus, self.plan = bus, plan
+        self.progress = progress
+        self.task_timeout_s = task_timeout_s
+        self.prediction_timeout_s = prediction_timeout_s
+        self.max_attempts = max_attempts
+        self.on_outcome = on_outcome
+        self.outcomes: dict[int, Outcome] = {}
+        self.retries = 0
+        self._lock = threading.Lock()
+        self._predicted: dict[int, threading.Event] = collections.defaultdict(threading.Event)
+        self._slots: queue.Queue[str] = queue.Queue()
+        self._known: set[str] = set()
+        self._dead: set[str] = set()
+
+    # ------------------------------------------------------------------ workers
+    def workers(self) -> list[str]:
+        replies = self.bus.session.liveliness().get(WORKER_TOKEN, timeout=2.0)
+        return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None)
+
+    def wait_for_workers(self, n: int, timeout_s: float = 60.0) -> list[str]:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            ws = self.workers()
+            if len(ws) >= n:
+                return ws
+            time.sleep(0.1)
+        raise BusError(f"only {len(self.workers())} of {n} simulation workers joined within {timeout_s:.0f}s",
+                       reason="no_workers", field="workers", value=n)
+
+    def _refresh_slots(self) -> None:
+        with self._lock:
+            for w in self.workers():
+                if w not in self._known:
+                    self._known.add(w)
+                    self._dead.discard(w)
+                    for _ in range(max(1, -(-self.plan.in_flight // max(1, len(self._known))))):
+                        self._slots.put(w)
+
+    # ------------------------------------------------------------------ one task
+    def _execute(self, det: Detection, payload: bytes) -> Outcome:
+        if self.plan.protocol == "live":
+            if not self._predicted[det.interaction_id].wait(self.prediction_timeout_s):
+                log.warning("no prediction for interaction %d within %.0fs; running anyway",
+                            det.interaction_id, self.prediction_timeout_s)
+        for attempt in range(self.max_attempts):
+            try:
+                w = self._slots.get(timeout=5.0)
+            except queue.Empty:
+                self._refresh_slots()
+                continue
+            if w in self._dead:
+                continue
+            oc = self._ask(w, payload)
+            if oc is not None:
+                self._slots.put(w)
+                return oc
+            with self._lock:
+                self.retries += 1
+                self._dead.add(w)
+                self._known.discard(w)
+            log.warning("worker %s gave no outcome for interaction %d; retrying elsewhere", w, det.interaction_id)
+            self._refresh_slots()
+        raise BusError("no worker completed the task", reason="task_failed", field="interaction_id",
+                       value=det.interaction_id)
+
+    def _ask(self, worker: str, payload: bytes) -> Outcome | None:
+        try:
+            for r in self.bus.session.get(run_key(worker), payload=payload, timeout=self.task_timeout_s):
+                if r.ok is not None:
+                    oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
+                    return oc  # type: ignore[return-value]
+                log.warning("worker %s refused: %s", worker, r.err.payload.to_bytes()[:200])
+        except Exception as exc:
+            log.warning("query to %s failed: %s", worker, exc)
+        return None
+
+    # ------------------------------------------------------------------ mission
+    def run(self) -> dict:
+        plan = self.plan
+        t0 = time.perf_counter()
+        if plan.protocol == "live":
+            self.bus.subscribe(mission_events(plan.mission_id, "prediction"),
+                               lambda ev, key: self._predicted[ev.interaction_id].set())
+        self._refresh_slots()
+        if not self._known:
+            raise BusError("no simulation worker on the bus", reason="no_workers", field="workers", value=0)
+        pub = self.bus.publisher(plan.mission_id, "detection", plan.source)
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+            bar = tqdm(total=plan.interactions, unit="int", desc=plan.mission_id, smoothing=0.05)
+        gate = threading.Semaphore(plan.in_flight)
+        successes = 0
+        modes: collections.Counter[str] = collections.Counter()
+        errors: list[BaseException] = []
+
+        def done(fut, det):
+            nonlocal successes
+            gate.release()
+            exc = fut.exception()
+            if exc is not None:
+                errors.append(exc)
+                return
+            oc = fut.result()
+            with self._lock:
+                self.outcomes[det.interaction_id] = oc
+                successes += oc.success
+                modes[oc.failure_mode] += 1
+                n = len(self.outcomes)
+            if self.on_outcome:
+                self.on_outcome(oc)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{successes / n:.0%}", refresh=False)
+
+        with ThreadPoolExecutor(max_workers=plan.in_flight, thread_name_prefix="task") as pool:
+            for det in plan_detections(plan):
+                gate.acquire()
+                if errors:
+                    break
+                (det,) = pub.put(det)
+                fut = pool.submit(self._execute, det, encode(det))
+                fut.add_done_callback(lambda f, d=det: done(f, d))
+        if bar is not None:
+            bar.close()
+        if errors:
+            raise errors[0]
+        wall = time.perf_counter() - t0
+        return {"mission_id": plan.mission_id, "interactions": len(self.outcomes), "successes": successes,
+                "failure_modes": dict(sorted(modes.items())), "wall_s": round(wall, 3),
+                "interactions_per_s": round(len(self.outcomes) / wall, 2) if wall > 0 else None,
+                "workers": len(self._known), "retries": self.retries, "perception": plan.perception,
+                "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight}

@@ -1,0 +1,111 @@
+"""`imrisk sim-worker`: runs interactions' physics for any mission that asks.
+
+A worker announces itself with a liveliness token ``imrisk/@sim/<worker>`` and answers
+queries on ``imrisk/@sim/<worker>/run`` whose payload is one Detection (wire format).
+For each it runs the pick-and-place in its own pybullet world — planned from the
+detection's *estimated* pose, executed on the object at the task's true start pose —
+publishes the Outcome and the Trajectory as ``imrisk/<mission>/{outcome,trajectory}/<worker>``
+(RELIABLE, BLOCK) and replies with the Outcome payload as the acknowledgement.
+
+One query at a time per worker (one physics client); a campaign scales by adding
+workers on any machine that can reach the bus. The physics is deterministic: the same
+detection gives the same outcome on every worker, in any order (producers/sim.py).
+If a worker dies mid-task the mission re-sends the detection elsewhere; a duplicate
+Outcome that may result is dropped by the predictor (learned once per interaction).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+
+from imrisk.schemas import Detection, Outcome, Pose, SchemaError, Trajectory, decode_one, encode
+from imrisk.schemas.bus import Bus, incarnation_id
+from imrisk.schemas.errors import ImriskError
+
+from .sim import SimResult, Simulator
+from .tasks import task_for
+
+log = logging.getLogger("imrisk.sim-worker")
+
+__all__ = ["SimWorker", "WORKER_TOKEN", "run_key", "outcome_events"]
+
+WORKER_TOKEN = "imrisk/@sim/*"
+
+
+def run_key(worker_id: str) -> str:
+    return f"imrisk/@sim/{worker_id}/run"
+
+
+def outcome_events(det: Detection, res: SimResult, worker: str) -> tuple[Outcome, Trajectory]:
+    env = dict(mission_id=det.mission_id, interaction_id=det.interaction_id)
+    oc = Outcome(**env, success=bool(res.success), failure_mode=res.failure_mode,
+                 fa_distance_m=float(res.fa_distance_m), end_pose=Pose.from_array(res.end_pose),
+                 desired_pose=Pose.from_array(res.desired_pose), true_start_pose=Pose.from_array(res.true_start_pose),
+                 sim_steps=int(res.steps), worker=worker)
+    tr = Trajectory(**env, t_s=tuple(float(t) for t in res.traj_t_s),
+                    q_rad=tuple(tuple(float(x) for x in q) for q in res.traj_q_rad),
+                    object_pose=tuple(tuple(float(x) for x in p) for p in res.traj_object_pose))
+    return oc, tr
+
+
+class SimWorker:
+    def __init__(self, bus: Bus, worker_id: str | None = None, simulator_factory=Simulator):
+        self.bus = bus
+        self.worker_id = worker_id or incarnation_id("sim")
+        self._factory = simulator_factory
+        self._sims: dict[tuple[str, str], Simulator] = {}
+        self._pubs: dict[tuple[str, str], object] = {}
+        self.done = 0
+        self.rejected = 0
+
+    def _sim(self, det: Detection) -> Simulator:
+        key = (det.object_key, det.task_key)
+        if key not in self._sims:
+            self._sims[key] = self._factory(task_for(*key))
+        return self._sims[key]
+
+    def _publisher(self, mission: str, kind: str):
+        if (mission, kind) not in self._pubs:
+            self._pubs[(mission, kind)] = self.bus.publisher(mission, kind, self.worker_id)
+        return self._pubs[(mission, kind)]
+
+    def handle(self, payload: bytes) -> Outcome:
+        det = decode_one(payload, expect_kind="detection")
+        assert isinstance(det, Detection)
+        sim = self._sim(det)
+        res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
+        oc, tr = outcome_events(det, res, self.worker_id)
+        (oc,) = self._publisher(det.mission_id, "outcome").put(oc)
+        self._publisher(det.mission_id, "trajectory").put(tr)
+        self.done += 1
+        return oc
+
+    def serve(self, stop: threading.Event | None = None, max_tasks: int | None = None) -> None:
+        stop = stop or threading.Event()
+        s = self.bus.session
+        queryable = self.bus.declare(s.declare_queryable(run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
+        self.bus.declare(s.liveliness().declare_token(f"imrisk/@sim/{self.worker_id}"))
+        log.info("worker %s ready", self.worker_id)
+        while not stop.is_set() and (max_tasks is None or self.done < max_tasks):
+            query = queryable.try_recv()
+            if query is None:
+                time.sleep(0.002)
+                continue
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                oc = self.handle(payload)
+                query.reply(query.key_expr, encode(oc))
+            except ImriskError as err:
+                self.rejected += 1
+                log.warning("rejected task: %s", err)
+                query.reply_err(str(err).encode())
+            finally:
+                query.drop()
+
+    def close(self) -> None:
+        for sim in self._sims.values():
+            sim.close()
