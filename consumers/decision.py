@@ -17,6 +17,8 @@ This is one input to a human's decision (the paper's caveat), not an interlock.
 
 from __future__ import annotations
 
+from imrisk.schemas.errors import ConfigError
+
 import math
 from dataclasses import dataclass
 from typing import Any, Iterable
@@ -26,13 +28,11 @@ __all__ = ["PolicyError", "Decision", "CostPolicy", "rank_alternatives", "RECOMM
 RECOMMENDATIONS = ("proceed", "re-observe", "abort")
 
 
-class PolicyError(ValueError):
+class PolicyError(ConfigError, ValueError):
     """A policy value or decision input out of range; ``field`` and ``value`` say which."""
 
     def __init__(self, message: str, *, field: str, value: Any):
-        self.field = field
-        self.value = value
-        super().__init__(f"{field}={value!r}: {message}")
+        ConfigError.__init__(self, message, reason="bad_policy", field=field, value=value)
 
 
 def _prob(field: str, v: Any) -> float:

@@ -29,6 +29,8 @@ themselves, so ``PrequentialMetrics`` keeps ``(p, y)`` pairs (16 B each).
 
 from __future__ import annotations
 
+from imrisk.schemas.errors import SchemaError
+
 import math
 from typing import Any, Iterable, Sequence
 
@@ -45,13 +47,11 @@ __all__ = [
 LOG_LOSS_EPS = 1e-15
 
 
-class MetricsInputError(ValueError):
+class MetricsInputError(SchemaError, ValueError):
     """A prediction or outcome the metrics refuse; ``field`` and ``value`` say which."""
 
     def __init__(self, message: str, *, field: str, value: Any):
-        self.field = field
-        self.value = value
-        super().__init__(f"{field}={value!r}: {message}")
+        SchemaError.__init__(self, message, reason="out_of_range", field=field, value=value)
 
 
 def _check_p(p: Any, field: str = "p_success") -> float:

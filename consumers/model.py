@@ -64,6 +64,8 @@ fast-path cache is rebuilt on load).
 
 from __future__ import annotations
 
+from imrisk.schemas.errors import SchemaError
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -111,19 +113,15 @@ _NP_LOG1P = np.log1p
 _ISFINITE = math.isfinite
 
 
-class ModelInputError(ValueError):
+class ModelInputError(SchemaError, ValueError):
     """A sigma or label the model refuses (never learned from, never predicted on).
 
-    Mirrors the project's error shape: ``reason`` (snake_case counter key), ``field``
-    (the feature or argument at fault) and ``value``; the message shows both.
+    The project's error shape: ``reason`` (snake_case counter key), ``field`` (the
+    feature or argument at fault) and ``value``; the message shows both.
     """
 
     def __init__(self, message: str, *, reason: str, field: str = "", value: Any = None):
-        self.reason = reason
-        self.field = field
-        self.value = value
-        detail = f"{field}={value!r}: " if field else ""
-        super().__init__(f"[{reason}] {detail}{message}")
+        SchemaError.__init__(self, message, reason=reason, field=field, value=value)
 
 
 def _check_value(name: str, v: Any) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from imrisk.schemas.errors import ImriskError
 from imrisk.consumers.decision import CostPolicy, PolicyError, rank_alternatives
 
 POLICY = CostPolicy(consequence_cost=1000.0, proceed_below=0.2, abort_above=0.6)
@@ -48,7 +49,8 @@ def test_invalid_policy_names_field_and_value(kwargs, field):
     with pytest.raises(PolicyError) as e:
         CostPolicy(**kwargs)
     assert e.value.field == field
-    assert str(e.value).startswith(f"{field}={kwargs[field]!r}")
+    assert f"{field}={kwargs[field]!r}" in str(e.value)
+    assert isinstance(e.value, ImriskError)
     assert isinstance(e.value, ValueError)
 
 
