@@ -11,10 +11,24 @@ Views (one per kind, plus the join):
 A kind with no segment yet gives an empty view with the right columns. The connection
 is in-process; the views read the files at query time (new segments show up without
 reopening).
+
+Robustness:
+
+- **Schema evolution.** Segments are read with ``union_by_name`` and unioned by name with
+  an empty table of the current schema, so every current column exists even when only
+  older segments (lacking a newer nullable column) are stored; old rows read it as NULL.
+- **No double counting.** With ``dedupe=True`` (default) each kind view keeps one row per
+  event identity ``(mission_id, source, seq)``: a reader racing with `compact` (which
+  writes the merged segment before removing the small ones) sees each event once.
+  ``interactions`` additionally takes the first detection/prediction/outcome per
+  (mission_id, interaction_id).
+- **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
+  file when a segment cannot be read, ``bad_sql`` otherwise.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import duckdb
@@ -25,7 +39,7 @@ from imrisk.schemas.errors import StoreError
 
 from .layout import events_dir, segment_glob
 
-__all__ = ["VIEW_OF_KIND", "connect", "INTERACTIONS_SQL"]
+__all__ = ["VIEW_OF_KIND", "connect", "query", "INTERACTIONS_SQL"]
 
 VIEW_OF_KIND = {"detection": "detections", "prediction": "predictions", "outcome": "outcomes",
                 "trajectory": "trajectories", "metrics": "metrics", "alert": "alerts",
@@ -66,21 +80,51 @@ def _has_segments(store: Path, kind: str) -> bool:
     return d.is_dir() and any(d.glob("mission=*/part-*.parquet"))
 
 
-def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None) -> duckdb.DuckDBPyConnection:
+def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
+            dedupe: bool = True) -> duckdb.DuckDBPyConnection:
     """An in-process DuckDB connection with the store's views created."""
     store = Path(store)
-    if not store.exists():
+    if not store.is_dir():
         raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
     con = con or duckdb.connect()
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
+        empty = pa.Table.from_batches([], schema=arrow_schema(kind))
+        con.register(f"_empty_{view}", empty)
         if _has_segments(store, kind):
             glob = segment_glob(store, kind).replace("'", "''")
-            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', "
-                        f"hive_partitioning = true, hive_types = {{'mission': VARCHAR}}, union_by_name = true)")
+            body = (f"SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', hive_partitioning = true, "
+                    f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
+                    f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
+            if dedupe:
+                body = (f"SELECT * FROM ({body}) QUALIFY row_number() OVER "
+                        f"(PARTITION BY mission_id, source, seq) = 1")
+            con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
         else:
-            empty = pa.Table.from_batches([], schema=arrow_schema(kind))
-            con.register(f"_empty_{view}", empty)
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
     con.execute(INTERACTIONS_SQL)
     return con
+
+
+_FILE = re.compile(r"""['"]([^'"]+\.parquet)['"]""")
+
+
+def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
+    """Run one SQL statement → Arrow table; DuckDB errors become StoreError.
+
+    A segment DuckDB cannot read gives ``StoreError(reason="corrupt_segment",
+    field="segment", value=<path>)``; any other failure ``reason="bad_sql"``."""
+    try:
+        rel = con.sql(sql)
+        if rel is None:  # a statement without a result (SET, CREATE ...)
+            return pa.table({})
+        return rel.to_arrow_table()
+    except duckdb.Error as exc:
+        msg = str(exc).strip()
+        m = _FILE.search(msg)
+        io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
+        if m and io_like:
+            raise StoreError(f"segment cannot be read: {msg.splitlines()[0]}", reason="corrupt_segment",
+                             field="segment", value=m.group(1)) from None
+        raise StoreError(msg.splitlines()[0] if msg else type(exc).__name__, reason="bad_sql", field="sql",
+                         value=sql) from None

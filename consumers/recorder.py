@@ -1,0 +1,252 @@
+"""The recorder: every event on the bus into the store, nothing lost that was stored.
+
+`Recorder(bus, store).start()` subscribes to ``imrisk/*/*/*`` (or one mission's
+``imrisk/<mission>/*/*``) and, for every payload:
+
+1. appends the raw bytes, as received, to the mission's MCAP recording (`mcap_log`);
+2. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
+   accepted events are buffered per (kind, mission, source) and written as Parquet
+   segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
+3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
+   under their own kinds with ``source`` = the bus component (seq continued from the
+   store across restarts).
+
+Guarantees:
+
+- **Stored = renamed segment.** An event is stored once its segment is durable
+  (fsynced, renamed, directory fsynced). ``on_stored(list[SegmentRef])`` reports that,
+  from the flusher thread or `flush`. Events accepted but not yet written are lost by a
+  crash (at most ``flush_ms`` ms or ``flush_events`` per stream); the dedupe state is
+  rebuilt from the store, so a re-sent copy of a lost event is accepted again.
+- **Exactly once in the store.** On start the Intake's `SeqTracker` is seeded from the
+  segment names (highest seq per stream plus the seqs missing below it): a replay or
+  re-delivery of anything stored is dropped as a duplicate, across any number of
+  restarts. Each stored event identity (mission, kind, source, seq) is in one segment.
+- **MCAP loss bound.** The recording's open chunk is flushed every ``mcap_flush_ms``;
+  a kill loses at most that much of the raw log (the Parquet store is unaffected).
+- **History** is served while recording (`history.HistoryServer`): the buffers of the
+  asked kind and mission are flushed before the store is read.
+- `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first, then
+  flushes everything and finishes the MCAP files.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import pyarrow as pa
+
+from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
+from imrisk.schemas.events import DeadLetter, Event, Gap
+from imrisk.schemas.intake import Counters, Intake, SeqTracker
+from imrisk.schemas.keys import check_id, mission_events
+from imrisk.storage.history import HistoryServer
+from imrisk.storage.layout import SegmentRef, next_recording_path
+from imrisk.storage.mcap_log import McapLog
+from imrisk.storage.segments import SegmentWriter, seed_tracker
+
+log = logging.getLogger("imrisk.recorder")
+
+__all__ = ["Recorder"]
+
+
+def _publish_time(payload: bytes) -> int | None:
+    """t_ns of the first row of an Arrow IPC payload, or None (not decodable)."""
+    try:
+        reader = pa.ipc.open_stream(pa.py_buffer(payload))
+        batch = reader.read_next_batch()
+        v = batch.column(batch.schema.get_field_index("t_ns"))[0].as_py()
+        return int(v) if v is not None else None
+    except Exception:
+        return None
+
+
+class Recorder:
+    """Records the bus to a store (see the module docstring for the guarantees).
+
+    Usable in-process (``with Recorder(bus, store) as rec: ...``) and from the CLI.
+    `flush()` makes everything accepted so far durable and returns the new segments.
+    """
+
+    def __init__(self, bus, store: str | Path, *, mission_id: str | None = None, flush_events: int = 1000,
+                 flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
+                 mcap_flush_ms: float = 1000.0, serve_history: bool = True,
+                 on_stored: Callable[[list[SegmentRef]], None] | None = None):
+        self.bus, self.store = bus, Path(store)
+        self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
+        self.flush_events, self.flush_ms = flush_events, flush_ms
+        self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
+        self.serve_history, self.on_stored = serve_history, on_stored
+        self.counters = Counters()
+        self.component = bus.component
+        self.writer: SegmentWriter | None = None
+        self.intake: Intake | None = None
+        self.history: HistoryServer | None = None
+        self._mcaps: dict[str, McapLog] = {}
+        self._mcap_lock = threading.Lock()
+        self._own_seq: dict[tuple[str, str], int] = {}
+        self._own_lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._flusher: threading.Thread | None = None
+        self._sub = None
+        self._started = self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "Recorder":
+        if self._started:
+            return self
+        self.store.mkdir(parents=True, exist_ok=True)
+        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
+        tracker = SeqTracker()
+        coverage = seed_tracker(tracker, self.store, self.mission_id)
+        for c in coverage.values():
+            mission, kind, source = c.stream.split("/")
+            if source == self.component and kind in ("deadletter", "gap"):
+                self._own_seq[(mission, kind)] = c.last_seq
+        self.counters.add("seeded_streams", len(coverage))
+        self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
+                             on_gap=self._on_gap, tracker=tracker)
+        self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
+        self._flusher.start()
+        if self.serve_history:
+            self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
+        self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
+        self._started = True
+        log.info("recording %s to %s (seeded %d streams)", mission_events(self.mission_id), self.store, len(coverage))
+        return self
+
+    def close(self) -> None:
+        if self._closed or not self._started:
+            return
+        self._closed = True
+        for thing in (self._sub, self.history):
+            try:
+                if thing is not None:
+                    (thing.close if hasattr(thing, "close") else thing.undeclare)()
+            except Exception:
+                pass
+        self._stop.set()
+        self._wake.set()
+        if self._flusher:
+            self._flusher.join(timeout=30)
+        try:
+            self.flush()
+        finally:
+            with self._mcap_lock:
+                for m in self._mcaps.values():
+                    try:
+                        m.close()
+                    except Exception:
+                        log.exception("closing %s", m.path)
+
+    def __enter__(self) -> "Recorder":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ receive
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            payload = sample.payload.to_bytes()
+            self.counters.add("received")
+            if self.mcap_enabled:
+                self._record_raw(key, payload, time.time_ns())
+            self.intake.feed(payload, key)
+        except Exception:  # never kill zenoh's thread
+            log.exception("recording %s failed", key)
+            self.counters.add("errors")
+
+    def _record_raw(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        parts = key.split("/")
+        try:
+            mission = check_id("mission_id", parts[1]) if len(parts) > 1 else "unknown"
+        except SchemaError:
+            mission = "unknown"
+        m = self._mcaps.get(mission)
+        if m is None:
+            with self._mcap_lock:
+                m = self._mcaps.get(mission)
+                if m is None:
+                    m = self._mcaps[mission] = McapLog(next_recording_path(self.store, mission),
+                                                       chunk_size=self.mcap_chunk_bytes, mission_id=mission)
+        m.write(key, payload, log_time_ns, _publish_time(payload))
+
+    def _accept(self, ev: Event, key: str) -> None:
+        if self.writer.add(ev):
+            self._wake.set()
+
+    def _own(self, ev: Event) -> None:
+        with self._own_lock:
+            k = (ev.mission_id, ev.KIND)
+            seq = self._own_seq.get(k, 0) + 1
+            self._own_seq[k] = seq
+            stamped = replace(ev, source=self.component, seq=seq)
+        self.counters.add(f"own.{ev.KIND}")
+        if self.writer.add(stamped):
+            self._wake.set()
+
+    def _on_reject(self, dl: DeadLetter) -> None:
+        self._own(dl)
+
+    def _on_gap(self, gap: Gap) -> None:
+        self._own(gap)
+
+    # ------------------------------------------------------------------ flush
+    def _stored(self, refs: list[SegmentRef]) -> None:
+        if refs:
+            self.counters.add("stored", sum(r.rows for r in refs))
+            self.counters.add("segments", len(refs))
+            if self.on_stored:
+                try:
+                    self.on_stored(refs)
+                except Exception:
+                    log.exception("on_stored callback failed")
+
+    def _flush_for(self, kind: str, mission_id: str) -> None:
+        self._stored(self.writer.flush(kind=kind, mission_id=mission_id))
+
+    def _flush_mcaps(self) -> None:
+        with self._mcap_lock:
+            logs = list(self._mcaps.values())
+        for m in logs:
+            m.flush()
+
+    def _flush_loop(self) -> None:
+        tick_s = max(0.005, min(self.flush_ms / 4000.0, 0.05))
+        last_mcap = time.monotonic()
+        while not self._stop.is_set():
+            self._wake.wait(tick_s)
+            self._wake.clear()
+            try:
+                self._stored(self.writer.flush(due_only=True))
+                if self.mcap_enabled and (time.monotonic() - last_mcap) * 1000.0 >= self.mcap_flush_ms:
+                    self._flush_mcaps()
+                    last_mcap = time.monotonic()
+            except ImriskError as err:
+                log.error("flush failed (will retry): %s", err)
+                self.counters.add("flush_errors")
+                time.sleep(tick_s)
+
+    def flush(self) -> list[SegmentRef]:
+        """Write everything accepted so far; returns the segments now durable."""
+        if not self._started:
+            return []
+        refs = self.writer.flush()
+        self._stored(refs)
+        if self.mcap_enabled:
+            self._flush_mcaps()
+        return refs
+
+    def stats(self) -> dict[str, int]:
+        out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
+        out.update(self.counters.snapshot())
+        out["pending"] = self.writer.pending() if self.writer else 0
+        return out

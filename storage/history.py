@@ -1,0 +1,164 @@
+"""History over the bus: the recorder's queryable and the client that asks it.
+
+Key: ``imrisk/<mission>/history/<kind>`` with selector parameters
+
+- ``since=<seq>`` (default 0): only events with ``seq > since`` — pass the last seq you
+  hold to get what you missed; ``since=0`` gives everything;
+- ``source=<id>`` (optional): only that source's stream.
+
+Replies: the stored events of that (mission, kind) as normal wire payloads — one Arrow
+IPC stream per reply of up to ``batch_rows`` (1000) rows — on the event key
+``imrisk/<mission>/<kind>/<source>``, so they can be fed straight into an `Intake`.
+Order: **stream order** — by source (ascending), then seq (ascending); no global
+interleaving across sources is promised. Events the recorder has accepted but not yet
+written are included (it flushes that kind and mission before answering).
+
+The reply keys differ from the query key, so a querier must accept any reply key
+(``accept_replies=ReplyKeyExpr.ANY``, or the ``_anyke`` selector parameter in other
+bindings) and must not consolidate (``ConsolidationMode.NONE``): several replies share a
+key. `fetch_history` does both. A bad parameter gets an error reply; `fetch_history`
+raises it as ``StoreError(reason="history_error")``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Callable, Iterator
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from imrisk.schemas.codec import MEDIA_TYPE, arrow_schema, decode
+from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
+from imrisk.schemas.events import Event
+from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key
+
+from .layout import list_segments
+from .segments import read_segment
+
+log = logging.getLogger("imrisk.storage.history")
+
+__all__ = ["stored_events_tables", "encode_table", "HistoryServer", "fetch_history", "parse_history_query"]
+
+
+def stored_events_tables(store: str | Path, kind: str, mission_id: str, *, since: int = 0,
+                         source: str | None = None) -> Iterator[tuple[str, pa.Table]]:
+    """Per source (ascending): that stream's stored events with seq > since, sorted by seq,
+    in the current schema of `kind`. Only segments whose name reaches past `since` are read."""
+    by_source: dict[str, list] = {}
+    for ref in list_segments(store, kind, mission_id):
+        if (source is None or ref.source == source) and ref.last_seq > since:
+            by_source.setdefault(ref.source, []).append(ref)
+    for src in sorted(by_source):
+        tables = [read_segment(r.path, kind) for r in by_source[src]]
+        t = pa.concat_tables(tables)
+        if since > 0:
+            t = t.filter(pc.greater(t["seq"], pa.scalar(since, pa.uint64())))
+        t = t.sort_by([("seq", "ascending")])
+        if t.num_rows:
+            yield src, t
+
+
+def encode_table(table: pa.Table) -> bytes:
+    """A table with a contract schema → one wire payload (Arrow IPC stream)."""
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as w:
+        w.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str, str, int, str | None]:
+    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source)."""
+    parts = str(key_expr).split("/")
+    if len(parts) != 4 or parts[0] != "imrisk" or parts[2] != "history":
+        raise SchemaError("expected imrisk/<mission>/history/<kind>", reason="bad_key", field="key_expr", value=key_expr)
+    mission = check_id("mission_id", parts[1])
+    kind = parts[3]
+    if kind not in EVENT_KINDS:
+        raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)} (no wildcards)", reason="bad_key", field="kind", value=kind)
+    raw = params.get("since", "0") or "0"
+    try:
+        since = int(raw)
+        if since < 0:
+            raise ValueError
+    except ValueError:
+        raise SchemaError("must be an integer >= 0", reason="out_of_range", field="since", value=raw) from None
+    source = params.get("source") or None
+    if source is not None:
+        check_id("source", source)
+    return mission, kind, since, source
+
+
+class HistoryServer:
+    """Declares the history queryable (one mission, or every mission with None).
+
+    `before_read(kind, mission)` runs before the store is read (the recorder flushes its
+    buffers for that kind and mission there), so replies include everything accepted.
+    """
+
+    def __init__(self, bus, store: str | Path, *, mission_id: str | None = None,
+                 before_read: Callable[[str, str], None] | None = None, batch_rows: int = 1000):
+        self.bus, self.store, self.before_read, self.batch_rows = bus, Path(store), before_read, batch_rows
+        self.key = history_key(mission_id, None)
+        self.queries = 0
+        self._q = bus.declare(bus.session.declare_queryable(self.key, self._on_query, complete=True))
+
+    def _on_query(self, query) -> None:
+        self.queries += 1
+        try:
+            params = {k: v for k in ("since", "source") if (v := query.parameters.get(k)) is not None}
+            mission, kind, since, source = parse_history_query(str(query.key_expr), params)
+            if self.before_read:
+                self.before_read(kind, mission)
+            n = 0
+            for src, table in stored_events_tables(self.store, kind, mission, since=since, source=source):
+                key = event_key(mission, kind, src)
+                for off in range(0, table.num_rows, self.batch_rows):
+                    query.reply(key, encode_table(table.slice(off, self.batch_rows)), encoding=MEDIA_TYPE)
+                n += table.num_rows
+            log.debug("history %s since=%s: %d events", query.key_expr, since, n)
+        except ImriskError as err:
+            query.reply_err(str(err))
+        except Exception as exc:  # never kill zenoh's thread; tell the querier
+            log.exception("history query failed: %s", query.selector)
+            query.reply_err(f"[internal] {type(exc).__name__}: {exc}")
+        finally:
+            query.drop()
+
+    def close(self) -> None:
+        try:
+            self._q.undeclare()
+        except Exception:
+            pass
+
+
+def fetch_history(bus, mission_id: str, kind: str, since: int = 0, *, source: str | None = None,
+                  timeout_s: float = 5.0) -> list[Event]:
+    """Ask the recorder(s) for stored events of (mission, kind) with seq > since.
+
+    Returns validated events in stream order (by source, then seq), each identity once
+    even if several recorders answer. Returns [] if nobody answers within `timeout_s`.
+    Raises StoreError(reason="history_error") on an error reply or an invalid payload."""
+    import zenoh
+
+    check_id("mission_id", mission_id)
+    if kind not in EVENT_KINDS:
+        raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
+    sel = f"{history_key(mission_id, kind)}?since={int(since)}" + (f";source={check_id('source', source)}" if source else "")
+    replies = bus.session.get(sel, accept_replies=zenoh.ReplyKeyExpr.ANY,
+                              consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+    seen: dict[tuple, Event] = {}
+    for reply in replies:
+        if reply.ok is None:
+            raise StoreError(f"history query failed: {reply.err.payload.to_string()}", reason="history_error",
+                             field="selector", value=sel)
+        sample = reply.ok
+        try:
+            events = decode(sample.payload.to_bytes(), expect_kind=kind)
+        except SchemaError as err:
+            raise StoreError(f"history reply is invalid: {err}", reason="history_error", field="key_expr",
+                             value=str(sample.key_expr)) from None
+        for e in events:
+            seen.setdefault(e.identity, e)
+    return sorted(seen.values(), key=lambda e: (e.source, e.seq))

@@ -1,0 +1,395 @@
+"""Parquet segments: immutable files of accepted events, written so a crash leaves the
+whole segment or nothing.
+
+Guarantees:
+
+- **Atomic segments.** A segment is written to ``.<name>.tmp`` (no glob matches it),
+  flushed and fsynced, renamed with `os.replace`, and its directory fsynced. After a
+  crash at any instant the store holds the whole segment or nothing of it; `recover`
+  (run by every `SegmentWriter` at start) removes leftover temp files.
+- **Names are the truth about seqs.** A segment holds exactly the seqs
+  ``first_seq..last_seq`` of one stream (mission, kind, source), each once: the writer
+  sorts each buffer and splits it into contiguous runs. So `stored_streams` rebuilds
+  "what is stored" from file names alone, and the recorder seeds its dedupe from it.
+- **Durable means renamed.** `SegmentWriter.flush` returns the segments that became
+  durable; an event is *stored* only once its segment is in that list.
+- **Compaction never leaves a reader without data.** `compact` writes the merged
+  segment first (atomically), then removes the small ones. For an instant (or after a
+  crash between the two steps) both exist; `recover` deletes segments whose seq range
+  another segment of the same stream covers, and the catalog's views deduplicate on
+  ``(mission_id, source, seq)`` so a racing reader never double-counts.
+- **Schema evolution.** `read_segment` conforms an older segment to the current schema
+  (missing nullable columns become nulls); DuckDB views use ``union_by_name``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from imrisk.schemas.codec import arrow_schema, to_table
+from imrisk.schemas.errors import StoreError
+from imrisk.schemas.events import Event
+from imrisk.schemas.intake import SeqTracker
+
+from .layout import SegmentRef, list_segments, mission_dir, parse_segment_name, segment_name, temp_path
+
+log = logging.getLogger("imrisk.storage.segments")
+
+__all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "Recovery",
+           "stored_streams", "StreamCoverage", "seed_tracker", "compact", "fsync_dir"]
+
+
+def fsync_dir(path: Path) -> None:
+    """fsync a directory so a rename or create inside it is durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _mkdirs(path: Path) -> None:
+    """mkdir -p, fsyncing each parent of a directory this call created."""
+    missing = []
+    p = path
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    for d in reversed(missing):
+        try:
+            d.mkdir()
+        except FileExistsError:
+            pass
+        fsync_dir(d.parent)
+
+
+def write_segment(path: Path, table: pa.Table, *, compression: str = "zstd",
+                  crash_point: Callable[[str], None] | None = None) -> Path:
+    """Write `table` to `path` atomically (temp name, fsync, rename, fsync dir)."""
+    path = Path(path)
+    _mkdirs(path.parent)
+    tmp = temp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            pq.write_table(table, f, compression=compression)
+            f.flush()
+            if crash_point:
+                crash_point("before_fsync")
+            os.fsync(f.fileno())
+        if crash_point:
+            crash_point("before_rename")
+        os.replace(tmp, path)
+        fsync_dir(path.parent)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise StoreError(f"cannot write segment: {exc}", reason="write_failed", field="segment", value=str(path)) from None
+    return path
+
+
+def conform(table: pa.Table, kind: str) -> pa.Table:
+    """A table of an older (or equal) schema of `kind` → exactly `arrow_schema(kind)`.
+
+    Missing nullable columns are filled with nulls; a missing required column or a type
+    that cannot be cast raises StoreError."""
+    want = arrow_schema(kind)
+    if table.schema.equals(want, check_metadata=False):
+        return table.replace_schema_metadata(want.metadata)
+    cols = []
+    for f in want:
+        i = table.schema.get_field_index(f.name)
+        if i < 0:
+            if not f.nullable:
+                raise StoreError(f"a stored {kind} lacks required column", reason="bad_segment", field=f.name, value=None)
+            cols.append(pa.nulls(table.num_rows, f.type))
+        else:
+            try:
+                cols.append(table.column(i).cast(f.type))
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise StoreError(f"cannot cast to {f.type}: {exc}", reason="bad_segment", field=f.name,
+                                 value=str(table.schema.field(i).type)) from None
+    return pa.Table.from_arrays(cols, schema=want)
+
+
+def read_segment(path: Path, kind: str) -> pa.Table:
+    """One segment, conformed to the current schema of `kind`; StoreError names a bad file."""
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise StoreError(f"unreadable segment ({exc})", reason="corrupt_segment", field="segment", value=str(path)) from None
+    return conform(table, kind)
+
+
+# ----------------------------------------------------------------------------- recovery
+
+@dataclass
+class Recovery:
+    """What `recover` cleaned up."""
+
+    temp_files: list[Path] = field(default_factory=list)
+    covered_segments: list[Path] = field(default_factory=list)
+    overlapping: list[tuple[Path, Path]] = field(default_factory=list)
+
+
+def recover(store: str | Path) -> Recovery:
+    """Make the store consistent after a crash: delete temp files (never renamed, so never
+    durable), and delete segments whose seq range is covered by a (compacted) segment of
+    the same stream. Partial overlaps (not produced by imrisk) are reported, not touched."""
+    store = Path(store)
+    rec = Recovery()
+    events = store / "events"
+    if events.is_dir():
+        for tmp in events.glob("*/mission=*/.*.tmp"):
+            try:
+                tmp.unlink()
+                rec.temp_files.append(tmp)
+            except FileNotFoundError:
+                pass
+    by_stream: dict[str, list[SegmentRef]] = {}
+    for ref in list_segments(store):
+        by_stream.setdefault(ref.stream, []).append(ref)
+    dirs = set()
+    for refs in by_stream.values():
+        # widest first, so a covered segment is checked against the compacted one
+        refs.sort(key=lambda r: (r.first_seq, -r.last_seq))
+        keep_last = -1
+        keeper: SegmentRef | None = None
+        for r in refs:
+            if keeper is not None and r.last_seq <= keep_last:
+                r.path.unlink(missing_ok=True)
+                rec.covered_segments.append(r.path)
+                dirs.add(r.path.parent)
+                continue
+            if keeper is not None and r.first_seq <= keep_last:
+                rec.overlapping.append((keeper.path, r.path))
+                log.warning("segments overlap: %s and %s", keeper.path, r.path)
+            keeper, keep_last = r, r.last_seq
+    for d in dirs:
+        fsync_dir(d)
+    if rec.temp_files or rec.covered_segments:
+        log.info("recovered store %s: removed %d temp files, %d covered segments", store,
+                 len(rec.temp_files), len(rec.covered_segments))
+    return rec
+
+
+@dataclass(frozen=True)
+class StreamCoverage:
+    """What the store holds of one stream: every seq ≤ last_seq except `missing`."""
+
+    stream: str
+    last_seq: int
+    missing: frozenset[int]
+    count: int
+
+
+def stored_streams(store: str | Path, mission_id: str | None = None) -> dict[str, StreamCoverage]:
+    """Per stream (``mission/kind/source``): highest stored seq and the seqs below it
+    that are not stored, from segment names alone (no file is opened)."""
+    ranges: dict[str, list[tuple[int, int]]] = {}
+    for ref in list_segments(store, mission_id=mission_id):
+        ranges.setdefault(ref.stream, []).append((ref.first_seq, ref.last_seq))
+    out = {}
+    for stream, rs in ranges.items():
+        rs.sort()
+        missing: set[int] = set()
+        nxt, count = 1, 0
+        for a, b in rs:
+            if a > nxt:
+                missing.update(range(nxt, a))
+            count += max(0, b + 1 - max(a, nxt))
+            nxt = max(nxt, b + 1)
+        out[stream] = StreamCoverage(stream, nxt - 1, frozenset(missing), count)
+    return out
+
+
+def seed_tracker(tracker: SeqTracker, store: str | Path, mission_id: str | None = None) -> dict[str, StreamCoverage]:
+    """Seed an Intake's SeqTracker with what is stored, so a re-delivered or replayed
+    event already in the store is dropped as a duplicate and a missing one is accepted."""
+    cov = stored_streams(store, mission_id)
+    for c in cov.values():
+        tracker.seed(c.stream, c.last_seq, c.missing)
+    return cov
+
+
+# ----------------------------------------------------------------------------- writer
+
+def _runs(events: Sequence[Event]) -> list[list[Event]]:
+    """Sorted by seq, split where the seq is not contiguous (a late arrival filling a gap)."""
+    evs = sorted(events, key=lambda e: e.seq)
+    runs: list[list[Event]] = []
+    for e in evs:
+        if runs and e.seq == runs[-1][-1].seq + 1:
+            runs[-1].append(e)
+        elif runs and e.seq == runs[-1][-1].seq:
+            raise StoreError("the same seq twice in one buffer", reason="duplicate", field="seq", value=e.seq)
+        else:
+            runs.append([e])
+    return runs
+
+
+@dataclass
+class _Buffer:
+    events: list[Event]
+    since: float
+
+
+class SegmentWriter:
+    """Buffers accepted events per (kind, mission, source) and writes segments.
+
+    A buffer is written when it holds `flush_events` events or its oldest event is
+    `flush_ms` old, whichever comes first — when the owner calls `flush(due_only=True)`
+    (the recorder's flusher thread does, every few ms) — or on `flush()`. Thread-safe:
+    `add` may be called from any thread; writes are serialised.
+
+    The caller must not add the same (stream, seq) twice (the recorder's Intake dedupes);
+    a duplicate within one buffer raises StoreError.
+    """
+
+    def __init__(self, store: str | Path, *, flush_events: int = 1000, flush_ms: float = 500.0,
+                 compression: str = "zstd", clock: Callable[[], float] = time.monotonic,
+                 crash_point: Callable[[str], None] | None = None):
+        if flush_events < 1:
+            raise StoreError("must be >= 1", reason="bad_option", field="flush_events", value=flush_events)
+        if flush_ms < 0:
+            raise StoreError("must be >= 0", reason="bad_option", field="flush_ms", value=flush_ms)
+        self.store = Path(store)
+        self.flush_events, self.flush_ms = flush_events, flush_ms
+        self.compression, self.clock, self.crash_point = compression, clock, crash_point
+        self._bufs: dict[tuple[str, str, str], _Buffer] = {}
+        self._buf_lock = threading.Lock()
+        self._write_lock = threading.Lock()
+        self.segments_written = 0
+        self.events_written = 0
+        self.recovery = recover(self.store)
+
+    def add(self, event: Event) -> bool:
+        """Buffer one event; True if its buffer is now full (flush it soon)."""
+        key = (event.KIND, event.mission_id, event.source)
+        with self._buf_lock:
+            b = self._bufs.get(key)
+            if b is None:
+                b = self._bufs[key] = _Buffer([], self.clock())
+            b.events.append(event)
+            return len(b.events) >= self.flush_events
+
+    def pending(self) -> int:
+        with self._buf_lock:
+            return sum(len(b.events) for b in self._bufs.values())
+
+    def due(self) -> bool:
+        now = self.clock()
+        with self._buf_lock:
+            return any(self._is_due(b, now) for b in self._bufs.values())
+
+    def _is_due(self, b: _Buffer, now: float) -> bool:
+        return len(b.events) >= self.flush_events or (now - b.since) * 1000.0 >= self.flush_ms
+
+    def buffered(self, kind: str, mission_id: str) -> list[Event]:
+        """Events of (kind, mission) not yet durable (a copy)."""
+        with self._buf_lock:
+            return [e for (k, m, _), b in self._bufs.items() if k == kind and m == mission_id for e in b.events]
+
+    def flush(self, *, due_only: bool = False, kind: str | None = None, mission_id: str | None = None) -> list[SegmentRef]:
+        """Write buffered events (all, or only full/aged buffers, or one kind/mission)
+        and return the segments that are now durable. On a write error the events stay
+        buffered and StoreError is raised."""
+        with self._write_lock:
+            now = self.clock()
+            with self._buf_lock:
+                keys = [k for k, b in self._bufs.items()
+                        if (not due_only or self._is_due(b, now))
+                        and (kind is None or k[0] == kind) and (mission_id is None or k[1] == mission_id)]
+                taken = {k: self._bufs.pop(k) for k in keys}
+            done: list[SegmentRef] = []
+            try:
+                for (k, m, s), b in taken.items():
+                    for run in _runs(b.events):
+                        done.append(self._write_run(k, m, s, run))
+                        b.events = [e for e in b.events if e.seq > run[-1].seq]
+            except BaseException:
+                with self._buf_lock:  # put back what is not durable yet
+                    for key, b in taken.items():
+                        if b.events:
+                            cur = self._bufs.get(key)
+                            if cur is None:
+                                self._bufs[key] = b
+                            else:
+                                cur.events[:0] = b.events
+                raise
+            return done
+
+    def _write_run(self, kind: str, mission: str, source: str, run: list[Event]) -> SegmentRef:
+        first, last = run[0].seq, run[-1].seq
+        path = mission_dir(self.store, kind, mission) / segment_name(source, first, last)
+        if path.exists():
+            raise StoreError("segment exists already (were these seqs stored twice?)", reason="duplicate",
+                             field="segment", value=str(path))
+        write_segment(path, to_table(run), compression=self.compression, crash_point=self.crash_point)
+        self.segments_written += 1
+        self.events_written += len(run)
+        return SegmentRef(kind, mission, source, first, last, path)
+
+
+# ----------------------------------------------------------------------------- compaction
+
+def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None = None,
+            max_rows: int = 100_000, min_files: int = 2, compression: str = "zstd",
+            crash_point: Callable[[str], None] | None = None) -> list[SegmentRef]:
+    """Merge runs of adjacent small segments of each stream of (kind, mission) into
+    segments of up to `max_rows` rows. Returns the new segments.
+
+    Order: the merged segment is written (atomically) first, then the small ones are
+    removed. A reader racing with this sees the data once or twice, never zero times;
+    the catalog's views deduplicate. A crash in between is repaired by `recover`.
+    Run it beside a live recorder safely: it only touches segments that exist (immutable).
+    """
+    refs = [r for r in list_segments(store, kind, mission_id) if source is None or r.source == source]
+    by_source: dict[str, list[SegmentRef]] = {}
+    for r in refs:
+        by_source.setdefault(r.source, []).append(r)
+    made: list[SegmentRef] = []
+    for src, rs in by_source.items():
+        rs.sort(key=lambda r: r.first_seq)
+        group: list[SegmentRef] = []
+
+        def close_group():
+            if len(group) >= min_files:
+                made.append(_merge(store, kind, mission_id, src, list(group), compression, crash_point))
+            group.clear()
+
+        for r in rs:
+            if r.rows >= max_rows:
+                close_group()
+                continue
+            if group and (r.first_seq != group[-1].last_seq + 1 or sum(g.rows for g in group) + r.rows > max_rows):
+                close_group()
+            group.append(r)
+        close_group()
+    return made
+
+
+def _merge(store, kind, mission, source, group: list[SegmentRef], compression, crash_point) -> SegmentRef:
+    table = pa.concat_tables([read_segment(r.path, kind) for r in group])
+    first, last = group[0].first_seq, group[-1].last_seq
+    if table.num_rows != last - first + 1:
+        raise StoreError("segments hold other rows than their names say", reason="bad_segment",
+                         field="segment", value=str(group[0].path))
+    path = mission_dir(store, kind, mission) / segment_name(source, first, last)
+    write_segment(path, table, compression=compression, crash_point=crash_point)
+    if crash_point:
+        crash_point("before_remove_small")
+    for r in group:
+        r.path.unlink(missing_ok=True)
+    fsync_dir(path.parent)
+    return SegmentRef(kind, mission, source, first, last, path)
