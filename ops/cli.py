@@ -25,6 +25,13 @@ def command(name: str, help: str, target: str | None):
     return deco
 
 
+def _lazy(module: str):
+    """Arguments defined by `module.add_arguments` (imported only to build the parser)."""
+    def add(p):
+        importlib.import_module(module).add_arguments(p)
+    return add
+
+
 def _bus_args(p: argparse.ArgumentParser, listen_default: str | None = None) -> None:
     g = p.add_argument_group("bus (zenoh)")
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh session mode (default peer)")
@@ -39,16 +46,8 @@ def _router(p):
     _bus_args(p, "tcp/127.0.0.1:7447")
 
 
-@command("mission", "run a whole mission: detections -> predictions -> simulated outcomes -> store", None)
-def _mission(p):
-    p.add_argument("action", choices=["run"])
-
-
-def _lazy(module: str):
-    """Arguments defined by `module.add_arguments` (imported only to build the parser)."""
-    def add(p):
-        importlib.import_module(module).add_arguments(p)
-    return add
+command("mission", "run a whole mission: detections -> predictions -> simulated outcomes -> store",
+        "imrisk.ops.cmd_mission:run")(_lazy("imrisk.ops.cmd_mission"))
 
 
 command("sim-worker", "a pybullet simulation worker that joins missions over zenoh",

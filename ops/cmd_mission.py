@@ -1,0 +1,135 @@
+"""`imrisk mission run`: a whole mission on one machine, embedded.
+
+This process is the zenoh router (listening on loopback), and runs the recorder and
+the predictor in-process; K simulation workers run as separate processes (one pybullet
+each) that connect to it. Other machines can join the same mission by connecting to
+``--listen`` (more `imrisk sim-worker`s, vessel systems subscribing to predictions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("action", choices=["run"], help="run a mission")
+    p.add_argument("--store", default="store", help="store directory (Parquet + MCAP; created if missing; default ./store)")
+    p.add_argument("--interactions", type=int, default=1000, help="interactions in the mission (default 1000, the paper's)")
+    p.add_argument("--workers", type=int, default=2, help="simulation worker processes to start (default 2; 0 = use workers already on the bus)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perception sampler (same seed, same mission)")
+    p.add_argument("--perception", choices=["sampled", "candidates", "perfect"], default="sampled",
+                   help="sampled: eq. 8-10 (Dataset 1); candidates: eq. 11 biased candidate sets (Dataset 2); perfect: σ = 0")
+    p.add_argument("--candidates-file", default=None, help="real candidate set (.npz, see producers/perception.py) for --perception candidates")
+    p.add_argument("--in-flight", type=int, default=None, help="interactions whose physics run at once (default = workers)")
+    p.add_argument("--protocol", choices=["prequential", "live"], default="prequential",
+                   help="prequential: the paper's protocol (default); live: each task waits for its prediction")
+    p.add_argument("--mission-id", default=None, help="mission id (default m-<UTC time>)")
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
+    p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
+    p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _check(args: argparse.Namespace) -> None:
+    from imrisk.schemas.errors import ConfigError
+    if args.interactions < 1:
+        raise ConfigError("must be >= 1", field="--interactions", value=args.interactions)
+    if args.workers < 0 or args.workers > 64:
+        raise ConfigError("must be 0..64", field="--workers", value=args.workers)
+    if args.in_flight is not None and args.in_flight < 1:
+        raise ConfigError("must be >= 1", field="--in-flight", value=args.in_flight)
+    if args.candidates_file and args.perception != "candidates":
+        raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
+
+
+def run(args: argparse.Namespace) -> int:
+    _check(args)
+    from imrisk.consumers.predictor_service import PredictorService
+    from imrisk.consumers.recorder import Recorder
+    from imrisk.producers.mission import MissionDriver, MissionPlan
+    from imrisk.schemas.bus import Bus, BusConfig
+
+    from .policy import load_policies
+
+    mission_id = args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    in_flight = args.in_flight or max(1, args.workers)
+    plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
+                       in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file)
+    default_policy, policies = load_policies(args.policy)
+    store = Path(args.store)
+    procs: list[subprocess.Popen] = []
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
+        recorder = Recorder(bus, store).start()
+        predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
+                                     default_policy=default_policy).start()
+        rerun = None
+        if args.rerun:
+            from imrisk.consumers.rerun_log import attach_live
+            rerun = attach_live(bus, mission_id, args.rerun)
+        try:
+            for k in range(args.workers):
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", args.listen,
+                     "--id", f"{mission_id}-sim{k + 1}"], stdout=subprocess.DEVNULL))
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver.wait_for_workers(max(1, args.workers))
+            summary = driver.run()
+            predictor.wait_idle(60)
+            predictor.close(final_metrics=True)
+            time.sleep(0.2)
+            recorder.flush()
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+            if rerun is not None:
+                rerun.close()
+            predictor.close(final_metrics=False)
+            recorder.close()
+        summary.update(_prediction_summary(predictor))
+        summary["store"] = str(store)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def _prediction_summary(predictor) -> dict:
+    out = {}
+    for key, st in predictor.core.models.items():
+        s = st.metrics.snapshot()
+        out[key] = {k: s[k] for k in ("n_predicted", "accuracy", "brier", "log_loss", "ece")} | {
+            "confusion": {"FF": s["cm_ff"], "FS": s["cm_fs"], "SF": s["cm_sf"], "SS": s["cm_ss"]},
+            "ece_calibrated": st.metrics_calibrated.ece}
+    first = next(iter(out.values()), {})
+    return {"accuracy": first.get("accuracy"), "confusion": first.get("confusion"), "models": out,
+            "predictor": dict(predictor.core.counts)}
+
+
+def _print_summary(s: dict) -> None:
+    n = s["interactions"]
+    print(f"mission {s['mission_id']}: {n} interactions, {s['successes']} successes "
+          f"({s['successes'] / n:.1%}; paper: 641/1000), {s['interactions_per_s']} interactions/s "
+          f"on {s['workers']} workers")
+    print("failure modes: " + ", ".join(f"{k} {v}" for k, v in s["failure_modes"].items()))
+    for key, m in s["models"].items():
+        if m["accuracy"] is not None:
+            c = m["confusion"]
+            print(f"model {key}: prequential accuracy {m['accuracy']:.1%} over {m['n_predicted']} predictions "
+                  f"(paper: 67%); confusion FF {c['FF']} FS {c['FS']} SF {c['SF']} SS {c['SS']} "
+                  f"(paper: 127 231 98 543); Brier {m['brier']:.3f}")
+    print(f"store: {s['store']}  — next: imrisk report --store {s['store']} --mission {s['mission_id']}")
