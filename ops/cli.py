@@ -54,9 +54,8 @@ command("sim-worker", "a pybullet simulation worker that joins missions over zen
         "imrisk.ops.cmd_sim_worker:run")(_lazy("imrisk.ops.cmd_sim_worker"))
 
 
-@command("predictor", "the streaming online GNB predictor", None)
-def _predictor(p):
-    _bus_args(p)
+command("predictor", "the streaming online GNB predictor (rebuilds from history, then live)",
+        "imrisk.ops.cmd_predictor:run")(_lazy("imrisk.ops.cmd_predictor"))
 
 
 @command("recorder", "record every event to the store (Parquet + MCAP) and serve history", None)

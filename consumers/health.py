@@ -1,0 +1,61 @@
+"""Health: every component publishes its counters on ``imrisk/@health/<component>``.
+
+A JSON object ``{"component", "pid", "t_ns", "uptime_s", "counters": {...}}`` every
+``interval_s`` (default 1 s); `imrisk status` subscribes to ``imrisk/@health/*``. A
+liveliness token ``imrisk/@alive/<component>`` disappears within milliseconds when the
+process dies, so a supervisor sees a crash without waiting for a missed heartbeat.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from typing import Callable
+
+from imrisk.schemas.keys import check_id, health_key
+
+__all__ = ["HealthPublisher", "alive_key"]
+
+
+def alive_key(component: str) -> str:
+    return f"imrisk/@alive/{check_id('component', component)}"
+
+
+class HealthPublisher:
+    def __init__(self, bus, component: str, counters: Callable[[], dict], interval_s: float = 1.0):
+        self.bus, self.component = bus, check_id("component", component)
+        self.counters, self.interval_s = counters, interval_s
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self._thread: threading.Thread | None = None
+        self._token = None
+
+    def snapshot(self) -> dict:
+        return {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
+                "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters()}
+
+    def start(self) -> "HealthPublisher":
+        self._token = self.bus.session.liveliness().declare_token(alive_key(self.component))
+        self._thread = threading.Thread(target=self._run, name=f"health-{self.component}", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        key = health_key(self.component)
+        while not self._stop.wait(self.interval_s):
+            try:
+                self.bus.session.put(key, json.dumps(self.snapshot()).encode())
+            except Exception:
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread:
+            self._thread.join(timeout=5)
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
