@@ -63,9 +63,8 @@ def _recorder(p):
     _bus_args(p)
 
 
-@command("up", "start router, recorder, predictor and sim workers as supervised processes", None)
-def _up(p):
-    pass
+command("up", "start router, recorder, predictor and sim workers as supervised processes",
+        "imrisk.ops.cmd_up:run")(_lazy("imrisk.ops.cmd_up"))
 
 
 @command("report", "the paper's tables and figures for missions in a store", None)
@@ -88,9 +87,8 @@ def _bench(p):
     pass
 
 
-@command("status", "live health and counters of every component", None)
-def _status(p):
-    pass
+command("status", "live health and counters of every component", "imrisk.ops.cmd_status:run")(
+    _lazy("imrisk.ops.cmd_status"))
 
 
 def build_parser() -> argparse.ArgumentParser:

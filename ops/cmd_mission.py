@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="prequential: the paper's protocol (default); live: each task waits for its prediction")
     p.add_argument("--mission-id", default=None, help="mission id (default m-<UTC time>)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--connect", default=None, metavar="ENDPOINT",
+                   help="drive a mission on a running pipeline (imrisk up) instead of embedding router, recorder and predictor")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
     p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
@@ -67,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     store = Path(args.store)
     procs: list[subprocess.Popen] = []
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    if args.connect:
+        return _run_connected(args, plan)
     with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
         recorder = Recorder(bus, store).start()
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
@@ -76,10 +80,7 @@ def run(args: argparse.Namespace) -> int:
             from imrisk.consumers.rerun_log import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
-            for k in range(args.workers):
-                procs.append(subprocess.Popen(
-                    [sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", args.listen,
-                     "--id", f"{mission_id}-sim{k + 1}"], stdout=subprocess.DEVNULL))
+            procs += _spawn_workers(args.workers, args.listen, mission_id)
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
@@ -88,13 +89,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
             recorder.flush()
         finally:
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            _stop_all(procs)
             if rerun is not None:
                 rerun.close()
             predictor.close(final_metrics=False)
@@ -105,6 +100,49 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         _print_summary(summary)
+    return 0
+
+
+def _spawn_workers(n: int, endpoint: str, prefix: str) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", endpoint,
+                              "--id", f"{prefix}-sim{k + 1}"], stdout=subprocess.DEVNULL) for k in range(n)]
+
+
+def _stop_all(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def _run_connected(args: argparse.Namespace, plan) -> int:
+    """Drive on a running pipeline: its predictor predicts, its recorder stores."""
+    from imrisk.producers.mission import MissionDriver
+    from imrisk.schemas.bus import Bus, BusConfig
+
+    latest: dict[str, object] = {}
+    procs = _spawn_workers(args.workers, args.connect, plan.mission_id)
+    try:
+        with Bus.open(BusConfig(mode="client", connect=(args.connect,)), component="mission") as bus:
+            bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver.wait_for_workers(max(1, args.workers))
+            summary = driver.run()
+            end = time.monotonic() + 15
+            while time.monotonic() < end and not any(m.n_outcomes >= plan.interactions for m in latest.values()):
+                time.sleep(0.1)
+    finally:
+        _stop_all(procs)
+    models = {k: {"n_predicted": m.n_predicted, "accuracy": m.accuracy, "brier": m.brier, "log_loss": m.log_loss,
+                  "ece": m.ece, "confusion": {"FF": m.cm_ff, "FS": m.cm_fs, "SF": m.cm_sf, "SS": m.cm_ss}}
+              for k, m in latest.items()}
+    first = next(iter(models.values()), {})
+    summary.update({"accuracy": first.get("accuracy"), "confusion": first.get("confusion"), "models": models,
+                    "store": "(the pipeline's recorder)"})
+    print(json.dumps(summary)) if args.json else _print_summary(summary)
     return 0
 
 

@@ -1,0 +1,22 @@
+"""`imrisk up [--config ops/configs/up.json]`: router, recorder, predictor, K workers, supervised."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="JSON config (see ops/configs/up.json); flags below override it")
+    p.add_argument("--listen", default=None, help="router endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--store", default=None, help="store directory (default ./store)")
+    p.add_argument("--workers", type=int, default=None, help="simulation workers (default 2)")
+    p.add_argument("--mission", default=None, help="record/predict one mission only (needed for the predictor's rebuild)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .supervisor import Supervisor, load_up_config
+    cfg = load_up_config(args.config, listen=args.listen, store=args.store, workers=args.workers, mission=args.mission)
+    sup = Supervisor(cfg).start()
+    names = ", ".join(c.name for c in sup.components)
+    print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)", flush=True)
+    return sup.run()
