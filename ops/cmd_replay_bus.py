@@ -1,0 +1,121 @@
+"""`imrisk replay --store DIR --mission ID --to-bus [--speed X]` + bus flags.
+
+Re-publishes a recorded mission from its MCAP recording(s) — the raw payloads, bytes
+as received, on their original key expressions — keeping the original timing: the gap
+between two messages' log times is slept scaled by 1/X (``--speed 0``: as fast as
+possible). Publishes RELIABLE with congestion control BLOCK. A part cut short by a crash
+is replayed up to its last complete chunk (a warning names it). Consumers deduplicate
+by (stream, seq), so re-deliveries in the recording are harmless.
+
+Bad store or mission → a typed StoreError, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+log = logging.getLogger("imrisk.replay")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from imrisk.ops.cli import _bus_args
+
+    parser.add_argument("--store", required=True, metavar="DIR", help="store directory")
+    parser.add_argument("--mission", required=True, metavar="ID", help="mission to replay")
+    parser.add_argument("--to-bus", action="store_true", help="publish on the zenoh bus (required)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale: 2 = twice as fast, 0 = no waiting")
+    parser.add_argument("--wait-s", type=float, default=1.0, metavar="S", help="wait before the first message so subscribers connect (default 1)")
+    _bus_args(parser)
+
+
+def replay_to_bus(bus, store: str | Path, mission_id: str, *, speed: float = 1.0,
+                  sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic,
+                  on_damage: Callable[[Exception], None] | None = None) -> int:
+    """Publish every recorded message of a mission in recorded order; returns the count."""
+    import zenoh
+
+    from imrisk.schemas.codec import MEDIA_TYPE
+    from imrisk.schemas.errors import StoreError
+    from imrisk.schemas.keys import check_id
+    from imrisk.storage.mcap_log import read_mission
+
+    check_id("mission_id", mission_id)
+    if speed < 0:
+        raise StoreError("must be >= 0", reason="bad_option", field="speed", value=speed)
+    if not Path(store).is_dir():
+        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    damage = on_damage or (lambda err: log.warning("recording damaged, replayed up to the cut: %s", err))
+    messages = read_mission(store, mission_id, on_damage=damage)
+    pubs: dict[str, object] = {}
+    n = 0
+    t0_log = t0_wall = None
+    for m in messages:
+        if speed > 0:
+            if t0_log is None:
+                t0_log, t0_wall = m.log_time_ns, clock()
+            due = t0_wall + (m.log_time_ns - t0_log) / 1e9 / speed
+            delay = due - clock()
+            if delay > 0:
+                sleep(delay)
+        pub = pubs.get(m.key_expr)
+        if pub is None:
+            pub = pubs[m.key_expr] = bus.declare(bus.session.declare_publisher(
+                m.key_expr, encoding=zenoh.Encoding(MEDIA_TYPE), congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE))
+        pub.put(m.payload)
+        n += 1
+    for p in pubs.values():
+        try:
+            p.undeclare()
+        except Exception:
+            pass
+    return n
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from imrisk.ops.busargs import bus_config
+    from imrisk.schemas.bus import Bus
+    from imrisk.schemas.errors import ConfigError, StoreError
+    from imrisk.schemas.keys import check_id
+    from imrisk.storage.layout import recording_paths
+
+    if not args.to_bus:
+        raise ConfigError("this command replays to the bus: pass --to-bus", reason="bad_option", field="--to-bus", value=False)
+    if args.speed < 0:
+        raise ConfigError("must be >= 0", reason="bad_option", field="--speed", value=args.speed)
+    check_id("--mission", args.mission)
+    if not Path(args.store).is_dir():
+        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    if not recording_paths(args.store, args.mission):
+        raise StoreError("no recording for this mission", reason="no_recording", field="--mission", value=args.mission)
+    with Bus.open(bus_config(args), component="replay") as bus:
+        time.sleep(max(0.0, args.wait_s))
+        n = replay_to_bus(bus, args.store, args.mission, speed=args.speed)
+        time.sleep(0.2)  # let the last messages leave before the session closes
+    print(f"replayed {n} messages of {args.mission}", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    import sys
+
+    from imrisk.schemas.errors import ImriskError
+
+    p = argparse.ArgumentParser(prog="imrisk replay")
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except ImriskError as err:
+        print(f"imrisk replay: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
