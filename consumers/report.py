@@ -1,0 +1,312 @@
+"""Post-mission analysis: the paper's Tables 1-2 and the data behind Figures 4-6,
+computed with DuckDB over the store's views (`imrisk.storage.catalog.connect`).
+
+Definitions (one interaction = one row of the ``interactions`` view, mission order =
+``interaction_id`` order):
+
+- *interactions*, *successes*: interactions with an outcome, and those with
+  ``success``.
+- *usable prediction*: the interaction's first Prediction has a P(success)
+  (``status = ok``); ``untrained``/``one_class`` predictions (null P) are not counted —
+  the paper counts 999 of 1000.
+- *predicted success*: P̂(success) ≥ 0.5 (river's argmax of a two-class answer; an
+  exact tie is called success).
+- Table 1: confusion matrix actual→predicted, ``FS`` = actual failure predicted
+  success; accuracy = (FF+SS)/N, precision = SS/(FS+SS), recall = SS/(SF+SS)
+  (success is the positive class).
+- Table 2: discard the first ``discard_first`` usable predictions of each mission
+  (the initial learning phase), sort the rest by P̂ (ties by mission, interaction), cut
+  into ``bins`` equal-count bins with SQL ``ntile`` (sizes differ by at most one; the
+  larger bins come first). Per bin: P̂ range [lower, upper], n, s, the median M(P̂)
+  (interpolated, as numpy's median), R = s/n (eq. 12), Δ = M(P̂) − R.
+- On the same evaluation set: Brier score = mean (P̂ − y)²; log loss = mean
+  −[y ln P̂ + (1−y) ln(1−P̂)] with P̂ clipped to [1e-15, 1 − 1e-15];
+  expected calibration error ECE = Σ_b (n_b / N) · |mean(P̂)_b − R_b| over the same
+  equal-count bins (the mean, not the median, so ECE is the usual definition).
+- Failure modes: counts of ``failure_mode`` over interactions that failed.
+
+Several missions: each mission is computed alone (its own prequential sequence), and a
+pooled result sums the confusion matrices and bins the union of the missions'
+evaluation sets (each mission's first ``discard_first`` dropped).
+
+Everything is read from the Parquet files by DuckDB at query time; nothing is copied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from imrisk.schemas import SIGMA_NAMES
+from imrisk.schemas.errors import ConfigError, StoreError
+
+__all__ = [
+    "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_ACCURACY", "PAPER_PRECISION", "PAPER_RECALL",
+    "CalibrationBin", "MissionReport", "Report", "open_store", "list_missions", "resolve_missions",
+    "compute", "build_report", "running_accuracy", "features_and_outcomes", "shuffled_accuracy_curves",
+    "sigma_sums",
+]
+
+PAPER_TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
+PAPER_ACCURACY = 670 / 999
+PAPER_PRECISION = 543 / 774
+PAPER_RECALL = 543 / 641
+# Table 2 of the paper: (lower, upper, n, s, M(P̂), R, Δ)
+PAPER_TABLE2 = (
+    (0.00, 0.23, 90, 33, 0.09, 0.37, -0.27), (0.23, 0.45, 90, 43, 0.36, 0.48, -0.12),
+    (0.45, 0.59, 90, 42, 0.54, 0.47, 0.07), (0.59, 0.69, 90, 53, 0.64, 0.59, 0.05),
+    (0.69, 0.75, 90, 57, 0.73, 0.63, 0.09), (0.75, 0.79, 89, 62, 0.78, 0.70, 0.08),
+    (0.79, 0.82, 90, 62, 0.81, 0.69, 0.12), (0.82, 0.85, 90, 70, 0.84, 0.78, 0.06),
+    (0.85, 0.87, 90, 72, 0.86, 0.80, 0.06), (0.87, 0.97, 90, 80, 0.90, 0.89, 0.01),
+)
+_EPS = 1e-15
+
+
+@dataclass(frozen=True)
+class CalibrationBin:
+    """One row of Table 2 (probabilities unitless, in [0, 1])."""
+
+    bin: int
+    p_lower: float
+    p_upper: float
+    n: int
+    s: int
+    median_p: float
+    rate: float
+    delta: float
+    mean_p: float
+
+
+@dataclass(frozen=True)
+class MissionReport:
+    """Tables 1-2 and the calibration scores of one mission (or of several pooled)."""
+
+    missions: tuple[str, ...]
+    interactions: int
+    successes: int
+    predicted: int
+    accuracy: float | None
+    precision: float | None
+    recall: float | None
+    confusion: dict[str, int]
+    calibration: list[CalibrationBin]
+    evaluated: int
+    brier: float | None
+    log_loss: float | None
+    ece: float | None
+    failure_modes: dict[str, int]
+    discard_first: int
+    bins: int
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["missions"] = list(self.missions)
+        return d
+
+
+@dataclass(frozen=True)
+class Report:
+    """The pooled result over the selected missions and one result per mission."""
+
+    store: str
+    pooled: MissionReport
+    per_mission: dict[str, MissionReport] = field(default_factory=dict)
+
+    def to_json_obj(self) -> dict[str, Any]:
+        """The ``--json`` object: the pooled fields; plus ``missions`` {id: fields} when several."""
+        obj = self.pooled.to_dict()
+        obj["store"] = self.store
+        if len(self.per_mission) > 1:
+            obj["missions"] = {m: r.to_dict() for m, r in self.per_mission.items()}
+        return obj
+
+
+# ----------------------------------------------------------------------------- store access
+
+def open_store(store: str | Path):
+    """A DuckDB connection over `store`'s views. StoreError if there is no store there."""
+    from imrisk.storage.catalog import connect
+
+    p = Path(store)
+    if not p.is_dir():
+        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    return connect(p)
+
+
+def _rows(con, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
+    return con.execute(sql, list(params)).fetchall()
+
+
+def list_missions(con) -> list[str]:
+    """Missions that have at least one detection (an interaction), sorted."""
+    return [r[0] for r in _rows(con, "SELECT DISTINCT mission_id FROM interactions ORDER BY 1")]
+
+
+def resolve_missions(con, store: str | Path, requested: Sequence[str] | None) -> list[str]:
+    """The missions to report: `requested` (each must exist) or all in the store."""
+    have = list_missions(con)
+    if not have:
+        raise StoreError("the store holds no interactions (no detection segments)", reason="empty_store",
+                         field="store", value=str(store))
+    if not requested:
+        return have
+    out = []
+    for m in requested:
+        if m not in have:
+            raise StoreError(f"no such mission in the store (have: {', '.join(have[:10])}"
+                             f"{', ...' if len(have) > 10 else ''})", reason="unknown_mission", field="mission", value=m)
+        if m not in out:
+            out.append(m)
+    return out
+
+
+def _check_params(discard_first: int, bins: int) -> None:
+    if not isinstance(bins, int) or bins < 1:
+        raise ConfigError("must be an integer >= 1", reason="bad_argument", field="bins", value=bins)
+    if not isinstance(discard_first, int) or discard_first < 0:
+        raise ConfigError("must be an integer >= 0", reason="bad_argument", field="discard_first", value=discard_first)
+
+
+# ----------------------------------------------------------------------------- the computation
+
+_BASE = """
+WITH base AS (
+  SELECT mission_id, interaction_id, p_success, success, failure_mode
+  FROM interactions
+  WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
+)
+"""
+
+_EVAL = _BASE + """
+, usable AS (
+  SELECT mission_id, interaction_id, p_success AS p, success::INTEGER AS y,
+         row_number() OVER (PARTITION BY mission_id ORDER BY interaction_id) AS k
+  FROM base WHERE p_success IS NOT NULL
+), ev AS (
+  SELECT *, ntile(?) OVER (ORDER BY p, mission_id, interaction_id) AS b FROM usable WHERE k > ?
+)
+"""
+
+
+def _ratio(a: int, b: int) -> float | None:
+    return a / b if b else None
+
+
+def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 10) -> MissionReport:
+    """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several)."""
+    _check_params(discard_first, bins)
+    ms = list(missions)
+    n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base", [ms])[0]
+    cm = _rows(con, _BASE + """
+        SELECT count_if(NOT success AND p_success < 0.5), count_if(NOT success AND p_success >= 0.5),
+               count_if(success AND p_success < 0.5), count_if(success AND p_success >= 0.5)
+        FROM base WHERE p_success IS NOT NULL""", [ms])[0]
+    ff, fs, sf, ss = (int(x) for x in cm)
+    n_pred = ff + fs + sf + ss
+    rows = _rows(con, _EVAL + """
+        SELECT b, min(p), max(p), count(*), sum(y), median(p), avg(p) FROM ev GROUP BY b ORDER BY b""",
+                 [ms, bins, discard_first])
+    cal = []
+    for b, lo, hi, n, s, med, mean in rows:
+        rate = s / n
+        cal.append(CalibrationBin(int(b), float(lo), float(hi), int(n), int(s), float(med), rate,
+                                  float(med) - rate, float(mean)))
+    n_eval, brier, logloss = _rows(con, _EVAL + f"""
+        SELECT count(*), avg((p - y) * (p - y)),
+               avg(-(y * ln(greatest(p, {_EPS})) + (1 - y) * ln(greatest(1 - p, {_EPS}))))
+        FROM ev""", [ms, bins, discard_first])[0]
+    ece = sum(c.n / n_eval * abs(c.mean_p - c.rate) for c in cal) if n_eval else None
+    modes = dict(_rows(con, _BASE + "SELECT failure_mode, count(*) FROM base WHERE NOT success "
+                                    "GROUP BY 1 ORDER BY 2 DESC, 1", [ms]))
+    return MissionReport(
+        missions=tuple(ms), interactions=int(n_int), successes=int(n_succ), predicted=n_pred,
+        accuracy=_ratio(ff + ss, n_pred), precision=_ratio(ss, fs + ss), recall=_ratio(ss, sf + ss),
+        confusion={"FF": ff, "FS": fs, "SF": sf, "SS": ss}, calibration=cal, evaluated=int(n_eval),
+        brier=None if brier is None else float(brier), log_loss=None if logloss is None else float(logloss),
+        ece=ece, failure_modes={str(k): int(v) for k, v in modes.items()}, discard_first=discard_first, bins=bins)
+
+
+def build_report(store: str | Path, missions: Sequence[str] | None = None, discard_first: int = 100,
+                 bins: int = 10, con=None) -> Report:
+    """Open `store`, resolve `missions` (default: all) and compute the pooled and per-mission results."""
+    _check_params(discard_first, bins)
+    con = con or open_store(store)
+    ms = resolve_missions(con, store, missions)
+    per = {m: compute(con, [m], discard_first, bins) for m in ms}
+    pooled = per[ms[0]] if len(ms) == 1 else compute(con, ms, discard_first, bins)
+    if pooled.interactions == 0:
+        raise StoreError("no interaction of these missions has an outcome", reason="empty_store",
+                         field="mission", value=ms if len(ms) > 1 else ms[0])
+    return Report(str(store), pooled, per)
+
+
+# ----------------------------------------------------------------------------- figure data
+
+def running_accuracy(con, mission: str) -> tuple[np.ndarray, np.ndarray]:
+    """Figure 5, recorded order: (interaction ordinal 1..n among interactions with an
+    outcome, running prequential accuracy so far; NaN before the first usable prediction)."""
+    t = con.execute(_BASE + """
+        SELECT row_number() OVER w AS k,
+               sum(CASE WHEN p_success IS NULL THEN 0 WHEN (p_success >= 0.5) = success THEN 1 ELSE 0 END) OVER w AS c,
+               count(p_success) OVER w AS m
+        FROM base WINDOW w AS (ORDER BY interaction_id ROWS UNBOUNDED PRECEDING) ORDER BY interaction_id""",
+                    [[mission]]).fetchnumpy()
+    k = np.asarray(t["k"], dtype=np.int64)
+    c = np.asarray(t["c"], dtype=np.float64)
+    m = np.asarray(t["m"], dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.where(m > 0, c / np.where(m > 0, m, 1), np.nan)
+    return k, acc
+
+
+def features_and_outcomes(con, missions: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(σ (n, 6) in SIGMA_NAMES order, success (n,) bool, failure_mode (n,) str) of the
+    interactions with an outcome, in mission then interaction order."""
+    cols = ", ".join(SIGMA_NAMES)
+    t = con.execute(f"""SELECT {cols}, success, failure_mode FROM interactions
+        WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
+        ORDER BY mission_id, interaction_id""", [list(missions)]).fetchnumpy()
+    sigma = np.column_stack([np.asarray(t[c], dtype=np.float64) for c in SIGMA_NAMES]) if len(t["success"]) else np.zeros((0, 6))
+    return sigma, np.asarray(t["success"], dtype=bool), np.asarray(t["failure_mode"], dtype=object)
+
+
+def sigma_sums(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Σσ_xyz in m, Σσ_φθψ in rad) per interaction — Figure 4's axes."""
+    return sigma[:, :3].sum(axis=1), sigma[:, 3:].sum(axis=1)
+
+
+def shuffled_accuracy_curves(sigma: np.ndarray, success: np.ndarray, orders: int = 10, seed: int = 0,
+                             river_limit: int = 20_000) -> tuple[np.ndarray, str]:
+    """Figure 5, randomised orders: running prequential accuracy of a fresh GaussianNB
+    re-run over the same σ/outcomes in `orders` shuffled orders (numpy seeds seed..seed+orders-1).
+
+    river's GaussianNB is used up to `river_limit` interactions; above it the vectorised
+    twin `imrisk.consumers.synthetic.prequential_numpy` (same formulas, |Δp| ~ 1e-14).
+    Returns (array (orders, n) with NaN before the first usable prediction, engine name).
+    """
+    from imrisk.consumers.synthetic import prequential_numpy, prequential_river
+
+    n = len(success)
+    engine = "river" if n <= river_limit else "numpy-twin"
+    fn = prequential_river if engine == "river" else prequential_numpy
+    curves = np.full((orders, n), np.nan)
+    for r in range(orders):
+        perm = np.random.default_rng(seed + r).permutation(n)
+        p, _ = fn(sigma[perm], success[perm])
+        ok = ~np.isnan(p)
+        correct = np.where(ok, (p >= 0.5) == success[perm], False)
+        m = np.cumsum(ok)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curves[r] = np.where(m > 0, np.cumsum(correct) / np.where(m > 0, m, 1), np.nan)
+    return curves, engine
+
+
+def fmt(x: float | None, digits: int = 3) -> str:
+    """A number for the markdown tables ('—' for None/NaN)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "—"
+    return f"{x:.{digits}f}"
