@@ -1,0 +1,229 @@
+"""``imrisk report``: the paper's tables and figures for missions in a store.
+
+    imrisk report --store DIR [--mission ID ...] [--out DIR] [--json]
+                  [--discard-first 100] [--bins 10] [--shuffles 10] [--no-figures]
+
+Writes ``<out>/report.md`` (Tables 1-2 with the paper's numbers beside ours, Brier,
+log loss, ECE, failure modes) and the PNGs beside it; ``--json`` prints one JSON object
+on stdout (see `imrisk.consumers.report.Report.to_json_obj`). Everything is computed
+by DuckDB over the store's Parquet segments. Missing store, empty store or unknown
+mission → StoreError; bad numbers → ConfigError (the CLI exits 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["add_arguments", "run", "write_report", "render_markdown", "FIGURE_FILES"]
+
+FIGURE_FILES = {"fig4": "fig4_outcomes.png", "fig5": "fig5_accuracy.png", "fig6": "fig6_calibration.png",
+                "modes": "fig_failure_modes.png"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--store", required=True, metavar="DIR", help="the store directory (events/<kind>/mission=<id>/...)")
+    parser.add_argument("--mission", action="append", default=None, metavar="ID",
+                        help="a mission to report (repeatable; default: every mission in the store, compared side by side)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="where report.md and the PNGs go (default: ./report-<mission>)")
+    parser.add_argument("--json", action="store_true", help="print the numbers as one JSON object on stdout")
+    parser.add_argument("--discard-first", type=int, default=100, metavar="N",
+                        help="usable predictions of the initial learning phase left out of Table 2 (default 100)")
+    parser.add_argument("--bins", type=int, default=10, metavar="N", help="equal-count calibration bins (default 10)")
+    parser.add_argument("--shuffles", type=int, default=10, metavar="N",
+                        help="randomised orders re-learned for Figure 5 (default 10; 0 skips them)")
+    parser.add_argument("--no-figures", action="store_true", help="tables only (no PNGs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from imrisk.schemas.errors import ConfigError
+
+    if args.shuffles < 0:
+        raise ConfigError("must be >= 0", reason="bad_argument", field="shuffles", value=args.shuffles)
+    out = args.out
+    if out is None and not args.json:
+        out = f"report-{'-'.join(args.mission) if args.mission else 'all'}"
+    result = write_report(args.store, out, args.mission, discard_first=args.discard_first, bins=args.bins,
+                          shuffles=args.shuffles, figures=not args.no_figures and out is not None)
+    if args.json:
+        json.dump(result["json"], sys.stdout, indent=None, allow_nan=False, default=_jsonable)
+        sys.stdout.write("\n")
+    else:
+        print(f"wrote {result['markdown']}" + "".join(f"\n      {p}" for p in result["figures"].values()))
+    return 0
+
+
+def _jsonable(x: Any) -> Any:
+    if hasattr(x, "item"):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_report(store: str | Path, out: str | Path | None, missions: Sequence[str] | None = None, *,
+                 discard_first: int = 100, bins: int = 10, shuffles: int = 10, figures: bool = True,
+                 shuffle_seed: int = 0) -> dict[str, Any]:
+    """Compute the report and (if `out`) write report.md + figures there.
+
+    Returns ``{"report": Report, "json": dict, "markdown": Path | None, "figures": {name: Path},
+    "timings_s": {...}}``.
+    """
+    from imrisk.consumers import report as R
+
+    t0 = time.perf_counter()
+    con = R.open_store(store)
+    rep = R.build_report(store, missions, discard_first, bins, con=con)
+    ms = list(rep.per_mission)
+    timings = {"tables": time.perf_counter() - t0}
+    figs: dict[str, Path] = {}
+    notes: list[str] = []
+    if out is not None and figures:
+        from imrisk.consumers import figures as F
+
+        t1 = time.perf_counter()
+        outd = Path(out)
+        outd.mkdir(parents=True, exist_ok=True)
+        sigma, success, modes = R.features_and_outcomes(con, ms)
+        sx, sr = R.sigma_sums(sigma)
+        label = ms[0] if len(ms) == 1 else f"{len(ms)} missions pooled"
+        figs["fig4"] = F.fig4_outcomes(sx, sr, success, outd / FIGURE_FILES["fig4"], title=f" ({label})")
+        recorded, shuffled = {}, {}
+        for m in ms:
+            recorded[m] = R.running_accuracy(con, m)
+            if shuffles:
+                sig_m, succ_m, _ = R.features_and_outcomes(con, [m])
+                curves, engine = R.shuffled_accuracy_curves(sig_m, succ_m, shuffles, shuffle_seed)
+                shuffled[m] = curves
+                if engine != "river":
+                    notes.append(f"{m}: {len(succ_m):,} interactions, re-learned with the vectorised numpy twin "
+                                 "of river's GaussianNB (same formulas) instead of river itself")
+        timings["shuffles"] = time.perf_counter() - t1
+        note = "" if shuffles else "randomised orders skipped (--shuffles 0)"
+        figs["fig5"] = F.fig5_accuracy(recorded, shuffled, outd / FIGURE_FILES["fig5"], initial=discard_first, note=note)
+        if not shuffles:
+            notes.append("Figure 5: randomised orders skipped (--shuffles 0)")
+        figs["fig6"] = F.fig6_calibration({m: rep.per_mission[m].calibration for m in ms}, outd / FIGURE_FILES["fig6"],
+                                          paper=R.PAPER_TABLE2, discard_first=discard_first)
+        figs["modes"] = F.fig_failure_modes(sx, sr, success, modes, outd / FIGURE_FILES["modes"], title=f" ({label})")
+        timings["figures"] = time.perf_counter() - t1
+    md_path = None
+    if out is not None:
+        outd = Path(out)
+        outd.mkdir(parents=True, exist_ok=True)
+        md_path = outd / "report.md"
+        md_path.write_text(render_markdown(rep, {k: p.name for k, p in figs.items()}, notes))
+    timings["total"] = time.perf_counter() - t0
+    return {"report": rep, "json": rep.to_json_obj(), "markdown": md_path, "figures": figs, "timings_s": timings}
+
+
+# ----------------------------------------------------------------------------- markdown
+
+def _pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.1f} %"
+
+
+def _table1(r, title: str) -> list[str]:
+    from imrisk.consumers.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, fmt
+
+    c, p = r.confusion, PAPER_TABLE1
+    return [
+        f"### Table 1 — binary prediction ({title})", "",
+        f"Prequential predictions in interaction order; {r.predicted} of {r.interactions} interactions have a usable "
+        "prediction (untrained / one-class predictions carry no P̂ and are not counted; the paper counts 999 of 1000). "
+        "Predicted success: P̂ ≥ 0.5. Actual→predicted; success is the positive class.", "",
+        "| | ours | paper |", "|---|---:|---:|",
+        f"| actual F, predicted F (FF) | {c['FF']} | {p['FF']} |",
+        f"| actual F, predicted S (FS) | {c['FS']} | {p['FS']} |",
+        f"| actual S, predicted F (SF) | {c['SF']} | {p['SF']} |",
+        f"| actual S, predicted S (SS) | {c['SS']} | {p['SS']} |",
+        f"| interactions / successes | {r.interactions} / {r.successes} | 1000 / 641 |",
+        f"| accuracy (FF+SS)/N | {fmt(r.accuracy)} | {fmt(PAPER_ACCURACY)} |",
+        f"| precision SS/(FS+SS) | {fmt(r.precision)} | {fmt(PAPER_PRECISION)} |",
+        f"| recall SS/(SF+SS) | {fmt(r.recall)} | {fmt(PAPER_RECALL)} |", "",
+    ]
+
+
+def _table2(r, title: str) -> list[str]:
+    from imrisk.consumers.report import PAPER_TABLE2, fmt
+
+    lines = [
+        f"### Table 2 — probability prediction after the initial learning phase ({title})", "",
+        f"First {r.discard_first} usable predictions discarded; the remaining {r.evaluated} sorted by P̂ and cut into "
+        f"{r.bins} equal-count bins (sizes differ by at most one). M(P̂) = median P̂ of the bin, R = s/n (eq. 12), "
+        "Δ = M(P̂) − R.", "",
+        "| bin | P̂(i∈S\\|σ) | n | s | M(P̂) | R | Δ | paper Δ |", "|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, b in enumerate(r.calibration):
+        lo = "[" if i == 0 else "("
+        lo_v = b.p_lower if i == 0 else r.calibration[i - 1].p_upper
+        pd = f"{PAPER_TABLE2[i][6]:+.2f}" if r.bins == 10 and i < len(PAPER_TABLE2) else "—"
+        lines.append(f"| {b.bin} | {lo}{lo_v:.2f}, {b.p_upper:.2f}] | {b.n} | {b.s} | {b.median_p:.2f} | {b.rate:.2f} | "
+                     f"{b.delta:+.2f} | {pd} |")
+    lines += ["", "| score (same evaluation set) | ours |", "|---|---:|",
+              f"| Brier score mean (P̂ − y)² | {fmt(r.brier, 4)} |",
+              f"| log loss mean −[y ln P̂ + (1−y) ln(1−P̂)] | {fmt(r.log_loss, 4)} |",
+              f"| ECE Σ_b (n_b/N)·\\|mean P̂_b − R_b\\| ({r.bins} equal-count bins) | {fmt(r.ece, 4)} |", ""]
+    return lines
+
+
+def _modes(r, title: str) -> list[str]:
+    fails = r.interactions - r.successes
+    lines = [f"### Failure modes ({title})", "", "| mode | count | share of failures |", "|---|---:|---:|"]
+    for m, n in r.failure_modes.items():
+        lines.append(f"| {m} | {n} | {_pct(n / fails if fails else None)} |")
+    return lines + [""]
+
+
+def _compare(rep) -> list[str]:
+    from imrisk.consumers.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, PAPER_TABLE2, fmt
+
+    ms = list(rep.per_mission)
+    cols = ms + ["pooled", "paper"]
+    rows = [("interactions", lambda r: str(r.interactions), "1000"), ("successes", lambda r: str(r.successes), "641"),
+            ("usable predictions", lambda r: str(r.predicted), "999")]
+    rows += [(k, (lambda k: lambda r: str(r.confusion[k]))(k), str(PAPER_TABLE1[k])) for k in ("FF", "FS", "SF", "SS")]
+    rows += [("accuracy", lambda r: fmt(r.accuracy), fmt(PAPER_ACCURACY)), ("precision", lambda r: fmt(r.precision), fmt(PAPER_PRECISION)),
+             ("recall", lambda r: fmt(r.recall), fmt(PAPER_RECALL)), ("Brier", lambda r: fmt(r.brier, 4), "—"),
+             ("log loss", lambda r: fmt(r.log_loss, 4), "—"), ("ECE", lambda r: fmt(r.ece, 4), "—")]
+    head = "| metric | " + " | ".join(cols) + " |"
+    sep = "|---|" + "---:|" * len(cols)
+    lines = ["## Comparison of missions", "", "### Table 1 and scores, one column per mission", "", head, sep]
+    for name, f, paper in rows:
+        lines.append(f"| {name} | " + " | ".join(f(rep.per_mission[m]) for m in ms) + f" | {f(rep.pooled)} | {paper} |")
+    nb = max(len(r.calibration) for r in [rep.pooled, *rep.per_mission.values()])
+    lines += ["", "### Table 2 Δ = M(P̂) − R per bin, one column per mission", "", head.replace("metric", "bin"), sep]
+    for b in range(nb):
+        vals = [f"{r.calibration[b].delta:+.2f}" if b < len(r.calibration) else "—"
+                for r in [*(rep.per_mission[m] for m in ms), rep.pooled]]
+        paper = f"{PAPER_TABLE2[b][6]:+.2f}" if rep.pooled.bins == 10 and b < 10 else "—"
+        lines.append(f"| {b + 1} | " + " | ".join(vals) + f" | {paper} |")
+    return lines + [""]
+
+
+def render_markdown(rep, figure_files: dict[str, str], notes: Sequence[str] = ()) -> str:
+    ms = list(rep.per_mission)
+    lines = ["# imrisk post-mission report", "",
+             f"Store `{rep.store}`; mission{'s' if len(ms) > 1 else ''}: {', '.join(f'`{m}`' for m in ms)}. "
+             "Computed with DuckDB over the store's Parquet segments. Paper: *Towards a framework for evaluation "
+             "of spatial uncertainty for risk-based robotic decision-making* (Dataset 1).", ""]
+    if len(ms) > 1:
+        lines += _compare(rep)
+        lines += _table1(rep.pooled, "pooled") + _table2(rep.pooled, "pooled") + _modes(rep.pooled, "pooled")
+    for m in ms:
+        lines += ([f"## Mission `{m}`", ""] if len(ms) > 1 else [])
+        r = rep.per_mission[m]
+        lines += _table1(r, m) + _table2(r, m) + _modes(r, m)
+    if figure_files:
+        caps = {"fig4": "Fig. 4 — outcomes vs summed translational and rotational uncertainty",
+                "fig5": "Fig. 5 — running prequential accuracy, recorded and randomised orders",
+                "fig6": "Fig. 6 — predicted vs observed success per Table 2 bin",
+                "modes": "Failure modes by uncertainty band"}
+        lines += ["## Figures", ""]
+        for k, f in figure_files.items():
+            lines += [f"![{caps.get(k, k)}]({f})", "", f"*{caps.get(k, k)}*", ""]
+    if notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    return "\n".join(lines)
