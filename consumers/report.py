@@ -85,7 +85,7 @@ class CalibrationBin:
 class MissionReport:
     """Tables 1-2 and the calibration scores of one mission (or of several pooled)."""
 
-    missions: tuple[str, ...]
+    mission_ids: tuple[str, ...]
     interactions: int
     successes: int
     predicted: int
@@ -104,7 +104,7 @@ class MissionReport:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["missions"] = list(self.missions)
+        d["mission_ids"] = list(self.mission_ids)
         return d
 
 
@@ -217,13 +217,13 @@ def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 
                                   float(med) - rate, float(mean)))
     n_eval, brier, logloss = _rows(con, _EVAL + f"""
         SELECT count(*), avg((p - y) * (p - y)),
-               avg(-(y * ln(greatest(p, {_EPS})) + (1 - y) * ln(greatest(1 - p, {_EPS}))))
-        FROM ev""", [ms, bins, discard_first])[0]
+               avg(-(y * ln(pc) + (1 - y) * ln(1 - pc)))
+        FROM (SELECT *, least(greatest(p, {_EPS}), 1 - {_EPS}) AS pc FROM ev)""", [ms, bins, discard_first])[0]
     ece = sum(c.n / n_eval * abs(c.mean_p - c.rate) for c in cal) if n_eval else None
     modes = dict(_rows(con, _BASE + "SELECT failure_mode, count(*) FROM base WHERE NOT success "
                                     "GROUP BY 1 ORDER BY 2 DESC, 1", [ms]))
     return MissionReport(
-        missions=tuple(ms), interactions=int(n_int), successes=int(n_succ), predicted=n_pred,
+        mission_ids=tuple(ms), interactions=int(n_int), successes=int(n_succ), predicted=n_pred,
         accuracy=_ratio(ff + ss, n_pred), precision=_ratio(ss, fs + ss), recall=_ratio(ss, sf + ss),
         confusion={"FF": ff, "FS": fs, "SF": sf, "SS": ss}, calibration=cal, evaluated=int(n_eval),
         brier=None if brier is None else float(brier), log_loss=None if logloss is None else float(logloss),
