@@ -58,33 +58,24 @@ command("predictor", "the streaming online GNB predictor (rebuilds from history,
         "imrisk.ops.cmd_predictor:run")(_lazy("imrisk.ops.cmd_predictor"))
 
 
-@command("recorder", "record every event to the store (Parquet + MCAP) and serve history", None)
-def _recorder(p):
-    _bus_args(p)
+command("recorder", "record every event to the store (Parquet + MCAP) and serve history", "imrisk.ops.cmd_recorder:run")(_lazy("imrisk.ops.cmd_recorder"))
 
 
 command("up", "start router, recorder, predictor and sim workers as supervised processes",
         "imrisk.ops.cmd_up:run")(_lazy("imrisk.ops.cmd_up"))
 
 
-@command("report", "the paper's tables and figures for missions in a store", None)
-def _report(p):
-    pass
+command("report", "the paper's tables and figures for missions in a store", "imrisk.ops.cmd_report:run")(_lazy("imrisk.ops.cmd_report"))
 
 
-@command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", None)
-def _sql(p):
-    pass
+command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", "imrisk.ops.cmd_sql:run")(_lazy("imrisk.ops.cmd_sql"))
 
 
-@command("replay", "replay a recorded mission to the bus or into a rerun .rrd", None)
-def _replay(p):
-    pass
+command("replay", "replay a recorded mission to the bus or into a rerun .rrd", "imrisk.ops.cmd_replay:run")(_lazy("imrisk.ops.cmd_replay"))
 
 
-@command("bench", "run the benchmarks and print ratios against their baselines", None)
-def _bench(p):
-    pass
+command("bench", "run the benchmarks and print ratios against their baselines", "imrisk.ops.cmd_bench:run")(
+    _lazy("imrisk.ops.cmd_bench"))
 
 
 command("status", "live health and counters of every component", "imrisk.ops.cmd_status:run")(

@@ -1,0 +1,105 @@
+"""Benchmark: Detection → Prediction latency on loopback, beside a raw zenoh round trip.
+
+Two sessions in one process linked over tcp/127.0.0.1 (the predictor's session and a
+"vessel" session). Baseline: the vessel puts a payload of a Detection's size and an
+echo on the other session puts it back — the bus's own round trip. Ours: the vessel
+publishes a Detection (encode + validate) and waits for its Prediction (decode,
+validate, GNB predict, decision, encode) — the same two hops plus imrisk's work.
+The model is trained on 200 outcomes first (live protocol: predict at once).
+
+    python -m imrisk.ops.bench.bench_latency [--n 2000] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+
+import numpy as np
+
+
+def _pct(xs, q):
+    return float(np.percentile(np.asarray(xs) * 1e6, q))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_latency", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="round trips per side (default 2000)")
+    ap.add_argument("--quick", action="store_true", help="300 round trips")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    n = 300 if args.quick else args.n
+
+    from imrisk.consumers.predictor_service import PredictorService
+    from imrisk.schemas import Detection, Outcome, encode
+    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.testing import XI0, loopback_endpoint
+
+    ep = loopback_endpoint()
+    rng = np.random.default_rng(0)
+    s = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+
+    def det(i):
+        return Detection(mission_id="m-bench", interaction_id=i, object_key="pump", task_key="pnp", config_key="sim",
+                         estimated_pose=XI0, sigma=tuple(float(x) for x in np.abs(rng.normal(0, s))))
+
+    with Bus.open(BusConfig(mode="router", listen=(ep,)), "bench-pred") as a, \
+         Bus.open(BusConfig(connect=(ep,)), "bench-vessel") as b:
+        # --- baseline: raw zenoh echo of a Detection-sized payload
+        from dataclasses import replace
+        size = len(encode(replace(det(1), source="perception-bench", seq=1)))
+        got = threading.Event()
+        a.declare(a.session.declare_subscriber("bench/ping", lambda smp: a.session.put("bench/pong", smp.payload)))
+        b.declare(b.session.declare_subscriber("bench/pong", lambda smp: got.set()))
+        time.sleep(0.5)
+        raw = []
+        payload = bytes(size)
+        for _ in range(n):
+            got.clear()
+            t0 = time.perf_counter()
+            b.session.put("bench/ping", payload)
+            got.wait(5)
+            raw.append(time.perf_counter() - t0)
+        # --- ours: detection -> prediction through the predictor
+        svc = PredictorService(a, mission_id="m-bench", protocol="live", metrics_every=10**9).start()
+        opub = b.publisher("m-bench", "outcome", "sim-bench")
+        dpub = b.publisher("m-bench", "detection", "perception-bench")
+        for i in range(1, 201):
+            dpub.put(det(i))
+            opub.put(Outcome(mission_id="m-bench", interaction_id=i, success=bool(rng.random() < 0.6),
+                             failure_mode="none", fa_distance_m=0.0, end_pose=XI0, desired_pose=XI0, true_start_pose=XI0))
+        svc.wait_idle(30)
+        arrived: dict[int, float] = {}
+        ev = threading.Event()
+        b.subscribe("imrisk/m-bench/prediction/*", lambda p, key: (arrived.__setitem__(p.interaction_id, time.perf_counter()), ev.set()))
+        time.sleep(0.5)
+        ours = []
+        for i in range(201, 201 + n):
+            ev.clear()
+            d = det(i)
+            t0 = time.perf_counter()
+            dpub.put(d)
+            while i not in arrived and ev.wait(5):
+                ev.clear()
+            ours.append(arrived[i] - t0)
+        svc.close(final_metrics=False)
+    res = {"n": n, "payload_bytes": size,
+           "raw_rtt_us": {"p50": _pct(raw, 50), "p99": _pct(raw, 99)},
+           "detection_to_prediction_us": {"p50": _pct(ours, 50), "p99": _pct(ours, 99)}}
+    res["ratio_p50"] = res["detection_to_prediction_us"]["p50"] / res["raw_rtt_us"]["p50"]
+    res["ratio_p99"] = res["detection_to_prediction_us"]["p99"] / res["raw_rtt_us"]["p99"]
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"latency over loopback, {n} round trips, {size} B payloads")
+        print(f"  raw zenoh round trip       p50 {res['raw_rtt_us']['p50']:8.0f} µs   p99 {res['raw_rtt_us']['p99']:8.0f} µs")
+        print(f"  detection -> prediction    p50 {res['detection_to_prediction_us']['p50']:8.0f} µs   "
+              f"p99 {res['detection_to_prediction_us']['p99']:8.0f} µs")
+        print(f"  ratio (ours / raw)         p50 {res['ratio_p50']:8.2f}x     p99 {res['ratio_p99']:8.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,34 @@
+"""`imrisk replay`: a recorded mission back onto the bus (`--to-bus`) or into rerun (`--rrd FILE`)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from .cli import _bus_args
+    p.add_argument("--store", required=True, metavar="DIR", help="store directory")
+    p.add_argument("--mission", required=True, metavar="ID", help="mission to replay")
+    out = p.add_argument_group("destination (one of)")
+    out.add_argument("--to-bus", action="store_true", help="re-publish the MCAP recording on its original keys")
+    out.add_argument("--rrd", metavar="FILE", default=None, help="write a rerun recording of the mission")
+    g = p.add_argument_group("--to-bus options")
+    g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale: 2 = twice as fast, 0 = no waiting")
+    g.add_argument("--wait-s", type=float, default=1.0, metavar="S", help="wait before the first message so subscribers connect")
+    r = p.add_argument_group("--rrd options")
+    r.add_argument("--interaction", type=int, default=None, metavar="I", help="record only this interaction")
+    r.add_argument("--spawn", action="store_true", help="also open a rerun viewer (needs a display)")
+    r.add_argument("--no-robot", action="store_true", help="leave the Panda model out (smaller file)")
+    _bus_args(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from imrisk.schemas.errors import ConfigError
+    if bool(args.to_bus) == bool(args.rrd):
+        raise ConfigError("give exactly one of --to-bus or --rrd FILE", reason="bad_option", field="destination",
+                          value={"to_bus": args.to_bus, "rrd": args.rrd})
+    if args.rrd:
+        from . import cmd_replay_rrd
+        return cmd_replay_rrd.run(args)
+    from . import cmd_replay_bus
+    return cmd_replay_bus.run(args)
