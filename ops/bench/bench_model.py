@@ -57,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=1000, help="sigma vectors (and outcomes learned)")
     ap.add_argument("--repeat", type=int, default=5, help="passes; the best is reported")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="--repeat 2")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.repeat = 2
 
     train_x, train_y = _data(args.n, args.seed)
     query_x, _ = _data(args.n, args.seed + 1)
