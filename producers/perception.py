@@ -134,15 +134,17 @@ def generate_candidates(
     true_pose,
     n: int = 50,
     spread=(0.002, 0.002, 0.002, 0.01, 0.01, 0.01),
-    bias=(0.025, 0.015, 0.008, 0.05, -0.06, 0.12),
+    bias=(0.03, 0.01, -0.01, 0.05, -0.06, 0.12),
 ) -> CandidateSet:
     """A synthetic Dataset 2 set: high precision, low accuracy.
 
     Every candidate is ``true ∘ T(bias) ∘ T(e_i)`` with ``e_i ~ N(0, spread²)``
-    (object frame, 6-vectors as everywhere here).  The default bias (2.5 cm along
-    the flange, 1.5 cm across, 0.8 cm in z, 3°/3.4°/6.9°) is what the paper's
-    section 5.4 describes: σ looks small, the mean is off, so the interaction
-    mostly fails.  Returns the candidates and ``ground_truth = true_pose``.
+    (object frame, 6-vectors as everywhere here).  The default bias (3 cm along
+    the flange, 1 cm across, 1 cm too high, 2.9°/3.4°/6.9°) is what the paper's
+    section 5.4 describes: σ looks small, the mean is off.  3 cm along the flange
+    is beyond the simulator's measured grasp envelope (about +2.5 cm), so the
+    interaction mostly fails, as all six of the paper's Dataset 2 entries did.
+    Returns the candidates and ``ground_truth = true_pose``.
     """
     spread = np.asarray(spread, dtype=float)
     centre = compose(true_pose, pose_from_xyzrpy(bias))

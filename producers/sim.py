@@ -29,7 +29,7 @@ Failure mode: ``none`` iff f_a succeeds; else the first of ``missed_grasp``,
 
 Motion: joint targets are interpolated linearly in joint space between iterated-IK
 way-points with a smoothstep time profile; position control (the URDF's effort
-limits) is commanded every ``control_every`` (4) physics steps.  Paths are planned
+limits) is commanded at ``control_hz`` (60 Hz: every 4 physics steps at 1/240 s).  Paths are planned
 up-front from the estimate; guarded moves freeze at the measured joint positions.
 
 Determinism: no randomness inside; every episode starts from a state that does not
@@ -102,11 +102,11 @@ class Simulator:
     TIPPED_RAD = math.radians(20.0)
 
     def __init__(self, task: TaskSpec = DEFAULT_TASK, dt: float = 1 / 240, solver_iterations: int = 50,
-                 trajectory_hz: float = 30.0, control_every: int = 4, stop_force_n: float = 20.0,
+                 trajectory_hz: float = 30.0, control_hz: float = 60.0, stop_force_n: float = 20.0,
                  grip_force_n: float = 40.0):
         self.task = task
         self.dt = dt
-        self.control_every = max(1, int(control_every))
+        self.control_every = max(1, int(round(1.0 / (control_hz * dt))))
         self.stop_force_n = stop_force_n
         self.grip_force_n = grip_force_n
         self.record_every = max(1, int(math.floor(1.0 / (trajectory_hz * dt) + 1e-9)))

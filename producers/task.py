@@ -27,8 +27,8 @@ The flange therefore points to world -x (towards the robot) at the start.
 
 ``XI0`` is the paper's ξ₀ = [0.6, 0.05, 0.02, 0, -π, 0] with z replaced by
 ``FLANGE_PART.z_rest_m`` (the height of the centre of mass above the ground when the
-part rests upright, 0.0205 m for the default geometry; the paper's 0.02 is the same
-within 1 mm).
+part rests upright, 0.0212 m for the default geometry; the paper's 0.02 is the same
+within 1.2 mm).
 
 Desired pose (⁰T_d)
 -------------------
@@ -167,7 +167,7 @@ class FlangePart:
     mass_kg: float = 0.5
     lateral_friction: float = 0.8
     spinning_friction: float = 0.1
-    grasp_u_m: float = 0.070
+    grasp_u_m: float = 0.085
     grasp_tip_h_m: float = 0.010
 
     @property
