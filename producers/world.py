@@ -20,7 +20,8 @@ Part (stand-in for the paper's cast brass pump part, Fig. 3)
     One rigid base, built with ``createMultiBody`` from two primitive collision
     shapes (design numbers in :class:`imrisk.producers.task.FlangePart`):
     a cylindrical housing r = 3.5 cm, h = 4.5 cm and a flange box
-    7.0 x 2.5 x 3.5 cm (u ∈ [3, 10] cm), total length 13.5 cm, mass 0.5 kg
+    7.0 x 2.5 x 3.5 cm (u ∈ [3, 10] cm), total length 13.5 cm, grasped across its
+    2.5 cm width near the rim (fingers centred at u = 8.5 cm, tips 1 cm above ground), mass 0.5 kg
     split by volume (0.369 kg housing, 0.131 kg flange), centre of mass 1.70 cm
     from the housing axis towards the flange and 2.12 cm above the ground.
     ``baseInertialFramePosition`` is zero, so the base pose that pybullet reports
@@ -86,6 +87,10 @@ class World:
         )
         pb.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=c)
         self.part = self._make_part(part)
+        # Sleeping keeps a per-body deactivation timer across resets (order dependence).
+        for body in (self.robot, self.part):
+            pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
+                              physicsClientId=c)
         lo, hi = [], []
         for j in ARM_JOINTS:
             info = pb.getJointInfo(self.robot, j, physicsClientId=c)
@@ -98,8 +103,12 @@ class World:
         self._ik_range = [h - l for l, h in zip(self._ik_lo, self._ik_hi)]
 
     # ------------------------------------------------------------------ building
-    def _make_part(self, part: FlangePart) -> int:
+    DRAIN_CALLS = 8
+
+    def _make_part(self, part: FlangePart, reuse_shapes: bool = False) -> int:
         c = self.cid
+        if reuse_shapes:
+            return self._create_part_body(part, *self._part_shapes)
         hx = 0.5 * (part.flange_u1_m - part.flange_u0_m)
         hy = 0.5 * part.flange_width_m
         hz = 0.5 * part.flange_height_m
@@ -122,31 +131,44 @@ class World:
             rgbaColors=[[0.8, 0.6, 0.2, 1], [0.8, 0.6, 0.2, 1]],
             physicsClientId=c,
         )
+        self._part_shapes = (shape, visual)
+        return self._create_part_body(part, shape, visual)
+
+    def _create_part_body(self, part: FlangePart, shape: int, visual: int) -> int:
+        c = self.cid
         body = pb.createMultiBody(
             baseMass=part.mass_kg, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
             basePosition=FAR_AWAY, baseInertialFramePosition=[0, 0, 0], physicsClientId=c,
         )
         pb.changeDynamics(
             body, -1, lateralFriction=part.lateral_friction, spinningFriction=part.spinning_friction,
-            rollingFriction=0.0, physicsClientId=c,
+            rollingFriction=0.0, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c,
         )
         return body
 
     # ------------------------------------------------------------------ state
     def reset(self, q_arm, finger_m: float, part_pose) -> None:
-        """Deterministic reset: clear the part's contact manifolds, then place everything.
+        """Deterministic reset: drop every contact manifold, then place everything.
 
-        Bullet keeps persistent contact manifolds (with warm-start impulses) across
-        ``reset*`` calls; moving the part far away and running collision detection
-        drops them, so an episode never depends on the previous one.
+        Bullet keeps persistent contact manifolds (warm-start impulses, array order)
+        across ``reset*`` calls.  Moving the part far away + one collision detection
+        was NOT enough here (2/200 end poses moved by up to 9 mm with episode order:
+        the part is a compound, its two child manifolds tie in the solver ordering).
+        So the part body is removed and re-created from cached shapes, and collision
+        detection runs ``DRAIN_CALLS`` times with the arm in the air to flush stale
+        robot-ground pairs.  Measured: 200/200 bit-identical forward, reversed, fresh.
         """
         c = self.cid
-        pb.resetBasePositionAndOrientation(self.part, FAR_AWAY, [0, 0, 0, 1], physicsClientId=c)
-        pb.resetBaseVelocity(self.part, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        # Re-create the part: removing a body drops its broadphase pairs and contact
+        # manifolds at once (a far-away move leaves them to Bullet's incremental pair
+        # cleanup, whose progress depends on history).
+        pb.removeBody(self.part, physicsClientId=c)
         self.set_arm(q_arm)
         for j in FINGER_JOINTS:
             pb.resetJointState(self.robot, j, finger_m, 0.0, physicsClientId=c)
-        pb.performCollisionDetection(physicsClientId=c)
+        for _ in range(self.DRAIN_CALLS):
+            pb.performCollisionDetection(physicsClientId=c)
+        self.part = self._make_part(self.part_spec, reuse_shapes=True)
         part_pose = np.asarray(part_pose, dtype=float)
         pb.resetBasePositionAndOrientation(self.part, part_pose[:3], part_pose[3:], physicsClientId=c)
         pb.resetBaseVelocity(self.part, [0, 0, 0], [0, 0, 0], physicsClientId=c)

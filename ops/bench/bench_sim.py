@@ -1,0 +1,87 @@
+"""Benchmark of the pybullet simulation producer (not a test).
+
+Prints interactions/s with 1 and 2 worker processes (each its own Simulator) on the
+same sampled Dataset-1 interactions, physics steps per interaction, and the success
+rate and failure-mode mix of N sampled interactions (fixed seed) next to the
+paper's 641/1000.  Timings swing between runs; compare the ratios.
+
+    python -m imrisk.ops.bench.bench_sim [--n 1000] [--seed 0] [--speed-n 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from imrisk.producers.perception import sample_detection
+from imrisk.producers.sim import FAILURE_MODES, Simulator
+from imrisk.producers.task import XI0
+
+PAPER_SUCCESS = 641
+PAPER_N = 1000
+
+_sim: Simulator | None = None
+
+
+def _init_worker() -> None:
+    global _sim
+    _sim = Simulator()
+
+
+def _run_one(est: np.ndarray) -> tuple[bool, str, int]:
+    r = _sim.run(est, XI0)
+    return r.success, r.failure_mode, r.steps
+
+
+def _detections(seed: int, n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [sample_detection(rng, XI0).estimated_pose for _ in range(n)]
+
+
+def _throughput(ests: list[np.ndarray], workers: int) -> tuple[float, list]:
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker) as pool:
+        pool.map(_run_one, ests[: 2 * workers], chunksize=1)  # warm up (build the worlds)
+        t0 = time.perf_counter()
+        out = pool.map(_run_one, ests, chunksize=8)
+        dt = time.perf_counter() - t0
+    return len(ests) / dt, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000, help="sampled interactions for the outcome mix")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--speed-n", type=int, default=200, help="interactions per throughput run")
+    args = ap.parse_args(argv)
+
+    speed_ests = _detections(args.seed + 1, args.speed_n)
+    rate1, out1 = _throughput(speed_ests, 1)
+    rate2, out2 = _throughput(speed_ests, 2)
+    assert out1 == out2, "1- and 2-worker runs must give identical outcomes"
+    steps = np.array([s for _, _, s in out1])
+    print(f"throughput, {args.speed_n} interactions: 1 worker {rate1:.1f}/s, 2 workers {rate2:.1f}/s "
+          f"(ratio {rate2 / rate1:.2f}); target >= 20/s with 2 workers: {rate2 / 20:.2f} of target")
+    print(f"steps/interaction: mean {steps.mean():.0f}, median {np.median(steps):.0f}, "
+          f"max {steps.max()} ({steps.mean() / 240:.2f} s sim time at dt 1/240); "
+          f"{1e3 / rate1:.1f} ms/interaction, {1e6 / rate1 / steps.mean():.0f} µs/step on one core")
+
+    ests = _detections(args.seed, args.n)
+    t0 = time.perf_counter()
+    _, out = _throughput(ests, 2)
+    wall = time.perf_counter() - t0
+    succ = sum(s for s, _, _ in out)
+    modes = collections.Counter(m for _, m, _ in out)
+    print(f"Dataset 1, seed {args.seed}: {succ}/{args.n} successes ({succ / args.n:.3f}); paper "
+          f"{PAPER_SUCCESS}/{PAPER_N} ({PAPER_SUCCESS / PAPER_N:.3f}); ratio {succ / args.n / (PAPER_SUCCESS / PAPER_N):.2f}"
+          f"  [{wall:.1f} s wall, 2 workers]")
+    print("failure modes: " + ", ".join(f"{m} {modes.get(m, 0)}" for m in FAILURE_MODES))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
