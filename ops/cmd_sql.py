@@ -54,6 +54,8 @@ def format_table(table, max_rows: int = 200) -> str:
 
 
 def _emit(table, fmt: str, out: str | None, max_rows: int, stdout: TextIO) -> None:
+    import csv
+    import io
     import json
 
     import pyarrow.csv as pcsv
@@ -69,12 +71,13 @@ def _emit(table, fmt: str, out: str | None, max_rows: int, stdout: TextIO) -> No
     if fmt == "table":
         text = format_table(table, max_rows)
     elif fmt == "csv":
-        import io
 
         import pyarrow as pa
         buf = pa.BufferOutputStream()
-        pcsv.write_csv(_csv_safe(table), buf)
-        text = buf.getvalue().to_pybytes().decode()
+        pcsv.write_csv(_csv_safe(table), buf, pcsv.WriteOptions(include_header=False, quoting_style="needed"))
+        hdr = io.StringIO()
+        csv.writer(hdr, lineterminator="\n").writerow(table.column_names)  # pyarrow always quotes names
+        text = hdr.getvalue() + buf.getvalue().to_pybytes().decode()
     else:
         text = json.dumps(table.to_pylist(), default=_json_default) + "\n"
     if out:

@@ -99,7 +99,10 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
             if dedupe:
                 body = (f"SELECT * FROM ({body}) QUALIFY row_number() OVER "
                         f"(PARTITION BY mission_id, source, seq) = 1")
-            con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+            try:
+                con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+            except duckdb.Error as exc:  # union_by_name reads every footer here
+                raise _store_error(exc, view) from None
         else:
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
     con.execute(INTERACTIONS_SQL)
@@ -120,11 +123,14 @@ def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
             return pa.table({})
         return rel.to_arrow_table()
     except duckdb.Error as exc:
-        msg = str(exc).strip()
-        m = _FILE.search(msg)
-        io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
-        if m and io_like:
-            raise StoreError(f"segment cannot be read: {msg.splitlines()[0]}", reason="corrupt_segment",
-                             field="segment", value=m.group(1)) from None
-        raise StoreError(msg.splitlines()[0] if msg else type(exc).__name__, reason="bad_sql", field="sql",
-                         value=sql) from None
+        raise _store_error(exc, sql) from None
+
+
+def _store_error(exc: Exception, sql: str) -> StoreError:
+    msg = str(exc).strip()
+    first = msg.splitlines()[0] if msg else type(exc).__name__
+    m = _FILE.search(msg)
+    io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
+    if m and io_like:
+        return StoreError(f"segment cannot be read: {first}", reason="corrupt_segment", field="segment", value=m.group(1))
+    return StoreError(first, reason="bad_sql", field="sql", value=sql)

@@ -1,0 +1,224 @@
+"""The recorder in-process over real zenoh sessions: history, dedupe across restarts,
+dead letters and gaps, replay to the bus, and the CLI commands."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+
+from imrisk.consumers.recorder import Recorder
+from imrisk.schemas import StoreError
+from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.intake import Intake
+from imrisk.schemas.testing import example_events
+from imrisk.storage import connect, fetch_history, list_segments, query, read_mission
+
+
+def _wait(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome")):
+    ex = example_events(mission)
+    pubs = {k: bus.publisher(mission, k, source) for k in kinds}
+    for i in range(1, n + 1):
+        for k in kinds:
+            pubs[k].put(replace(ex[k], interaction_id=i))
+    return pubs
+
+
+@pytest.fixture
+def buses(endpoint):
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+         Bus.open(BusConfig(connect=(endpoint,)), component="client") as b:
+        yield a, b
+
+
+def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path, buses):
+    a, b = buses
+    with Recorder(a, tmp_path, flush_events=10_000, flush_ms=60_000) as rec:
+        time.sleep(0.5)
+        _publish(b, 25)
+        _publish(b, 5, source="cam-0")
+        assert _wait(lambda: rec.writer.pending() == 60)
+        assert list_segments(tmp_path) == []  # nothing written yet: history must flush first
+        got = fetch_history(b, "m-1", "detection", timeout_s=5)
+        assert [(e.source, e.seq) for e in got] == [("cam-0", s) for s in range(1, 6)] + [("cam-1", s) for s in range(1, 26)]
+        assert [e.seq for e in fetch_history(b, "m-1", "detection", since=20, source="cam-1")] == [21, 22, 23, 24, 25]
+        assert fetch_history(b, "m-1", "outcome", since=25) == []
+        # replies are normal wire payloads on event keys: an Intake takes them as they come
+        import zenoh
+        intake = Intake()
+        for r in b.session.get("imrisk/m-1/history/outcome?since=0", accept_replies=zenoh.ReplyKeyExpr.ANY,
+                               consolidation=zenoh.ConsolidationMode.NONE, timeout=5):
+            intake.feed(r.ok.payload.to_bytes(), str(r.ok.key_expr))
+        assert intake.counters["in.outcome"] == 30 and intake.counters["rejects"] == 0
+        with pytest.raises(StoreError) as e:
+            fetch_history(b, "m-1", "detection", since=-3)
+        assert e.value.reason == "history_error" and "since" in str(e.value)
+
+
+def test_history_pages_in_batches_of_1000(tmp_path, buses):
+    a, b = buses
+    with Recorder(a, tmp_path, flush_events=500) as rec:
+        time.sleep(0.5)
+        pub = b.publisher("m-1", "detection", "cam-1")
+        d = example_events("m-1")["detection"]
+        for i in range(0, 2500, 250):
+            pub.put([replace(d, interaction_id=i + j) for j in range(250)])
+        assert _wait(lambda: rec.stats().get("intake.in.detection", 0) == 2500)
+        assert [e.seq for e in fetch_history(b, "m-1", "detection")] == list(range(1, 2501))
+
+
+def test_restart_seeds_dedupe_from_the_store_so_redelivery_is_not_stored_twice(tmp_path, endpoint):
+    for round_ in range(2):
+        with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+             Bus.open(BusConfig(connect=(endpoint,)), component="pub") as b:
+            rec = Recorder(a, tmp_path, flush_ms=50).start()
+            time.sleep(0.5)
+            _publish(b, 20 + 10 * round_)  # round 1 re-sends 1..20 and adds 21..30
+            new = 20 if round_ == 0 else 10
+            assert _wait(lambda: rec.stats().get("intake.in.outcome", 0) == new)
+            rec.close()
+            st = rec.stats()
+    assert st["intake.duplicates"] == 40 and st["intake.in.detection"] == 10
+    con = connect(tmp_path, dedupe=False)
+    rows = query(con, "SELECT seq FROM detections ORDER BY seq").to_pylist()
+    assert [r["seq"] for r in rows] == list(range(1, 31))
+
+
+def test_dead_letters_and_gaps_are_stored_under_their_kinds_with_seqs_continued(tmp_path, endpoint):
+    for round_ in range(2):
+        with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+             Bus.open(BusConfig(connect=(endpoint,)), component="pub") as b:
+            with Recorder(a, tmp_path, flush_ms=50) as rec:
+                time.sleep(0.5)
+                b.session.put("imrisk/m-1/detection/bad-1", b"\x00" * 12)
+                p = b.publisher("m-1", "detection", f"cam-{round_}", first_seq=5)  # 1..4 missing
+                p.put(example_events("m-1")["detection"])
+                assert _wait(lambda: rec.stats().get("own.gap", 0) == 1 and rec.stats().get("own.deadletter", 0) == 1)
+    con = connect(tmp_path)
+    dl = query(con, "SELECT source, seq, reason, key_expr, payload FROM deadletters ORDER BY seq").to_pylist()
+    assert [(r["source"], r["seq"], r["reason"]) for r in dl] == [("recorder", 1, "not_arrow"), ("recorder", 2, "not_arrow")]
+    assert dl[0]["payload"] == b"\x00" * 12 and dl[0]["key_expr"] == "imrisk/m-1/detection/bad-1"
+    gaps = query(con, "SELECT seq, observed_source, expected_seq, received_seq FROM gaps ORDER BY seq").to_pylist()
+    assert gaps == [{"seq": 1, "observed_source": "cam-0", "expected_seq": 1, "received_seq": 5},
+                    {"seq": 2, "observed_source": "cam-1", "expected_seq": 1, "received_seq": 5}]
+
+
+def test_replay_to_the_bus_republishes_the_recording_with_its_timing(tmp_path, endpoint):
+    from imrisk.ops.cmd_replay_bus import replay_to_bus
+
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+         Bus.open(BusConfig(connect=(endpoint,)), component="pub") as b:
+        with Recorder(a, tmp_path, flush_ms=50) as rec:
+            time.sleep(0.5)
+            p = b.publisher("m-1", "detection", "cam-1")
+            for i in range(5):
+                p.put(replace(example_events("m-1")["detection"], interaction_id=i))
+                time.sleep(0.1)
+            assert _wait(lambda: rec.stats().get("intake.in.detection", 0) == 5)
+    recorded = list(read_mission(tmp_path, "m-1"))
+    assert len(recorded) == 5
+    got = []
+    with Bus.open(BusConfig(listen=(endpoint,)), component="sub") as a, \
+         Bus.open(BusConfig(connect=(endpoint,)), component="replay") as b:
+        a.session.declare_subscriber("imrisk/m-1/*/*", lambda s: got.append((str(s.key_expr), s.payload.to_bytes(), time.monotonic())))
+        time.sleep(0.5)
+        sleeps = []
+        n = replay_to_bus(b, tmp_path, "m-1", speed=2.0, sleep=lambda s: (sleeps.append(s), time.sleep(s)))
+        assert n == 5 and _wait(lambda: len(got) == 5)
+        assert [(k, p) for k, p, _ in got] == [(m.key_expr, m.payload) for m in recorded]
+        span = got[-1][2] - got[0][2]
+        rec_span = (recorded[-1].log_time_ns - recorded[0].log_time_ns) / 1e9
+        assert rec_span / 2 * 0.7 < span < rec_span / 2 * 1.5 + 0.05  # ~0.2 s at speed 2
+        got.clear()
+        replay_to_bus(b, tmp_path, "m-1", speed=0, sleep=lambda s: pytest.fail("speed 0 never sleeps"))
+        assert _wait(lambda: len(got) == 5)
+    with pytest.raises(StoreError) as e:
+        replay_to_bus(None, tmp_path, "m-nope", speed=1)
+    assert e.value.reason == "no_recording"
+
+
+# ------------------------------------------------------------------ CLI
+
+def _parse(module, argv):
+    p = argparse.ArgumentParser()
+    module.add_arguments(p)
+    return p.parse_args(argv)
+
+
+@pytest.fixture
+def small_store(tmp_path, buses):
+    a, b = buses
+    with Recorder(a, tmp_path, flush_ms=50) as rec:
+        time.sleep(0.5)
+        _publish(b, 12)
+        assert _wait(lambda: rec.stats().get("intake.in.outcome", 0) == 12)
+    return tmp_path
+
+
+def test_sql_formats_and_errors(small_store, tmp_path_factory, capsys):
+    from imrisk.ops import cmd_sql
+
+    q = "SELECT interaction_id, sigma_x_m, success FROM interactions ORDER BY interaction_id"
+    assert cmd_sql.run(_parse(cmd_sql, ["--store", str(small_store), q])) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["interaction_id", "sigma_x_m", "success"] and out[-1] == "(12 rows)"
+    assert cmd_sql.run(_parse(cmd_sql, ["--store", str(small_store), q, "--format", "json"])) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 12 and rows[0] == {"interaction_id": 1, "sigma_x_m": 0.01, "success": True}
+    assert cmd_sql.run(_parse(cmd_sql, ["--store", str(small_store), "SELECT * FROM detections", "--format", "csv"])) == 0
+    assert capsys.readouterr().out.count("\n") == 13
+    out = tmp_path_factory.mktemp("o") / "r.parquet"
+    assert cmd_sql.run(_parse(cmd_sql, ["--store", str(small_store), q, "--format", "parquet", "--out", str(out)])) == 0
+    import pyarrow.parquet as pq
+    assert pq.read_table(out).num_rows == 12
+
+
+def test_sql_cli_bad_sql_and_bad_args_exit_2_without_traceback(small_store):
+    def cli(*argv, stdin=None):
+        return subprocess.run([sys.executable, "-m", "imrisk.ops.cmd_sql", *argv], input=stdin,
+                              capture_output=True, text=True, timeout=60)
+    r = cli("--store", str(small_store), "SELEKT 1")
+    assert r.returncode == 2 and "bad_sql" in r.stderr and "Traceback" not in r.stderr
+    r = cli("--store", str(small_store / "nope"), "SELECT 1")
+    assert r.returncode == 2 and "no_store" in r.stderr
+    r = cli("--store", str(small_store), "SELECT 1", "--format", "xml")
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+    r = cli("--store", str(small_store), "SELECT 1", "--format", "parquet")
+    assert r.returncode == 2 and "--out" in r.stderr
+    # the prompt with piped stdin: statements end at ';', errors reported, .quit stops
+    r = cli("--store", str(small_store), "--format", "csv",
+            stdin="SELECT count(*) AS n\n  FROM detections;\nSELEKT;\nSELECT 2 AS two;\n.quit\nSELECT 3;\n")
+    assert r.returncode == 2 and "bad_sql" in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout.split() == ["n", "12", "two", "2"]
+
+
+def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
+    def cli(mod, *argv):
+        return subprocess.run([sys.executable, "-m", mod, *argv], capture_output=True, text=True, timeout=60)
+    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--flush-events", "0")
+    assert r.returncode == 2 and "--flush-events" in r.stderr
+    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--mission", "a/b")
+    assert r.returncode == 2 and "bad_key" in r.stderr
+    r = cli("imrisk.ops.cmd_recorder")
+    assert r.returncode == 2 and "--store" in r.stderr
+    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus")
+    assert r.returncode == 2 and "no_recording" in r.stderr
+    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path / "x"), "--mission", "m-1", "--to-bus")
+    assert r.returncode == 2 and "no_store" in r.stderr
+    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1")
+    assert r.returncode == 2 and "--to-bus" in r.stderr
