@@ -3,10 +3,11 @@
 `Recorder(bus, store).start()` subscribes to ``imrisk/*/*/*`` (or one mission's
 ``imrisk/<mission>/*/*``) and, for every payload:
 
-1. appends the raw bytes, as received, to the mission's MCAP recording (`mcap_log`);
-2. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
+1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
    accepted events are buffered per (kind, mission, source) and written as Parquet
    segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
+2. appends the raw bytes, as received (duplicates and rejects too), to the mission's
+   MCAP recording (`mcap_log`), log time = receive time;
 3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
    under their own kinds with ``source`` = the bus component (seq continued from the
    store across restarts).
@@ -157,14 +158,15 @@ class Recorder:
         try:
             payload = sample.payload.to_bytes()
             self.counters.add("received")
+            t_recv = time.time_ns()
+            accepted = self.intake.feed(payload, key)
             if self.mcap_enabled:
-                self._record_raw(key, payload, time.time_ns())
-            self.intake.feed(payload, key)
+                self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
         except Exception:  # never kill zenoh's thread
             log.exception("recording %s failed", key)
             self.counters.add("errors")
 
-    def _record_raw(self, key: str, payload: bytes, log_time_ns: int) -> None:
+    def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
         parts = key.split("/")
         try:
             mission = check_id("mission_id", parts[1]) if len(parts) > 1 else "unknown"
@@ -177,7 +179,7 @@ class Recorder:
                 if m is None:
                     m = self._mcaps[mission] = McapLog(next_recording_path(self.store, mission),
                                                        chunk_size=self.mcap_chunk_bytes, mission_id=mission)
-        m.write(key, payload, log_time_ns, _publish_time(payload))
+        m.write(key, payload, log_time_ns, publish_time_ns)
 
     def _accept(self, ev: Event, key: str) -> None:
         if self.writer.add(ev):

@@ -1,0 +1,209 @@
+"""Store benchmark: recorder throughput with zero loss vs bare pyarrow, and DuckDB query
+times over a 1M-interaction synthetic history. A script, not a test:
+
+    python -m imrisk.ops.bench.bench_store [--events 20000] [--interactions 1000000]
+
+Prints one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
+read the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from dataclasses import replace
+from pathlib import Path
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time
+    from dataclasses import replace
+    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.testing import example_events
+    n = int(sys.argv[2])
+    bus = Bus.open(BusConfig(connect=(sys.argv[1],)), component="bench")
+    pub = bus.publisher("m-bench", "detection", "cam-1")
+    d = example_events("m-bench")["detection"]
+    evs = [replace(d, interaction_id=i) for i in range(1, n + 1)]
+    sys.stdin.readline()
+    t0 = time.perf_counter()
+    for e in evs:
+        pub.put(e)
+    print(time.perf_counter() - t0, flush=True)
+    sys.stdin.readline()
+    bus.close()
+""")
+
+
+def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
+    import pyarrow.parquet as pq
+
+    from imrisk.consumers.recorder import Recorder
+    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.codec import to_table
+    from imrisk.schemas.testing import example_events, loopback_endpoint
+    from imrisk.storage import connect, query
+
+    ep = loopback_endpoint()
+    store = Path(tempfile.mkdtemp(prefix="bench-store-"))
+    first = []
+    with Bus.open(BusConfig(listen=(ep,)), component="recorder") as bus:
+        rec = Recorder(bus, store, flush_events=flush_events, flush_ms=flush_ms)
+        rec.start()
+        orig = rec._on_sample
+
+        def timed(sample):
+            if not first:
+                first.append(time.perf_counter())
+            orig(sample)
+        rec._sub.undeclare()
+        rec._sub = bus.declare(bus.session.declare_subscriber("imrisk/*/*/*", timed))
+        pub = subprocess.Popen([sys.executable, "-c", PUBLISHER, ep, str(n)], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+        time.sleep(2.0)
+        pub.stdin.write("go\n"); pub.stdin.flush()
+        pub_s = float(pub.stdout.readline())
+        deadline = time.monotonic() + 300
+        while rec.stats().get("stored", 0) < n and time.monotonic() < deadline:
+            time.sleep(0.005)
+        t_end = time.perf_counter()
+        pub.stdin.write("quit\n"); pub.stdin.flush(); pub.wait()
+        rec.close()
+        st = rec.stats()
+    stored = query(connect(store, dedupe=False), "SELECT count(*) AS n, count(DISTINCT seq) AS d FROM detections").to_pylist()[0]
+    rec_s = t_end - first[0]
+
+    # bare pyarrow: the same records, Arrow table + one Parquet file, fsynced
+    d = example_events("m-bench")["detection"]
+    evs = [replace(d, source="cam-1", seq=i, interaction_id=i) for i in range(1, n + 1)]
+    t0 = time.perf_counter()
+    table = to_table(evs)
+    path = store / "bare.parquet"
+    with open(path, "wb") as f:
+        pq.write_table(table, f, compression="zstd")
+        f.flush(); os.fsync(f.fileno())
+    bare_s = time.perf_counter() - t0
+    return {"events": n, "flush_events": flush_events, "flush_ms": flush_ms,
+            "stored_rows": stored["n"], "stored_distinct": stored["d"], "lost": n - stored["d"],
+            "gaps": st.get("intake.gaps", 0), "segments": st.get("segments"),
+            "publisher_s": round(pub_s, 3), "recorder_s": round(rec_s, 3),
+            "recorder_events_per_s": round(n / rec_s), "bare_pyarrow_s": round(bare_s, 3),
+            "bare_pyarrow_events_per_s": round(n / bare_s), "ratio_recorder_to_bare": round(bare_s / rec_s, 3),
+            "mcap_bytes": sum(p.stat().st_size for p in (store / "recordings").glob("*.mcap"))}
+
+
+def _synthetic(store: Path, n: int, missions: int, seg_rows: int) -> None:
+    """Detections, predictions and outcomes for n interactions, written with pyarrow."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from imrisk.schemas.codec import arrow_schema
+    from imrisk.storage.layout import mission_dir, segment_name
+
+    rng = np.random.default_rng(1)
+    per = n // missions
+    for m in range(missions):
+        mission = f"m-{m:03d}"
+        iid = np.arange(1, per + 1, dtype=np.uint64)
+        sig = np.abs(rng.normal(0, [0.01, 0.01, 0.01, 0.05, 0.05, 0.05], size=(per, 6)))
+        p = 1 / (1 + np.exp(-(1.5 - 60 * sig[:, :3].sum(1))))
+        succ = rng.random(per) < p
+        cols = {"detection": {}, "prediction": {}, "outcome": {}}
+        for kind in cols:
+            for f in arrow_schema(kind):
+                t = f.type
+                if f.name in ("seq", "interaction_id", "detection_seq"):
+                    a = pa.array(iid, t)
+                elif f.name == "mission_id":
+                    a = pa.array(np.full(per, mission), t)
+                elif f.name == "source":
+                    a = pa.array(np.full(per, {"detection": "cam-1", "prediction": "gnb-1", "outcome": "sim-1"}[kind]), t)
+                elif f.name == "t_ns":
+                    a = pa.array(1_700_000_000_000_000_000 + iid.astype(np.int64) * 1_000_000, t)
+                elif f.name.startswith("sigma_"):
+                    a = pa.array(sig[:, ["sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_roll_rad", "sigma_pitch_rad", "sigma_yaw_rad"].index(f.name)], t)
+                elif f.name in ("p_success", "p_success_calibrated"):
+                    a = pa.array(p, t)
+                elif f.name == "p_failure":
+                    a = pa.array(1 - p, t)
+                elif f.name == "success":
+                    a = pa.array(succ, t)
+                elif f.name.endswith("qw"):
+                    a = pa.array(np.ones(per), t)
+                elif pa.types.is_fixed_size_list(t) or pa.types.is_list(t):
+                    a = pa.nulls(per, t)
+                elif pa.types.is_floating(t):
+                    a = pa.array(np.zeros(per), t)
+                elif pa.types.is_integer(t):
+                    a = pa.array(np.ones(per, dtype=np.int64), t)
+                elif pa.types.is_boolean(t):
+                    a = pa.array(np.zeros(per, dtype=bool), t)
+                else:
+                    a = pa.array(np.full(per, {"status": "ok", "failure_mode": "none", "model_key": "o/t/c"}.get(f.name, "x")), t)
+                cols[kind][f.name] = a
+            table = pa.Table.from_pydict(cols[kind], schema=arrow_schema(kind))
+            d = mission_dir(store, kind, mission)
+            d.mkdir(parents=True, exist_ok=True)
+            for off in range(0, per, seg_rows):
+                part = table.slice(off, seg_rows)
+                src = cols[kind]["source"][0].as_py()
+                pq.write_table(part, d / segment_name(src, off + 1, off + part.num_rows), compression="zstd")
+
+
+QUERIES = {
+    "count_interactions": "SELECT count(*) FROM interactions",
+    "interactions_to_arrow": "SELECT * FROM interactions",
+    "calibration": """SELECT floor(p_success * 10) / 10 AS bin, count(*) AS n, avg(p_success) AS predicted,
+                             avg(success::INT) AS observed FROM interactions WHERE success IS NOT NULL GROUP BY bin ORDER BY bin""",
+    "failure_rate_by_sigma_band": """SELECT ntile(5) OVER (ORDER BY sigma_xyz_sum_m) AS band FROM interactions""",
+    "count_detections": "SELECT count(*) FROM detections",
+}
+
+
+def bench_duckdb(n: int, missions: int, seg_rows: int, repeats: int) -> dict:
+    from imrisk.storage import connect, query
+
+    store = Path(tempfile.mkdtemp(prefix="bench-duck-"))
+    t0 = time.perf_counter()
+    _synthetic(store, n, missions, seg_rows)
+    gen_s = time.perf_counter() - t0
+    out = {"interactions": n, "missions": missions, "segment_rows": seg_rows, "generate_s": round(gen_s, 2)}
+    for dedupe in (True, False):
+        con = connect(store, dedupe=dedupe)
+        for name, q in QUERIES.items():
+            if name == "failure_rate_by_sigma_band":
+                q = f"SELECT band, avg(1 - success::INT) FROM ({q.replace('AS band', 'AS band, success')}) GROUP BY band"
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                res = query(con, q)
+                times.append(time.perf_counter() - t)
+            out[f"{name}{'' if dedupe else '_nodedupe'}_ms"] = round(1000 * min(times), 1)
+        assert query(con, "SELECT count(*) AS n FROM interactions").to_pylist()[0]["n"] == (n // missions) * missions
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="bench_store")
+    p.add_argument("--events", type=int, default=20000)
+    p.add_argument("--flush-events", type=int, default=1000)
+    p.add_argument("--flush-ms", type=float, default=500)
+    p.add_argument("--interactions", type=int, default=1_000_000)
+    p.add_argument("--missions", type=int, default=20)
+    p.add_argument("--segment-rows", type=int, default=50_000)
+    p.add_argument("--repeats", type=int, default=3)
+    a = p.parse_args(argv)
+    res = {"recorder": bench_recorder(a.events, a.flush_events, a.flush_ms),
+           "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
+    print(json.dumps(res, indent=2))
+    return 0 if res["recorder"]["lost"] == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
