@@ -20,8 +20,9 @@ Robustness:
 - **No double counting.** With ``dedupe=True`` (default) each kind view keeps one row per
   event identity ``(mission_id, source, seq)``: a reader racing with `compact` (which
   writes the merged segment before removing the small ones) sees each event once.
-  ``interactions`` additionally takes the first detection/prediction/outcome per
-  (mission_id, interaction_id).
+  ``interactions`` takes the first detection/prediction/outcome per (mission_id,
+  interaction_id) itself, so it reads the un-deduplicated ``_raw_<view>`` views (the
+  per-kind dedupe would double its cost over 1M rows for nothing).
 - **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
   file when a segment cannot be read, ``bad_sql`` otherwise.
 """
@@ -93,19 +94,23 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
         con.register(f"_empty_{view}", empty)
         if _has_segments(store, kind):
             glob = segment_glob(store, kind).replace("'", "''")
-            body = (f"SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', hive_partitioning = true, "
-                    f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
-                    f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
-            if dedupe:
-                body = (f"SELECT * FROM ({body}) QUALIFY row_number() OVER "
-                        f"(PARTITION BY mission_id, source, seq) = 1")
+            raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', hive_partitioning = true, "
+                   f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
+                   f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
+            body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
+                    f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
             try:
+                con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
                 con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
             except duckdb.Error as exc:  # union_by_name reads every footer here
                 raise _store_error(exc, view) from None
         else:
+            con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
-    con.execute(INTERACTIONS_SQL)
+    # interactions picks one row per (mission, interaction) per kind itself, so it reads the
+    # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
+    con.execute(INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
+                .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
     return con
 
 

@@ -116,6 +116,7 @@ def test_compaction_merges_then_removes_and_a_crash_in_between_never_double_coun
     assert len(list_segments(tmp_path)) == 9
     con = connect(tmp_path)
     assert query(con, "SELECT count(*) AS n, count(DISTINCT seq) AS d FROM detections").to_pylist() == [{"n": 40, "d": 40}]
+    assert query(con, "SELECT count(*) AS n FROM interactions").to_pylist() == [{"n": 40}]
     assert query(connect(tmp_path, dedupe=False), "SELECT count(*) AS n FROM detections").to_pylist() == [{"n": 60}]
     rec = recover(tmp_path)
     assert len(rec.covered_segments) == 4
