@@ -143,7 +143,7 @@ def _rows(con, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
 
 def list_missions(con) -> list[str]:
     """Missions that have at least one detection (an interaction), sorted."""
-    return [r[0] for r in _rows(con, "SELECT DISTINCT mission_id FROM interactions ORDER BY 1")]
+    return [r[0] for r in _rows(con, "SELECT DISTINCT mission_id FROM detections ORDER BY 1")]
 
 
 def resolve_missions(con, store: str | Path, requested: Sequence[str] | None) -> list[str]:
@@ -173,13 +173,12 @@ def _check_params(discard_first: int, bins: int) -> None:
 
 # ----------------------------------------------------------------------------- the computation
 
-_BASE = """
-WITH base AS (
+_BASE_SELECT = """
   SELECT mission_id, interaction_id, p_success, success, failure_mode
   FROM interactions
   WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
-)
 """
+_BASE = "WITH base AS (SELECT * FROM _report_base)\n"
 
 _EVAL = _BASE + """
 , usable AS (
@@ -200,16 +199,19 @@ def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 
     """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several)."""
     _check_params(discard_first, bins)
     ms = list(missions)
-    n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base", [ms])[0]
+    # the interactions view (three de-duplicating windows and two joins) is evaluated once:
+    # its few columns for these missions are the input of every query below
+    con.register("_report_base", con.sql(_BASE_SELECT, params=[ms]).to_arrow_table())
+    n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base")[0]
     cm = _rows(con, _BASE + """
         SELECT count_if(NOT success AND p_success < 0.5), count_if(NOT success AND p_success >= 0.5),
                count_if(success AND p_success < 0.5), count_if(success AND p_success >= 0.5)
-        FROM base WHERE p_success IS NOT NULL""", [ms])[0]
+        FROM base WHERE p_success IS NOT NULL""")[0]
     ff, fs, sf, ss = (int(x) for x in cm)
     n_pred = ff + fs + sf + ss
     rows = _rows(con, _EVAL + """
         SELECT b, min(p), max(p), count(*), sum(y), median(p), avg(p) FROM ev GROUP BY b ORDER BY b""",
-                 [ms, bins, discard_first])
+                 [bins, discard_first])
     cal = []
     for b, lo, hi, n, s, med, mean in rows:
         rate = s / n
@@ -218,10 +220,11 @@ def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 
     n_eval, brier, logloss = _rows(con, _EVAL + f"""
         SELECT count(*), avg((p - y) * (p - y)),
                avg(-(y * ln(pc) + (1 - y) * ln(1 - pc)))
-        FROM (SELECT *, least(greatest(p, {_EPS}), 1 - {_EPS}) AS pc FROM ev)""", [ms, bins, discard_first])[0]
+        FROM (SELECT *, least(greatest(p, {_EPS}), 1 - {_EPS}) AS pc FROM ev)""", [bins, discard_first])[0]
     ece = sum(c.n / n_eval * abs(c.mean_p - c.rate) for c in cal) if n_eval else None
     modes = dict(_rows(con, _BASE + "SELECT failure_mode, count(*) FROM base WHERE NOT success "
-                                    "GROUP BY 1 ORDER BY 2 DESC, 1", [ms]))
+                                    "GROUP BY 1 ORDER BY 2 DESC, 1"))
+    con.unregister("_report_base")
     return MissionReport(
         mission_ids=tuple(ms), interactions=int(n_int), successes=int(n_succ), predicted=n_pred,
         accuracy=_ratio(ff + ss, n_pred), precision=_ratio(ss, fs + ss), recall=_ratio(ss, sf + ss),
@@ -249,7 +252,7 @@ def build_report(store: str | Path, missions: Sequence[str] | None = None, disca
 def running_accuracy(con, mission: str) -> tuple[np.ndarray, np.ndarray]:
     """Figure 5, recorded order: (interaction ordinal 1..n among interactions with an
     outcome, running prequential accuracy so far; NaN before the first usable prediction)."""
-    t = con.execute(_BASE + """
+    t = con.execute("WITH base AS (" + _BASE_SELECT + ")" + """
         SELECT row_number() OVER w AS k,
                sum(CASE WHEN p_success IS NULL THEN 0 WHEN (p_success >= 0.5) = success THEN 1 ELSE 0 END) OVER w AS c,
                count(p_success) OVER w AS m

@@ -357,7 +357,7 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
 
     t0 = time.perf_counter()
     con = con or open_store(store)
-    missions = [r[0] for r in con.execute("SELECT DISTINCT mission_id FROM interactions").fetchall()]
+    missions = [r[0] for r in con.execute("SELECT DISTINCT mission_id FROM detections").fetchall()]
     if not missions:
         raise StoreError("the store holds no interactions", reason="empty_store", field="store", value=str(store))
     if mission not in missions:
