@@ -94,7 +94,7 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
         for m in ms:
             recorded[m] = R.running_accuracy(con, m)
             if shuffles:
-                sig_m, succ_m, _ = R.features_and_outcomes(con, [m])
+                sig_m, succ_m, _ = (sigma, success, None) if len(ms) == 1 else R.features_and_outcomes(con, [m])
                 curves, engine = R.shuffled_accuracy_curves(sig_m, succ_m, shuffles, shuffle_seed)
                 shuffled[m] = curves
                 if engine != "river":
