@@ -111,8 +111,11 @@ def fig5_accuracy(recorded: Mapping[str, tuple[np.ndarray, np.ndarray]],
                 label=f"{label}: recorded order" if several else f"recorded order ({label})")
     ax.axvline(initial, color="k", lw=1, ls="-.", label=f"end of initial learning ({initial})")
     ax.set_ylim(0, 1)
+    n_max = max((len(k) for k, _ in recorded.values()), default=0)
+    if n_max > 10_000:  # a linear axis would hide the initial learning phase
+        ax.set_xscale("log")
     ax.set_xlim(left=1)
-    ax.set_xlabel("interaction (mission order, 1 = first)")
+    ax.set_xlabel("interaction (mission order, 1 = first)" + (", log scale" if n_max > 10_000 else ""))
     ax.set_ylabel("running prequential accuracy (fraction correct)")
     ax.set_title("Fig. 5 · Accuracy development: predicted vs actual outcome" + (f"\n{note}" if note else ""))
     ax.grid(alpha=0.3)
