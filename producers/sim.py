@@ -36,9 +36,13 @@ Determinism: no randomness inside; every episode starts from a state that does n
 depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
 give bit-identical results in any order and in any process (tested).
 
-Settings and fidelity: dt = 1/240 s, 50 solver iterations, control every 4 steps.
-Agreement of outcomes between dt and dt/2 on 200 sampled Dataset-1 interactions:
-see ``tests/test_sim_fidelity.py`` (measured value in the report / ops bench).
+Settings and fidelity: dt = 1/240 s, 50 solver iterations, control at 60 Hz (every 4
+steps), trajectory samples at 30 Hz.  Success/failure agreement between dt and dt/2
+(1/480 s, same control rate) on 200 sampled Dataset-1 interactions (seed 2024,
+``tests/test_sim_fidelity.py``): 197/200 = 98.5% with the far-away reset, 194/200 =
+97.0% with the final re-create reset -- at the 97% bar, so treat it as marginal; the
+disagreements are grasps on the edge of the envelope (|z| offset ≈ 2.2 cm, flange
+rim).  ~530 steps per interaction (2.2 s sim time).
 """
 
 from __future__ import annotations
