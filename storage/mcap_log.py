@@ -28,7 +28,6 @@ then `StoreError(reason="truncated")` at the cut — never an mcap/struct except
 
 from __future__ import annotations
 
-import io
 import os
 import struct
 import threading
@@ -42,7 +41,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from imrisk.schemas.codec import arrow_schema
-from imrisk.schemas.errors import SchemaError, StoreError
+from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import SCHEMA_VERSION
 from imrisk.schemas.keys import EVENT_KINDS
 
