@@ -447,9 +447,13 @@ def _check_ros_covariance(cov: Sequence[float]) -> np.ndarray:
 
 
 def pose_cov_from_detection(d: Detection) -> PoseCovMsg:
-    """A Detection → PoseWithCovarianceStamped content (for export and the live bridge).
-    Without a full covariance, the diagonal is σ² (off-diagonals 0)."""
-    if d.covariance is not None:
+    """A Detection → PoseWithCovarianceStamped content (for export).
+
+    The full covariance when the detection has one whose diagonal is σ² (σ is what the
+    model saw); otherwise diag(σ²) with zero off-diagonals."""
+    if d.covariance is not None and all(
+            math.isclose(math.sqrt(max(d.covariance[7 * i], 0.0)), d.sigma[i], rel_tol=1e-9, abs_tol=1e-15)
+            for i in range(6)):
         cov = tuple(float(x) for x in d.covariance)
     else:
         cov = tuple(float(d.sigma[i]) ** 2 if i == j else 0.0 for i in range(6) for j in range(6))

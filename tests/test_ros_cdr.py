@@ -167,3 +167,12 @@ def test_rotation_block_in_body_frame_is_a_similarity():
     q = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
     body = ros.rotation_block_in_body_frame(cov.ravel(), q)
     assert np.allclose(np.diag(body), [4e-4, 1e-4, 9e-4])
+
+
+def test_export_mapping_keeps_sigma_the_model_saw():
+    from imrisk.schemas.testing import example_events
+    d = example_events()["detection"]  # its covariance diagonal (1e-4) disagrees with its sigma
+    m = ros.pose_cov_from_detection(d)
+    assert [m.covariance[7 * i] for i in range(6)] == [s * s for s in d.sigma]
+    back = ros.detection_from_pose_cov(m, mission_id="m", interaction_id=1)
+    assert back.sigma == pytest.approx(d.sigma, abs=1e-15)
