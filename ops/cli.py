@@ -78,6 +78,12 @@ command("bench", "run the benchmarks and print ratios against their baselines", 
     _lazy("imrisk.ops.cmd_bench"))
 
 
+command("ingest", "ROS 2 bag (PoseWithCovarianceStamped) -> Detections into a mission or the store",
+        "imrisk.ops.cmd_ingest:run")(_lazy("imrisk.ops.cmd_ingest"))
+command("ros-bridge", "join a ROS 2 graph over rmw_zenoh: poses in, predictions out", "imrisk.ops.cmd_ros_bridge:run")(
+    _lazy("imrisk.ops.cmd_ros_bridge"))
+command("ros-export", "export a mission as a ros2-profile MCAP (CDR) for ROS tools and Foxglove",
+        "imrisk.ops.cmd_ros_export:run")(_lazy("imrisk.ops.cmd_ros_export"))
 command("status", "live health and counters of every component", "imrisk.ops.cmd_status:run")(
     _lazy("imrisk.ops.cmd_status"))
 
