@@ -108,16 +108,20 @@ def _json_default(v):
     return str(v)
 
 
-def run_statement(con, sql: str, args: argparse.Namespace, stdout: TextIO = sys.stdout) -> None:
+def run_statement(con, sql: str, args: argparse.Namespace, stdout: TextIO | None = None) -> None:
     from imrisk.storage.catalog import query
 
-    _emit(query(con, sql), args.format, args.out, args.max_rows, stdout)
+    # resolve the streams at call time: a default bound at import would pin whatever
+    # sys.stdout was then (a test's capture, an embedding program's redirect)
+    _emit(query(con, sql), args.format, args.out, args.max_rows, stdout or sys.stdout)
 
 
-def prompt(con, args: argparse.Namespace, stdin: TextIO = sys.stdin, stdout: TextIO = sys.stdout,
-           stderr: TextIO = sys.stderr) -> int:
+def prompt(con, args: argparse.Namespace, stdin: TextIO | None = None, stdout: TextIO | None = None,
+           stderr: TextIO | None = None) -> int:
     """Read statements ending in ';' until .quit / EOF. Returns 2 if any failed (piped), else 0."""
     from imrisk.schemas.errors import ImriskError
+
+    stdin, stdout, stderr = stdin or sys.stdin, stdout or sys.stdout, stderr or sys.stderr
 
     tty = stdin.isatty()
     failed = False
