@@ -78,7 +78,12 @@ class Grant:
 
 
 def _publish(*keys: str) -> list[Grant]:
-    return [Grant(("put",), "ingress", keys)]
+    # A zenoh 1.x client publisher sends only once it knows a matching subscriber exists
+    # (write-side filtering), learned from the router's declare_subscriber. ACL checks that
+    # declaration's own key expression by inclusion: a recorder on `imrisk/*/*/*` is only
+    # announced under a grant that includes it, hence the wide egress key here. The
+    # publisher learns which key expressions are subscribed, never any data.
+    return [Grant(("put",), "ingress", keys), Grant(("declare_subscriber",), "egress", ROUTED)]
 
 
 def _subscribe(*keys: str) -> list[Grant]:
@@ -91,7 +96,9 @@ def _serve(*keys: str) -> list[Grant]:
 
 
 def _ask(*keys: str) -> list[Grant]:
-    return [Grant(("query",), "ingress", keys), Grant(("reply",), "egress", keys)]
+    # as for publishers: a querier learns where queryables are from declare_queryable
+    return [Grant(("query",), "ingress", keys), Grant(("reply",), "egress", keys),
+            Grant(("declare_queryable",), "egress", ROUTED)]
 
 
 # role -> what it may do. Everything not granted is denied (default_permission "deny").

@@ -1,0 +1,240 @@
+"""The locked-down bus: a real TLS router process (`imrisk router`) with mTLS, user/password
+authentication and default-deny access control, on loopback.
+
+What eclipse-zenoh 1.10.2's Python wheel does, asserted exactly:
+- a client that cannot authenticate (no CA, no client certificate, no or wrong password)
+  gets no session at all: `zenoh.open` in client mode raises, so `Bus.open` raises BusError;
+- a forbidden put is dropped at the router: the publisher sees no error, a subscriber
+  behind the router never receives it;
+- a forbidden subscription is not registered: nothing is forwarded to it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from imrisk.ops.security import ROLES, client_config, render_secure
+from imrisk.schemas import BusError
+from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.testing import example_events, free_port
+
+OPS = Path(__file__).resolve().parents[1] / "ops"
+M = "m-sec"
+SETTLE_S = 0.8
+ROUTER_WITH_ACL_LOG = "import sys, zenoh; zenoh.try_init_log_from_env(); from imrisk.ops.cli import main; sys.exit(main(sys.argv[1:]))"  # declarations propagate client -> router -> client
+
+
+def _wait(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pki")
+    subprocess.run(["bash", str(OPS / "make_certs.sh"), str(d)], check=True, capture_output=True, timeout=120,
+                   env={"PATH": "/usr/bin:/bin", "ROUTERS": "router",
+                        "IDENTITIES": "perception sim predictor recorder vessel mission"})
+    return d
+
+
+@pytest.fixture(scope="module")
+def deployment(certs, tmp_path_factory):
+    """A secured one-machine deployment rendered by ops/security.py, its router running."""
+    out = tmp_path_factory.mktemp("deploy")
+    port = free_port()
+    files = render_secure(out, certs, "one-machine", ports={"router": port})
+    import json
+    passwords = json.loads(files["passwords.json"].read_text())
+    ep = f"tls/127.0.0.1:{port}"
+    log = out / "router.log"
+    # `imrisk router` itself, with zenoh's ACL decisions logged (zenoh-python logs only when told to)
+    env = dict(os.environ, RUST_LOG="zenoh::net::routing::interceptor::access_control=trace", NO_COLOR="1")
+    with open(log, "w") as out_f:  # zenoh's logger writes to stdout, like the router's banner
+        router = subprocess.Popen([sys.executable, "-c", ROUTER_WITH_ACL_LOG, "router", "--zenoh-config",
+                                   str(files["router"]), "--listen", ep], stdout=out_f, stderr=subprocess.STDOUT, env=env)
+    try:
+        assert _wait(lambda: "listening on " + ep in log.read_text() or router.poll() is not None, 30)
+        assert router.poll() is None, log.read_text()
+        yield {"ep": ep, "certs": certs, "pw": passwords, "files": files, "log": log}
+    finally:
+        router.terminate()
+        assert router.wait(timeout=15) == 0
+
+
+def _acl_decisions(log: Path) -> list[tuple[str, str, str]]:
+    """(session zid, "authorized"/"unauthorized", key) for every put the router received.
+
+    zenoh's ACL logs one such trace line per message it checks against its cache.
+    """
+    pat = re.compile(r"Using cached result: ([0-9a-f]+) is (authorized|unauthorized) to Put \(ingress\) on (\S+)")
+    return [m.groups() for m in pat.finditer(log.read_text())]
+
+
+def _as(d, user, *, password=None, cert=None):
+    cert = user if cert is None else cert
+    return Bus.open(client_config([d["ep"]], user=user, password=password or d["pw"][user], certs=d["certs"],
+                                  cert_name=cert), component=f"t-{user}")
+
+
+def test_make_certs_gives_a_router_cert_for_localhost_and_127_0_0_1(certs):
+    text = subprocess.run(["openssl", "x509", "-in", str(certs / "router.pem"), "-noout", "-ext", "subjectAltName"],
+                          capture_output=True, text=True, check=True).stdout
+    assert "DNS:localhost" in text and "IP Address:127.0.0.1" in text
+    for name in ("router", "perception", "vessel"):
+        ok = subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), str(certs / f"{name}.pem")],
+                            capture_output=True, text=True)
+        assert ok.returncode == 0, ok.stderr
+    assert (certs / "vessel.key").stat().st_mode & 0o077 == 0
+
+
+def test_the_router_config_is_tls_usrpwd_mtls_and_default_deny(deployment):
+    cfg = zenoh.Config.from_file(str(deployment["files"]["router"]))
+    import json
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    assert tls["enable_mtls"] is True and tls["listen_certificate"].endswith("router.pem")
+    assert json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file")).endswith("users.txt")
+    acl = json.loads(cfg.get_json("access_control"))
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    assert json.loads(cfg.get_json("listen/endpoints")) == [deployment["ep"]]
+
+
+@pytest.mark.parametrize("case", ["no_tls_trust", "no_client_cert", "no_password", "wrong_password",
+                                  "unknown_user", "plain_tcp"])
+def test_a_client_that_cannot_authenticate_gets_no_session(deployment, case):
+    d = deployment
+    ep, certs = d["ep"], d["certs"]
+    cfg = {
+        # no CA: the router's certificate is not trusted (rustls falls back to WebPKI roots)
+        "no_tls_trust": BusConfig(mode="client", connect=(ep,), extra={
+            "transport/auth/usrpwd/user": "vessel", "transport/auth/usrpwd/password": d["pw"]["vessel"]}),
+        # trusts the CA and has the password, but mTLS wants a client certificate
+        "no_client_cert": client_config([ep], user="vessel", password=d["pw"]["vessel"], certs=certs, mtls=False),
+        # TLS fully valid, no user/password
+        "no_password": client_config([ep], certs=certs, cert_name="vessel"),
+        "wrong_password": client_config([ep], user="vessel", password="guess", certs=certs, cert_name="vessel"),
+        "unknown_user": client_config([ep], user="mallory", password="x", certs=certs, cert_name="vessel"),
+        "plain_tcp": client_config([ep.replace("tls/", "tcp/")], user="vessel", password=d["pw"]["vessel"]),
+    }[case]
+    with pytest.raises(BusError) as err:
+        Bus.open(cfg, component="intruder").close()
+    assert err.value.reason == "open_failed" and "Unable to connect" in str(err.value)
+
+
+def test_the_same_client_with_its_credentials_does_connect(deployment):
+    with _as(deployment, "vessel") as bus:
+        assert str(bus.session.zid())
+
+
+def test_identities_without_the_right_cannot_publish_detections_or_outcomes(deployment):
+    d = deployment
+    seen = []
+    with _as(d, "recorder") as rec, _as(d, "vessel") as ves, _as(d, "predictor") as pred, \
+         _as(d, "perception") as perc, _as(d, "sim") as sim:
+        zid = {name: str(b.session.zid()) for name, b in
+               {"vessel": ves, "predictor": pred, "perception": perc, "sim": sim}.items()}
+        rec.subscribe(f"imrisk/{M}/*/*", lambda ev, key: seen.append(key))
+        time.sleep(SETTLE_S)
+        ev = example_events(M)
+        # forbidden: sent first, and each publisher gets no error (zenoh does not tell it)
+        ves.publisher(M, "detection", "vessel-1").put(ev["detection"])
+        ves.publisher(M, "outcome", "vessel-1").put(ev["outcome"])
+        pred.publisher(M, "outcome", "pred-1").put(ev["outcome"])
+        pred.publisher(M, "detection", "pred-1").put(ev["detection"])
+        perc.publisher(M, "outcome", "perc-1").put(ev["outcome"])
+        sim.publisher(M, "detection", "sim-1").put(ev["detection"])
+        sim.publisher(M, "prediction", "sim-1").put(ev["prediction"])
+        # allowed, after them on the same router
+        perc.publisher(M, "detection", "perc-1").put(ev["detection"])
+        sim.publisher(M, "outcome", "sim-1").put(ev["outcome"])
+        sim.publisher(M, "trajectory", "sim-1").put(ev["trajectory"])
+        pred.publisher(M, "prediction", "pred-1").put(ev["prediction"])
+        assert _wait(lambda: len(seen) >= 4), seen
+        time.sleep(0.5)
+    decisions = [x for x in _acl_decisions(d["log"]) if f"/{M}/" in x[2]]
+    assert sorted(seen) == sorted([f"imrisk/{M}/detection/perc-1", f"imrisk/{M}/outcome/sim-1",
+                                   f"imrisk/{M}/trajectory/sim-1", f"imrisk/{M}/prediction/pred-1"])
+    # the refused puts did reach the router and were dropped there
+    vessel = {x for x in decisions if x[0] == zid["vessel"]}
+    assert sorted(x for x in decisions if x[0] != zid["vessel"]) == sorted([
+        (zid["predictor"], "unauthorized", f"imrisk/{M}/outcome/pred-1"),
+        (zid["predictor"], "unauthorized", f"imrisk/{M}/detection/pred-1"),
+        (zid["perception"], "unauthorized", f"imrisk/{M}/outcome/perc-1"),
+        (zid["sim"], "unauthorized", f"imrisk/{M}/detection/sim-1"),
+        (zid["sim"], "unauthorized", f"imrisk/{M}/prediction/sim-1"),
+        (zid["perception"], "authorized", f"imrisk/{M}/detection/perc-1"),
+        (zid["sim"], "authorized", f"imrisk/{M}/outcome/sim-1"),
+        (zid["sim"], "authorized", f"imrisk/{M}/trajectory/sim-1"),
+        (zid["predictor"], "authorized", f"imrisk/{M}/prediction/pred-1"),
+    ])
+    # the vessel's puts are refused at the router too, or (timing-dependent) never leave its
+    # session at all: the router announces no subscriber to an identity without the right,
+    # and a zenoh 1.x client only sends once it knows a matching subscriber. Both seen.
+    assert vessel <= {(zid["vessel"], "unauthorized", f"imrisk/{M}/detection/vessel-1"),
+                      (zid["vessel"], "unauthorized", f"imrisk/{M}/outcome/vessel-1")}
+
+
+def test_a_vessel_identity_reads_predictions_and_history_and_nothing_else(deployment):
+    d = deployment
+    narrow, wide, replies = [], [], []
+    with _as(d, "recorder") as rec, _as(d, "predictor") as pred, _as(d, "perception") as perc, \
+         _as(d, "vessel") as ves, _as(d, "vessel") as ves_wide:
+        # the recorder serves history; the predictor serves rank
+        rec.declare(rec.session.declare_queryable(f"imrisk/{M}/history/*",
+                                                  lambda q: q.reply(str(q.key_expr), b"history")))
+        pred.declare(pred.session.declare_queryable(f"imrisk/{M}/rank", lambda q: q.reply(str(q.key_expr), b"rank")))
+        ves.subscribe(f"imrisk/{M}/prediction/*", lambda ev, key: narrow.append(key))
+        ves_wide.subscribe("imrisk/**", lambda ev, key: wide.append(key))  # not allowed: registered nowhere
+        time.sleep(SETTLE_S)
+        ev = example_events(M)
+        perc.publisher(M, "detection", "perc-1").put(ev["detection"])
+        pred.publisher(M, "prediction", "pred-1").put(ev["prediction"])
+        assert _wait(lambda: len(narrow) == 1)
+        hist = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/history/prediction", timeout=3.0) if r.ok]
+        rank = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/rank", timeout=1.5) if r.ok]
+        wide_seen = list(wide)
+        # nor may a vessel publish: from another vessel session (a session delivers its own
+        # puts to its own subscribers locally, without the router)
+        got_by_pred = []
+        pred.subscribe(f"imrisk/{M}/detection/*", lambda e, k: got_by_pred.append(k))
+        time.sleep(SETTLE_S)
+        ves_wide.publisher(M, "prediction", "vessel-1").put(ev["prediction"])
+        ves_wide.publisher(M, "detection", "vessel-1").put(ev["detection"])
+        time.sleep(0.5)
+        replies = (hist, rank)
+    assert narrow == [f"imrisk/{M}/prediction/pred-1"]
+    assert replies == ([b"history"], [])
+    assert wide_seen == []
+    assert got_by_pred == []
+
+
+def test_roles_grant_only_their_own_kinds():
+    """The ACL table itself: who may put which event kind (ingress puts)."""
+    def puts(role):
+        return {k.split("/")[2] for g in ROLES[role] if g.flow == "ingress" and "put" in g.messages
+                for k in g.key_exprs if k.startswith("imrisk/*/")}
+    assert puts("perception") == {"detection"}
+    assert puts("mission") == {"detection"}
+    assert puts("sim") == {"outcome", "trajectory"}
+    assert puts("predictor") == {"prediction", "metrics", "alert"}
+    assert puts("recorder") == set() and puts("vessel") == set()
+    vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
+    data = {x for x in vessel if x[0] != "declare_queryable"}
+    assert data == {("declare_subscriber", "ingress", "imrisk/*/prediction/*"), ("put", "egress", "imrisk/*/prediction/*"),
+                    ("query", "ingress", "imrisk/*/history/*"), ("reply", "egress", "imrisk/*/history/*")}
+    # besides, it is told where queryables are (key expressions only, egress)
+    assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in
+                                                                  ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**")}
