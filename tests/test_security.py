@@ -238,3 +238,40 @@ def test_roles_grant_only_their_own_kinds():
     # besides, it is told where queryables are (key expressions only, egress)
     assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in
                                                                   ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**")}
+
+
+def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
+    """`imrisk sim-worker` with the rendered client config: the mission identity hands it a
+    task, its Outcome and Trajectory reach the recorder identity — the role table fits the
+    worker's real keys (queryable, liveliness token, outcome/trajectory puts)."""
+    from dataclasses import replace
+
+    from imrisk.schemas import decode_one, encode
+
+    d = deployment
+    seen = []
+    worker = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--zenoh-config",
+                               str(d["files"]["client-sim"]), "--mode", "client", "--connect", d["ep"],
+                               "--id", "sim-t1", "--max-tasks", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    try:
+        assert "sim-worker sim-t1 joined" in worker.stdout.readline()
+        with _as(d, "recorder") as rec, _as(d, "mission") as mission:
+            rec.subscribe(f"imrisk/{M}/*/*", lambda ev, key: seen.append(key))
+            assert _wait(lambda: any(str(r.ok.key_expr) == "imrisk/@sim/sim-t1"
+                                     for r in mission.session.liveliness().get("imrisk/@sim/*", timeout=2.0) if r.ok))
+            det = replace(example_events(M)["detection"], object_key="brass_pump_flange_v1",
+                          task_key="pick_place_x20cm_rz90")  # the task the worker simulates
+            payload = encode(det)
+            rs = list(mission.session.get("imrisk/@sim/sim-t1/run", payload=payload, timeout=60.0))
+            assert [r.err.payload.to_bytes() for r in rs if r.err] == []
+            replies = [r.ok.payload.to_bytes() for r in rs if r.ok]
+            assert len(replies) == 1
+            oc = decode_one(replies[0], expect_kind="outcome")
+            assert oc.worker == "sim-t1" and oc.mission_id == M
+            assert _wait(lambda: {f"imrisk/{M}/outcome/sim-t1", f"imrisk/{M}/trajectory/sim-t1"} <= set(seen))
+        assert worker.wait(timeout=30) == 0
+    finally:
+        if worker.poll() is None:
+            worker.terminate()
+            worker.wait(timeout=10)
