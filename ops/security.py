@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+EXAMPLE_PKI = Path("/etc/imrisk/pki")  # only in the committed example
 
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
@@ -351,12 +352,22 @@ def render_secure(out: Path | str, certs: Path | str, topology: str = "one-machi
     sec = {"certs": Path(certs).resolve(), "dictionary": dictionary.resolve(), "passwords": passwords, "mtls": mtls,
            "client_users": {u: u for u in users}}
     files = render_topology(topology, out, ports=ports, scheme="tls", security=sec)
+    for f in files.values():  # they hold passwords (clients, dialling routers)
+        f.chmod(0o600)
     return files | {"users.txt": dictionary, "passwords.json": pw}
 
 
 def render_committed(out: Path | str = CONFIG_DIR) -> dict[str, Path]:
     """The plain-tcp topology configs committed in ops/configs (loopback stand-ins for hosts)."""
-    return render_topology("one-machine", out) | render_topology("sim-farm", out)  # sim-farm ⊃ vessel-rov-shore
+    files = render_topology("one-machine", out) | render_topology("sim-farm", out)  # sim-farm ⊃ vessel-rov-shore
+    # for review: what a locked-down router looks like (render_secure makes the real ones)
+    example = router_config("router", listen=["tls/127.0.0.1:7447"], certs=EXAMPLE_PKI,
+                            dictionary_file=EXAMPLE_PKI.parent / "users.txt", identities=default_identities())
+    files["secure-router.example"] = write_json5(
+        Path(out) / "secure-router.example.json5", example,
+        "EXAMPLE (for review) of a locked-down router: TLS with mTLS, user/password, default-deny ACL.\n"
+        "Real ones: python -m imrisk.ops.security render DIR --certs PKI (fresh passwords, your paths).")
+    return files
 
 
 def main(argv: Sequence[str] | None = None) -> int:

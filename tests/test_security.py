@@ -110,6 +110,8 @@ def test_the_router_config_is_tls_usrpwd_mtls_and_default_deny(deployment):
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert all(r["permission"] == "allow" for r in acl["rules"])
     assert json.loads(cfg.get_json("listen/endpoints")) == [deployment["ep"]]
+    for name in ("client-vessel", "users.txt", "passwords.json"):  # they hold passwords
+        assert deployment["files"][name].stat().st_mode & 0o077 == 0, name
 
 
 @pytest.mark.parametrize("case", ["no_tls_trust", "no_client_cert", "no_password", "wrong_password",

@@ -72,7 +72,7 @@ def test_committed_configs_are_the_rendered_ones_and_listen_on_loopback_only(tmp
         assert (CONFIG_DIR / p.name).read_text() == p.read_text(), f"re-run: python -m imrisk.ops.security committed"
         cfg = zenoh.Config.from_file(str(CONFIG_DIR / p.name))
         for ep in json.loads(cfg.get_json("listen/endpoints")):
-            assert ep.startswith("tcp/127.0.0.1:"), (p.name, ep)
+            assert ep.startswith(("tcp/127.0.0.1:", "tls/127.0.0.1:")), (p.name, ep)
     router = zenoh.Config.from_file(str(CONFIG_DIR / "router.json5"))
     assert json.loads(router.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
 
@@ -108,17 +108,21 @@ def certs(tmp_path_factory):
     return d
 
 
-def test_locked_down_sim_farm_across_five_routers(tmp_path, certs):
-    """TLS+mTLS+usrpwd+ACL on every router: ROV perception -> shore recorder and vessel;
-    vessel mission -> farm-a worker task -> Outcome at the shore recorder; vessel history query."""
+@pytest.mark.parametrize("mtls", [True, False], ids=["mtls", "server-tls-only"])
+def test_locked_down_sim_farm_across_five_routers(tmp_path, certs, mtls):
+    """TLS+usrpwd+ACL on every router (clients with or without certificates): ROV perception
+    -> shore recorder; vessel mission -> farm-a worker task -> Outcome at the shore recorder;
+    vessel history query; a vessel Outcome is dropped."""
     ports = _ports("sim-farm")
     ep = {n: f"tls/127.0.0.1:{p}" for n, p in ports.items()}
-    files = render_secure(tmp_path, certs, "sim-farm", ports=ports,
+    files = render_secure(tmp_path, certs, "sim-farm", ports=ports, mtls=mtls,
                           users=("perception", "sim", "recorder", "mission", "vessel"))
+    tls = json.loads(zenoh.Config.from_file(str(files["shore-router"])).get_json("transport/link/tls"))
+    assert tls["enable_mtls"] is mtls
     pw = json.loads(files["passwords.json"].read_text())
 
     def as_(user, router):
-        return Bus.open(client_config([ep[router]], user=user, password=pw[user], certs=certs, cert_name=user), user)
+        return Bus.open(client_config([ep[router]], user=user, password=pw[user], certs=certs, cert_name=user, mtls=mtls), user)
 
     recorded, vessel_preds = [], []
     with routers(files, list(ports), ep), ExitStack() as stack:
