@@ -50,3 +50,14 @@ def example_events(mission_id: str = "m-test", interaction_id: int = 1) -> dict[
         "gap": Gap(mission_id=mission_id, source="example-1", seq=1, observed_source="perception-1", observed_kind="detection",
                    expected_seq=3, received_seq=5),
     }
+
+
+def wait_until(pred, timeout: float = 10.0, poll_s: float = 0.02) -> bool:
+    """Poll `pred` until it is true or `timeout` seconds pass; returns its last value."""
+    import time
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())

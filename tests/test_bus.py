@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from imrisk.schemas.testing import wait_until
 import subprocess
 import sys
 import textwrap
@@ -33,12 +34,7 @@ PUBLISHER = textwrap.dedent("""
 
 
 def _wait(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 def test_two_processes_exchange_every_event_type(endpoint):

@@ -3,6 +3,7 @@ dead letters and gaps, replay to the bus, and the CLI commands."""
 
 from __future__ import annotations
 
+from imrisk.schemas.testing import wait_until
 import argparse
 import io
 import json
@@ -22,12 +23,7 @@ from imrisk.storage import connect, fetch_history, list_segments, query, read_mi
 
 
 def _wait(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome")):

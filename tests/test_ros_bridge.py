@@ -3,6 +3,7 @@ rmw_zenoh does: topic key, liveliness tokens, 33-byte attachment, CDR payload.""
 
 from __future__ import annotations
 
+from imrisk.schemas.testing import wait_until
 import struct
 import time
 
@@ -24,12 +25,7 @@ PRED_KEY = ("0/imrisk/prediction/std_msgs::msg::dds_::Float64MultiArray_/"
 
 
 def _wait(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 def _pose_cdr(k: int) -> bytes:

@@ -11,6 +11,7 @@ What eclipse-zenoh 1.10.2's Python wheel does, asserted exactly:
 
 from __future__ import annotations
 
+from imrisk.schemas.testing import wait_until
 import os
 import re
 import subprocess
@@ -33,12 +34,7 @@ ROUTER_WITH_ACL_LOG = "import sys, zenoh; zenoh.try_init_log_from_env(); from im
 
 
 def _wait(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 @pytest.fixture(scope="module")

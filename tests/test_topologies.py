@@ -13,6 +13,7 @@ stand-in host, clients attached to different routers.
 
 from __future__ import annotations
 
+from imrisk.schemas.testing import wait_until
 import json
 import subprocess
 import sys
@@ -32,12 +33,7 @@ M = "m-topo"
 
 
 def _wait(pred, timeout=15.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
+    return wait_until(pred, timeout)
 
 
 @contextmanager
