@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
                                      default_policy=default_policy).start()
         rerun = None
         if args.rerun:
-            from imrisk.consumers.rerun_log import attach_live
+            from imrisk.consumers.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
             procs += _spawn_workers(args.workers, args.listen, mission_id)

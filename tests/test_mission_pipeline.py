@@ -74,3 +74,23 @@ def test_bad_plan_is_a_typed_error_naming_the_field(field, kw):
     with pytest.raises(Exception) as e:
         MissionPlan(mission, **args)
     assert getattr(e.value, "field", None) == field
+
+
+def test_mission_run_cli_stores_the_mission_and_streams_it_to_rerun(tmp_path, endpoint):
+    import json as _json
+    from rerun.chunk import RrdReader
+    from imrisk.storage.catalog import connect
+    rrd = tmp_path / "live.rrd"
+    proc = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--store", str(tmp_path / "s"),
+                           "--interactions", "6", "--workers", "1", "--listen", endpoint, "--mission-id", "m-cli",
+                           "--rerun", f"save:{rrd}", "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = _json.loads(proc.stdout.strip().splitlines()[-1])
+    for k in ("mission_id", "interactions", "successes", "failure_modes", "wall_s", "interactions_per_s"):
+        assert k in summary
+    assert summary["interactions"] == 6
+    con = connect(tmp_path / "s")
+    n, npred, nout = con.sql("SELECT count(*), count(prediction_status), count(success) FROM interactions").fetchall()[0]
+    assert (n, npred, nout) == (6, 6, 6)
+    entities = {str(c.entity_path) for c in RrdReader(str(rrd)).stream().to_chunks()}
+    assert "/log/interactions" in entities and any(e.startswith("/metrics/") for e in entities)
