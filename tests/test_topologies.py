@@ -156,3 +156,45 @@ def test_locked_down_sim_farm_across_five_routers(tmp_path, certs, mtls):
         assert [r for r in ves.session.get("imrisk/@sim/sim-a1/run", timeout=1.5) if r.ok] == []
         assert vessel_preds == []  # nobody published a prediction
     assert f"imrisk/{M}/outcome/vessel-x" not in recorded
+
+
+@pytest.mark.parametrize("drop", [None, "routers-policy", "routers-by-cert"])
+def test_without_trusting_the_other_routers_nothing_crosses(tmp_path, certs, drop):
+    """Default deny applies to router links too. Dropping the `routers` policy stops
+    everything; keeping only its user-name subject stops it as well, because usrpwd is
+    one-way: the dialling router cannot know the listener by user name, only by its
+    certificate's common name. (drop=None: the same edit-and-start path with nothing removed, as a control.)"""
+    names = ["vessel-router", "rov-router", "shore-router"]
+    ports = _ports("vessel-rov-shore")
+    ep = {n: f"tls/127.0.0.1:{p}" for n, p in ports.items()}
+    files = render_secure(tmp_path, certs, "vessel-rov-shore", ports=ports, users=("perception", "recorder"))
+    pw = json.loads(files["passwords.json"].read_text())
+    for n in names:
+        text = files[n].read_text()
+        cfg = json.loads("\n".join(line for line in text.splitlines() if not line.startswith("//")))
+        acl = cfg["access_control"]
+        if drop is None:
+            pass
+        elif drop == "routers-policy":
+            acl["policies"] = [p for p in acl["policies"] if p["id"] != "routers"]
+        else:
+            acl["subjects"] = [s for s in acl["subjects"] if s["id"] != "routers-by-cert"]
+            for p in acl["policies"]:
+                p["subjects"] = [s for s in p["subjects"] if s != "routers-by-cert"]
+        files[n].write_text(json.dumps(cfg))
+    got = []
+    with routers(files, names, ep), \
+         Bus.open(client_config([ep["shore-router"]], user="recorder", password=pw["recorder"], certs=certs,
+                                cert_name="recorder"), "rec") as rec, \
+         Bus.open(client_config([ep["rov-router"]], user="perception", password=pw["perception"], certs=certs,
+                                cert_name="perception"), "perc") as perc:
+        rec.subscribe(f"imrisk/{M}/*/*", lambda ev, key: got.append(key))
+        pub = perc.publisher(M, "detection", "perception-rov")
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end and not (drop is None and got):
+            pub.put(example_events(M)["detection"])
+            time.sleep(0.2)
+    if drop is None:
+        assert got and got[0] == f"imrisk/{M}/detection/perception-rov"
+    else:
+        assert got == []
