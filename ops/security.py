@@ -34,7 +34,7 @@ import argparse
 import json
 import secrets
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
@@ -274,7 +274,6 @@ class Topology:
     name: str
     doc: str
     routers: tuple[RouterSpec, ...]
-    extra_clients: dict = field(default_factory=dict)
 
 
 TOPOLOGIES: dict[str, Topology] = {t.name: t for t in (

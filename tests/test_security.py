@@ -149,6 +149,9 @@ def test_identities_without_the_right_cannot_publish_detections_or_outcomes(depl
         zid = {name: str(b.session.zid()) for name, b in
                {"vessel": ves, "predictor": pred, "perception": perc, "sim": sim}.items()}
         rec.subscribe(f"imrisk/{M}/*/*", lambda ev, key: seen.append(key))
+        pred_in = []  # the predictor's own inputs
+        for kind in ("detection", "outcome"):
+            pred.subscribe(f"imrisk/{M}/{kind}/*", lambda ev, key: pred_in.append(key))
         time.sleep(SETTLE_S)
         ev = example_events(M)
         # forbidden: sent first, and each publisher gets no error (zenoh does not tell it)
@@ -164,8 +167,11 @@ def test_identities_without_the_right_cannot_publish_detections_or_outcomes(depl
         sim.publisher(M, "outcome", "sim-1").put(ev["outcome"])
         sim.publisher(M, "trajectory", "sim-1").put(ev["trajectory"])
         pred.publisher(M, "prediction", "pred-1").put(ev["prediction"])
-        assert _wait(lambda: len(seen) >= 4), seen
+        assert _wait(lambda: len(seen) >= 4 and len(pred_in) >= 2), (seen, pred_in)
         time.sleep(0.5)
+    # (its own puts reach its own subscribers inside its session, router or not)
+    assert sorted(k for k in pred_in if not k.endswith("/pred-1")) == [f"imrisk/{M}/detection/perc-1",
+                                                                       f"imrisk/{M}/outcome/sim-1"]
     decisions = [x for x in _acl_decisions(d["log"]) if f"/{M}/" in x[2]]
     assert sorted(seen) == sorted([f"imrisk/{M}/detection/perc-1", f"imrisk/{M}/outcome/sim-1",
                                    f"imrisk/{M}/trajectory/sim-1", f"imrisk/{M}/prediction/pred-1"])
