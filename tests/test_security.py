@@ -121,7 +121,11 @@ def test_a_client_that_cannot_authenticate_gets_no_session(deployment, case):
     ep, certs = d["ep"], d["certs"]
     cfg = {
         # no CA: the router's certificate is not trusted (rustls falls back to WebPKI roots)
+        # (it has its client certificate and password)
         "no_tls_trust": BusConfig(mode="client", connect=(ep,), extra={
+            "transport/link/tls/enable_mtls": True,
+            "transport/link/tls/connect_certificate": str(certs / "vessel.pem"),
+            "transport/link/tls/connect_private_key": str(certs / "vessel.key"),
             "transport/auth/usrpwd/user": "vessel", "transport/auth/usrpwd/password": d["pw"]["vessel"]}),
         # trusts the CA and has the password, but mTLS wants a client certificate
         "no_client_cert": client_config([ep], user="vessel", password=d["pw"]["vessel"], certs=certs, mtls=False),
