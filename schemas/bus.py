@@ -64,7 +64,7 @@ class BusConfig:
     first and the other fields override only what they set explicitly.
     """
 
-    mode: str = "peer"
+    mode: str | None = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: str | None = None
@@ -72,7 +72,7 @@ class BusConfig:
     extra: dict = field(default_factory=dict)
 
     def to_zenoh(self) -> zenoh.Config:
-        if self.mode not in ("peer", "client", "router"):
+        if self.mode is not None and self.mode not in ("peer", "client", "router"):
             raise BusError("mode must be peer, client or router", reason="bad_mode", field="mode", value=self.mode)
         if self.config_file:
             path = Path(self.config_file)
@@ -87,7 +87,8 @@ class BusConfig:
             cfg.insert_json5("scouting/multicast/enabled", "false")
             cfg.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
         try:
-            cfg.insert_json5("mode", json.dumps(self.mode))
+            if self.mode is not None or not self.config_file:
+                cfg.insert_json5("mode", json.dumps(self.mode or "peer"))
             if self.listen or not self.config_file:
                 cfg.insert_json5("listen/endpoints", json.dumps([_check_endpoint(e) for e in self.listen]))
             if self.connect:
