@@ -51,7 +51,6 @@ class PredictorService:
         self.history = history
         self.source = source or incarnation_id("predictor")
         self._q: queue.Queue = queue.Queue()
-        self._pubs: dict[tuple[str, str], object] = {}
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -118,11 +117,7 @@ class PredictorService:
 
     def _publish(self, events: list[Event]) -> None:
         for ev in events:
-            key = (ev.mission_id, ev.KIND)
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = self.bus.publisher(ev.mission_id, ev.KIND, self.source)
-            pub.put(ev)
+            self.bus.publisher(ev.mission_id, ev.KIND, self.source).put(ev)
             self.published += 1
 
     def wait_idle(self, timeout_s: float = 30.0) -> bool:

@@ -58,7 +58,6 @@ class SimWorker:
         self.worker_id = worker_id or incarnation_id("sim")
         self._factory = simulator_factory
         self._sims: dict[tuple[str, str], Simulator] = {}
-        self._pubs: dict[tuple[str, str], object] = {}
         self.done = 0
         self.rejected = 0
 
@@ -68,19 +67,14 @@ class SimWorker:
             self._sims[key] = self._factory(task_for(*key))
         return self._sims[key]
 
-    def _publisher(self, mission: str, kind: str):
-        if (mission, kind) not in self._pubs:
-            self._pubs[(mission, kind)] = self.bus.publisher(mission, kind, self.worker_id)
-        return self._pubs[(mission, kind)]
-
     def handle(self, payload: bytes) -> Outcome:
         det = decode_one(payload, expect_kind="detection")
         assert isinstance(det, Detection)
         sim = self._sim(det)
         res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
         oc, tr = outcome_events(det, res, self.worker_id)
-        (oc,) = self._publisher(det.mission_id, "outcome").put(oc)
-        self._publisher(det.mission_id, "trajectory").put(tr)
+        (oc,) = self.bus.publisher(det.mission_id, "outcome", self.worker_id).put(oc)
+        self.bus.publisher(det.mission_id, "trajectory", self.worker_id).put(tr)
         self.done += 1
         return oc
 

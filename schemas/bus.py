@@ -176,6 +176,7 @@ class Bus:
         self.component = check_id("component", component)
         self.counters = Counters()
         self._closeables: list = []
+        self._publishers: dict[str, EventPublisher] = {}
         self._closed = False
 
     @classmethod
@@ -188,8 +189,18 @@ class Bus:
         return cls(session, component)
 
     def publisher(self, mission_id: str, kind: str, source: str, first_seq: int = 1) -> EventPublisher:
-        p = EventPublisher(self, mission_id, kind, source, first_seq)
-        self._closeables.append(p)
+        """The one publisher of this session for ``imrisk/<mission>/<kind>/<source>``.
+
+        Asking again for the same key returns the same publisher, so its seq keeps
+        counting: two publishers of one stream would both start at ``first_seq`` and
+        the second one's events would be dropped as duplicates. ``first_seq`` applies
+        when the stream's publisher is first declared.
+        """
+        key = event_key(mission_id, kind, source)
+        p = self._publishers.get(key)
+        if p is None:
+            p = self._publishers[key] = EventPublisher(self, mission_id, kind, source, first_seq)
+            self._closeables.append(p)
         return p
 
     def subscribe(self, key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw) -> EventSubscriber:

@@ -112,3 +112,14 @@ def test_router_command_routes_between_clients(endpoint):
     finally:
         router.terminate()
         assert router.wait(timeout=10) == 0
+
+
+def test_one_publisher_per_stream_so_seq_keeps_counting(endpoint):
+    with Bus.open(BusConfig(listen=(endpoint,)), component="pub") as bus:
+        a = bus.publisher("m-test", "detection", "p-1")
+        a.put(example_events()["detection"])
+        b = bus.publisher("m-test", "detection", "p-1")
+        assert b is a
+        (ev,) = b.put(example_events()["detection"])
+        assert ev.seq == 2
+        assert bus.publisher("m-test", "outcome", "p-1") is not a
