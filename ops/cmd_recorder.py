@@ -77,19 +77,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    """Standalone entry (``python -m imrisk.ops.cmd_recorder ...``), same exit codes as the CLI."""
+    """``python -m imrisk.ops.cmd_recorder``: the `imrisk recorder` command itself."""
     import sys
 
-    from imrisk.schemas.errors import ImriskError
+    from imrisk.ops.cli import main as cli_main
 
-    p = argparse.ArgumentParser(prog="imrisk recorder")
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except ImriskError as err:
-        print(f"imrisk recorder: {err}", file=sys.stderr)
-        return 2
+    return cli_main(["recorder", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -103,18 +103,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
+    """``python -m imrisk.ops.cmd_replay_bus``: the `imrisk replay` command itself."""
     import sys
 
-    from imrisk.schemas.errors import ImriskError
+    from imrisk.ops.cli import main as cli_main
 
-    p = argparse.ArgumentParser(prog="imrisk replay")
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except ImriskError as err:
-        print(f"imrisk replay: {err}", file=sys.stderr)
-        return 2
+    return cli_main(["replay", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

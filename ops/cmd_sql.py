@@ -163,16 +163,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    from imrisk.schemas.errors import ImriskError
+    """``python -m imrisk.ops.cmd_sql``: the `imrisk sql` command itself."""
+    import sys
 
-    p = argparse.ArgumentParser(prog="imrisk sql")
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except ImriskError as err:
-        print(f"imrisk sql: {err}", file=sys.stderr)
-        return 2
+    from imrisk.ops.cli import main as cli_main
+
+    return cli_main(["sql", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
