@@ -41,13 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
+    """What MissionPlan cannot see (it validates interactions, in-flight, perception, protocol)."""
     from imrisk.schemas.errors import ConfigError
-    if args.interactions < 1:
-        raise ConfigError("must be >= 1", field="--interactions", value=args.interactions)
     if args.workers < 0 or args.workers > 64:
         raise ConfigError("must be 0..64", field="--workers", value=args.workers)
-    if args.in_flight is not None and args.in_flight < 1:
-        raise ConfigError("must be >= 1", field="--in-flight", value=args.in_flight)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
@@ -68,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     default_policy, policies = load_policies(args.policy)
     store = Path(args.store)
     procs: list[subprocess.Popen] = []
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _interrupt)  # stop like Ctrl-C: workers ended, store flushed
     if args.connect:
         return _run_connected(args, plan)
     with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
@@ -94,13 +91,18 @@ def run(args: argparse.Namespace) -> int:
                 rerun.close()
             predictor.close(final_metrics=False)
             recorder.close()
-        summary.update(_prediction_summary(predictor))
+        summary.update(_models_summary(predictor.core.metrics_event(k, mission_id) for k in predictor.core.models))
+        summary["predictor"] = dict(predictor.core.counts)
         summary["store"] = str(store)
     if args.json:
         print(json.dumps(summary))
     else:
         _print_summary(summary)
     return 0
+
+
+def _interrupt(*_) -> None:
+    raise KeyboardInterrupt
 
 
 def _spawn_workers(n: int, endpoint: str, prefix: str) -> list[subprocess.Popen]:
@@ -136,26 +138,22 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
                 time.sleep(0.1)
     finally:
         _stop_all(procs)
-    models = {k: {"n_predicted": m.n_predicted, "accuracy": m.accuracy, "brier": m.brier, "log_loss": m.log_loss,
-                  "ece": m.ece, "confusion": {"FF": m.cm_ff, "FS": m.cm_fs, "SF": m.cm_sf, "SS": m.cm_ss}}
-              for k, m in latest.items()}
-    first = next(iter(models.values()), {})
-    summary.update({"accuracy": first.get("accuracy"), "confusion": first.get("confusion"), "models": models,
-                    "store": "(the pipeline's recorder)"})
+    summary.update(_models_summary(latest.values()))
+    summary["store"] = "(the pipeline's recorder)"
     print(json.dumps(summary)) if args.json else _print_summary(summary)
     return 0
 
 
-def _prediction_summary(predictor) -> dict:
+def _models_summary(metrics) -> dict:
+    """Per model key, from Metrics events (embedded or received): one summary shape for both."""
     out = {}
-    for key, st in predictor.core.models.items():
-        s = st.metrics.snapshot()
-        out[key] = {k: s[k] for k in ("n_predicted", "accuracy", "brier", "log_loss", "ece")} | {
-            "confusion": {"FF": s["cm_ff"], "FS": s["cm_fs"], "SF": s["cm_sf"], "SS": s["cm_ss"]},
-            "ece_calibrated": st.metrics_calibrated.ece}
+    for m in metrics:
+        out[m.model_key] = {"n_predicted": m.n_predicted, "accuracy": m.accuracy, "brier": m.brier,
+                            "log_loss": m.log_loss, "ece": m.ece,
+                            "confusion": {"FF": m.cm_ff, "FS": m.cm_fs, "SF": m.cm_sf, "SS": m.cm_ss},
+                            "ece_calibrated": json.loads(m.calibration_json).get("ece_calibrated")}
     first = next(iter(out.values()), {})
-    return {"accuracy": first.get("accuracy"), "confusion": first.get("confusion"), "models": out,
-            "predictor": dict(predictor.core.counts)}
+    return {"accuracy": first.get("accuracy"), "confusion": first.get("confusion"), "models": out}
 
 
 def _print_summary(s: dict) -> None:
