@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping
+from typing import Mapping
 
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 

@@ -42,7 +42,7 @@ from typing import Callable
 
 import pyarrow as pa
 
-from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
+from imrisk.schemas.errors import ImriskError, SchemaError
 from imrisk.schemas.events import DeadLetter, Event, Gap
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events

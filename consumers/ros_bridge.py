@@ -40,7 +40,7 @@ from typing import Callable
 import zenoh
 
 from imrisk.producers import ros
-from imrisk.schemas import Detection, Prediction, SchemaError, mission_events
+from imrisk.schemas import Prediction, SchemaError, mission_events
 from imrisk.schemas.bus import Bus, incarnation_id
 from imrisk.schemas.intake import Counters
 from imrisk.schemas.keys import check_id

@@ -31,7 +31,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from imrisk.schemas import Detection, Outcome, Pose, Prediction, decode_one, encode, mission_events
+from imrisk.schemas import Detection, Outcome, Pose, decode_one, encode, mission_events
 from imrisk.schemas.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import check_id

@@ -22,7 +22,7 @@ import time
 
 import zenoh
 
-from imrisk.schemas import Detection, Outcome, Pose, SchemaError, Trajectory, decode_one, encode
+from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
 from imrisk.schemas.bus import Bus, incarnation_id
 from imrisk.schemas.errors import ImriskError
 

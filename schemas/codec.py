@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -340,8 +340,7 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
             raise SchemaError(f"{kind} v{version} needs it", reason="missing_field", field=f.name, value=None)
         if g.type != f.type:
             raise SchemaError(f"expected {f.type}", reason="wrong_type", field=f.name, value=str(g.type))
-        if g.nullable and not f.nullable:
-            pass  # nullability of the wire schema is advisory; null values are checked per row
+        # nullability in a sender's schema is advisory: null values are checked per row
     wanted = set(want.names)
     extra = [n for n in have if n not in wanted]
     if extra:

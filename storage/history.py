@@ -29,7 +29,7 @@ from typing import Callable, Iterator
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from imrisk.schemas.codec import MEDIA_TYPE, arrow_schema, decode
+from imrisk.schemas.codec import MEDIA_TYPE, decode
 from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key

@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -40,7 +40,7 @@ from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.intake import SeqTracker
 
-from .layout import SegmentRef, list_segments, mission_dir, parse_segment_name, segment_name, temp_path
+from .layout import SegmentRef, list_segments, mission_dir, segment_name, temp_path
 
 log = logging.getLogger("imrisk.storage.segments")
 

@@ -182,7 +182,7 @@ def bench_duckdb(n: int, missions: int, seg_rows: int, repeats: int) -> dict:
             times = []
             for _ in range(repeats):
                 t = time.perf_counter()
-                res = query(con, q)
+                query(con, q)
                 times.append(time.perf_counter() - t)
             out[f"{name}{'' if dedupe else '_nodedupe'}_ms"] = round(1000 * min(times), 1)
         assert query(con, "SELECT count(*) AS n FROM interactions").to_pylist()[0]["n"] == (n // missions) * missions
