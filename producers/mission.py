@@ -31,7 +31,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from imrisk.schemas import Detection, Outcome, Pose, decode_one, encode, mission_events
+from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
 from imrisk.schemas.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import check_id
@@ -226,8 +226,8 @@ class MissionDriver:
                 gate.acquire()
                 if errors:
                     break
-                (det,) = pub.put(det)
-                fut = pool.submit(self._execute, det, encode(det))
+                (det,), payload = pub.put_payload(det)
+                fut = pool.submit(self._execute, det, payload)
                 fut.add_done_callback(lambda f, d=det: done(f, d))
         if bar is not None:
             bar.close()

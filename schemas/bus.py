@@ -120,6 +120,10 @@ class EventPublisher:
         Returns the stamped events. Raises SchemaError (nothing sent, no seq consumed)
         if an event violates the contract.
         """
+        return self.put_payload(events)[0]
+
+    def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
+        """As `put`, and also return the payload as sent (to forward it without re-encoding)."""
         evs = [events] if isinstance(events, Event) else list(events)
         with self._lock:
             stamped = [replace(e, source=self.source, seq=self.next_seq + i, mission_id=self.mission_id)
@@ -131,7 +135,7 @@ class EventPublisher:
             self._pub.put(payload)
             self.next_seq += len(stamped)
         self.bus.counters.add(f"out.{self.kind}", len(stamped))
-        return stamped
+        return stamped, payload
 
     def close(self) -> None:
         try:

@@ -270,6 +270,7 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
 def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None) -> None:
     """Value checks of the contract on rows (dicts of column → Python value) of `kind`."""
     plan = _plan(kind)
+    poses = [p for p in _PARTS[kind] if p.shape == "pose"]
     for row in rows:
         for name, nullable, check, is_float, is_list in plan:
             v = row[name]
@@ -281,13 +282,12 @@ def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | N
         if row["schema_version"] not in SUPPORTED_VERSIONS:
             raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
                               field="schema_version", value=row["schema_version"])
-        for p in _PARTS[kind]:
-            if p.shape == "pose":
-                q = [row[c.name] for c in p.cols[3:]]
-                norm = math.sqrt(sum(x * x for x in q))
-                if abs(norm - 1.0) > QUAT_TOL:
-                    raise SchemaError(f"quaternion norm {norm:.9g} is not 1 (tol {QUAT_TOL})",
-                                      reason="non_unit_quaternion", field=p.attr, value=q)
+        for p in poses:
+            q = [row[c.name] for c in p.cols[3:]]
+            norm = math.sqrt(sum(x * x for x in q))
+            if abs(norm - 1.0) > QUAT_TOL:
+                raise SchemaError(f"quaternion norm {norm:.9g} is not 1 (tol {QUAT_TOL})",
+                                  reason="non_unit_quaternion", field=p.attr, value=q)
         if kind == "trajectory":
             lens = (len(row["t_s"]), len(row["q_rad"]), len(row["object_pose"]))
             if len(set(lens)) != 1:
