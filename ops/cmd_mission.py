@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from .policy import load_policies
 
     mission_id = args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
-    in_flight = args.in_flight or max(1, args.workers)
+    in_flight = args.in_flight if args.in_flight is not None else max(1, args.workers)
     plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
                        in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file)
     default_policy, policies = load_policies(args.policy)
