@@ -37,7 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--big", type=int, default=1_000_000, help="interactions of the big store")
     ap.add_argument("--work", default=None, help="scratch directory (default: a temp dir, removed)")
+    ap.add_argument("--quick", action="store_true", help="--big 100000")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.big = 100_000
     work = Path(args.work or tempfile.mkdtemp(prefix="bench-report-"))
     res: dict[str, object] = {}
     try:

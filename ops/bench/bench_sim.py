@@ -57,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=1000, help="sampled interactions for the outcome mix")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--speed-n", type=int, default=200, help="interactions per throughput run")
+    ap.add_argument("--quick", action="store_true", help="--n 200 --speed-n 100")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.speed_n = 200, 100
 
     speed_ests = _detections(args.seed + 1, args.speed_n)
     rate1, out1 = _throughput(speed_ests, 1)

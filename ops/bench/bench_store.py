@@ -198,7 +198,10 @@ def main(argv=None) -> int:
     p.add_argument("--missions", type=int, default=20)
     p.add_argument("--segment-rows", type=int, default=50_000)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="--events 5000 --interactions 100000 --repeats 2")
     a = p.parse_args(argv)
+    if a.quick:
+        a.events, a.interactions, a.repeats = 5000, 100_000, 2
     res = {"recorder": bench_recorder(a.events, a.flush_events, a.flush_ms),
            "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
     print(json.dumps(res, indent=2))
