@@ -27,39 +27,78 @@ Guarantees
   length-6 sequence (tuple, list, numpy array) in :data:`FEATURES` order, every value
   finite and >= 0 (a standard deviation). Anything else raises :class:`ModelInputError`.
 
-Out-of-distribution (OOD) score
--------------------------------
-The GNB is generative, so it has an evidence ``log p(sigma) = logsumexp_c(log P(c) +
+Out-of-distribution (OOD): two tests, one flag
+----------------------------------------------
+A detection can be unlike what a model learned from in two directions, and each has
+its own test. ``ood_flag`` is set when either fires; :attr:`Assessment.ood_reason` (and
+so the Prediction's ``reason``) names which.
+
+**Evidence test (high side: sigma unlikely, e.g. far too large).** The GNB is
+generative, so it has an evidence ``log p(sigma) = logsumexp_c(log P(c) +
 Σ_f log(1e-9 + pdf_cf(sigma_f)))`` (:meth:`RiskModel.log_evidence`; the 1e-9 floor is
 river's, so each feature contributes at least ``log 1e-9 ≈ -20.7``).
-:meth:`RiskModel.ood_score` standardises it against the running mean and standard
+:meth:`RiskModel.evidence_score` standardises it against the running mean and standard
 deviation of the evidence that each *learned* sample had under the model just before it
 was learned (prequential: a sample never scores itself)::
 
-    ood_score = (mean_ref - log_evidence(sigma)) / std_ref
+    evidence_score = (mean_ref - log_evidence(sigma)) / std_ref
 
 i.e. "how many reference standard deviations less likely than the detections this
 model has learned from". Reference values are collected only once the model has seen
 both classes and ``ood_warmup`` outcomes (the first models are too narrow to be a
-reference); the score is ``None`` until ``ood_min_reference`` values exist. The flag is
-``ood_score > ood_threshold`` (default 4.0; the in-distribution false-flag rate measured
-on eq.-8 data is in ``tests/test_model_ood.py``). The evidence is skewed (a long tail on
-the unlikely side), so the score is a ranking with a practical threshold, not a
+reference); the score is ``None`` until ``ood_min_reference`` values exist. It fires
+when ``evidence_score > ood_threshold`` (default 4.0). The evidence is skewed (a long
+tail on the unlikely side), so this is a ranking with a practical threshold, not a
 calibrated p-value.
 
-What OOD can and cannot see: it looks at sigma only. A detection whose sigma is far
-outside anything learned (e.g. 10× larger) is flagged. But the paper's Dataset 2 failure
-(section 5.4) was a *biased mean with a tight spread*: the detector was precise but
-wrong, so its sigma is small and sits inside the learned range; the evidence is
-ordinary and it is NOT flagged (a test pins this limit). Catching that needs ground truth
-or an independent pose check, not this score.
+The evidence test cannot see the paper's Dataset 2 failure (section 5.4): a detector
+that is precise but wrong (biased mean, tight spread) reports a *small* sigma, and a
+small sigma is high density under the learned Gaussians (eq.-8 sigma is half-normal,
+densest at 0): its evidence is ordinary.
+
+**Precision test (low side: sigma smaller than learned on every axis at once).** The
+model keeps, per axis, the empirical distribution of every sigma it has learned from
+(:class:`~imrisk.consumers.sigma_histogram.SigmaHistogram`: fixed log-spaced bins,
+integer counts, part of the fold). For a query, with ``F_k`` the smoothed empirical CDF
+of axis ``k``::
+
+    m = max_k F_k(sigma_k)        precision_p = m ** 6
+
+``precision_p`` is the probability that a detection like the learned ones has *all six*
+components at or below their ``m``-quantile, assuming the six are independent (naive
+Bayes' own assumption; true for eq. 8). Under that assumption it is uniform on [0, 1]
+for in-distribution detections, so the flag ``precision_p < ood_precision_alpha``
+(default 1e-3) has a false-flag rate of about ``ood_precision_alpha``. The default
+candidate sets of :func:`~imrisk.producers.perception.generate_candidates` give
+``F ≈ 0.11`` (xyz) and ``≈ 0.2`` (rpy), so ``precision_p ≈ 1e-4`` (measured: at most
+6e-4). The p-value is ``None`` until ``ood_precision_min_n`` outcomes are learned
+(default 80: when the evidence score becomes defined with the default warm-up).
+Measured rates are in ``tests/test_model_ood.py``.
+
+Limits of the precision test: it says "more precise than anything learned", not
+"wrong"; a genuinely better sensor is flagged too, until its outcomes are learned (then
+its sigma is in the histogram and the flag stops: for the default candidate sets half
+of them are unflagged after about ``0.22 n`` such outcomes, n = outcomes learned before
+them). Correlated axes (one scale factor driving all six, as a distance-dependent
+detector might) break the independence behind ``m ** 6``: with fully correlated axes
+the false-flag rate is ``alpha ** (1/6)`` (32 % at 1e-3; a test pins this limit).
+
+**One score.** ``ood_score`` (:meth:`RiskModel.ood_score`, the Prediction's field) is
+the larger of the two on one scale: the evidence score (reference standard deviations)
+and the precision p-value as a standard-normal quantile, ``precision_z =
+scipy.stats.norm.isf(precision_p)`` (computed as ``-scipy.special.ndtri(p)``, the same
+function). ``None`` while neither is defined. Each test keeps its own threshold
+(evidence ``> 4.0``; precision ``p < 1e-3``, i.e. ``precision_z > 3.09``), so use
+``ood_flag``, not a threshold on ``ood_score``, to decide.
 
 Snapshots
 ---------
 ``to_state()`` is a JSON-serialisable dict with every float as ``float.hex`` (exact);
 ``RiskModel.from_state(d)`` rebuilds river's objects from it and predicts bit-identically,
-and keeps learning identically. Pickle round-trips too (river's objects are pickled; the
-fast-path cache is rebuilt on load).
+and keeps learning identically; the sigma histogram is integer counts (exact). Snapshots
+of state_version 1 (before the precision test) are refused: they lack the histogram, so
+rebuild the model from the log instead. Pickle round-trips too (river's objects are
+pickled; the fast-path cache is rebuilt on load).
 """
 
 from __future__ import annotations
@@ -73,6 +112,9 @@ from typing import Any, Sequence
 
 import numpy as np
 from river import naive_bayes, proba
+from scipy.special import ndtri
+
+from .sigma_histogram import SigmaHistogram
 
 __all__ = [
     "FEATURES",
@@ -100,7 +142,7 @@ STATUS_UNTRAINED = "untrained"
 STATUS_ONE_CLASS = "one_class"
 
 STATE_FORMAT = "imrisk.consumers.model.RiskModel"
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: the sigma histogram and precision-test parameters
 
 # river/naive_bayes/gaussian.py: _PDF_EPS = 10e-10 (== 1e-9), and its log.
 _PDF_EPS = 10e-10
@@ -176,9 +218,14 @@ class Assessment:
     """Everything the predictor knows about one sigma, computed in one pass.
 
     ``status``: "ok" | "untrained" | "one_class". ``p_success``/``p_failure`` are None
-    unless status is "ok". ``log_evidence`` is None only when untrained. ``ood_score`` is
-    None until the OOD reference is ready; ``ood_flag`` is then False.
+    unless status is "ok". ``log_evidence`` is None only when untrained.
     ``model_version``: outcomes learned before this assessment.
+
+    OOD (module docstring): ``ood_evidence_score`` (None until the evidence reference is
+    ready), ``ood_precision_p`` (None until ``ood_precision_min_n`` outcomes are learned),
+    ``ood_score`` the larger of the evidence score and ``norm.isf(ood_precision_p)`` (None
+    while both are), ``ood_flag`` set when either test fires, ``ood_tests`` the tests
+    that fired (``"evidence"``, ``"precision"``), ``ood_reason`` them in words ("" if none).
     """
 
     status: str
@@ -188,6 +235,10 @@ class Assessment:
     log_evidence: float | None
     ood_score: float | None
     ood_flag: bool
+    ood_evidence_score: float | None = None
+    ood_precision_p: float | None = None
+    ood_tests: tuple[str, ...] = ()
+    ood_reason: str = ""
 
 
 def _hex(x: float) -> str:
@@ -204,28 +255,43 @@ class RiskModel:
     Parameters
     ----------
     ood_threshold
-        Flag when ``ood_score`` exceeds this (reference standard deviations). Default 4.0.
+        Evidence test: flag when ``evidence_score`` exceeds this (reference standard
+        deviations). Default 4.0.
     ood_warmup
-        Outcomes learned before the OOD reference starts collecting. Default 50.
+        Outcomes learned before the evidence reference starts collecting. Default 50.
     ood_min_reference
-        Reference values needed before ``ood_score`` is defined. Default 30.
+        Reference values needed before ``evidence_score`` is defined. Default 30.
+    ood_precision_alpha
+        Precision test: flag when ``precision_p`` is below this, in (0, 1); the
+        false-flag rate it stands for under independent axes. Default 1e-3.
+    ood_precision_min_n
+        Outcomes learned before ``precision_p`` is defined (>= 1). Default 80.
     """
 
-    def __init__(self, *, ood_threshold: float = 4.0, ood_warmup: int = 50, ood_min_reference: int = 30) -> None:
+    def __init__(self, *, ood_threshold: float = 4.0, ood_warmup: int = 50, ood_min_reference: int = 30,
+                 ood_precision_alpha: float = 1e-3, ood_precision_min_n: int = 80) -> None:
         if not (_ISFINITE(float(ood_threshold)) and ood_threshold > 0):
             raise ModelInputError("must be a finite number > 0", reason="out_of_range", field="ood_threshold", value=ood_threshold)
         if int(ood_warmup) != ood_warmup or ood_warmup < 0:
             raise ModelInputError("must be an integer >= 0", reason="out_of_range", field="ood_warmup", value=ood_warmup)
         if int(ood_min_reference) != ood_min_reference or ood_min_reference < 2:
             raise ModelInputError("must be an integer >= 2", reason="out_of_range", field="ood_min_reference", value=ood_min_reference)
+        if not (0.0 < float(ood_precision_alpha) < 1.0):
+            raise ModelInputError("must be a number in (0, 1)", reason="out_of_range", field="ood_precision_alpha", value=ood_precision_alpha)
+        if int(ood_precision_min_n) != ood_precision_min_n or ood_precision_min_n < 1:
+            raise ModelInputError("must be an integer >= 1", reason="out_of_range", field="ood_precision_min_n", value=ood_precision_min_n)
         self.ood_threshold = float(ood_threshold)
         self.ood_warmup = int(ood_warmup)
         self.ood_min_reference = int(ood_min_reference)
+        self.ood_precision_alpha = float(ood_precision_alpha)
+        self.ood_precision_min_n = int(ood_precision_min_n)
         self._gnb = naive_bayes.GaussianNB()
-        # OOD reference: Welford over pre-learn log evidence.
+        # Evidence test reference: Welford over pre-learn log evidence.
         self._ref_n = 0
         self._ref_mean = 0.0
         self._ref_m2 = 0.0
+        # Precision test reference: every learned sigma, per axis.
+        self._hist = SigmaHistogram()
         self._rebuild_cache()
 
     # ------------------------------------------------------------------ cache
@@ -284,8 +350,9 @@ class RiskModel:
         """Learn one outcome (eq. 4) through river's ``GaussianNB.learn_one``.
 
         Validates first: a refused input leaves the model unchanged. Before learning, the
-        sample's log evidence under the current model feeds the OOD reference (once the
-        model has both classes and ``ood_warmup`` outcomes).
+        sample's log evidence under the current model feeds the evidence reference (once
+        the model has both classes and ``ood_warmup`` outcomes); its sigma is counted in
+        the precision test's histogram.
         """
         xs = as_features(sigma)
         y = _check_label(success)
@@ -295,6 +362,7 @@ class RiskModel:
             d = le - self._ref_mean
             self._ref_mean += d / self._ref_n
             self._ref_m2 += d * (le - self._ref_mean)
+        self._hist.add(xs)
         self._gnb.learn_one(dict(zip(FEATURES, xs)), y)
         if y not in self._labels:
             self._labels.append(y)
@@ -375,11 +443,16 @@ class RiskModel:
 
     @property
     def ood_reference(self) -> dict[str, float | int]:
-        """The running reference: ``n``, ``mean`` and ``std`` of learned log evidence."""
+        """The evidence test's running reference: ``n``, ``mean`` and ``std`` of learned log evidence."""
         std = math.sqrt(self._ref_m2 / (self._ref_n - 1)) if self._ref_n > 1 else 0.0
         return {"n": self._ref_n, "mean": self._ref_mean, "std": std}
 
-    def _score(self, le: float) -> float | None:
+    @property
+    def sigma_histogram(self) -> SigmaHistogram:
+        """The precision test's per-axis counts of learned sigma (read it, do not add to it)."""
+        return self._hist
+
+    def _evidence_score(self, le: float) -> float | None:
         if self._ref_n < self.ood_min_reference:
             return None
         std = math.sqrt(self._ref_m2 / (self._ref_n - 1))
@@ -387,30 +460,68 @@ class RiskModel:
             return None
         return (self._ref_mean - le) / std
 
-    def ood_score(self, sigma: Mapping[str, float] | Sequence[float]) -> float | None:
-        """Standardised negative log evidence (module docstring); None until referenced."""
+    def _precision_p(self, xs: list[float]) -> float | None:
+        if self._hist.n < self.ood_precision_min_n:
+            return None
+        m = self._hist.max_cdf(xs)
+        return m * m * m * m * m * m  # m ** 6, six axes
+
+    def evidence_score(self, sigma: Mapping[str, float] | Sequence[float]) -> float | None:
+        """Evidence test: standardised negative log evidence (module docstring); None until referenced."""
         le = self.log_evidence(sigma)
-        return None if le is None else self._score(le)
+        return None if le is None else self._evidence_score(le)
+
+    def precision_p(self, sigma: Mapping[str, float] | Sequence[float]) -> float | None:
+        """Precision test: ``(max_k F_k(sigma_k)) ** 6`` (module docstring); None during warm-up."""
+        return self._precision_p(as_features(sigma))
+
+    def ood_score(self, sigma: Mapping[str, float] | Sequence[float]) -> float | None:
+        """The larger of the evidence score and ``norm.isf(precision_p)``; None while both are undefined."""
+        return self.assess(sigma).ood_score
 
     def is_ood(self, sigma: Mapping[str, float] | Sequence[float]) -> bool:
-        """``ood_score > ood_threshold``; False while the score is undefined."""
-        s = self.ood_score(sigma)
-        return s is not None and s > self.ood_threshold
+        """Either test fires (module docstring); False while both are undefined."""
+        return self.assess(sigma).ood_flag
+
+    def _ood(self, ev: float | None, pp: float | None) -> tuple[float | None, bool, tuple[str, ...], str]:
+        # (ood_score, ood_flag, tests fired, reason) from the two tests' raw values.
+        pz = None if pp is None else float(-ndtri(pp))  # == scipy.stats.norm.isf(pp)
+        if ev is None:
+            score = pz
+        else:
+            score = ev if pz is None or ev >= pz else pz
+        fired_ev = ev is not None and ev > self.ood_threshold
+        fired_pp = pp is not None and pp < self.ood_precision_alpha
+        if not (fired_ev or fired_pp):
+            return score, False, (), ""
+        tests: tuple[str, ...] = ()
+        words = []
+        if fired_ev:
+            tests += ("evidence",)
+            words.append(f"evidence test: log p(sigma) is {ev:.1f} reference std below the learned detections "
+                         f"(> {self.ood_threshold:g})")
+        if fired_pp:
+            tests += ("precision",)
+            words.append(f"precision test: sigma is below the learned values on every axis at once "
+                         f"(p={pp:.2g} < {self.ood_precision_alpha:g}); high precision can hide a biased pose "
+                         f"(paper 5.4)")
+        return score, True, tests, "; ".join(words)
 
     def assess(self, sigma: Mapping[str, float] | Sequence[float]) -> Assessment:
-        """Probabilities, evidence and OOD for one sigma in one pass (same numbers as above)."""
+        """Probabilities, evidence and both OOD tests for one sigma in one pass (same numbers as above)."""
         xs = as_features(sigma)
         v = self.version
         if not self._labels:
             return Assessment(STATUS_UNTRAINED, v, None, None, None, None, False)
         jll = self._jll(xs)
         lse = self._lse(jll)
-        score = self._score(lse)
-        flag = score is not None and score > self.ood_threshold
+        ev = self._evidence_score(lse)
+        pp = self._precision_p(xs)
+        score, flag, tests, why = self._ood(ev, pp)
         if len(self._labels) != 2:
-            return Assessment(STATUS_ONE_CLASS, v, None, None, lse, score, flag)
+            return Assessment(STATUS_ONE_CLASS, v, None, None, lse, score, flag, ev, pp, tests, why)
         p = {c: math.exp(j - lse) for c, j in zip(self._labels, jll)}
-        return Assessment(STATUS_OK, v, p[True], p[False], lse, score, flag)
+        return Assessment(STATUS_OK, v, p[True], p[False], lse, score, flag, ev, pp, tests, why)
 
     # -------------------------------------------------------------- snapshots
     def to_state(self) -> dict:
@@ -433,7 +544,10 @@ class RiskModel:
                 "ref_n": self._ref_n,
                 "ref_mean": _hex(self._ref_mean),
                 "ref_m2": _hex(self._ref_m2),
+                "precision_alpha": _hex(self.ood_precision_alpha),
+                "precision_min_n": self.ood_precision_min_n,
             },
+            "sigma_histogram": self._hist.to_state(),
         }
 
     @classmethod
@@ -444,7 +558,8 @@ class RiskModel:
         if state.get("state_version") != STATE_VERSION:
             raise ModelInputError(f"supported: {STATE_VERSION}", reason="unknown_version", field="state_version", value=state.get("state_version"))
         ood = state["ood"]
-        m = cls(ood_threshold=_unhex(ood["threshold"]), ood_warmup=ood["warmup"], ood_min_reference=ood["min_reference"])
+        m = cls(ood_threshold=_unhex(ood["threshold"]), ood_warmup=ood["warmup"], ood_min_reference=ood["min_reference"],
+                ood_precision_alpha=_unhex(ood["precision_alpha"]), ood_precision_min_n=ood["precision_min_n"])
         gnb = m._gnb
         for cl in state["classes"]:
             label = _check_label(cl["label"])
@@ -462,6 +577,14 @@ class RiskModel:
         m._ref_n = int(ood["ref_n"])
         m._ref_mean = _unhex(ood["ref_mean"])
         m._ref_m2 = _unhex(ood["ref_m2"])
+        try:
+            m._hist = SigmaHistogram.from_state(state["sigma_histogram"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ModelInputError(f"bad sigma histogram: {exc}", reason="bad_snapshot", field="sigma_histogram",
+                                  value=type(state.get("sigma_histogram")).__name__) from None
+        if m._hist.n != m.version:
+            raise ModelInputError(f"the sigma histogram counts {m._hist.n} outcomes, the classes {m.version}",
+                                  reason="bad_snapshot", field="sigma_histogram", value=m._hist.n)
         m._rebuild_cache()
         return m
 

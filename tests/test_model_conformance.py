@@ -136,6 +136,17 @@ def test_snapshot_rejects_foreign_state():
         RiskModel.from_state(st)
 
 
+def test_snapshot_refuses_version_1_and_a_histogram_that_disagrees_with_the_classes():
+    st = _trained(100).to_state()
+    with pytest.raises(ModelInputError, match="state_version=1"):
+        RiskModel.from_state({**st, "state_version": 1})  # no histogram: rebuild from the log
+    bad = json.loads(json.dumps(st))
+    bad["sigma_histogram"] = _trained(99).to_state()["sigma_histogram"]
+    with pytest.raises(ModelInputError) as e:
+        RiskModel.from_state(bad)
+    assert e.value.field == "sigma_histogram"
+
+
 def test_pickle_round_trip_is_bit_identical():
     m = _trained()
     r = pickle.loads(pickle.dumps(m))
