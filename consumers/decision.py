@@ -7,8 +7,9 @@ the recommendation (``expected_cost = p_failure * consequence_cost``, in the uni
 cost is given in). The rule, in this order:
 
 1. no prediction (model untrained or one class seen: ``p_failure is None``) -> "re-observe";
-2. ``ood_flag`` (sigma outside what the model learned) -> "re-observe", whatever the
-   probability says: the number is an extrapolation;
+2. ``ood_flag`` (sigma unlike what the model learned: unlikely under it, or more precise
+   than it on every axis; see :mod:`imrisk.consumers.model`) -> "re-observe", whatever
+   the probability says: the number is an extrapolation;
 3. ``p_failure < proceed_below`` -> "proceed"; ``p_failure > abort_above`` -> "abort";
    otherwise (inclusive band) -> "re-observe": a better pose estimate may move it.
 

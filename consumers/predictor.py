@@ -19,6 +19,10 @@ Semantics (DESIGN.md "Semantics that matter"):
 - **Exactly once.** Each (mission, interaction) is learned at most once; repeated or
   replayed outcomes are ignored (counted). An outcome with ``failure_mode="aborted"``
   (task not executed) is never learned but does not block the mission order.
+- **OOD.** A detection the model flags (either test of :mod:`imrisk.consumers.model`:
+  evidence or precision) is recommended "re-observe"; the Prediction's ``reason`` ends
+  with the model's words for the test that fired, and an ``ood`` Alert (value =
+  ``ood_score``, message naming the test) is published with it (not when replaying).
 - Rebuild: feed the history (detections, outcomes, predictions) with ``replaying=True``:
   the state comes back, predictions already published are not repeated, and
   metrics/alerts of the past are not re-published.
@@ -36,7 +40,7 @@ from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 from .calibration import OnlinePlatt
 from .decision import CostPolicy
 from .metrics import PrequentialMetrics
-from .model import RiskModel
+from .model import Assessment, RiskModel
 from .quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
@@ -144,13 +148,18 @@ class PredictorCore:
 
     def assess(self, det: Detection, *, protocol: str | None = None) -> Prediction:
         """The Prediction the current model gives `det`, changing no state."""
+        return self._assess(det, protocol)[0]
+
+    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment]:
         ms = self.models.get(det.model_key) or ModelState()
         a = ms.model.assess(det.sigma)
         d = self.policy_for(det).decide(a.p_failure, a.ood_flag)
         reason = {"untrained": "no outcome learned yet for this model: re-observe or decide without it",
                   "one_class": "only one outcome class learned so far: no discriminating evidence yet"
                   }.get(a.status, d.reason)
-        return Prediction(
+        if a.ood_flag:  # which OOD test fired, in words (the model's text)
+            reason = f"{reason}; {a.ood_reason}"
+        pred = Prediction(
             mission_id=det.mission_id, interaction_id=det.interaction_id, detection_source=det.source,
             detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status=a.status,
             p_success=a.p_success, p_failure=a.p_failure,
@@ -158,6 +167,7 @@ class PredictorCore:
             ood_score=a.ood_score if a.ood_score is None or math.isfinite(a.ood_score) else None,
             ood_flag=bool(a.ood_flag), expected_cost=d.expected_cost, recommendation=d.recommendation,
             reason=reason, protocol=protocol or self.protocol)
+        return pred, a
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
         st = self.models[model_key]
@@ -211,14 +221,15 @@ class PredictorCore:
         return out
 
     def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
-        pred = self.assess(det)
+        pred, a = self._assess(det)
         ms.predicted[det.interaction_id] = pred
         self.counts["predicted"] += 1
         out: list[Event] = [pred]
         if pred.ood_flag:
+            score = "undefined" if pred.ood_score is None else f"{pred.ood_score:.2f}"
             out.append(Alert(mission_id=det.mission_id, interaction_id=det.interaction_id, model_key=det.model_key,
                              alert_kind="ood", value=pred.ood_score,
-                             message=f"detection unlike anything learned (ood score {pred.ood_score:.2f})"))
+                             message=f"detection unlike anything learned (ood score {score}): {a.ood_reason}"))
         return out if not replaying else out[:1]
 
     def _learn(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
