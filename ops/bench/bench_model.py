@@ -89,11 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  river GaussianNB      {t_river:8.2f} µs/call")
     print(f"  RiskModel fast (dict) {t_fast:8.2f} µs/call   ratio {t_river / t_fast:5.1f}x")
     print(f"  RiskModel fast (tuple){t_fast_tuple:8.2f} µs/call   ratio {t_river / t_fast_tuple:5.1f}x")
-    print(f"  RiskModel.assess      {t_assess:8.2f} µs/call   (p + log evidence + OOD)")
+    print(f"  RiskModel.assess      {t_assess:8.2f} µs/call   (p + log evidence + both OOD tests)")
     print(f"  max |Δp| = {max_dp:.3g}; dicts differing: {n_diff}/{len(query_x)}")
     print(f"learn_one rebuild of {args.n} outcomes")
     print(f"  river GaussianNB      {r_river:10.0f} outcomes/s")
-    print(f"  RiskModel             {r_ours:10.0f} outcomes/s   ({r_river / r_ours:4.1f}x slower: validation, cache, OOD reference)")
+    print(f"  RiskModel             {r_ours:10.0f} outcomes/s   ({r_river / r_ours:4.1f}x slower: validation, cache, OOD references)")
     return 0 if n_diff == 0 else 1
 
 
