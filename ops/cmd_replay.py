@@ -15,6 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("--to-bus options")
     g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale: 2 = twice as fast, 0 = no waiting")
     g.add_argument("--wait-s", type=float, default=1.0, metavar="S", help="wait before the first message so subscribers connect")
+    g.add_argument("--kinds", default=None, metavar="K[,K...]",
+                   help="replay only these event kinds (default: everything recorded, the old predictions too); "
+                        "detection,outcome re-runs a predictor on the mission. Events keep their original source and seq")
     r = p.add_argument_group("--rrd options")
     r.add_argument("--interaction", type=int, default=None, metavar="I", help="record only this interaction")
     r.add_argument("--spawn", action="store_true", help="also open a rerun viewer (needs a display)")

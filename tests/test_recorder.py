@@ -143,6 +143,10 @@ def test_replay_to_the_bus_republishes_the_recording_with_its_timing(tmp_path, e
         got.clear()
         replay_to_bus(b, tmp_path, "m-1", speed=0, sleep=lambda s: pytest.fail("speed 0 never sleeps"))
         assert _wait(lambda: len(got) == 5)
+        got.clear()
+        assert replay_to_bus(b, tmp_path, "m-1", speed=0, kinds=("outcome", "prediction")) == 0  # only detections recorded
+        assert replay_to_bus(b, tmp_path, "m-1", speed=0, kinds=("detection",)) == 5
+        assert _wait(lambda: len(got) == 5)
     with pytest.raises(StoreError) as e:
         replay_to_bus(None, tmp_path, "m-nope", speed=1)
     assert e.value.reason == "no_recording"
@@ -218,3 +222,5 @@ def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
     assert r.returncode == 2 and "no_store" in r.stderr
     r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1")
     assert r.returncode == 2 and "--to-bus" in r.stderr
+    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
+    assert r.returncode == 2 and "--kinds" in r.stderr and "nope" in r.stderr
