@@ -23,14 +23,24 @@ Robustness:
   ``interactions`` takes the first detection/prediction/outcome per (mission_id,
   interaction_id) itself, so it reads the un-deduplicated ``_raw_<view>`` views (the
   per-kind dedupe would double its cost over 1M rows for nothing).
+- **Compaction never leaves a reader without data.** A compaction removes the segments
+  it merged (a grace period after writing the merged one); a query that listed one of
+  them and opens it after its removal fails with ENOENT. `query` and `connect` then run
+  the statement again (the glob is expanded afresh and finds the merged segment), up to
+  ``retries`` times; only if the store keeps changing under it is that a
+  ``StoreError(reason="segment_removed")``. SQL run on the connection directly (not
+  through `query`) gets no retry.
 - **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
-  file when a segment cannot be read, ``bad_sql`` otherwise.
+  file when a segment cannot be read, ``segment_removed`` (see above), ``bad_sql``
+  otherwise.
 """
 
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
+from typing import Callable, TypeVar
 
 import duckdb
 import pyarrow as pa
@@ -41,6 +51,9 @@ from imrisk.schemas.errors import StoreError
 from .layout import events_dir, segment_glob
 
 __all__ = ["VIEW_OF_KIND", "connect", "query", "INTERACTIONS_SQL"]
+
+RETRIES = 5  # re-runs of a statement that opened a segment a compaction had just removed
+T = TypeVar("T")
 
 VIEW_OF_KIND = {"detection": "detections", "prediction": "predictions", "outcome": "outcomes",
                 "trajectory": "trajectories", "metrics": "metrics", "alert": "alerts",
@@ -99,18 +112,19 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
                    f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
             body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
                     f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
-            try:
+
+            def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
                 con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
                 con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
-            except duckdb.Error as exc:  # union_by_name reads every footer here
-                raise _store_error(exc, view) from None
+            _retrying(create, view)
         else:
             con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
     # interactions picks one row per (mission, interaction) per kind itself, so it reads the
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
-    con.execute(INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
-                .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
+    interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
+                    .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
+    _retrying(lambda: con.execute(interactions), "interactions")
     return con
 
 
@@ -122,18 +136,42 @@ def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
 
     A segment DuckDB cannot read gives ``StoreError(reason="corrupt_segment",
     field="segment", value=<path>)``; any other failure ``reason="bad_sql"``."""
-    try:
+    def run() -> pa.Table:
         rel = con.sql(sql)
         if rel is None:  # a statement without a result (SET, CREATE ...)
             return pa.table({})
         return rel.to_arrow_table()
-    except duckdb.Error as exc:
-        raise _store_error(exc, sql) from None
+    return _retrying(run, sql)
+
+
+def _retrying(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
+    """`fn()`, run again while it fails only because a segment it listed is gone."""
+    for attempt in range(retries + 1):
+        try:
+            return fn()
+        except duckdb.Error as exc:
+            if attempt < retries and _removed_segment(exc) is not None:
+                time.sleep(0.005 * (attempt + 1))
+                continue
+            raise _store_error(exc, sql) from None
+    raise AssertionError("unreachable")
+
+
+def _removed_segment(exc: Exception) -> str | None:
+    """The segment a DuckDB IO error names, if that file no longer exists."""
+    if not isinstance(exc, duckdb.IOException):
+        return None
+    m = _FILE.search(str(exc))
+    return m.group(1) if m and not Path(m.group(1)).exists() else None
 
 
 def _store_error(exc: Exception, sql: str) -> StoreError:
     msg = str(exc).strip()
     first = msg.splitlines()[0] if msg else type(exc).__name__
+    gone = _removed_segment(exc)
+    if gone is not None:
+        return StoreError(f"segments kept being removed while read (a compaction?); run it again: {first}",
+                          reason="segment_removed", field="segment", value=gone)
     m = _FILE.search(msg)
     io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
     if m and io_like:

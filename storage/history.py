@@ -29,12 +29,12 @@ from typing import Callable, Iterator
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from imrisk.schemas.codec import MEDIA_TYPE, decode
+from imrisk.schemas.codec import MEDIA_TYPE, arrow_schema, decode
 from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key
 
-from .layout import list_segments
+from .layout import list_segments, split_covered
 from .segments import read_segment
 
 log = logging.getLogger("imrisk.storage.history")
@@ -45,19 +45,37 @@ __all__ = ["stored_events_tables", "encode_table", "HistoryServer", "fetch_histo
 def stored_events_tables(store: str | Path, kind: str, mission_id: str, *, since: int = 0,
                          source: str | None = None) -> Iterator[tuple[str, pa.Table]]:
     """Per source (ascending): that stream's stored events with seq > since, sorted by seq,
-    in the current schema of `kind`. Only segments whose name reaches past `since` are read."""
+    each once, in the current schema of `kind`. Only segments whose name reaches past
+    `since` are read, and of those only the ones no compacted segment covers
+    (`layout.split_covered`). A segment removed by a compaction between listing and
+    reading makes that stream be listed and read again (up to `RETRIES` times)."""
     by_source: dict[str, list] = {}
     for ref in list_segments(store, kind, mission_id):
         if (source is None or ref.source == source) and ref.last_seq > since:
             by_source.setdefault(ref.source, []).append(ref)
     for src in sorted(by_source):
-        tables = [read_segment(r.path, kind) for r in by_source[src]]
-        t = pa.concat_tables(tables)
+        t = _read_stream(store, kind, mission_id, src, since, by_source[src])
         if since > 0:
             t = t.filter(pc.greater(t["seq"], pa.scalar(since, pa.uint64())))
         t = t.sort_by([("seq", "ascending")])
         if t.num_rows:
             yield src, t
+
+
+RETRIES = 5
+
+
+def _read_stream(store, kind: str, mission_id: str, source: str, since: int, refs: list) -> pa.Table:
+    for attempt in range(RETRIES + 1):
+        try:
+            tables = [read_segment(r.path, kind) for r in split_covered(refs).kept]
+            return pa.concat_tables(tables) if tables else arrow_schema(kind).empty_table()
+        except StoreError:
+            gone = [r for r in refs if not r.path.exists()]
+            if not gone or attempt == RETRIES:
+                raise
+        refs = [r for r in list_segments(store, kind, mission_id) if r.source == source and r.last_seq > since]
+    raise AssertionError("unreachable")
 
 
 def encode_table(table: pa.Table) -> bytes:

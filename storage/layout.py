@@ -5,6 +5,7 @@
     <store>/recordings/<mission>+<n>.mcap        later incarnations (n = 1, 2, ...; an MCAP
                                                  file cannot be appended to after a crash)
     <store>/snapshots/<model-key with / as __>/<version>.json
+    <store>/.maintenance.lock                    flock of recovery/compaction (`segments.maintenance_lock`)
 
 Parquet rows are exactly the wire schema of their kind (`imrisk.schemas.arrow_schema`);
 the hive partition column `mission` repeats `mission_id` (always a string).
@@ -22,7 +23,7 @@ from pathlib import Path
 from imrisk.schemas.keys import EVENT_KINDS, check_id
 
 __all__ = ["events_dir", "mission_dir", "segment_glob", "segment_name", "parse_segment_name", "SegmentRef",
-           "list_segments", "temp_path", "recordings_dir", "recording_path", "recording_paths",
+           "list_segments", "Cover", "split_covered", "temp_path", "recordings_dir", "recording_path", "recording_paths",
            "next_recording_path", "snapshot_dir"]
 
 _SEGMENT = re.compile(r"^part-(?P<source>[A-Za-z0-9._-]{1,64})-(?P<first>\d{12,})-(?P<last>\d{12,})\.parquet$")
@@ -96,6 +97,44 @@ def list_segments(store: str | Path, kind: str | None = None, mission_id: str | 
                     out.append(SegmentRef(k, mission, parsed[0], parsed[1], parsed[2], f))
     out.sort()
     return out
+
+
+@dataclass(frozen=True)
+class Cover:
+    """Segments split by what their names say they hold (see `split_covered`)."""
+
+    kept: list[SegmentRef]
+    covered: list[tuple[SegmentRef, SegmentRef]]      # (segment, the kept segment that holds all its seqs)
+    overlapping: list[tuple[SegmentRef, SegmentRef]]  # partial overlaps (never written by imrisk)
+
+
+def split_covered(refs: list[SegmentRef]) -> Cover:
+    """Which segments to read so each stored seq is read once, from names alone.
+
+    Per stream, a segment whose seq range lies inside another's is *covered*: the small
+    segments a compaction merged, between the merged segment's rename and their
+    removal (or after a crash in between). `kept` holds every other segment, sorted
+    like `list_segments`; reading only those reads each seq once unless `overlapping`
+    is non-empty."""
+    by_stream: dict[str, list[SegmentRef]] = {}
+    for r in refs:
+        by_stream.setdefault(r.stream, []).append(r)
+    kept: list[SegmentRef] = []
+    covered: list[tuple[SegmentRef, SegmentRef]] = []
+    overlapping: list[tuple[SegmentRef, SegmentRef]] = []
+    for rs in by_stream.values():
+        rs.sort(key=lambda r: (r.first_seq, -r.last_seq))  # widest first among equal starts
+        keeper: SegmentRef | None = None
+        for r in rs:
+            if keeper is not None and r.last_seq <= keeper.last_seq:
+                covered.append((r, keeper))
+                continue
+            if keeper is not None and r.first_seq <= keeper.last_seq:
+                overlapping.append((keeper, r))
+            kept.append(r)
+            keeper = r
+    kept.sort()
+    return Cover(kept, covered, overlapping)
 
 
 def temp_path(final: Path) -> Path:
