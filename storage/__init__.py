@@ -2,14 +2,17 @@
 history over the bus. See storage/README.md for layout, guarantees and example queries."""
 
 from .catalog import INTERACTIONS_SQL, VIEW_OF_KIND, connect, query
+from .compaction import CompactionPolicy, CompactionReport, compact, compact_store
 from .history import HistoryServer, fetch_history
 from .layout import SegmentRef, list_segments, recording_path, recording_paths, segment_glob, segment_name
 from .mcap_log import McapLog, RecordedMessage, read_mission, read_recording, salvage_recording
-from .segments import SegmentWriter, compact, read_segment, recover, seed_tracker, stored_streams, write_segment
+from .segments import (SegmentWriter, maintenance_lock, read_segment, recover, remove_covered, seed_tracker,
+                       stored_streams, write_segment)
 
 __all__ = [
-    "connect", "query", "INTERACTIONS_SQL", "VIEW_OF_KIND", "HistoryServer", "fetch_history", "SegmentRef",
-    "list_segments", "recording_path", "recording_paths", "segment_glob", "segment_name", "McapLog",
-    "RecordedMessage", "read_mission", "read_recording", "salvage_recording", "SegmentWriter", "compact",
-    "read_segment", "recover", "seed_tracker", "stored_streams", "write_segment",
+    "connect", "query", "INTERACTIONS_SQL", "VIEW_OF_KIND", "CompactionPolicy", "CompactionReport", "compact",
+    "compact_store", "HistoryServer", "fetch_history", "SegmentRef", "list_segments", "recording_path",
+    "recording_paths", "segment_glob", "segment_name", "McapLog", "RecordedMessage", "read_mission", "read_recording",
+    "salvage_recording", "SegmentWriter", "maintenance_lock", "read_segment", "recover", "remove_covered",
+    "seed_tracker", "stored_streams", "write_segment",
 ]

@@ -13,17 +13,22 @@ Guarantees:
   "what is stored" from file names alone, and the recorder seeds its dedupe from it.
 - **Durable means renamed.** `SegmentWriter.flush` returns the segments that became
   durable; an event is *stored* only once its segment is in that list.
-- **Compaction never leaves a reader without data.** `compact` writes the merged
-  segment first (atomically), then removes the small ones. For an instant (or after a
-  crash between the two steps) both exist; `recover` deletes segments whose seq range
-  another segment of the same stream covers, and the catalog's views deduplicate on
-  ``(mission_id, source, seq)`` so a racing reader never double-counts.
+- **Covered segments.** Compaction (`compaction`) writes a merged segment before it
+  removes the small ones it merged; until then (or after a crash in between) both
+  exist. `recover` deletes segments whose seq range another segment of the same stream
+  covers (`layout.split_covered`); readers read only the covering ones or deduplicate.
+- **One maintainer at a time.** `recover` and compaction passes hold
+  `maintenance_lock` (an flock on ``<store>/.maintenance.lock``, released by the kernel
+  when its holder dies), so a recorder starting beside an ``imrisk compact`` never
+  deletes the temp file the compaction is writing.
 - **Schema evolution.** `read_segment` conforms an older segment to the current schema
   (missing nullable columns become nulls); DuckDB views use ``union_by_name``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 import os
 import threading
@@ -40,12 +45,14 @@ from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.intake import SeqTracker
 
-from .layout import SegmentRef, list_segments, mission_dir, segment_name, temp_path
+from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered, temp_path
 
 log = logging.getLogger("imrisk.storage.segments")
 
-__all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "Recovery",
-           "stored_streams", "StreamCoverage", "seed_tracker", "compact", "fsync_dir"]
+__all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "Recovery", "remove_covered",
+           "maintenance_lock", "stored_streams", "StreamCoverage", "seed_tracker", "fsync_dir"]
+
+LOCK_NAME = ".maintenance.lock"
 
 
 def fsync_dir(path: Path) -> None:
@@ -142,41 +149,69 @@ class Recovery:
     overlapping: list[tuple[Path, Path]] = field(default_factory=list)
 
 
+@contextlib.contextmanager
+def maintenance_lock(store: str | Path, *, blocking: bool = True):
+    """Hold the store's maintenance lock (recover, compaction) across processes; yields
+    True when held, False if ``blocking=False`` and another process holds it."""
+    path = Path(store) / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def remove_covered(store: str | Path, *, kind: str | None = None, mission_id: str | None = None) -> list[Path]:
+    """Delete every segment whose seq range a wider segment of the same stream holds
+    (what a compaction merged); returns the deleted paths. The caller holds
+    `maintenance_lock` or is the compaction that made the covering segments."""
+    removed: list[Path] = []
+    dirs = set()
+    for ref, _by in split_covered(list_segments(store, kind, mission_id)).covered:
+        ref.path.unlink(missing_ok=True)
+        removed.append(ref.path)
+        dirs.add(ref.path.parent)
+    for d in dirs:
+        fsync_dir(d)
+    return removed
+
+
 def recover(store: str | Path) -> Recovery:
     """Make the store consistent after a crash: delete temp files (never renamed, so never
     durable), and delete segments whose seq range is covered by a (compacted) segment of
-    the same stream. Partial overlaps (not produced by imrisk) are reported, not touched."""
+    the same stream. Partial overlaps (not produced by imrisk) are reported, not touched.
+
+    Holds `maintenance_lock`; if another process holds it (a compaction is running), it
+    does nothing — that process is making the store consistent — and says so in the log."""
     store = Path(store)
     rec = Recovery()
-    events = store / "events"
-    if events.is_dir():
-        for tmp in events.glob("*/mission=*/.*.tmp"):
-            try:
-                tmp.unlink()
-                rec.temp_files.append(tmp)
-            except FileNotFoundError:
-                pass
-    by_stream: dict[str, list[SegmentRef]] = {}
-    for ref in list_segments(store):
-        by_stream.setdefault(ref.stream, []).append(ref)
-    dirs = set()
-    for refs in by_stream.values():
-        # widest first, so a covered segment is checked against the compacted one
-        refs.sort(key=lambda r: (r.first_seq, -r.last_seq))
-        keep_last = -1
-        keeper: SegmentRef | None = None
-        for r in refs:
-            if keeper is not None and r.last_seq <= keep_last:
-                r.path.unlink(missing_ok=True)
-                rec.covered_segments.append(r.path)
-                dirs.add(r.path.parent)
-                continue
-            if keeper is not None and r.first_seq <= keep_last:
-                rec.overlapping.append((keeper.path, r.path))
-                log.warning("segments overlap: %s and %s", keeper.path, r.path)
-            keeper, keep_last = r, r.last_seq
-    for d in dirs:
-        fsync_dir(d)
+    if not store.is_dir():
+        return rec
+    with maintenance_lock(store, blocking=False) as held:
+        if not held:
+            log.info("store %s is being maintained by another process: recovery skipped", store)
+            return rec
+        events = store / "events"
+        if events.is_dir():
+            for tmp in events.glob("*/mission=*/.*.tmp"):
+                try:
+                    tmp.unlink()
+                    rec.temp_files.append(tmp)
+                except FileNotFoundError:
+                    pass
+        cover = split_covered(list_segments(store))
+        for a, b in cover.overlapping:
+            log.warning("segments overlap: %s and %s", a.path, b.path)
+        rec.overlapping = [(a.path, b.path) for a, b in cover.overlapping]
+        rec.covered_segments = remove_covered(store)
     if rec.temp_files or rec.covered_segments:
         log.info("recovered store %s: removed %d temp files, %d covered segments", store,
                  len(rec.temp_files), len(rec.covered_segments))
@@ -339,57 +374,3 @@ class SegmentWriter:
         self.segments_written += 1
         self.events_written += len(run)
         return SegmentRef(kind, mission, source, first, last, path)
-
-
-# ----------------------------------------------------------------------------- compaction
-
-def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None = None,
-            max_rows: int = 100_000, min_files: int = 2, compression: str = "zstd",
-            crash_point: Callable[[str], None] | None = None) -> list[SegmentRef]:
-    """Merge runs of adjacent small segments of each stream of (kind, mission) into
-    segments of up to `max_rows` rows. Returns the new segments.
-
-    Order: the merged segment is written (atomically) first, then the small ones are
-    removed. A reader racing with this sees the data once or twice, never zero times;
-    the catalog's views deduplicate. A crash in between is repaired by `recover`.
-    Run it beside a live recorder safely: it only touches segments that exist (immutable).
-    """
-    refs = [r for r in list_segments(store, kind, mission_id) if source is None or r.source == source]
-    by_source: dict[str, list[SegmentRef]] = {}
-    for r in refs:
-        by_source.setdefault(r.source, []).append(r)
-    made: list[SegmentRef] = []
-    for src, rs in by_source.items():
-        rs.sort(key=lambda r: r.first_seq)
-        group: list[SegmentRef] = []
-
-        def close_group():
-            if len(group) >= min_files:
-                made.append(_merge(store, kind, mission_id, src, list(group), compression, crash_point))
-            group.clear()
-
-        for r in rs:
-            if r.rows >= max_rows:
-                close_group()
-                continue
-            if group and (r.first_seq != group[-1].last_seq + 1 or sum(g.rows for g in group) + r.rows > max_rows):
-                close_group()
-            group.append(r)
-        close_group()
-    return made
-
-
-def _merge(store, kind, mission, source, group: list[SegmentRef], compression, crash_point) -> SegmentRef:
-    table = pa.concat_tables([read_segment(r.path, kind) for r in group])
-    first, last = group[0].first_seq, group[-1].last_seq
-    if table.num_rows != last - first + 1:
-        raise StoreError("segments hold other rows than their names say", reason="bad_segment",
-                         field="segment", value=str(group[0].path))
-    path = mission_dir(store, kind, mission) / segment_name(source, first, last)
-    write_segment(path, table, compression=compression, crash_point=crash_point)
-    if crash_point:
-        crash_point("before_remove_small")
-    for r in group:
-        r.path.unlink(missing_ok=True)
-    fsync_dir(path.parent)
-    return SegmentRef(kind, mission, source, first, last, path)
