@@ -27,8 +27,17 @@ Guarantees:
   a kill loses at most that much of the raw log (the Parquet store is unaffected).
 - **History** is served while recording (`history.HistoryServer`): the buffers of the
   asked kind and mission are flushed before the store is read.
+- **Compaction** (with ``compaction=CompactionPolicy(...)``; the CLI's default): a
+  background thread runs a `compaction.compact_store` pass every ``every_s`` over the
+  partitions this recorder has written to, merging each stream's small segments once
+  it has ``min_files`` of them; `close` runs a last pass that merges every run of two
+  or more. Passes never race the writer (only renamed, immutable segments are merged),
+  the history queryable (it reads covering segments and re-reads a stream whose segment
+  vanished) or DuckDB readers (merged-away segments stay ``grace_s``; views dedupe).
+  A kill mid-pass leaves the merged segment beside the small ones; the next start's
+  `recover` removes the small ones.
 - `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first, then
-  flushes everything and finishes the MCAP files.
+  flushes everything, finishes the MCAP files and runs the last compaction pass.
 """
 
 from __future__ import annotations
@@ -46,6 +55,7 @@ from imrisk.schemas.errors import ImriskError, SchemaError
 from imrisk.schemas.events import DeadLetter, Event, Gap
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events
+from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.storage.history import HistoryServer
 from imrisk.storage.layout import SegmentRef, next_recording_path
 from imrisk.storage.mcap_log import McapLog
@@ -77,7 +87,8 @@ class Recorder:
     def __init__(self, bus, store: str | Path, *, mission_id: str | None = None, flush_events: int = 1000,
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True,
-                 on_stored: Callable[[list[SegmentRef]], None] | None = None):
+                 on_stored: Callable[[list[SegmentRef]], None] | None = None,
+                 compaction: CompactionPolicy | None = None):
         self.bus, self.store = bus, Path(store)
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
@@ -95,6 +106,10 @@ class Recorder:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
+        self.compaction = compaction
+        self._compactor: threading.Thread | None = None
+        self._dirty: set[tuple[str, str]] = set()  # (kind, mission) partitions written to
+        self._dirty_lock = threading.Lock()
         self._sub = None
         self._started = self._closed = False
 
@@ -115,6 +130,9 @@ class Recorder:
                              on_gap=self._on_gap, tracker=tracker)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
+        if self.compaction is not None and self.compaction.every_s > 0:
+            self._compactor = threading.Thread(target=self._compact_loop, name="recorder-compact", daemon=True)
+            self._compactor.start()
         if self.serve_history:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
         self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
@@ -145,6 +163,10 @@ class Recorder:
                         m.close()
                     except Exception:
                         log.exception("closing %s", m.path)
+            if self._compactor:
+                self._compactor.join(timeout=60)  # a pass in progress finishes (its grace included)
+            if self.compaction is not None:
+                self.compact(final=True)
 
     def __enter__(self) -> "Recorder":
         return self.start()
@@ -204,6 +226,8 @@ class Recorder:
     # ------------------------------------------------------------------ flush
     def _stored(self, refs: list[SegmentRef]) -> None:
         if refs:
+            with self._dirty_lock:
+                self._dirty.update((r.kind, r.mission_id) for r in refs)
             self.counters.add("stored", sum(r.rows for r in refs))
             self.counters.add("segments", len(refs))
             if self.on_stored:
@@ -211,6 +235,37 @@ class Recorder:
                     self.on_stored(refs)
                 except Exception:
                     log.exception("on_stored callback failed")
+
+    # ------------------------------------------------------------------ compaction
+    def compact(self, *, final: bool = False) -> dict[str, int]:
+        """One compaction pass over the partitions written to so far (``final``: merge
+        every run of two or more small segments). Returns the pass's report as a dict;
+        errors are logged and counted, never raised."""
+        if self.compaction is None:
+            return {}
+        with self._dirty_lock:
+            parts = set(self._dirty)
+        if not parts:
+            return {}
+        try:
+            rep = compact_store(self.store, self.compaction, only=parts, min_files=2 if final else None)
+        except (ImriskError, OSError) as err:  # the small segments are still there: nothing is lost
+            log.error("compaction failed (will retry): %s", err)
+            self.counters.add("compaction.errors")
+            return {}
+        self.counters.add("compaction.passes")
+        self.counters.add("compaction.merged", len(rep.merged))
+        self.counters.add("compaction.removed", len(rep.removed))
+        self.counters.add("compaction.rows_rewritten", rep.rows_rewritten)
+        return rep.as_dict()
+
+    def _compact_loop(self) -> None:
+        while not self._stop.wait(self.compaction.every_s):
+            try:
+                self.compact()
+            except Exception:  # a bug here must not end compaction for the recorder's lifetime
+                log.exception("compaction pass failed")
+                self.counters.add("compaction.errors")
 
     def _flush_for(self, kind: str, mission_id: str) -> None:
         self._stored(self.writer.flush(kind=kind, mission_id=mission_id))

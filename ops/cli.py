@@ -71,6 +71,10 @@ command("report", "the paper's tables and figures for missions in a store", "imr
 command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", "imrisk.ops.cmd_sql:run")(_lazy("imrisk.ops.cmd_sql"))
 
 
+command("compact", "merge a store's small Parquet segments (safe beside a running recorder and readers)",
+        "imrisk.ops.cmd_compact:run")(_lazy("imrisk.ops.cmd_compact"))
+
+
 command("replay", "replay a recorded mission to the bus or into a rerun .rrd", "imrisk.ops.cmd_replay:run")(_lazy("imrisk.ops.cmd_replay"))
 
 

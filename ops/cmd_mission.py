@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.consumers.recorder import Recorder
     from imrisk.producers.mission import MissionDriver, MissionPlan
     from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.storage.compaction import CompactionPolicy
 
     from .policy import load_policies
 
@@ -69,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if args.connect:
         return _run_connected(args, plan)
     with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
-        recorder = Recorder(bus, store).start()
+        recorder = Recorder(bus, store, compaction=CompactionPolicy()).start()  # compacted as it records
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
                                      default_policy=default_policy).start()
         rerun = None

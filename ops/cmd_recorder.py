@@ -1,9 +1,15 @@
-"""`imrisk recorder --store DIR [--mission ID] [--flush-events N] [--flush-ms T]` + bus flags.
+"""`imrisk recorder --store DIR [--mission ID] [--flush-events N] [--flush-ms T]` + compaction and bus flags.
 
-Records until SIGTERM/SIGINT, then flushes everything and exits 0. Prints one JSON line
-``{"event": "ready", ...}`` on stdout once subscribed; with ``--print-acks`` also one line
-per durable segment: ``{"event": "stored", "kind", "mission_id", "source", "first_seq",
-"last_seq"}`` — printed only after the segment is renamed and fsynced.
+Records until SIGTERM/SIGINT, then flushes everything, compacts what it wrote and exits
+0. Prints one JSON line ``{"event": "ready", ...}`` on stdout once subscribed; with
+``--print-acks`` also one line per durable segment: ``{"event": "stored", "kind",
+"mission_id", "source", "first_seq", "last_seq"}`` — printed only after the segment is
+renamed and fsynced (a later compaction moves those events into a merged segment; they
+stay stored). The last line is ``{"event": "closed", ...counters}``.
+
+Compaction (on by default): every ``--compact-every-s`` a stream with
+``--compact-min-files`` segments below ``--compact-max-rows`` rows is merged; merged-away
+segments are removed ``--compact-grace-s`` later (see storage/compaction.py).
 """
 
 from __future__ import annotations
@@ -22,7 +28,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mcap-chunk-kib", type=int, default=256, metavar="KIB", help="MCAP chunk size (bounds the raw-log loss on a kill)")
     parser.add_argument("--no-history", action="store_true", help="do not serve imrisk/<mission>/history/<kind>")
     parser.add_argument("--print-acks", action="store_true", help="print a JSON line per durable segment")
+    g = parser.add_argument_group("compaction (small segments merged while recording and at exit)")
+    g.add_argument("--compact-every-s", type=float, default=30.0, metavar="S",
+                   help="seconds between background passes (default 30; 0 = only at exit)")
+    g.add_argument("--compact-min-files", type=int, default=8, metavar="N",
+                   help="merge a stream once it has N small segments (default 8; at exit: 2)")
+    g.add_argument("--compact-max-rows", type=int, default=100_000, metavar="N",
+                   help="rows per merged segment at most; bigger segments are left alone (default 100000)")
+    g.add_argument("--compact-grace-s", type=float, default=1.0, metavar="S",
+                   help="keep merged-away segments this long for readers that listed them (default 1)")
+    g.add_argument("--no-compact", action="store_true", help="never compact (imrisk compact can do it later)")
     _bus_args(parser)
+
+
+def compaction_policy(args: argparse.Namespace):
+    """The --compact-* flags as a CompactionPolicy (None with --no-compact); a bad value is a
+    ConfigError naming its flag."""
+    from imrisk.schemas.errors import ConfigError
+    from imrisk.storage.compaction import CompactionPolicy
+
+    if args.no_compact:
+        return None
+    for flag, value, lo in (("--compact-every-s", args.compact_every_s, 0), ("--compact-grace-s", args.compact_grace_s, 0),
+                            ("--compact-min-files", args.compact_min_files, 2),
+                            ("--compact-max-rows", args.compact_max_rows, 2)):
+        if not value >= lo:
+            raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
+    return CompactionPolicy(every_s=args.compact_every_s, min_files=args.compact_min_files,
+                            max_rows=args.compact_max_rows, grace_s=args.compact_grace_s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 0", reason="bad_option", field="--flush-ms", value=args.flush_ms)
     if args.mission is not None:
         check_id("--mission", args.mission)
+    compaction = compaction_policy(args)
     out_lock = threading.Lock()
 
     def emit(obj) -> None:
@@ -61,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         with Bus.open(bus_config(args), component="recorder") as bus:
             rec = Recorder(bus, args.store, mission_id=args.mission, flush_events=args.flush_events,
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
-                           serve_history=not args.no_history, on_stored=acks if args.print_acks else None)
+                           serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
+                           compaction=compaction)
             rec.start()
             try:
                 emit({"event": "ready", "store": str(args.store), "mission": args.mission})

@@ -1,0 +1,53 @@
+"""`imrisk compact --store DIR [--mission ID] [--min-files N] [--max-rows N] [--grace-s S] [--json]`.
+
+One compaction pass over a store (all missions, or one): every stream with at least
+``--min-files`` segments below ``--max-rows`` rows has its adjacent segments merged
+(storage/compaction.py). For stores recorded with ``--no-compact`` or before compaction
+existed. Safe beside a running recorder and readers: it waits for the recorder's own
+compaction pass (one store lock), never touches a segment being written, and removes
+merged-away segments only ``--grace-s`` after writing the merged one. Prints the segment
+counts before and after; exit 0, or 2 for a bad store/option.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--store", required=True, metavar="DIR", help="store directory")
+    parser.add_argument("--mission", default=None, metavar="ID", help="only this mission (default: every mission)")
+    parser.add_argument("--min-files", type=int, default=2, metavar="N",
+                        help="merge a stream that has at least N small segments (default 2)")
+    parser.add_argument("--max-rows", type=int, default=100_000, metavar="N",
+                        help="rows per merged segment at most; bigger segments are left alone (default 100000)")
+    parser.add_argument("--grace-s", type=float, default=1.0, metavar="S",
+                        help="keep merged-away segments this long for readers that listed them (default 1)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from imrisk.schemas.errors import ConfigError, StoreError
+    from imrisk.schemas.keys import check_id
+    from imrisk.storage.compaction import CompactionPolicy, compact_store
+
+    if args.mission is not None:
+        check_id("--mission", args.mission)
+    for flag, value, lo in (("--min-files", args.min_files, 2), ("--max-rows", args.max_rows, 2),
+                            ("--grace-s", args.grace_s, 0)):
+        if not value >= lo:
+            raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
+    if not Path(args.store).is_dir():
+        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    policy = CompactionPolicy(every_s=0, min_files=args.min_files, max_rows=args.max_rows, grace_s=args.grace_s)
+    report = compact_store(args.store, policy, mission_id=args.mission)
+    out = report.as_dict() | {"store": str(args.store), "mission": args.mission}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{args.store}: {out['segments_before']} -> {out['segments_after']} segments "
+              f"({out['merged']} merged, {out['removed']} removed, {out['rows_rewritten']} rows rewritten)")
+    return 0
