@@ -9,7 +9,11 @@ The guarantee tested is exactly the one the recorder states:
 3. after each kill, DuckDB reads the store without error, and a restarted recorder
    leaves no ``.tmp`` file behind;
 4. events sent while no recorder was up are lost to it by design — the publisher
-   re-sends everything at the end, and then the store holds every event exactly once.
+   re-sends everything at the end, and then the store holds every event exactly once;
+5. the recorder compacts all the while (a pass every 0.2 s, merged-away segments kept
+   0.3 s), so kills land mid-compaction too: then the only rows stored twice are those
+   of small segments a merged segment covers (read once through the views, removed by
+   the next start), and at the end each event is in exactly one segment.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from pathlib import Path
 
 import pytest
 
-from imrisk.storage import connect, query, read_mission
+from imrisk.storage import connect, list_segments, query, read_mission
+from imrisk.storage.layout import split_covered
 
 MISSION = "m-crash"
 KILLS = int(os.environ.get("IMRISK_CRASH_KILLS", "15"))
@@ -69,7 +74,8 @@ PUBLISHER = textwrap.dedent("""
 def _recorder(store: Path, endpoint: str, out: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "imrisk.ops.cmd_recorder", "--store", str(store), "--connect", endpoint,
-         "--flush-events", "17", "--flush-ms", "40", "--mcap-chunk-kib", "8", "--print-acks"],
+         "--flush-events", "17", "--flush-ms", "40", "--mcap-chunk-kib", "8", "--print-acks",
+         "--compact-every-s", "0.2", "--compact-min-files", "3", "--compact-grace-s", "0.3"],
         stdout=open(out, "w"), stderr=subprocess.DEVNULL)
 
 
@@ -92,9 +98,9 @@ def _wait_ready(out: Path, timeout: float = 20.0) -> bool:
     return False
 
 
-def _stored_rows(store: Path) -> dict[str, list[int]]:
-    """seqs per kind as raw rows (dedupe off, so a duplicate would show)."""
-    con = connect(store, dedupe=False)
+def _stored_rows(store: Path, dedupe: bool = False) -> dict[str, list[int]]:
+    """seqs per kind as rows (by default raw, dedupe off, so a duplicate would show)."""
+    con = connect(store, dedupe=dedupe)
     return {kind: [r["seq"] for r in query(con, f"SELECT seq FROM {view} WHERE source = 'pub-1' ORDER BY seq").to_pylist()]
             for kind, view in (("detection", "detections"), ("outcome", "outcomes"))}
 
@@ -108,6 +114,19 @@ def _acked(outs: list[Path]) -> dict[str, set[int]]:
     return acked
 
 
+def _covered_rows(store: Path) -> tuple[dict[str, int], int]:
+    """Rows per kind of pub-1's segments that a merged segment covers (a pass cut by the
+    kill), and how many such segments; partial overlaps would be a bug."""
+    cover = split_covered(list_segments(store, mission_id=MISSION))
+    assert cover.overlapping == []
+    rows = {"detection": 0, "outcome": 0}
+    for seg, _ in cover.covered:
+        if seg.source == "pub-1":
+            rows[seg.kind] += seg.rows
+    return rows, len(cover.covered)
+
+
+@pytest.mark.slow
 def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twice(tmp_path, endpoint):
     rng = random.Random(20261213)
     store = tmp_path / "store"
@@ -115,7 +134,7 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
                            stdout=subprocess.PIPE, text=True)
     outs: list[Path] = []
     try:
-        ready = tmp_left = 0
+        ready = tmp_left = mid_compaction = 0
         for i in range(KILLS):
             out = tmp_path / f"rec-{i}.jsonl"
             outs.append(out)
@@ -126,12 +145,16 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
             rec.send_signal(signal.SIGKILL)
             rec.wait(timeout=10)
             tmp_left += bool(list(store.rglob("*.tmp")))
-            # the store is readable after every kill, and holds each acked event once
-            rows = _stored_rows(store)
+            # the store is readable after every kill, and holds each acked event once:
+            # raw rows repeat only where a merged segment covers small ones not yet removed
+            rows, seen = _stored_rows(store), _stored_rows(store, dedupe=True)
+            covered, n_covered = _covered_rows(store)
+            mid_compaction += n_covered > 0
             acked = _acked(outs)
             for kind in rows:
-                assert len(rows[kind]) == len(set(rows[kind])), f"duplicate {kind} after kill {i}"
-                assert acked[kind] <= set(rows[kind]), f"acked {kind} missing after kill {i}"
+                assert len(seen[kind]) == len(set(seen[kind])), f"{kind} twice in the view after kill {i}"
+                assert len(rows[kind]) - len(set(rows[kind])) == covered[kind], f"duplicate {kind} after kill {i}"
+                assert acked[kind] <= set(seen[kind]), f"acked {kind} missing after kill {i}"
         assert ready >= KILLS - 1  # (a kill may land before "ready" only if startup is slow)
         acked_before_final = _acked(outs)
         assert sum(len(v) for v in acked_before_final.values()) > 0
@@ -171,10 +194,13 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
         assert acked[kind] <= set(seqs)
     assert acked_before_final["detection"] < set(rows["detection"])  # the kills did lose unacked work, re-sent
     assert not list(store.rglob("*.tmp"))
+    assert _covered_rows(store)[1] == 0, "each event in exactly one segment at the end"
+    n_segments = len(list_segments(store, mission_id=MISSION))
     # the MCAP parts of killed incarnations salvage up to their cut; none raises
     damaged = []
     msgs = sum(1 for _ in read_mission(store, MISSION, on_damage=damaged.append))
     assert msgs >= 2 * n_sent
     assert all(e.reason in ("truncated", "corrupt_recording") for e in damaged)
     print(f"kills={KILLS} sent={n_sent} acked_before_final={sum(map(len, acked_before_final.values()))} "
-          f"mcap_messages={msgs} damaged_parts={len(damaged)} kills_leaving_tmp={tmp_left}")
+          f"mcap_messages={msgs} damaged_parts={len(damaged)} kills_leaving_tmp={tmp_left} "
+          f"kills_mid_compaction={mid_compaction} final_segments={n_segments}")
