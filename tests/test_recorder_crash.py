@@ -172,7 +172,7 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
         assert pub.stdout.readline().strip() == "resent"
         end = time.monotonic() + 60
         while time.monotonic() < end:
-            rows = _stored_rows(store)
+            rows = _stored_rows(store, dedupe=True)  # raw rows would count a covered segment's twice
             if all(len(v) >= n_sent for v in rows.values()):
                 break
             time.sleep(0.3)
