@@ -36,8 +36,11 @@ Guarantees:
   vanished) or DuckDB readers (merged-away segments stay ``grace_s``; views dedupe).
   A kill mid-pass leaves the merged segment beside the small ones; the next start's
   `recover` removes the small ones.
-- `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first, then
-  flushes everything, finishes the MCAP files and runs the last compaction pass.
+- `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first and stops
+  accepting (zenoh still runs callbacks for samples it had queued: those are counted as
+  ``dropped_at_close``, neither stored nor acknowledged, so the publisher's re-send
+  covers them), waits for callbacks in progress, then flushes everything, finishes the
+  MCAP files and runs the last compaction pass.
 """
 
 from __future__ import annotations
@@ -112,6 +115,12 @@ class Recorder:
         self._dirty_lock = threading.Lock()
         self._sub = None
         self._started = self._closed = False
+        # samples zenoh still delivers after undeclare (measured: hundreds under load) must
+        # not be accepted after the final flush: close stops accepting, then waits for the
+        # callbacks in progress
+        self._gate = threading.Condition()
+        self._accepting = True
+        self._in_callback = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "Recorder":
@@ -150,6 +159,10 @@ class Recorder:
                     (thing.close if hasattr(thing, "close") else thing.undeclare)()
             except Exception:
                 pass
+        with self._gate:
+            self._accepting = False
+            if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
+                log.error("%d sample callbacks still running at close", self._in_callback)
         self._stop.set()
         self._wake.set()
         if self._flusher:
@@ -176,6 +189,20 @@ class Recorder:
 
     # ------------------------------------------------------------------ receive
     def _on_sample(self, sample) -> None:
+        with self._gate:
+            if not self._accepting:  # delivered after close began: not accepted, not stored
+                self.counters.add("dropped_at_close")
+                return
+            self._in_callback += 1
+        try:
+            self._record_sample(sample)
+        finally:
+            with self._gate:
+                self._in_callback -= 1
+                if self._in_callback == 0:
+                    self._gate.notify_all()
+
+    def _record_sample(self, sample) -> None:
         key = str(sample.key_expr)
         try:
             payload = sample.payload.to_bytes()

@@ -224,3 +224,32 @@ def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
     assert r.returncode == 2 and "--to-bus" in r.stderr
     r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
     assert r.returncode == 2 and "--kinds" in r.stderr and "nope" in r.stderr
+
+
+def test_close_under_load_stores_every_event_it_accepted(tmp_path, buses):
+    """zenoh runs callbacks for samples it had queued even after undeclare returns
+    (hundreds under load): close must not accept those after its final flush."""
+    import threading
+    a, b = buses
+    rec = Recorder(a, tmp_path, flush_ms=20).start()
+    time.sleep(0.5)
+    pub = b.publisher("m-1", "detection", "cam-1")
+    d = example_events("m-1")["detection"]
+    stop = threading.Event()
+
+    def flood():
+        while not stop.is_set():
+            pub.put(replace(d, interaction_id=pub.next_seq))
+    t = threading.Thread(target=flood)
+    t.start()
+    try:
+        assert _wait(lambda: rec.stats().get("intake.in.detection", 0) > 2000, 20)
+        rec.close()
+        time.sleep(0.5)  # late callbacks arrive now
+    finally:
+        stop.set()
+        t.join()
+    st = rec.stats()
+    assert st["pending"] == 0 and st.get("errors", 0) == 0, st
+    n = query(connect(tmp_path, dedupe=False), "SELECT count(*) AS n FROM detections").to_pylist()[0]["n"]
+    assert n == st["intake.in.detection"], "every accepted event is stored"
