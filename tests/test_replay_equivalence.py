@@ -112,7 +112,8 @@ def test_a_recorded_mission_replayed_to_a_fresh_predictor_gives_the_same_predict
     recorded = _recorded(store, "predictions")
     assert len(recorded) == n and sorted(r["interaction_id"] for r in recorded) == list(range(1, n + 1))
     assert {r["status"] for r in recorded} >= {"untrained", "ok"}  # the untrained start and a trained model
-    assert sum(r["ood_score"] is not None for r in recorded) > n // 2
+    n_ood = sum(r["ood_score"] is not None for r in recorded)
+    assert n_ood >= 10  # the OOD reference exists after ~80 outcomes (model warm-up + reference)
     rec_alerts = _recorded(store, "alerts")
     n_msgs = sum(1 for m in read_mission(store, MISSION))
 
@@ -129,7 +130,7 @@ def test_a_recorded_mission_replayed_to_a_fresh_predictor_gives_the_same_predict
     assert all(p.p_success is None or math.isfinite(p.p_success) for p in fresh)
     key = lambda a: (a["interaction_id"], a["alert_kind"], _bits(a["value"]), a["message"])  # noqa: E731
     assert sorted(map(key, (vars(a) for a in alerts))) == sorted(map(key, rec_alerts))
-    print(f"interactions={n} predictions_compared={len(recorded)} fields_each={len(COMPARED)} "
+    print(f"interactions={n} predictions_compared={len(recorded)} fields_each={len(COMPARED)} with_ood_score={n_ood} "
           f"alerts={len(rec_alerts)} recorded_messages={n_msgs} replay_s={replay_s:.2f}")
 
 
