@@ -4,6 +4,9 @@ Subscribes to Detections and Outcomes of one mission (or all), folds them on ONE
 thread through `PredictorCore` (so the model sees events in one well-defined order),
 and publishes Predictions, Alerts and Metrics as ``imrisk/<mission>/<kind>/<source>``.
 
+Live events it missed (down, or a router restarting) are fetched from the publishers'
+caches (``recover=True``, see `schemas.recovery`); the core learns each once.
+
 Start-up: subscriptions are declared first (live events queue up), then the history
 (predictions, detections, outcomes — from the recorder's history queryable, or any
 callable) is folded with ``replaying=True``, then the queue is drained. Events seen in
@@ -42,7 +45,7 @@ class PredictorService:
     def __init__(self, bus: Bus, *, mission_id: str | None = None, protocol: str = "prequential",
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
-                 source: str | None = None):
+                 source: str | None = None, recover: bool = True):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -50,6 +53,7 @@ class PredictorService:
         self.metrics_interval_s = metrics_interval_s
         self.history = history
         self.source = source or incarnation_id("predictor")
+        self.recover = recover
         self._q: queue.Queue = queue.Queue()
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
@@ -63,7 +67,7 @@ class PredictorService:
     def start(self) -> "PredictorService":
         for kind in ("detection", "outcome"):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
-                                                       lambda ev, key: self._q.put(ev)))
+                                                       lambda ev, key: self._q.put(ev), recover=self.recover))
         m = "*" if self.mission_id is None else self.mission_id
         self.bus.declare(self.bus.session.declare_queryable(f"{ROOT}/{m}/rank", self._on_rank))
         if self.history is not None:

@@ -25,6 +25,10 @@ Guarantees:
   restarts. Each stored event identity (mission, kind, source, seq) is in one segment.
 - **MCAP loss bound.** The recording's open chunk is flushed every ``mcap_flush_ms``;
   a kill loses at most that much of the raw log (the Parquet store is unaffected).
+- **Repair.** A `Recovery` asks the publishers' caches (``imrisk/@cache/...``) what
+  they hold and fetches what the store lacks: events published while the recorder was
+  down, lost in its buffer by a kill, or dropped while a router restarted, are stored
+  once their publisher still has them (``recover_interval_s``, default 1 s).
 - **History** is served while recording (`history.HistoryServer`): the buffers of the
   asked kind and mission are flushed before the store is read.
 - `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first, then
@@ -76,13 +80,15 @@ class Recorder:
 
     def __init__(self, bus, store: str | Path, *, mission_id: str | None = None, flush_events: int = 1000,
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
-                 mcap_flush_ms: float = 1000.0, serve_history: bool = True,
-                 on_stored: Callable[[list[SegmentRef]], None] | None = None):
+                 mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
+                 recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None):
         self.bus, self.store = bus, Path(store)
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
         self.serve_history, self.on_stored = serve_history, on_stored
+        self.recover, self.recover_interval_s = recover, recover_interval_s
+        self.recovery = None
         self.counters = Counters()
         self.component = bus.component
         self.writer: SegmentWriter | None = None
@@ -118,6 +124,10 @@ class Recorder:
         if self.serve_history:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
         self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
+        if self.recover:
+            from imrisk.schemas.recovery import Recovery
+            self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
+                                     interval_s=self.recover_interval_s, counters=self.counters).start()
         self._started = True
         log.info("recording %s to %s (seeded %d streams)", mission_events(self.mission_id), self.store, len(coverage))
         return self
@@ -126,7 +136,7 @@ class Recorder:
         if self._closed or not self._started:
             return
         self._closed = True
-        for thing in (self._sub, self.history):
+        for thing in (self.recovery, self._sub, self.history):
             try:
                 if thing is not None:
                     (thing.close if hasattr(thing, "close") else thing.undeclare)()
@@ -156,15 +166,19 @@ class Recorder:
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
         try:
-            payload = sample.payload.to_bytes()
-            self.counters.add("received")
-            t_recv = time.time_ns()
-            accepted = self.intake.feed(payload, key)
-            if self.mcap_enabled:
-                self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
+            self._ingest(sample.payload.to_bytes(), key)
         except Exception:  # never kill zenoh's thread
             log.exception("recording %s failed", key)
             self.counters.add("errors")
+
+    def _ingest(self, payload: bytes, key: str) -> list[Event]:
+        """One payload received live or recovered: into the Intake and the raw recording."""
+        self.counters.add("received")
+        t_recv = time.time_ns()
+        accepted = self.intake.feed(payload, key)
+        if self.mcap_enabled:
+            self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
+        return accepted
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
         parts = key.split("/")
@@ -251,4 +265,6 @@ class Recorder:
         out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
         out.update(self.counters.snapshot())
         out["pending"] = self.writer.pending() if self.writer else 0
+        if self.recovery is not None:
+            out.update(self.recovery.stats())
         return out

@@ -1,7 +1,10 @@
 """`imrisk predictor`: the streaming online GNB as its own process.
 
 On start it rebuilds from the mission's history (the recorder's history queryable over
-the bus, so it works from any machine), then goes live. SIGTERM/SIGINT publish final
+the bus, so it works from any machine), then goes live. It waits for a recorder to
+serve that history (``--history-wait``) rather than start from nothing: a predictor
+restarted while the recorder is also restarting must not forget what it had learned.
+Missed live events are fetched from the publishers' caches (`schemas.recovery`). SIGTERM/SIGINT publish final
 metrics and stop cleanly.
 """
 
@@ -20,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--metrics-every", type=int, default=100, help="publish Metrics every N learned outcomes (default 100)")
     p.add_argument("--no-history", action="store_true", help="start empty instead of rebuilding from the recorder's history")
     p.add_argument("--history-timeout", type=float, default=5.0, help="seconds to wait for history replies (default 5)")
+    p.add_argument("--history-wait", type=float, default=None, metavar="S",
+                   help="seconds to wait for a recorder serving the mission's history before giving up "
+                        "with an error (default: wait as long as it takes)")
     p.add_argument("--source", default=None, help="source id for published events (default predictor-<random>)")
     _bus_args(p)
 
@@ -30,11 +36,13 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.bus import LOOPBACK, Bus
     from imrisk.schemas.errors import ConfigError
     from imrisk.schemas.keys import check_id
-    from imrisk.storage.history import fetch_history
+    from imrisk.storage.history import fetch_history, wait_for_history_server
 
     from .busargs import bus_config
     from .policy import load_policies
 
+    if args.history_wait is not None and args.history_wait < 0:
+        raise ConfigError("must be >= 0", field="--history-wait", value=args.history_wait)
     if args.metrics_every < 1:
         raise ConfigError("must be >= 1", field="--metrics-every", value=args.metrics_every)
     if args.mission is not None:
@@ -48,7 +56,13 @@ def run(args: argparse.Namespace) -> int:
     with Bus.open(bus_config(args, connect=() if args.listen else (LOOPBACK,)), component="predictor") as bus:
         history = None
         if args.mission and not args.no_history:
-            history = lambda kind: fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)
+            def history(kind: str, waited: list = []):
+                if not waited:  # once, before the first kind is fetched
+                    wait_for_history_server(bus, args.mission, args.history_wait, on_wait=lambda s: print(
+                        f"predictor: waiting {s:.0f}s for a recorder serving {args.mission}'s history "
+                        "(--no-history starts empty)", flush=True))
+                    waited.append(True)
+                return fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,
                                history=history, source=args.source).start()

@@ -63,11 +63,14 @@ def run(args: argparse.Namespace) -> int:
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None)
             rec.start()
+            from imrisk.consumers.health import HealthPublisher
+            health = HealthPublisher(bus, "recorder", rec.stats).start()
             try:
                 emit({"event": "ready", "store": str(args.store), "mission": args.mission})
                 while not stop.wait(0.2):
                     pass
             finally:
+                health.close()
                 rec.close()
             emit({"event": "closed", **rec.stats()})
     finally:

@@ -15,6 +15,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from imrisk.consumers.health import HealthPublisher
     from imrisk.producers.worker import SimWorker
     from imrisk.schemas.bus import LOOPBACK, Bus
     from imrisk.schemas.keys import check_id
@@ -30,8 +31,11 @@ def run(args: argparse.Namespace) -> int:
     with Bus.open(cfg, component="sim-worker") as bus:
         worker = SimWorker(bus, args.id)
         print(f"sim-worker {worker.worker_id} joined via {', '.join(cfg.connect or cfg.listen)}", flush=True)
+        health = HealthPublisher(bus, worker.worker_id, lambda: {"tasks": worker.done, "rejected": worker.rejected,
+                                                                 **bus.counters.snapshot()}).start()
         try:
             worker.serve(stop, args.max_tasks)
         finally:
+            health.close()
             worker.close()
     return 0

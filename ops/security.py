@@ -58,11 +58,19 @@ def _kinds(*kinds: str) -> tuple[str, ...]:
 
 
 HEALTH = ("imrisk/@health/*",)
+
+
+def _caches(*kinds: str) -> tuple[str, ...]:
+    """A publisher's cache of its recent payloads (schemas.recovery): served by whoever publishes the kind."""
+    return tuple(f"imrisk/@cache/*/{k}/*" for k in kinds)
+
+
+HISTORY_TOKEN = ("imrisk/@history/*/*",)
 SIM_RUN = ("imrisk/@sim/*/run",)
 SIM_TOKEN = ("imrisk/@sim/*",)
 HISTORY = ("imrisk/*/history/*",)
 RANK = ("imrisk/*/rank",)
-ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**")  # `**` does not match `@` chunks
+ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")  # `**` does not match `@` chunks
 
 
 @dataclass(frozen=True)
@@ -103,23 +111,30 @@ def _ask(*keys: str) -> list[Grant]:
 
 
 # role -> what it may do. Everything not granted is denied (default_permission "deny").
+# Every publisher also serves its cache of what it sent (`_caches` of its kinds), and every
+# subscriber may ask the caches of what it may read: recovery never widens who sees what.
 ROLES: dict[str, list[Grant]] = {
     # perception producers: Detections and their health, nothing else
-    "perception": _publish(*_kinds("detection")) + _publish(*HEALTH),
+    "perception": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH),
     # simulation / evaluation workers: Outcomes + Trajectories, answer tasks, announce liveliness
-    "sim": _publish(*_kinds("outcome", "trajectory")) + _publish(*HEALTH) + _serve(*SIM_RUN)
-           + [Grant(("liveliness_token",), "ingress", SIM_TOKEN)],
+    "sim": _publish(*_kinds("outcome", "trajectory")) + _serve(*_caches("outcome", "trajectory")) + _publish(*HEALTH)
+           + _serve(*SIM_RUN) + [Grant(("liveliness_token",), "ingress", SIM_TOKEN)],
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks, catches up
-    "predictor": _subscribe(*_kinds("detection", "outcome")) + _publish(*_kinds("prediction", "metrics", "alert"))
-                 + _publish(*HEALTH) + _serve(*RANK) + _ask(*HISTORY),
+    "predictor": _subscribe(*_kinds("detection", "outcome")) + _ask(*_caches("detection", "outcome"))
+                 + _publish(*_kinds("prediction", "metrics", "alert")) + _serve(*_caches("prediction", "metrics", "alert"))
+                 + _publish(*HEALTH) + _serve(*RANK) + _ask(*HISTORY)
+                 + [Grant(("liveliness_query",), "ingress", HISTORY_TOKEN),
+                    Grant(("liveliness_token", "reply"), "egress", HISTORY_TOKEN)],
     # the recorder: reads every event, serves history
-    "recorder": _subscribe("imrisk/*/*/*") + _publish(*HEALTH) + _serve(*HISTORY),
+    "recorder": _subscribe("imrisk/*/*/*") + _ask("imrisk/@cache/*/*/*") + _publish(*HEALTH) + _serve(*HISTORY)
+                + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
     # the mission driver: publishes detections, hands tasks to workers, follows predictions
-    "mission": _publish(*_kinds("detection")) + _publish(*HEALTH) + _ask(*SIM_RUN) + _subscribe(*_kinds("prediction"))
+    "mission": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH) + _ask(*SIM_RUN)
+               + _subscribe(*_kinds("prediction")) + _ask(*_caches("prediction"))
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),
                   Grant(("liveliness_token", "reply"), "egress", SIM_TOKEN)],
     # vessel systems: subscribe to predictions and query history, and nothing else
-    "vessel": _subscribe(*_kinds("prediction")) + _ask(*HISTORY),
+    "vessel": _subscribe(*_kinds("prediction")) + _ask(*_caches("prediction")) + _ask(*HISTORY),
     # router-to-router links: everything under imrisk/ both ways (each router enforces its own edge)
     "routers": [Grant(ALL_MESSAGES, "ingress", ROUTED), Grant(ALL_MESSAGES, "egress", ROUTED)],
 }

@@ -4,7 +4,8 @@ A worker announces itself with a liveliness token ``imrisk/@sim/<worker>`` and a
 queries on ``imrisk/@sim/<worker>/run`` whose payload is one Detection (wire format).
 For each it runs the pick-and-place in its own pybullet world — planned from the
 detection's *estimated* pose, executed on the object at the task's true start pose —
-publishes the Outcome and the Trajectory as ``imrisk/<mission>/{outcome,trajectory}/<worker>``
+publishes the Outcome and the Trajectory as ``imrisk/<mission>/{outcome,trajectory}/<worker>-<6 hex>``
+(one source per process run, so a restarted worker never reuses a seq)
 (RELIABLE, BLOCK) and replies with the Outcome payload as the acknowledgement.
 
 One query at a time per worker (one physics client); a campaign scales by adding
@@ -56,6 +57,9 @@ class SimWorker:
     def __init__(self, bus: Bus, worker_id: str | None = None, simulator_factory=Simulator):
         self.bus = bus
         self.worker_id = worker_id or incarnation_id("sim")
+        # Events are published as this incarnation: a restarted worker with the same id
+        # starts its seq at 1 again, and an old (source, seq) would read as a duplicate.
+        self.source = self.worker_id if worker_id is None else incarnation_id(worker_id)
         self._factory = simulator_factory
         self._sims: dict[tuple[str, str], Simulator] = {}
         self.done = 0
@@ -73,8 +77,8 @@ class SimWorker:
         sim = self._sim(det)
         res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
         oc, tr = outcome_events(det, res, self.worker_id)
-        (oc,) = self.bus.publisher(det.mission_id, "outcome", self.worker_id).put(oc)
-        self.bus.publisher(det.mission_id, "trajectory", self.worker_id).put(tr)
+        (oc,) = self.bus.publisher(det.mission_id, "outcome", self.source).put(oc)
+        self.bus.publisher(det.mission_id, "trajectory", self.source).put(tr)
         self.done += 1
         return oc
 

@@ -15,12 +15,19 @@ Guarantees and limits:
   delivered: it is counted by reason and kept as a `DeadLetter`. Events already seen
   (same ``(source, seq)``) are dropped and counted; a jump in ``seq`` is reported as a
   `Gap` (a late arrival that fills a gap is still delivered, once).
+- **Repair.** Every publisher keeps its recent payloads (``cache_bytes``, default
+  64 MiB) behind the queryable ``imrisk/@cache/<mission>/<kind>/<source>``; a
+  subscriber with ``recover=True`` (see `recovery.Recovery`) asks those caches for the
+  head of each stream and fetches whatever its seq bookkeeping says it has not seen.
+  So an event published while a subscriber was down, or lost while a router
+  restarted, still arrives exactly once, as long as its publisher is alive and has it.
 - Handlers run on zenoh's threads; `EventSubscriber` can also feed a `queue.Queue` so a
   consumer folds events on one thread. `close()` undeclares everything (no hang at exit).
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import threading
@@ -35,18 +42,19 @@ from .codec import MEDIA_TYPE, encode
 from .errors import BusError, ImriskError, SchemaError
 from .events import Event
 from .intake import Counters, Intake, SeqTracker
-from .keys import check_id, event_key
+from .keys import cache_key, check_id, event_key
 
 log = logging.getLogger("imrisk.bus")
 
 __all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK"]
 
 LOOPBACK = "tcp/127.0.0.1:7447"
+CACHE_BYTES = 64 * 1024 * 1024
 
 
 def incarnation_id(name: str) -> str:
     """A source id unique to this process run: `<name>-<6 hex>` (seq restarts at 1 safely)."""
-    return check_id("source", f"{name}-{uuid.uuid4().hex[:6]}")
+    return check_id("source", f"{name[:57]}-{uuid.uuid4().hex[:6]}")
 
 
 def _check_endpoint(ep: str) -> str:
@@ -102,17 +110,71 @@ class BusConfig:
         return cfg
 
 
-class EventPublisher:
-    """Publishes events of one kind for one mission as one source, assigning ``seq``."""
+class PayloadCache:
+    """A publisher's most recent payloads by seq range, bounded in bytes (oldest dropped first)."""
 
-    def __init__(self, bus: "Bus", mission_id: str, kind: str, source: str, first_seq: int = 1):
+    def __init__(self, max_bytes: int = CACHE_BYTES):
+        self.max_bytes = max_bytes
+        self._items: collections.deque[tuple[int, int, bytes]] = collections.deque()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def add(self, first: int, last: int, payload: bytes) -> None:
+        if self.max_bytes <= 0:
+            return
+        with self._lock:
+            self._items.append((first, last, payload))
+            self._bytes += len(payload)
+            while self._bytes > self.max_bytes and len(self._items) > 1:
+                self._bytes -= len(self._items.popleft()[2])
+
+    def head(self) -> dict | None:
+        """``{"first", "last", "payloads", "bytes"}`` of what is held, or None if empty."""
+        with self._lock:
+            if not self._items:
+                return None
+            return {"first": self._items[0][0], "last": self._items[-1][1], "payloads": len(self._items),
+                    "bytes": self._bytes}
+
+    def range(self, lo: int, hi: int) -> list[bytes]:
+        """The payloads holding any seq in ``[lo, hi]``, in seq order."""
+        with self._lock:
+            return [p for a, b, p in self._items if b >= lo and a <= hi]
+
+
+def _seq_param(query, name: str, default: int) -> int:
+    raw = query.parameters.get(name)
+    if raw is None:
+        return default
+    try:
+        v = int(raw)
+        if v < 0:
+            raise ValueError
+        return v
+    except ValueError:
+        raise SchemaError("must be an integer >= 0", reason="out_of_range", field=name, value=raw) from None
+
+
+class EventPublisher:
+    """Publishes events of one kind for one mission as one source, assigning ``seq``.
+
+    The payloads sent are also kept in a `PayloadCache` served at
+    ``imrisk/@cache/<mission>/<kind>/<source>``: ``?head`` answers one JSON object
+    (``first``, ``last`` seq held), ``?from=A;to=B`` the payloads holding seqs A..B.
+    """
+
+    def __init__(self, bus: "Bus", mission_id: str, kind: str, source: str, first_seq: int = 1,
+                 cache_bytes: int = CACHE_BYTES):
         self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
         self.key = event_key(mission_id, kind, source)
+        self.cache_key = cache_key(self.key)
         self.next_seq = first_seq
+        self.cache = PayloadCache(cache_bytes)
         self._lock = threading.Lock()
         self._pub = bus.session.declare_publisher(
             self.key, encoding=zenoh.Encoding(MEDIA_TYPE),
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+        self._cache_q = bus.session.declare_queryable(self.cache_key, self._on_cache_query) if cache_bytes > 0 else None
 
     def put(self, events: Event | Sequence[Event]) -> list[Event]:
         """Stamp source/seq/mission on the events, encode them as one payload, publish.
@@ -132,16 +194,39 @@ class EventPublisher:
                 if e.KIND != self.kind:
                     raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind", value=e.KIND)
             payload = encode(stamped)
+            self.cache.add(self.next_seq, self.next_seq + len(stamped) - 1, payload)
             self._pub.put(payload)
             self.next_seq += len(stamped)
         self.bus.counters.add(f"out.{self.kind}", len(stamped))
         return stamped, payload
 
-    def close(self) -> None:
+    def _on_cache_query(self, query) -> None:
         try:
-            self._pub.undeclare()
-        except Exception:
-            pass
+            if query.parameters.get("head") is not None or (query.parameters.get("from") is None
+                                                             and query.parameters.get("to") is None):
+                head = self.cache.head()
+                if head is not None:
+                    query.reply(self.cache_key, json.dumps(head).encode(), encoding="application/json")
+                return
+            lo, hi = _seq_param(query, "from", 1), _seq_param(query, "to", 2**63)
+            for payload in self.cache.range(lo, hi):
+                query.reply(self.cache_key, payload, encoding=MEDIA_TYPE)
+            self.bus.counters.add("cache.served")
+        except SchemaError as err:
+            query.reply_err(str(err))
+        except Exception as exc:  # never kill zenoh's thread; tell the querier
+            log.exception("cache query failed: %s", query.selector)
+            query.reply_err(f"[internal] {type(exc).__name__}: {exc}")
+        finally:
+            query.drop()
+
+    def close(self) -> None:
+        for thing in (self._cache_q, self._pub):
+            try:
+                if thing is not None:
+                    thing.undeclare()
+            except Exception:
+                pass
 
 
 class EventSubscriber(Intake):
@@ -149,13 +234,19 @@ class EventSubscriber(Intake):
 
     ``handler(event, key_expr)`` is called once per accepted event on a zenoh thread;
     with ``handler=None`` events go to ``self.queue`` (``(event, key_expr)`` tuples) so a
-    consumer can fold them on one thread.
+    consumer can fold them on one thread. ``recover=True`` also runs a `Recovery`
+    (every ``recover_interval_s``) that fetches missed events from the publishers' caches.
     """
 
-    def __init__(self, bus: "Bus", key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw):
+    def __init__(self, bus: "Bus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
+                 recover: bool = False, recover_interval_s: float = 1.0, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr = bus, key_expr
         self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
+        self.recovery = None
+        if recover:
+            from .recovery import Recovery
+            self.recovery = Recovery(bus.session, self, key_expr, interval_s=recover_interval_s).start()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -166,6 +257,8 @@ class EventSubscriber(Intake):
             self.counters.add("handler_errors")
 
     def close(self) -> None:
+        if self.recovery is not None:
+            self.recovery.close()
         try:
             self._sub.undeclare()
         except Exception:

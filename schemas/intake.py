@@ -146,6 +146,33 @@ class Intake:
             self.handler(e, key)
         return accepted
 
+    def wanted(self, stream: str, first: int, last: int) -> tuple[list[tuple[int, int]], int]:
+        """What of ``first..last`` (a publisher's cache of `stream`) this intake has not accepted.
+
+        → (ranges ``[(lo, hi), ...]`` to fetch, count of seqs still missing below ``first``
+        that no cache holds any more). A stream never seen counts from ``expect_first``.
+        """
+        with self._lock:
+            nxt = self.tracker.next_seq.get(stream, self.tracker.expect_first)
+            miss = self.tracker.missing.get(stream) or set()
+            seqs = sorted(s for s in miss if first <= s <= last)
+            evicted = sum(1 for s in miss if s < first)
+        ranges: list[tuple[int, int]] = []
+        for s in seqs:
+            if ranges and s == ranges[-1][1] + 1:
+                ranges[-1] = (ranges[-1][0], s)
+            else:
+                ranges.append((s, s))
+        lo = max(nxt, first)
+        if lo <= last:
+            if ranges and ranges[-1][1] + 1 >= lo:
+                ranges[-1] = (ranges[-1][0], last)
+            else:
+                ranges.append((lo, last))
+        if nxt < first:  # never seen nxt..first-1 and no cache has them
+            evicted += first - nxt
+        return ranges, evicted
+
     def _reject(self, payload: bytes, key: str, err: SchemaError) -> None:
         self.counters.add(f"rejects.{err.reason}")
         self.counters.add("rejects")

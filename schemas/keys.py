@@ -6,6 +6,8 @@ Layout (see schemas/README.md):
     imrisk/<mission>/history/<kind>          recorder's history queryable (?since=<seq>)
     imrisk/<mission>/rank                    predictor queryable: rank alternatives
     imrisk/@health/<component>               component health and counters
+    imrisk/@cache/<mission>/<kind>/<source>  a publisher's recent payloads (?head, ?from=&to=)
+    imrisk/@history/<mission|all>/<server>   liveliness: a history queryable serves that mission
 
 A mission or source id is one key chunk: 1-64 chars of ``[A-Za-z0-9._-]`` (no ``/``,
 no wildcards ``*``/``$``, no ``#``/``?``, not starting with ``@``).
@@ -24,8 +26,11 @@ _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
-    "mission_events", "all_events", "history_key", "rank_key", "health_key",
+    "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
+    "event_key_of_cache", "history_token", "history_tokens",
 ]
+
+CACHE_ROOT = f"{ROOT}/@cache"
 
 
 def check_id(field: str, value: object) -> str:
@@ -85,3 +90,34 @@ def rank_key(mission_id: str) -> str:
 
 def health_key(component: str | None = None) -> str:
     return f"{ROOT}/@health/" + ("*" if component is None else check_id("component", component))
+
+
+def cache_key(event_key_expr: str) -> str:
+    """`imrisk/<m>/<k>/<s>` (or a pattern of it) → the publishers' cache `imrisk/@cache/<m>/<k>/<s>`.
+
+    ``@cache`` is a verbatim chunk: no wildcard of the event space (``imrisk/*/...``)
+    ever matches it, so caches and events never mix.
+    """
+    parts = str(event_key_expr).split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        raise SchemaError("expected imrisk/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=event_key_expr)
+    return f"{CACHE_ROOT}/{'/'.join(parts[1:])}"
+
+
+def event_key_of_cache(key: str) -> str:
+    """The event key a cache key stands for (validated)."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or f"{parts[0]}/{parts[1]}" != CACHE_ROOT:
+        raise SchemaError("expected imrisk/@cache/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
+    return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
+
+
+def history_token(mission_id: str | None, server: str) -> str:
+    """Liveliness token a history server holds: it serves `mission_id` (None: all missions)."""
+    m = "all" if mission_id is None else check_id("mission_id", mission_id)
+    return f"{ROOT}/@history/{m}/{check_id('server', server)}"
+
+
+def history_tokens(mission_id: str) -> tuple[str, str]:
+    """The token patterns of servers that can answer for `mission_id` (its own, or all)."""
+    return (f"{ROOT}/@history/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@history/all/*")

@@ -32,14 +32,15 @@ import pyarrow.compute as pc
 from imrisk.schemas.codec import MEDIA_TYPE, decode
 from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
 from imrisk.schemas.events import Event
-from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key
+from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key, history_token, history_tokens
 
 from .layout import list_segments
 from .segments import read_segment
 
 log = logging.getLogger("imrisk.storage.history")
 
-__all__ = ["stored_events_tables", "encode_table", "HistoryServer", "fetch_history", "parse_history_query"]
+__all__ = ["stored_events_tables", "encode_table", "HistoryServer", "fetch_history", "parse_history_query",
+           "history_servers", "wait_for_history_server"]
 
 
 def stored_events_tables(store: str | Path, kind: str, mission_id: str, *, since: int = 0,
@@ -103,6 +104,9 @@ class HistoryServer:
         self.key = history_key(mission_id, None)
         self.queries = 0
         self._q = bus.declare(bus.session.declare_queryable(self.key, self._on_query, complete=True))
+        import uuid
+        self.token_key = history_token(mission_id, f"{bus.component}-{uuid.uuid4().hex[:6]}")
+        self._token = bus.declare(bus.session.liveliness().declare_token(self.token_key))
 
     def _on_query(self, query) -> None:
         self.queries += 1
@@ -127,10 +131,11 @@ class HistoryServer:
             query.drop()
 
     def close(self) -> None:
-        try:
-            self._q.undeclare()
-        except Exception:
-            pass
+        for thing in (self._token, self._q):
+            try:
+                thing.undeclare()
+            except Exception:
+                pass
 
 
 def fetch_history(bus, mission_id: str, kind: str, since: int = 0, *, source: str | None = None,
@@ -162,3 +167,35 @@ def fetch_history(bus, mission_id: str, kind: str, since: int = 0, *, source: st
         for e in events:
             seen.setdefault(e.identity, e)
     return sorted(seen.values(), key=lambda e: (e.source, e.seq))
+
+
+def history_servers(bus, mission_id: str, timeout_s: float = 2.0) -> list[str]:
+    """Liveliness tokens of the history servers that answer for `mission_id` right now."""
+    found = []
+    for pattern in history_tokens(mission_id):
+        for r in bus.session.liveliness().get(pattern, timeout=timeout_s):
+            if r.ok is not None:
+                found.append(str(r.ok.key_expr))
+    return sorted(set(found))
+
+
+def wait_for_history_server(bus, mission_id: str, timeout_s: float | None = None, *,
+                            on_wait: Callable[[float], None] | None = None) -> list[str]:
+    """Block until a history server for `mission_id` is on the bus (None: forever).
+
+    Raises StoreError(reason="no_history") when `timeout_s` passes first. `on_wait(elapsed)`
+    is called about every 10 s while waiting (to tell a person why nothing happens)."""
+    import time
+    t0 = last_note = time.monotonic()
+    while True:
+        found = history_servers(bus, mission_id)
+        if found:
+            return found
+        now = time.monotonic()
+        if timeout_s is not None and now - t0 >= timeout_s:
+            raise StoreError("no recorder serves this mission's history", reason="no_history",
+                             field="mission_id", value=mission_id)
+        if on_wait and now - last_note >= 10:
+            on_wait(now - t0)
+            last_note = now
+        time.sleep(0.2)

@@ -8,8 +8,10 @@ The guarantee tested is exactly the one the recorder states:
    publisher re-sends its whole history to a fresh recorder;
 3. after each kill, DuckDB reads the store without error, and a restarted recorder
    leaves no ``.tmp`` file behind;
-4. events sent while no recorder was up are lost to it by design — the publisher
-   re-sends everything at the end, and then the store holds every event exactly once.
+4. events sent while no recorder was up, or lost in a killed recorder's buffer, are
+   fetched from the publisher's cache by the next incarnation (`schemas.recovery`): at
+   the end the store holds every event ever sent exactly once, with no re-send;
+5. a full re-send of everything by the publisher afterwards changes nothing.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 
 import pytest
 
+from imrisk.schemas.testing import wait_until
 from imrisk.storage import connect, query, read_mission
 
 MISSION = "m-crash"
@@ -144,15 +147,16 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
         rec = _recorder(store, endpoint, out)
         assert _wait_ready(out)
         assert not list(store.rglob("*.tmp")), "a restarted recorder leaves no temp file"
-        time.sleep(1.0)  # the subscription reaches the publisher
+
+        def complete():
+            rows = _stored_rows(store)
+            return all(len(v) >= n_sent for v in rows.values())
+        # no re-send: what the kills lost comes back from the publisher's cache
+        assert wait_until(complete, 60), "recovery fills the store from the publisher's cache"
+        recovered = _stored_rows(store)
         pub.stdin.write("resend\n"); pub.stdin.flush()
         assert pub.stdout.readline().strip() == "resent"
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            rows = _stored_rows(store)
-            if all(len(v) >= n_sent for v in rows.values()):
-                break
-            time.sleep(0.3)
+        time.sleep(1.5)
         rec.send_signal(signal.SIGTERM)
         assert rec.wait(timeout=30) == 0, "SIGTERM is a clean shutdown"
         closed = [x for x in _lines(out) if x.get("event") == "closed"]
@@ -167,9 +171,10 @@ def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twic
     rows = _stored_rows(store)
     acked = _acked(outs)
     for kind, seqs in rows.items():
+        assert recovered[kind] == list(range(1, n_sent + 1)), f"{kind}: every event exactly once, recovered"
         assert seqs == list(range(1, n_sent + 1)), f"{kind}: every event exactly once after the re-send"
         assert acked[kind] <= set(seqs)
-    assert acked_before_final["detection"] < set(rows["detection"])  # the kills did lose unacked work, re-sent
+    assert acked_before_final["detection"] < set(rows["detection"])  # the kills did lose unacked work, recovered
     assert not list(store.rglob("*.tmp"))
     # the MCAP parts of killed incarnations salvage up to their cut; none raises
     damaged = []

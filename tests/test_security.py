@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from imrisk.ops.security import ROLES, client_config, render_secure
+from imrisk.ops.security import ROLES, ROUTED, client_config, render_secure
 from imrisk.schemas import BusError
 from imrisk.schemas.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, free_port
@@ -241,11 +241,17 @@ def test_roles_grant_only_their_own_kinds():
     assert puts("recorder") == set() and puts("vessel") == set()
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] != "declare_queryable"}
+    # predictions live, the predictions it missed (from the predictor's cache), history
     assert data == {("declare_subscriber", "ingress", "imrisk/*/prediction/*"), ("put", "egress", "imrisk/*/prediction/*"),
+                    ("query", "ingress", "imrisk/@cache/*/prediction/*"), ("reply", "egress", "imrisk/@cache/*/prediction/*"),
                     ("query", "ingress", "imrisk/*/history/*"), ("reply", "egress", "imrisk/*/history/*")}
     # besides, it is told where queryables are (key expressions only, egress)
-    assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in
-                                                                  ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**")}
+    assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in ROUTED}
+    # every cache a role may serve is of a kind it may put
+    for role in set(ROLES) - {"routers"}:
+        served = {k.split("/")[3] for g in ROLES[role] if "declare_queryable" in g.messages and g.flow == "ingress"
+                  for k in g.key_exprs if k.startswith("imrisk/@cache/")}
+        assert served <= puts(role), role
 
 
 def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
@@ -277,7 +283,9 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
             assert len(replies) == 1
             oc = decode_one(replies[0], expect_kind="outcome")
             assert oc.worker == "sim-t1" and oc.mission_id == M
-            assert _wait(lambda: {f"imrisk/{M}/outcome/sim-t1", f"imrisk/{M}/trajectory/sim-t1"} <= set(seen))
+            # published as this run of sim-t1 (sim-t1-<6 hex>): a restart never reuses a seq
+            assert _wait(lambda: {k.rsplit("-", 1)[0] for k in seen} >= {f"imrisk/{M}/outcome/sim-t1",
+                                                                         f"imrisk/{M}/trajectory/sim-t1"})
         assert worker.wait(timeout=30) == 0
     finally:
         if worker.poll() is None:

@@ -1,0 +1,147 @@
+"""Recovery: fetch from the publishers' caches what a subscriber has not seen.
+
+zenoh's RELIABLE is per hop: what is published while a subscriber is down, or while
+its router restarts, never reaches it. Every `EventPublisher` keeps its recent
+payloads behind ``imrisk/@cache/<mission>/<kind>/<source>`` (see `bus`), and a
+`Recovery` beside an `Intake`:
+
+1. asks ``<cache pattern>?head`` every ``interval_s`` (and at once after a gap): each
+   live publisher of a matching stream answers the first and last seq it holds;
+2. compares that with the intake's seq bookkeeping (`Intake.wanted`): seqs reported
+   missing, and everything after the last one accepted that the publisher already held
+   at the previous sweep (the tail no later event would reveal as a gap; waiting one
+   sweep keeps it from racing events still on their way);
+3. fetches exactly those ranges (``?from=A;to=B``) and feeds the payloads through the
+   same path as live samples, so dedupe makes every event count once.
+
+What it cannot repair: events of a publisher that is gone, or that its cache has
+dropped (counted as ``recovery.unrecoverable``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from typing import Callable
+
+import zenoh
+
+from .intake import Counters, Intake
+from .keys import cache_key, event_key_of_cache, parse_event_key
+
+log = logging.getLogger("imrisk.recovery")
+
+__all__ = ["Recovery"]
+
+
+class Recovery:
+    """Repairs `intake`'s view of the streams matching `key_expr` from the publishers' caches.
+
+    ``feed(payload, event_key)`` must be the consumer's own receive path (by default
+    ``intake.feed``) so recovered payloads are recorded and counted like live ones.
+    """
+
+    def __init__(self, session: zenoh.Session, intake: Intake, key_expr: str,
+                 feed: Callable[[bytes, str], object] | None = None, *, interval_s: float = 1.0,
+                 timeout_s: float = 2.0, counters: Counters | None = None):
+        self.session, self.intake = session, intake
+        self.pattern = cache_key(key_expr)
+        self.feed = feed or intake.feed
+        self.interval_s, self.timeout_s = interval_s, timeout_s
+        self.counters = counters or intake.counters
+        self.unrecoverable: dict[str, int] = {}
+        self._prev_last: dict[str, int] = {}
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        prev = intake.on_gap
+
+        def on_gap(gap, _prev=prev):
+            if _prev:
+                _prev(gap)
+            self._wake.set()
+        intake.on_gap = on_gap
+
+    def start(self) -> "Recovery":
+        self._thread = threading.Thread(target=self._loop, name="recovery", daemon=True)
+        self._thread.start()
+        return self
+
+    def poke(self) -> None:
+        """Sweep now (e.g. after a reconnect) instead of at the next interval."""
+        self._wake.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self.timeout_s * 3 + 1)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(self.interval_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            try:
+                self.sweep()
+            except Exception:  # the session may be closing; try again next time
+                log.debug("recovery sweep failed", exc_info=True)
+                self.counters.add("recovery.errors")
+
+    def heads(self) -> dict[str, tuple[int, int]]:
+        """event key → (first, last) seq held by its publisher's cache."""
+        out: dict[str, tuple[int, int]] = {}
+        for r in self.session.get(f"{self.pattern}?head", consolidation=zenoh.ConsolidationMode.NONE,
+                                  timeout=self.timeout_s):
+            if r.ok is None:
+                self.counters.add("recovery.errors")
+                continue
+            try:
+                key = event_key_of_cache(str(r.ok.key_expr))
+                h = json.loads(r.ok.payload.to_bytes())
+                first, last = int(h["first"]), int(h["last"])
+            except Exception as exc:
+                log.info("bad cache head from %s: %s", r.ok.key_expr, exc)
+                self.counters.add("recovery.bad_replies")
+                continue
+            out[key] = (first, last)
+        return out
+
+    def sweep(self) -> int:
+        """One pass: heads, then fetch what is wanted. Returns the events accepted."""
+        accepted = 0
+        heads = self.heads()
+        for key, (first, last) in sorted(heads.items()):
+            k = parse_event_key(key)
+            stream = f"{k.mission_id}/{k.kind}/{k.source}"
+            settled = min(last, self._prev_last.get(key, first - 1))
+            ranges, lost = self.intake.wanted(stream, first, last)
+            ranges = [(lo, min(hi, settled)) if hi == last else (lo, hi) for lo, hi in ranges]
+            ranges = [(lo, hi) for lo, hi in ranges if lo <= hi]
+            if lost:
+                self.unrecoverable[stream] = lost
+            else:
+                self.unrecoverable.pop(stream, None)
+            for lo, hi in ranges:
+                accepted += self._fetch(key, lo, hi)
+        self._prev_last = {key: last for key, (_, last) in heads.items()}
+        if accepted:
+            self.counters.add("recovered", accepted)
+            log.info("recovered %d events from publishers' caches", accepted)
+        return accepted
+
+    def _fetch(self, key: str, lo: int, hi: int) -> int:
+        n = 0
+        for r in self.session.get(f"{cache_key(key)}?from={lo};to={hi}", consolidation=zenoh.ConsolidationMode.NONE,
+                                  timeout=self.timeout_s):
+            if r.ok is None:
+                self.counters.add("recovery.errors")
+                continue
+            got = self.feed(r.ok.payload.to_bytes(), key)
+            n += len(got) if isinstance(got, list) else 0
+        return n
+
+    def stats(self) -> dict[str, int]:
+        return {"recovery.unrecoverable": sum(self.unrecoverable.values())}
