@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447)")
     p.add_argument("--connect", default=None, metavar="ENDPOINT",
                    help="drive a mission on a running pipeline (imrisk up) instead of embedding router, recorder and predictor")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh json5 config for --connect (e.g. the TLS/user config of a locked-down router); "
+                        "also given to the workers this command starts")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
     p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
@@ -45,6 +48,9 @@ def _check(args: argparse.Namespace) -> None:
     from imrisk.schemas.errors import ConfigError
     if args.workers < 0 or args.workers > 64:
         raise ConfigError("must be 0..64", field="--workers", value=args.workers)
+    if args.zenoh_config and not args.connect:
+        raise ConfigError("only with --connect (the embedded mission is its own router)", field="--zenoh-config",
+                          value=args.zenoh_config)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
@@ -105,9 +111,10 @@ def _interrupt(*_) -> None:
     raise KeyboardInterrupt
 
 
-def _spawn_workers(n: int, endpoint: str, prefix: str) -> list[subprocess.Popen]:
+def _spawn_workers(n: int, endpoint: str, prefix: str, zenoh_config: str | None = None) -> list[subprocess.Popen]:
+    zc = ["--zenoh-config", zenoh_config] if zenoh_config else []
     return [subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", endpoint,
-                              "--id", f"{prefix}-sim{k + 1}"], stdout=subprocess.DEVNULL) for k in range(n)]
+                              "--id", f"{prefix}-sim{k + 1}"] + zc, stdout=subprocess.DEVNULL) for k in range(n)]
 
 
 def _stop_all(procs: list[subprocess.Popen]) -> None:
@@ -126,9 +133,10 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
     from imrisk.schemas.bus import Bus, BusConfig
 
     latest: dict[str, object] = {}
-    procs = _spawn_workers(args.workers, args.connect, plan.mission_id)
+    procs = _spawn_workers(args.workers, args.connect, plan.mission_id, args.zenoh_config)
+    cfg = BusConfig(mode=None if args.zenoh_config else "client", connect=(args.connect,), config_file=args.zenoh_config)
     try:
-        with Bus.open(BusConfig(mode="client", connect=(args.connect,)), component="mission") as bus:
+        with Bus.open(cfg, component="mission") as bus:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
             driver.wait_for_workers(max(1, args.workers))

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from imrisk.consumers.synthetic import write_mission
 from imrisk.ops.cli import build_parser
 
@@ -56,3 +58,45 @@ def test_readme_sql_examples_run_against_a_store(tmp_path):
     band = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "sql", "--store", str(store), queries[0], "--format", "csv"],
                           capture_output=True, text=True, timeout=60).stdout
     assert "a <3cm" in band and "failure_rate" in band
+
+
+@pytest.mark.slow
+def test_the_separate_processes_block_runs_as_written_and_ctrl_c_loses_nothing(tmp_path):
+    """`## As separate processes`, line by line, in a fresh directory; then Ctrl-C (SIGINT
+    to the whole process group, as a terminal sends it) stops every component cleanly and
+    the store holds each interaction's detection, outcome and prediction exactly once."""
+    import os
+    import signal
+    import time
+
+    from imrisk.storage import connect, query
+
+    section = README.split("## As separate processes", 1)[1]
+    block = re.findall(r"```bash\n(.*?)```", section, re.S)[0]
+    lines = [l.split("  #")[0].strip() for l in block.splitlines() if l.strip()]
+    assert [l.split()[1] for l in lines] == ["up", "mission", "status"]
+    argv = [[sys.executable, "-m", "imrisk.ops.cli", *shlex.split(l)[1:]] for l in lines]
+    up = subprocess.Popen(argv[0], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True)
+    try:
+        assert "imrisk up:" in up.stdout.readline()
+        mission = subprocess.run(argv[1], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        assert mission.returncode == 0, mission.stderr[-2000:]
+        assert "200 interactions" in mission.stdout
+        time.sleep(2)
+        status = subprocess.run(argv[2], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert status.returncode == 0, status.stderr
+        for component in ("router", "recorder", "predictor", "sim1", "sim2"):
+            assert component in status.stdout, status.stdout
+    finally:
+        os.killpg(up.pid, signal.SIGINT)
+        rc = up.wait(timeout=60)
+    assert rc == 0
+    time.sleep(0.5)
+    alive = subprocess.run(["pgrep", "-g", str(up.pid)], capture_output=True, text=True).stdout.split()
+    assert alive == [], "every component exited"
+    con = connect(tmp_path / "store", dedupe=False)
+    for view in ("detections", "outcomes", "predictions"):
+        n, d = query(con, f"SELECT count(*) AS n, count(DISTINCT interaction_id) AS d FROM {view} "
+                          "WHERE mission_id = 'm-ops'").to_pylist()[0].values()
+        assert n == d == 200, view

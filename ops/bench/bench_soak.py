@@ -1,0 +1,261 @@
+"""Soak: the highest interaction rate router + recorder + predictor hold with zero loss,
+then a bounded soak at that rate. Three separate processes on loopback, as `imrisk up`
+runs them; this process is perception and simulation (a detection and its outcome per
+interaction) and a vessel system timing each Prediction.
+
+1. Baseline, same run, same router: a bare zenoh ping → pong of a Detection-sized
+   payload at the same rate (the bus alone).
+2. Ramp: rates double from ``--start`` interactions/s; a step holds if every detection
+   got its Prediction, the recorder accepted every event (its health counters), and the
+   producer kept the pace. The last step that held is the sustained rate.
+3. Soak for ``--seconds`` at that rate; then the recorder is stopped cleanly and the
+   store is counted with DuckDB: loss = sent − stored, per kind.
+
+Reported: rate, loss, Detection → Prediction p50/p99 beside the bare round trip, and
+each process's resident memory at soak start and end.
+
+    python -m imrisk.ops.bench.bench_soak [--seconds 60] [--quick] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+M = "m-soak"
+
+
+def _rss_mib(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        return None
+    return None
+
+
+def _spawn(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+
+
+def _pct(xs, q) -> float | None:
+    return float(np.percentile(np.asarray(xs) * 1e3, q)) if len(xs) else None
+
+
+class Load:
+    """Publishes interactions at a rate and times their Predictions."""
+
+    def __init__(self, bus):
+        from imrisk.schemas.testing import example_events
+        ex = example_events(M)
+        self.det, self.oc = ex["detection"], ex["outcome"]
+        self.dpub = bus.publisher(M, "detection", "perception-soak")
+        self.opub = bus.publisher(M, "outcome", "sim-soak")
+        self.sent_at: dict[int, float] = {}
+        self.latency: dict[int, float] = {}
+        self.next_i = 1
+        self.rng = np.random.default_rng(0)
+        self._lock = threading.Lock()
+        bus.subscribe(f"imrisk/{M}/prediction/*", self._on_prediction)
+
+    def _on_prediction(self, p, key) -> None:
+        t = time.perf_counter()
+        with self._lock:
+            t0 = self.sent_at.get(p.interaction_id)
+            if t0 is not None and p.interaction_id not in self.latency:
+                self.latency[p.interaction_id] = t - t0
+
+    def run(self, rate: float, seconds: float) -> dict:
+        s = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+        first, n = self.next_i, int(rate * seconds)
+        sig = np.abs(self.rng.normal(0, 1, (n, 6))) * s
+        t0 = time.perf_counter()
+        for k in range(n):
+            due = t0 + k / rate
+            now = time.perf_counter()
+            if due > now:
+                time.sleep(due - now)
+            i = first + k
+            with self._lock:
+                self.sent_at[i] = time.perf_counter()
+            self.dpub.put(replace(self.det, interaction_id=i, sigma=tuple(float(x) for x in sig[k])))
+            self.opub.put(replace(self.oc, interaction_id=i, success=bool(sig[k].sum() < 0.12)))
+        elapsed = time.perf_counter() - t0
+        self.next_i = first + n
+        return {"first": first, "n": n, "achieved_rate": n / elapsed if elapsed > 0 else None}
+
+    def answered(self, first: int, n: int, wait_s: float) -> list[float]:
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            with self._lock:
+                got = [self.latency[i] for i in range(first, first + n) if i in self.latency]
+            if len(got) == n:
+                return got
+            time.sleep(0.05)
+        return got
+
+
+def _baseline(bus_a, bus_b, rate: float, n: int) -> list[float]:
+    """Bare zenoh ping → pong through the router at `rate` (payload of a Detection's size)."""
+    from imrisk.schemas import encode
+    from imrisk.schemas.testing import example_events
+    size = len(encode(replace(example_events(M)["detection"], source="perception-soak", seq=1)))
+    sent: dict[int, float] = {}
+    rtt: list[float] = []
+    lock = threading.Lock()
+
+    def pong(sample):
+        t = time.perf_counter()
+        i = int.from_bytes(sample.payload.to_bytes()[:8], "little")
+        with lock:
+            if i in sent:
+                rtt.append(t - sent[i])
+    bus_b.declare(bus_b.session.declare_subscriber("bench/ping", lambda smp: bus_b.session.put("bench/pong", smp.payload)))
+    bus_a.declare(bus_a.session.declare_subscriber("bench/pong", pong))
+    time.sleep(0.5)
+    pad = bytes(size - 8)
+    t0 = time.perf_counter()
+    for i in range(n):
+        due = t0 + i / rate
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        with lock:
+            sent[i] = time.perf_counter()
+        bus_a.session.put("bench/ping", i.to_bytes(8, "little") + pad)
+    end = time.monotonic() + 5
+    while time.monotonic() < end and len(rtt) < n:
+        time.sleep(0.02)
+    return rtt
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="soak length at the sustained rate (default 60)")
+    ap.add_argument("--step-seconds", type=float, default=4.0, help="length of each ramp step (default 4)")
+    ap.add_argument("--start", type=float, default=50.0, help="first ramp rate, interactions/s (default 50)")
+    ap.add_argument("--max-rate", type=float, default=3200.0, help="stop the ramp here (default 3200)")
+    ap.add_argument("--quick", action="store_true", help="10 s soak, 2 s steps")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.seconds, args.step_seconds = 10.0, 2.0
+
+    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.testing import loopback_endpoint
+    from imrisk.storage import connect, query
+
+    ep = loopback_endpoint()
+    tmp = Path(tempfile.mkdtemp(prefix="imrisk-soak-"))
+    store = tmp / "store"
+    router = _spawn(["router", "--listen", ep])
+    router.stdout.readline()
+    recorder = _spawn(["recorder", "--store", str(store), "--mission", M, "--connect", ep])
+    recorder.stdout.readline()
+    predictor = _spawn(["predictor", "--mission", M, "--protocol", "live", "--connect", ep, "--no-history",
+                        "--metrics-every", "1000"])
+    predictor.stdout.readline()
+    procs = {"router": router, "recorder": recorder, "predictor": predictor}
+    health: dict[str, dict] = {}
+    res: dict = {}
+    try:
+        with Bus.open(BusConfig(mode="client", connect=(ep,)), "soak-load") as bus, \
+             Bus.open(BusConfig(mode="client", connect=(ep,)), "soak-echo") as echo:
+            bus.declare(bus.session.declare_subscriber(
+                "imrisk/@health/*", lambda s: health.__setitem__(str(s.key_expr).rsplit("/", 1)[-1],
+                                                                 json.loads(s.payload.to_bytes()))))
+            load = Load(bus)
+            time.sleep(1.0)
+
+            def recorder_accepted() -> int:
+                c = health.get("recorder", {}).get("counters", {})
+                return c.get("intake.in.detection", 0) + c.get("intake.in.outcome", 0)
+
+            # ---- ramp
+            steps, rate, best = [], args.start, None
+            while rate <= args.max_rate:
+                run = load.run(rate, args.step_seconds)
+                lat = load.answered(run["first"], run["n"], wait_s=5.0)
+                time.sleep(1.5)  # a health beat after the step
+                want = 2 * (run["first"] + run["n"] - 1)
+                held = (len(lat) == run["n"] and recorder_accepted() >= want
+                        and run["achieved_rate"] >= 0.95 * rate and (_pct(lat, 99) or 0) < 1000)
+                steps.append({"rate": rate, "achieved": round(run["achieved_rate"], 1), "answered": len(lat),
+                              "n": run["n"], "recorder_accepted": recorder_accepted(), "want": want,
+                              "p99_ms": _pct(lat, 99), "held": held})
+                if not args.json:
+                    print(f"  ramp {rate:7.0f}/s: achieved {run['achieved_rate']:7.1f}/s, predictions {len(lat)}/{run['n']}, "
+                          f"recorder {recorder_accepted()}/{want}, p99 {steps[-1]['p99_ms'] or float('nan'):.1f} ms"
+                          f" -> {'held' if held else 'NOT held'}", flush=True)
+                if not held:
+                    break
+                best = rate
+                rate *= 2
+            if best is None:
+                raise SystemExit("not even the first ramp rate held")
+            # let any backlog of the failed step drain before the soak
+            time.sleep(3)
+            # ---- baseline at the sustained rate
+            rtt = _baseline(bus, echo, best, int(best * min(args.step_seconds, 5)))
+            # ---- soak
+            rss0 = {k: _rss_mib(p.pid) for k, p in procs.items()}
+            run = load.run(best, args.seconds)
+            lat = load.answered(run["first"], run["n"], wait_s=10.0)
+            rss1 = {k: _rss_mib(p.pid) for k, p in procs.items()}
+            sent_total = load.next_i - 1
+            answered_total = len(load.latency)
+        recorder.send_signal(signal.SIGTERM)
+        recorder.wait(timeout=60)
+        con = connect(store)
+        stored = {v: query(con, f"SELECT count(*) AS n FROM {v} WHERE mission_id = '{M}'").to_pylist()[0]["n"]
+                  for v in ("detections", "outcomes", "predictions")}
+        res = {"sustained_rate_per_s": best, "events_per_interaction": 3, "soak_seconds": args.seconds,
+               "soak_interactions": run["n"], "soak_achieved_rate": round(run["achieved_rate"], 1),
+               "sent_interactions": sent_total, "stored": stored,
+               "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
+                        "predictions_stored": sent_total - stored["predictions"],
+                        "predictions_received": sent_total - answered_total},
+               "soak_latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99), "answered": len(lat)},
+               "bare_zenoh_rtt_ms": {"p50": _pct(rtt, 50), "p99": _pct(rtt, 99), "n": len(rtt)},
+               "rss_mib_start": rss0, "rss_mib_end": rss1, "ramp": steps}
+        if rtt and lat:
+            res["ratio_p50"] = res["soak_latency_ms"]["p50"] / res["bare_zenoh_rtt_ms"]["p50"]
+            res["ratio_p99"] = res["soak_latency_ms"]["p99"] / res["bare_zenoh_rtt_ms"]["p99"]
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"soak: {res['soak_interactions']} interactions in {args.seconds:.0f} s at {best:.0f}/s "
+              f"(achieved {res['soak_achieved_rate']}/s; 3 events each through router, recorder, predictor)")
+        print(f"  loss: {res['loss']}")
+        sl, br = res["soak_latency_ms"], res["bare_zenoh_rtt_ms"]
+        print(f"  detection -> prediction  p50 {sl['p50']:7.2f} ms  p99 {sl['p99']:7.2f} ms")
+        print(f"  bare zenoh round trip    p50 {br['p50']:7.2f} ms  p99 {br['p99']:7.2f} ms   (same router, same rate)")
+        print(f"  ratio (ours / bare)      p50 {res.get('ratio_p50', float('nan')):7.1f}x    p99 {res.get('ratio_p99', float('nan')):7.1f}x")
+        print(f"  resident memory MiB, start -> end: " + ", ".join(
+            f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_end'][k]}" for k in procs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
