@@ -291,3 +291,34 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
         if worker.poll() is None:
             worker.terminate()
             worker.wait(timeout=10)
+
+
+def test_recovery_from_caches_works_under_the_acl_and_never_widens_it(deployment):
+    """What the predictor missed comes back from the sim worker's cache; a vessel may fetch
+    missed Predictions from the predictor's cache but not Detections from perception's."""
+    from dataclasses import replace
+
+    d = deployment
+    ev = example_events(M)
+    with _as(d, "sim") as sim, _as(d, "perception") as perc, _as(d, "predictor") as pred_bus:
+        oc_pub = sim.publisher(M, "outcome", "sim-rc")
+        det_pub = perc.publisher(M, "detection", "perc-rc")
+        for i in range(1, 6):  # nobody subscribed yet: zenoh delivers these to no one
+            oc_pub.put(replace(ev["outcome"], interaction_id=i))
+            det_pub.put(replace(ev["detection"], interaction_id=i))
+        pred_pub = pred_bus.publisher(M, "prediction", "pred-rc")
+        for i in range(1, 4):
+            pred_pub.put(replace(ev["prediction"], interaction_id=i))
+        got_oc, got_pred, got_det = [], [], []
+        pred_bus.subscribe(f"imrisk/{M}/outcome/*", lambda e, k: got_oc.append(e.seq), recover=True,
+                           recover_interval_s=0.3)
+        with _as(d, "vessel") as ves:
+            ves.subscribe(f"imrisk/{M}/prediction/*", lambda e, k: got_pred.append(e.seq), recover=True,
+                          recover_interval_s=0.3)
+            ves.subscribe(f"imrisk/{M}/detection/*", lambda e, k: got_det.append(e.seq), recover=True,
+                          recover_interval_s=0.3)
+            assert _wait(lambda: len(got_oc) >= 5 and len(got_pred) >= 3, 15)
+            time.sleep(1.5)
+    assert sorted(got_oc) == [1, 2, 3, 4, 5]
+    assert sorted(got_pred) == [1, 2, 3]
+    assert got_det == []  # no right to detections: neither live nor from the cache

@@ -5,9 +5,12 @@ interaction) and a vessel system timing each Prediction.
 
 1. Baseline, same run, same router: a bare zenoh ping → pong of a Detection-sized
    payload at the same rate (the bus alone).
-2. Ramp: rates double from ``--start`` interactions/s; a step holds if every detection
-   got its Prediction, the recorder accepted every event (its health counters), and the
-   producer kept the pace. The last step that held is the sustained rate.
+2. Ramp: rates double from ``--start`` interactions/s (then one step halfway back after
+   the first that fails); a step holds if every detection got its Prediction, the
+   recorder accepted every event (its health counters), the producer kept the pace and
+   p99 stayed under 1 s. The last step that held is the sustained rate. "achieved"
+   below the asked rate means this process (encoding two events per interaction) is
+   the limit, not the pipeline.
 3. Soak for ``--seconds`` at that rate; then the recorder is stopped cleanly and the
    store is counted with DuckDB: loss = sent − stored, per kind.
 
@@ -184,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 return c.get("intake.in.detection", 0) + c.get("intake.in.outcome", 0)
 
             # ---- ramp
-            steps, rate, best = [], args.start, None
+            steps, rate, best, bisected = [], args.start, None, False
             while rate <= args.max_rate:
                 run = load.run(rate, args.step_seconds)
                 lat = load.answered(run["first"], run["n"], wait_s=5.0)
@@ -199,9 +202,17 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  ramp {rate:7.0f}/s: achieved {run['achieved_rate']:7.1f}/s, predictions {len(lat)}/{run['n']}, "
                           f"recorder {recorder_accepted()}/{want}, p99 {steps[-1]['p99_ms'] or float('nan'):.1f} ms"
                           f" -> {'held' if held else 'NOT held'}", flush=True)
-                if not held:
+                if held:
+                    best = rate
+                elif best is None or bisected:
                     break
-                best = rate
+                else:  # one more step halfway between the last that held and this one
+                    bisected = True
+                    time.sleep(3)  # let this step's backlog drain
+                    rate = (best + rate) / 2
+                    continue
+                if bisected:
+                    break
                 rate *= 2
             if best is None:
                 raise SystemExit("not even the first ramp rate held")
