@@ -62,6 +62,7 @@ class PredictorService:
         self.subscribers = []
         self.published = 0
         self.last_event_ns = 0
+        self.lag_ms = 0.0  # publish → folded, of the last event (event time vs. wall clock)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "PredictorService":
@@ -118,6 +119,7 @@ class PredictorService:
             except Exception:  # one bad event must not stop the predictor
                 log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
             self.last_event_ns = time.time_ns()
+            self.lag_ms = max(0.0, (self.last_event_ns - ev.t_ns) / 1e6)
 
     def _publish(self, events: list[Event]) -> None:
         for ev in events:
@@ -142,6 +144,11 @@ class PredictorService:
                 c[k] = c.get(k, 0) + v
         c["published"] = self.published
         c["queue"] = self._q.qsize()
+        c["lag_ms"] = round(self.lag_ms, 3)
+        for s in self.subscribers:
+            if s.recovery is not None:
+                for k, v in s.recovery.stats().items():
+                    c[k] = c.get(k, 0) + v
         return c
 
     # ------------------------------------------------------------------ rank

@@ -16,7 +16,7 @@ Guarantees and limits:
   (same ``(source, seq)``) are dropped and counted; a jump in ``seq`` is reported as a
   `Gap` (a late arrival that fills a gap is still delivered, once).
 - **Repair.** Every publisher keeps its recent payloads (``cache_bytes``, default
-  64 MiB) behind the queryable ``imrisk/@cache/<mission>/<kind>/<source>``; a
+  64 MiB per stream, 256 MiB per session: the largest cache gives way first) behind the queryable ``imrisk/@cache/<mission>/<kind>/<source>``; a
   subscriber with ``recover=True`` (see `recovery.Recovery`) asks those caches for the
   head of each stream and fetches whatever its seq bookkeeping says it has not seen.
   So an event published while a subscriber was down, or lost while a router
@@ -49,7 +49,8 @@ log = logging.getLogger("imrisk.bus")
 __all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK"]
 
 LOOPBACK = "tcp/127.0.0.1:7447"
-CACHE_BYTES = 64 * 1024 * 1024
+CACHE_BYTES = 64 * 1024 * 1024  # per stream
+CACHE_BUDGET = 256 * 1024 * 1024  # per session, over all its streams (largest cache gives way first)
 
 
 def incarnation_id(name: str) -> str:
@@ -128,6 +129,19 @@ class PayloadCache:
             while self._bytes > self.max_bytes and len(self._items) > 1:
                 self._bytes -= len(self._items.popleft()[2])
 
+    @property
+    def bytes(self) -> int:
+        return self._bytes
+
+    def drop_oldest(self) -> int:
+        """Forget the oldest payload (keeps the newest); returns the bytes freed."""
+        with self._lock:
+            if len(self._items) <= 1:
+                return 0
+            n = len(self._items.popleft()[2])
+            self._bytes -= n
+            return n
+
     def head(self) -> dict | None:
         """``{"first", "last", "payloads", "bytes"}`` of what is held, or None if empty."""
         with self._lock:
@@ -195,6 +209,7 @@ class EventPublisher:
                     raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind", value=e.KIND)
             payload = encode(stamped)
             self.cache.add(self.next_seq, self.next_seq + len(stamped) - 1, payload)
+            self.bus._trim_caches()
             self._pub.put(payload)
             self.next_seq += len(stamped)
         self.bus.counters.add(f"out.{self.kind}", len(stamped))
@@ -268,8 +283,9 @@ class EventSubscriber(Intake):
 class Bus:
     """One zenoh session plus the publishers/subscribers declared on it."""
 
-    def __init__(self, session: zenoh.Session, component: str = "imrisk"):
+    def __init__(self, session: zenoh.Session, component: str = "imrisk", cache_budget: int = CACHE_BUDGET):
         self.session = session
+        self.cache_budget = cache_budget
         self.component = check_id("component", component)
         self.counters = Counters()
         self._closeables: list = []
@@ -299,6 +315,16 @@ class Bus:
             p = self._publishers[key] = EventPublisher(self, mission_id, kind, source, first_seq)
             self._closeables.append(p)
         return p
+
+    def _trim_caches(self) -> None:
+        """Keep all publishers' caches within ``cache_budget``: the largest gives way first."""
+        caches = [p.cache for p in list(self._publishers.values())]
+        total = sum(c.bytes for c in caches)
+        while total > self.cache_budget:
+            freed = max(caches, key=lambda c: c.bytes).drop_oldest()
+            if not freed:
+                break
+            total -= freed
 
     def subscribe(self, key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw) -> EventSubscriber:
         s = EventSubscriber(self, key_expr, handler, **kw)

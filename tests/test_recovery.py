@@ -154,3 +154,18 @@ def test_a_router_restart_loses_nothing_for_subscriber_and_recorder(tmp_path, en
     finally:
         router.terminate()
         router.wait(timeout=10)
+
+
+def test_a_session_keeps_all_its_caches_within_one_budget():
+    with Bus.open(BusConfig(), component="budget") as bus:
+        bus.cache_budget = 50_000
+        pubs = [bus.publisher(M, "detection", f"p{k}") for k in range(3)]
+        for i in range(1, 61):
+            pubs[0].put(_det(i))
+            if i % 3 == 0:
+                pubs[1].put(_det(i))
+        pubs[2].put(_det(1))
+        sizes = [p.cache.bytes for p in pubs]
+        assert sum(sizes) <= 50_000
+        assert pubs[2].cache.head()["payloads"] == 1  # the small, new stream kept its payload
+        assert pubs[0].cache.head()["last"] == 60  # the newest is always kept
