@@ -98,11 +98,14 @@ def run(args: argparse.Namespace) -> int:
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
                            compaction=compaction)
             rec.start()
+            from imrisk.consumers.health import HealthPublisher
+            health = HealthPublisher(bus, "recorder", rec.stats).start()
             try:
                 emit({"event": "ready", "store": str(args.store), "mission": args.mission})
                 while not stop.wait(0.2):
                     pass
             finally:
+                health.close()
                 rec.close()
             emit({"event": "closed", **rec.stats()})
     finally:

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from imrisk.ops.security import ROLES, client_config, render_secure
+from imrisk.ops.security import ROLES, ROUTED, client_config, render_secure
 from imrisk.schemas import BusError
 from imrisk.schemas.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, free_port
@@ -241,11 +241,17 @@ def test_roles_grant_only_their_own_kinds():
     assert puts("recorder") == set() and puts("vessel") == set()
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] != "declare_queryable"}
+    # predictions live, the predictions it missed (from the predictor's cache), history
     assert data == {("declare_subscriber", "ingress", "imrisk/*/prediction/*"), ("put", "egress", "imrisk/*/prediction/*"),
+                    ("query", "ingress", "imrisk/@cache/*/prediction/*"), ("reply", "egress", "imrisk/@cache/*/prediction/*"),
                     ("query", "ingress", "imrisk/*/history/*"), ("reply", "egress", "imrisk/*/history/*")}
     # besides, it is told where queryables are (key expressions only, egress)
-    assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in
-                                                                  ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**")}
+    assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in ROUTED}
+    # every cache a role may serve is of a kind it may put
+    for role in set(ROLES) - {"routers"}:
+        served = {k.split("/")[3] for g in ROLES[role] if "declare_queryable" in g.messages and g.flow == "ingress"
+                  for k in g.key_exprs if k.startswith("imrisk/@cache/")}
+        assert served <= puts(role), role
 
 
 def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
@@ -277,9 +283,42 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
             assert len(replies) == 1
             oc = decode_one(replies[0], expect_kind="outcome")
             assert oc.worker == "sim-t1" and oc.mission_id == M
-            assert _wait(lambda: {f"imrisk/{M}/outcome/sim-t1", f"imrisk/{M}/trajectory/sim-t1"} <= set(seen))
+            # published as this run of sim-t1 (sim-t1-<6 hex>): a restart never reuses a seq
+            assert _wait(lambda: {k.rsplit("-", 1)[0] for k in seen} >= {f"imrisk/{M}/outcome/sim-t1",
+                                                                         f"imrisk/{M}/trajectory/sim-t1"})
         assert worker.wait(timeout=30) == 0
     finally:
         if worker.poll() is None:
             worker.terminate()
             worker.wait(timeout=10)
+
+
+def test_recovery_from_caches_works_under_the_acl_and_never_widens_it(deployment):
+    """What the predictor missed comes back from the sim worker's cache; a vessel may fetch
+    missed Predictions from the predictor's cache but not Detections from perception's."""
+    from dataclasses import replace
+
+    d = deployment
+    ev = example_events(M)
+    with _as(d, "sim") as sim, _as(d, "perception") as perc, _as(d, "predictor") as pred_bus:
+        oc_pub = sim.publisher(M, "outcome", "sim-rc")
+        det_pub = perc.publisher(M, "detection", "perc-rc")
+        for i in range(1, 6):  # nobody subscribed yet: zenoh delivers these to no one
+            oc_pub.put(replace(ev["outcome"], interaction_id=i))
+            det_pub.put(replace(ev["detection"], interaction_id=i))
+        pred_pub = pred_bus.publisher(M, "prediction", "pred-rc")
+        for i in range(1, 4):
+            pred_pub.put(replace(ev["prediction"], interaction_id=i))
+        got_oc, got_pred, got_det = [], [], []
+        pred_bus.subscribe(f"imrisk/{M}/outcome/*", lambda e, k: got_oc.append(e.seq), recover=True,
+                           recover_interval_s=0.3)
+        with _as(d, "vessel") as ves:
+            ves.subscribe(f"imrisk/{M}/prediction/*", lambda e, k: got_pred.append(e.seq), recover=True,
+                          recover_interval_s=0.3)
+            ves.subscribe(f"imrisk/{M}/detection/*", lambda e, k: got_det.append(e.seq), recover=True,
+                          recover_interval_s=0.3)
+            assert _wait(lambda: len(got_oc) >= 5 and len(got_pred) >= 3, 15)
+            time.sleep(1.5)
+    assert sorted(got_oc) == [1, 2, 3, 4, 5]
+    assert sorted(got_pred) == [1, 2, 3]
+    assert got_det == []  # no right to detections: neither live nor from the cache
