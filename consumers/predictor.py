@@ -64,9 +64,13 @@ class ModelState:
 
 @dataclass
 class MissionState:
-    detections: dict[int, Detection] = field(default_factory=dict)
-    outcomes: dict[int, Outcome] = field(default_factory=dict)
-    predicted: dict[int, Prediction] = field(default_factory=dict)
+    """Per interaction id: what was seen. Once an interaction is predicted and learned its
+    events are dropped (the value becomes None) and only the ids stay, for exactly-once:
+    a long mission costs a few hundred bytes per interaction, not its events."""
+
+    detections: dict[int, Detection | None] = field(default_factory=dict)
+    outcomes: dict[int, Outcome | None] = field(default_factory=dict)
+    predicted: dict[int, Prediction | None] = field(default_factory=dict)
     learned: set[int] = field(default_factory=set)
     learned_through: int = 0  # prequential: outcomes 1..learned_through are learned
 
@@ -233,9 +237,16 @@ class PredictorCore:
         return out if not replaying else out[:1]
 
     def _learn(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
-        oc = ms.outcomes[iid]
         if iid in ms.learned:
             return []
+        try:
+            return self._learn_once(ms, iid, replaying)
+        finally:
+            if iid in ms.predicted:  # done with this interaction: keep its id, drop its events
+                ms.detections[iid] = ms.outcomes[iid] = ms.predicted[iid] = None
+
+    def _learn_once(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
+        oc = ms.outcomes[iid]
         ms.learned.add(iid)
         if oc.failure_mode == "aborted":
             self.counts["aborted"] += 1

@@ -8,11 +8,12 @@ interaction) and a vessel system timing each Prediction.
 2. Ramp: rates double from ``--start`` interactions/s (then one step halfway back after
    the first that fails); a step holds if every detection got its Prediction, the
    recorder accepted every event (its health counters), the producer kept the pace and
-   p99 stayed under 1 s. The last step that held is the sustained rate. "achieved"
+   p99 stayed under ``--p99-ms`` (100 ms). The last step that held is the sustained rate. "achieved"
    below the asked rate means this process (encoding two events per interaction) is
    the limit, not the pipeline.
-3. Soak for ``--seconds`` at that rate; then the recorder is stopped cleanly and the
-   store is counted with DuckDB: loss = sent − stored, per kind.
+3. Soak for ``--seconds`` at that rate; wait (up to 60 s) until the recorder has
+   accepted every event (its drain time is the backlog it built), stop it cleanly and
+   count the store with DuckDB: loss = sent − stored, per kind.
 
 Reported: rate, loss, Detection → Prediction p50/p99 beside the bare round trip, and
 each process's resident memory at soak start and end.
@@ -150,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step-seconds", type=float, default=4.0, help="length of each ramp step (default 4)")
     ap.add_argument("--start", type=float, default=50.0, help="first ramp rate, interactions/s (default 50)")
     ap.add_argument("--max-rate", type=float, default=3200.0, help="stop the ramp here (default 3200)")
+    ap.add_argument("--p99-ms", type=float, default=100.0,
+                    help="a ramp step holds only if Detection -> Prediction p99 stays below this (default 100 ms)")
     ap.add_argument("--quick", action="store_true", help="10 s soak, 2 s steps")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -182,9 +185,9 @@ def main(argv: list[str] | None = None) -> int:
             load = Load(bus)
             time.sleep(1.0)
 
-            def recorder_accepted() -> int:
+            def recorder_accepted(kinds=("detection", "outcome")) -> int:
                 c = health.get("recorder", {}).get("counters", {})
-                return c.get("intake.in.detection", 0) + c.get("intake.in.outcome", 0)
+                return sum(c.get(f"intake.in.{k}", 0) for k in kinds)
 
             # ---- ramp
             steps, rate, best, bisected = [], args.start, None, False
@@ -194,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(1.5)  # a health beat after the step
                 want = 2 * (run["first"] + run["n"] - 1)
                 held = (len(lat) == run["n"] and recorder_accepted() >= want
-                        and run["achieved_rate"] >= 0.95 * rate and (_pct(lat, 99) or 0) < 1000)
+                        and run["achieved_rate"] >= 0.95 * rate and (_pct(lat, 99) or 0) < args.p99_ms)
                 steps.append({"rate": rate, "achieved": round(run["achieved_rate"], 1), "answered": len(lat),
                               "n": run["n"], "recorder_accepted": recorder_accepted(), "want": want,
                               "p99_ms": _pct(lat, 99), "held": held})
@@ -227,6 +230,12 @@ def main(argv: list[str] | None = None) -> int:
             rss1 = {k: _rss_mib(p.pid) for k, p in procs.items()}
             sent_total = load.next_i - 1
             answered_total = len(load.latency)
+            # the recorder's backlog: how long until it has accepted all three kinds
+            t_drain = time.monotonic()
+            all_kinds = ("detection", "outcome", "prediction")
+            while time.monotonic() - t_drain < 60 and recorder_accepted(all_kinds) < 3 * sent_total:
+                time.sleep(0.2)
+            drain_s = time.monotonic() - t_drain
         recorder.send_signal(signal.SIGTERM)
         recorder.wait(timeout=60)
         con = connect(store)
@@ -234,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                   for v in ("detections", "outcomes", "predictions")}
         res = {"sustained_rate_per_s": best, "events_per_interaction": 3, "soak_seconds": args.seconds,
                "soak_interactions": run["n"], "soak_achieved_rate": round(run["achieved_rate"], 1),
-               "sent_interactions": sent_total, "stored": stored,
+               "sent_interactions": sent_total, "stored": stored, "recorder_drain_s": round(drain_s, 2),
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
                         "predictions_stored": sent_total - stored["predictions"],
                         "predictions_received": sent_total - answered_total},
@@ -258,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"soak: {res['soak_interactions']} interactions in {args.seconds:.0f} s at {best:.0f}/s "
               f"(achieved {res['soak_achieved_rate']}/s; 3 events each through router, recorder, predictor)")
-        print(f"  loss: {res['loss']}")
+        print(f"  loss: {res['loss']}  (recorder caught up {res['recorder_drain_s']} s after the last interaction)")
         sl, br = res["soak_latency_ms"], res["bare_zenoh_rtt_ms"]
         print(f"  detection -> prediction  p50 {sl['p50']:7.2f} ms  p99 {sl['p99']:7.2f} ms")
         print(f"  bare zenoh round trip    p50 {br['p50']:7.2f} ms  p99 {br['p99']:7.2f} ms   (same router, same rate)")
