@@ -156,6 +156,21 @@ class PayloadCache:
             return [p for a, b, p in self._items if b >= lo and a <= hi]
 
 
+def answer_query(query, respond: Callable[[object], None], what: str) -> None:
+    """Run ``respond(query)`` on zenoh's thread: an `ImriskError` becomes an error reply
+    naming its field, anything else an ``[internal]`` error reply (logged); the query is
+    always dropped, so the querier never waits for its timeout."""
+    try:
+        respond(query)
+    except ImriskError as err:
+        query.reply_err(str(err))
+    except Exception as exc:  # never kill zenoh's thread; tell the querier
+        log.exception("%s query failed: %s", what, query.selector)
+        query.reply_err(f"[internal] {type(exc).__name__}: {exc}")
+    finally:
+        query.drop()
+
+
 def _seq_param(query, name: str, default: int) -> int:
     raw = query.parameters.get(name)
     if raw is None:
@@ -216,24 +231,19 @@ class EventPublisher:
         return stamped, payload
 
     def _on_cache_query(self, query) -> None:
-        try:
-            if query.parameters.get("head") is not None or (query.parameters.get("from") is None
-                                                             and query.parameters.get("to") is None):
-                head = self.cache.head()
-                if head is not None:
-                    query.reply(self.cache_key, json.dumps(head).encode(), encoding="application/json")
-                return
-            lo, hi = _seq_param(query, "from", 1), _seq_param(query, "to", 2**63)
-            for payload in self.cache.range(lo, hi):
-                query.reply(self.cache_key, payload, encoding=MEDIA_TYPE)
-            self.bus.counters.add("cache.served")
-        except SchemaError as err:
-            query.reply_err(str(err))
-        except Exception as exc:  # never kill zenoh's thread; tell the querier
-            log.exception("cache query failed: %s", query.selector)
-            query.reply_err(f"[internal] {type(exc).__name__}: {exc}")
-        finally:
-            query.drop()
+        answer_query(query, self._answer_cache, "cache")
+
+    def _answer_cache(self, query) -> None:
+        if query.parameters.get("head") is not None or (query.parameters.get("from") is None
+                                                         and query.parameters.get("to") is None):
+            head = self.cache.head()
+            if head is not None:
+                query.reply(self.cache_key, json.dumps(head).encode(), encoding="application/json")
+            return
+        lo, hi = _seq_param(query, "from", 1), _seq_param(query, "to", 2**63)
+        for payload in self.cache.range(lo, hi):
+            query.reply(self.cache_key, payload, encoding=MEDIA_TYPE)
+        self.bus.counters.add("cache.served")
 
     def close(self) -> None:
         for thing in (self._cache_q, self._pub):

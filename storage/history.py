@@ -29,8 +29,9 @@ from typing import Callable, Iterator
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from imrisk.schemas.bus import answer_query
 from imrisk.schemas.codec import MEDIA_TYPE, arrow_schema, decode
-from imrisk.schemas.errors import ImriskError, SchemaError, StoreError
+from imrisk.schemas.errors import SchemaError, StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.keys import EVENT_KINDS, check_id, event_key, history_key, history_token, history_tokens
 
@@ -128,25 +129,20 @@ class HistoryServer:
 
     def _on_query(self, query) -> None:
         self.queries += 1
-        try:
-            params = {k: v for k in ("since", "source") if (v := query.parameters.get(k)) is not None}
-            mission, kind, since, source = parse_history_query(str(query.key_expr), params)
-            if self.before_read:
-                self.before_read(kind, mission)
-            n = 0
-            for src, table in stored_events_tables(self.store, kind, mission, since=since, source=source):
-                key = event_key(mission, kind, src)
-                for off in range(0, table.num_rows, self.batch_rows):
-                    query.reply(key, encode_table(table.slice(off, self.batch_rows)), encoding=MEDIA_TYPE)
-                n += table.num_rows
-            log.debug("history %s since=%s: %d events", query.key_expr, since, n)
-        except ImriskError as err:
-            query.reply_err(str(err))
-        except Exception as exc:  # never kill zenoh's thread; tell the querier
-            log.exception("history query failed: %s", query.selector)
-            query.reply_err(f"[internal] {type(exc).__name__}: {exc}")
-        finally:
-            query.drop()
+        answer_query(query, self._answer, "history")
+
+    def _answer(self, query) -> None:
+        params = {k: v for k in ("since", "source") if (v := query.parameters.get(k)) is not None}
+        mission, kind, since, source = parse_history_query(str(query.key_expr), params)
+        if self.before_read:
+            self.before_read(kind, mission)
+        n = 0
+        for src, table in stored_events_tables(self.store, kind, mission, since=since, source=source):
+            key = event_key(mission, kind, src)
+            for off in range(0, table.num_rows, self.batch_rows):
+                query.reply(key, encode_table(table.slice(off, self.batch_rows)), encoding=MEDIA_TYPE)
+            n += table.num_rows
+        log.debug("history %s since=%s: %d events", query.key_expr, since, n)
 
     def close(self) -> None:
         for thing in (self._token, self._q):

@@ -12,7 +12,6 @@ from imrisk.consumers.metrics import (
     PrequentialMetrics,
     calibration_table,
     equal_count_bounds,
-    expected_calibration_error,
 )
 from imrisk.consumers.model import RiskModel
 from test_model_support import eq8_stream

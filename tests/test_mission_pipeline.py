@@ -10,7 +10,6 @@ import pytest
 
 from imrisk.consumers.predictor_service import PredictorService
 from imrisk.producers.mission import MissionDriver, MissionPlan, plan_detections
-from imrisk.schemas import ConfigError
 from imrisk.schemas.bus import Bus, BusConfig
 
 

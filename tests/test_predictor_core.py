@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from imrisk.consumers.predictor import PredictorCore
-from imrisk.schemas import Detection, Outcome, Pose, Prediction
+from imrisk.schemas import Detection, Outcome, Prediction
 from imrisk.schemas.testing import XI0
 
 S = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])

@@ -4,7 +4,6 @@ and the final model has learned each outcome exactly once."""
 
 from __future__ import annotations
 
-import json
 import random
 import signal
 import subprocess

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from imrisk.schemas.testing import wait_until
 import argparse
-import io
 import json
 import subprocess
 import sys

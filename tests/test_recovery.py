@@ -15,7 +15,6 @@ import time
 from dataclasses import replace
 
 import pytest
-import zenoh
 
 from imrisk.schemas.bus import Bus, BusConfig, PayloadCache
 from imrisk.schemas.intake import Intake

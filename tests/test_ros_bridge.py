@@ -8,7 +8,6 @@ import struct
 import time
 
 import pytest
-import zenoh
 from mcap_ros2._dynamic import generate_dynamic
 from zenoh.ext import Int64, z_serialize
 

@@ -6,9 +6,8 @@ from __future__ import annotations
 import random
 
 import pyarrow as pa
-import pytest
 
-from imrisk.schemas import SchemaError, arrow_schema, encode
+from imrisk.schemas import arrow_schema, encode
 from imrisk.schemas.codec import to_table
 from imrisk.schemas.intake import Intake
 from imrisk.schemas.testing import example_events

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import duckdb
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 

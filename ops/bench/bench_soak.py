@@ -54,6 +54,18 @@ def _spawn(args: list[str]) -> subprocess.Popen:
                             stderr=subprocess.DEVNULL, text=True)
 
 
+def _paced(n: int, rate: float):
+    """Yield 0..n-1, the k-th no earlier than k / rate seconds after the start (open loop:
+    late steps are not skipped, they catch up)."""
+    t0 = time.perf_counter()
+    for k in range(n):
+        due = t0 + k / rate
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        yield k
+
+
 def _pct(xs, q) -> float | None:
     return float(np.percentile(np.asarray(xs) * 1e3, q)) if len(xs) else None
 
@@ -86,11 +98,7 @@ class Load:
         first, n = self.next_i, int(rate * seconds)
         sig = np.abs(self.rng.normal(0, 1, (n, 6))) * s
         t0 = time.perf_counter()
-        for k in range(n):
-            due = t0 + k / rate
-            now = time.perf_counter()
-            if due > now:
-                time.sleep(due - now)
+        for k in _paced(n, rate):
             i = first + k
             with self._lock:
                 self.sent_at[i] = time.perf_counter()
@@ -130,12 +138,7 @@ def _baseline(bus_a, bus_b, rate: float, n: int) -> list[float]:
     bus_a.declare(bus_a.session.declare_subscriber("bench/pong", pong))
     time.sleep(0.5)
     pad = bytes(size - 8)
-    t0 = time.perf_counter()
-    for i in range(n):
-        due = t0 + i / rate
-        now = time.perf_counter()
-        if due > now:
-            time.sleep(due - now)
+    for i in _paced(n, rate):
         with lock:
             sent[i] = time.perf_counter()
         bus_a.session.put("bench/ping", i.to_bytes(8, "little") + pad)
