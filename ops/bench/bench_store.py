@@ -23,19 +23,25 @@ from pathlib import Path
 PUBLISHER = textwrap.dedent("""
     import sys, time
     from dataclasses import replace
+    import zenoh
     from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.codec import MEDIA_TYPE, encode
     from imrisk.schemas.testing import example_events
     n = int(sys.argv[2])
     bus = Bus.open(BusConfig(connect=(sys.argv[1],)), component="bench")
-    pub = bus.publisher("m-bench", "detection", "cam-1")
     d = example_events("m-bench")["detection"]
-    evs = [replace(d, interaction_id=i) for i in range(1, n + 1)]
+    # encoded before the clock starts: the recorder's rate is measured, not this encoder's
+    payloads = [encode(replace(d, source="cam-1", seq=i, interaction_id=i)) for i in range(1, n + 1)]
+    pub = bus.session.declare_publisher("imrisk/m-bench/detection/cam-1", encoding=zenoh.Encoding(MEDIA_TYPE),
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
     sys.stdin.readline()
     t0 = time.perf_counter()
-    for e in evs:
-        pub.put(e)
+    for p in payloads:
+        pub.put(p)
     print(time.perf_counter() - t0, flush=True)
     sys.stdin.readline()
+    pub.undeclare()
     bus.close()
 """)
 
