@@ -32,8 +32,16 @@ def _lazy(module: str):
     return add
 
 
+# Commands that `imrisk up` starts: each also runs alone from the same up config file.
+UP_COMPONENTS = ("router", "recorder", "predictor", "sim-worker", "status")
+
+
 def _bus_args(p: argparse.ArgumentParser, listen_default: str | None = None) -> None:
     g = p.add_argument_group("bus (zenoh)")
+    if p.prog.split()[-1] in UP_COMPONENTS:
+        g.add_argument("--config", dest="up_config", default=None, metavar="FILE",
+                       help="the `imrisk up` config (ops/configs/up.json): endpoint, zenoh config and, where they "
+                            "apply, store, mission and protocol come from it; flags given here override it")
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh session mode (default peer)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable){' (default ' + listen_default + ')' if listen_default else ''}")
@@ -92,6 +100,39 @@ command("status", "live health and counters of every component", "imrisk.ops.cmd
     _lazy("imrisk.ops.cmd_status"))
 
 
+def _up_defaults(command: str, argv: Sequence[str]) -> dict:
+    """Defaults a component takes from ``--config FILE`` (an up config), before parsing."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(list(argv))
+    if command not in UP_COMPONENTS or not known.config:
+        return {}
+    from .supervisor import load_up_config
+    cfg = load_up_config(known.config)
+    out: dict = {"zenoh_config": cfg.zenoh_config}
+    if command == "router":
+        out["listen"] = [cfg.listen]
+    else:
+        out["connect"] = [cfg.listen]
+    if command == "recorder":
+        out |= {"store": cfg.store, "mission": cfg.mission}
+    if command == "predictor":
+        out |= {"mission": cfg.mission, "protocol": cfg.protocol}
+    return out
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse the command line; a component's ``--config`` supplies defaults its flags override."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command in UP_COMPONENTS:
+        defaults = _up_defaults(command, argv[argv.index(command) + 1:])
+        if defaults:
+            parser._imrisk_subparsers[command].set_defaults(**defaults)
+    return parser.parse_args(argv)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="imrisk",
@@ -99,21 +140,26 @@ def build_parser() -> argparse.ArgumentParser:
                     "learned online (river GaussianNB) over a zenoh event bus.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser._imrisk_subparsers = {}
     for name, (help_, target, add_args) in _COMMANDS.items():
         sp = sub.add_parser(name, help=help_ + ("" if target else " [not built yet]"), description=help_)
         add_args(sp)
+        parser._imrisk_subparsers[name] = sp
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     import logging
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except ImriskError as err:  # a bad --config file
+        print(f"imrisk: {err}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not args.command:
-        parser.print_help()
+        build_parser().print_help()
         return 2
     help_, target, _ = _COMMANDS[args.command]
     if target is None:

@@ -20,7 +20,7 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from imrisk.ops.cli import _bus_args
 
-    parser.add_argument("--store", required=True, metavar="DIR", help="store directory (created if missing)")
+    parser.add_argument("--store", default=None, metavar="DIR", help="store directory (created if missing; required unless --config gives it)")
     parser.add_argument("--mission", default=None, metavar="ID", help="record one mission only (default: all)")
     parser.add_argument("--flush-events", type=int, default=1000, metavar="N", help="write a segment every N events per stream (default 1000)")
     parser.add_argument("--flush-ms", type=float, default=500.0, metavar="T", help="... or when its oldest event is T ms old (default 500)")
@@ -70,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.errors import ConfigError
     from imrisk.schemas.keys import check_id
 
+    if not args.store:
+        raise ConfigError("a store directory is required (or --config with a store)", reason="bad_option",
+                          field="--store", value=None)
     if args.flush_events < 1:
         raise ConfigError("must be >= 1", reason="bad_option", field="--flush-events", value=args.flush_events)
     if args.flush_ms < 0:

@@ -80,3 +80,64 @@ def test_supervisor_restarts_a_killed_component(tmp_path):
     finally:
         sup.stop()
     assert not any(s["alive"] for s in sup.status().values())
+
+
+def _up_json(tmp_path, **kw):
+    from imrisk.schemas.testing import loopback_endpoint
+    cfg = {"listen": loopback_endpoint(), "store": str(tmp_path / "st"), "workers": 1, "mission": "m-cfg",
+           "protocol": "live"} | kw
+    path = tmp_path / "up.json"
+    path.write_text(json.dumps(cfg))
+    return path, cfg
+
+
+def test_each_component_takes_the_up_config_and_its_flags_override_it(tmp_path):
+    from imrisk.ops.cli import parse_args
+    path, cfg = _up_json(tmp_path)
+    a = parse_args(["recorder", "--config", str(path)])
+    assert (a.store, a.mission, a.connect) == (cfg["store"], "m-cfg", [cfg["listen"]])
+    a = parse_args(["recorder", "--config", str(path), "--store", "elsewhere", "--mission", "m-2"])
+    assert (a.store, a.mission) == ("elsewhere", "m-2")
+    a = parse_args(["predictor", "--config", str(path)])
+    assert (a.mission, a.protocol, a.connect) == ("m-cfg", "live", [cfg["listen"]])
+    assert parse_args(["router", "--config", str(path)]).listen == [cfg["listen"]]
+    assert parse_args(["sim-worker", "--config", str(path)]).connect == [cfg["listen"]]
+    assert parse_args(["recorder", "--store", "s"]).connect is None  # no config, no defaults
+
+
+@pytest.mark.parametrize("content, field", [("[1]", "--config"), ('{"workers": "two"}', "workers"),
+                                            ('{"listen": "tcp/127.0.0.1:1", "stor": "x"}', "config")])
+def test_a_bad_up_config_given_to_a_component_exits_2_naming_the_field(tmp_path, content, field):
+    path = tmp_path / "up.json"
+    path.write_text(content)
+    r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--config", str(path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
+
+
+def test_router_and_recorder_run_alone_from_the_same_up_config(tmp_path):
+    path, cfg = _up_json(tmp_path)
+    router = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "router", "--config", str(path)],
+                              stdout=subprocess.PIPE, text=True)
+    rec = None
+    try:
+        assert cfg["listen"] in router.stdout.readline()
+        rec = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--config", str(path)],
+                               stdout=subprocess.PIPE, text=True)
+        ready = json.loads(rec.stdout.readline())
+        assert ready == {"event": "ready", "store": cfg["store"], "mission": "m-cfg"}
+        from imrisk.schemas.bus import Bus, BusConfig
+        from imrisk.schemas.testing import example_events, wait_until
+        with Bus.open(BusConfig(mode="client", connect=(cfg["listen"],)), component="t") as bus:
+            assert wait_until(lambda: [r for r in bus.session.liveliness().get("imrisk/@history/m-cfg/*", timeout=1)
+                                       if r.ok], 10)  # the recorder is reachable through the router
+            bus.publisher("m-cfg", "detection", "p").put(example_events("m-cfg")["detection"])
+            time.sleep(0.5)
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(timeout=30) == 0
+        assert list((tmp_path / "st" / "events" / "detection").glob("mission=m-cfg/*.parquet"))
+    finally:
+        for p in (rec, router):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(timeout=20)
