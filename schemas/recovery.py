@@ -27,12 +27,33 @@ from typing import Callable
 
 import zenoh
 
+from .errors import SchemaError
 from .intake import Counters, Intake
 from .keys import cache_key, event_key_of_cache, parse_event_key
 
 log = logging.getLogger("imrisk.recovery")
 
 __all__ = ["Recovery"]
+
+
+MAX_SEQ = 2**63 - 1
+
+
+def _parse_head(raw: bytes) -> tuple[int, int]:
+    """A cache head ``{"first": a, "last": b}`` with ``1 <= a <= b`` → (a, b), else SchemaError."""
+    try:
+        h = json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        raise SchemaError("not JSON", reason="bad_head", field="head", value=bytes(raw[:32])) from None
+    if not isinstance(h, dict):
+        raise SchemaError("must be a JSON object", reason="bad_head", field="head", value=type(h).__name__)
+    for name in ("first", "last"):
+        v = h.get(name)
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_SEQ:
+            raise SchemaError(f"must be an integer 1..{MAX_SEQ}", reason="bad_head", field=name, value=v)
+    if h["first"] > h["last"]:
+        raise SchemaError("first > last", reason="bad_head", field="first", value=h["first"])
+    return h["first"], h["last"]
 
 
 class Recovery:
@@ -100,9 +121,8 @@ class Recovery:
                 continue
             try:
                 key = event_key_of_cache(str(r.ok.key_expr))
-                h = json.loads(r.ok.payload.to_bytes())
-                first, last = int(h["first"]), int(h["last"])
-            except Exception as exc:
+                first, last = _parse_head(r.ok.payload.to_bytes())
+            except (SchemaError, ValueError) as exc:  # a head we cannot trust: ignore the stream, count it
                 log.info("bad cache head from %s: %s", r.ok.key_expr, exc)
                 self.counters.add("recovery.bad_replies")
                 continue

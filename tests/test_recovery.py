@@ -168,3 +168,55 @@ def test_a_session_keeps_all_its_caches_within_one_budget():
         assert sum(sizes) <= 50_000
         assert pubs[2].cache.head()["payloads"] == 1  # the small, new stream kept its payload
         assert pubs[0].cache.head()["last"] == 60  # the newest is always kept
+
+
+def test_rogue_cache_replies_are_counted_and_rejected_and_good_streams_still_recover(router_bus, endpoint):
+    """The cache protocol is a boundary too: fuzzed heads and payloads from a queryable that
+    is not an imrisk publisher never crash the subscriber nor reach its handler."""
+    import random
+
+    from imrisk.schemas.codec import encode
+    rng = random.Random(5)
+    good = encode(replace(_det(1), source="evil", seq=1))
+    heads = [b"", b"\xff\xfe", b"[]", b"null", b'{"first": "1", "last": 2}', b'{"first": 0, "last": 2}',
+             b'{"first": 5, "last": 2}', b'{"first": true, "last": 2}', b'{"first": 1}',
+             b'{"first": 1, "last": 99999999999999999999999}']
+    heads += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))) for _ in range(30)]
+    bodies = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200))) for _ in range(20)]
+    bodies += [good[:k] for k in range(0, len(good), max(1, len(good) // 15))]
+    state = {"head": 0}
+
+    evil, evil2 = f"imrisk/@cache/{M}/detection/evil", f"imrisk/@cache/{M}/detection/evil2"
+
+    def rogue(q):
+        if q.parameters.get("head") is not None:
+            q.reply(evil, heads[state["head"] % len(heads)])
+            state["head"] += 1
+        else:
+            for b in bodies:
+                q.reply(evil, b)
+
+    def rogue2(q):  # a valid head, so its garbage bodies are fetched
+        if q.parameters.get("head") is not None:
+            q.reply(evil2, b'{"first": 1, "last": 3}')
+        else:
+            state["bodies"] = state.get("bodies", 0) + 1
+            for b in bodies:
+                q.reply(evil2, b)
+
+    with _client(endpoint, "rogue") as rb, _client(endpoint, "pub") as pb, _client(endpoint, "sub") as sb:
+        rb.declare(rb.session.declare_queryable(evil, rogue))
+        rb.declare(rb.session.declare_queryable(evil2, rogue2))
+        pub = pb.publisher(M, "detection", "perc-1")
+        for i in range(1, 6):
+            pub.put(_det(i))
+        got = []
+        sub = sb.subscribe(f"imrisk/{M}/detection/*", lambda ev, k: got.append((ev.source, ev.seq)), recover=True,
+                           recover_interval_s=0.1)
+        assert wait_until(lambda: state["head"] >= len(heads) and len(got) >= 5 and state.get("bodies"), 20)
+        time.sleep(0.3)
+        c = sub.counters.snapshot()
+    assert sorted(got) == [("perc-1", s) for s in range(1, 6)]  # nothing from the rogue streams
+    assert c["recovery.bad_replies"] >= len(heads) - 1  # every malformed head counted (some sweeps repeat)
+    assert c["rejects"] >= len(bodies) - 1  # every fetched garbage payload dead-lettered
+    assert all(dl.reason for dl in sub.dead_letters)
