@@ -38,7 +38,7 @@ def test_every_imrisk_command_in_the_readme_parses():
     for block in _bash_blocks():
         for line in block.splitlines():
             for part in line.split("&&"):
-                part = part.split("#")[0].strip()
+                part = part.split("#")[0].strip().removesuffix(" &")  # `&`: run in the background
                 if part.startswith(".venv/bin/imrisk "):
                     argv = shlex.split(part)[1:]
                     parser.parse_args(argv)  # raises SystemExit on an unknown flag

@@ -1,0 +1,58 @@
+"""The paper's Dataset 2 lesson (4.3, 5.4), end to end with real processes and pybullet.
+
+`imrisk up` (router, recorder, predictor serving every mission, two workers); a
+Dataset 1 mission (`--perception sampled`) trains the model; then a Dataset 2 mission
+(`--perception candidates`: tight σ, biased mean) runs against the same model. Its
+detections are flagged out of distribution by the precision test, so the
+recommendation is `re-observe` although P(failure) alone looks reassuring — and the
+simulated interactions do fail, as all six of the paper's did.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from imrisk.ops.supervisor import Supervisor, UpConfig
+from imrisk.storage import connect, query
+
+
+def _mission(endpoint, mission_id, *args):
+    r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--connect", endpoint,
+                        "--workers", "0", "--in-flight", "2", "--mission-id", mission_id, "--json", "--no-progress",
+                        *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_a_model_trained_on_dataset1_flags_dataset2_detections_and_advises_re_observe(tmp_path, endpoint):
+    store = tmp_path / "store"
+    sup = Supervisor(UpConfig(listen=endpoint, store=str(store), workers=2, mission=None)).start()
+    try:
+        time.sleep(2)
+        _mission(endpoint, "m-d1", "--interactions", "300", "--seed", "11")
+        _mission(endpoint, "m-d2", "--interactions", "12", "--seed", "12", "--perception", "candidates")
+        time.sleep(2)
+    finally:
+        sup.stop()
+    con = connect(store)
+    rows = {m: query(con, f"""
+        SELECT p.interaction_id, p.ood_flag, p.recommendation, p.reason, p.p_failure, o.success
+        FROM predictions p JOIN outcomes o USING (mission_id, interaction_id)
+        WHERE p.mission_id = '{m}' ORDER BY 1""").to_pylist() for m in ("m-d1", "m-d2")}
+    d1 = [r for r in rows["m-d1"] if r["interaction_id"] > 100]  # both OOD tests defined by then
+    d2 = rows["m-d2"]
+    assert len(d1) == 200 and len(d2) == 12
+    d1_rate = sum(r["ood_flag"] for r in d1) / len(d1)
+    assert d1_rate <= 0.03  # in distribution: rarely flagged (measured 0.5-1.4 % in tests/test_model_ood.py)
+    assert all(r["ood_flag"] and "precision test" in r["reason"] and r["recommendation"] == "re-observe" for r in d2)
+    # what the flag protects against: the probability alone would have said go, and the task fails
+    trusting = sum(r["p_failure"] is not None and r["p_failure"] < 0.3 for r in d2)
+    failed = sum(not r["success"] for r in d2)
+    assert failed >= 10
+    print(f"dataset1 flagged {d1_rate:.1%} of 200; dataset2 flagged 12/12, P(failure) < 0.3 for {trusting}/12, "
+          f"{failed}/12 failed in simulation")
