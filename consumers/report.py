@@ -43,6 +43,7 @@ import numpy as np
 
 from imrisk.schemas import SIGMA_NAMES
 from imrisk.schemas.errors import ConfigError, StoreError
+from imrisk.storage.catalog import retrying
 
 __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_ACCURACY", "PAPER_PRECISION", "PAPER_RECALL",
@@ -138,7 +139,7 @@ def open_store(store: str | Path):
 
 
 def _rows(con, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
-    return con.execute(sql, list(params)).fetchall()
+    return retrying(lambda: con.execute(sql, list(params)).fetchall(), sql)
 
 
 def list_missions(con) -> list[str]:
@@ -201,7 +202,7 @@ def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 
     ms = list(missions)
     # the interactions view (three de-duplicating windows and two joins) is evaluated once:
     # its few columns for these missions are the input of every query below
-    con.register("_report_base", con.sql(_BASE_SELECT, params=[ms]).to_arrow_table())
+    con.register("_report_base", retrying(lambda: con.sql(_BASE_SELECT, params=[ms]).to_arrow_table(), _BASE_SELECT))
     n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base")[0]
     cm = _rows(con, _BASE + """
         SELECT count_if(NOT success AND p_success < 0.5), count_if(NOT success AND p_success >= 0.5),
@@ -252,12 +253,12 @@ def build_report(store: str | Path, missions: Sequence[str] | None = None, disca
 def running_accuracy(con, mission: str) -> tuple[np.ndarray, np.ndarray]:
     """Figure 5, recorded order: (interaction ordinal 1..n among interactions with an
     outcome, running prequential accuracy so far; NaN before the first usable prediction)."""
-    t = con.execute("WITH base AS (" + _BASE_SELECT + ")" + """
+    sql = "WITH base AS (" + _BASE_SELECT + ")" + """
         SELECT row_number() OVER w AS k,
                sum(CASE WHEN p_success IS NULL THEN 0 WHEN (p_success >= 0.5) = success THEN 1 ELSE 0 END) OVER w AS c,
                count(p_success) OVER w AS m
-        FROM base WINDOW w AS (ORDER BY interaction_id ROWS UNBOUNDED PRECEDING) ORDER BY interaction_id""",
-                    [[mission]]).fetchnumpy()
+        FROM base WINDOW w AS (ORDER BY interaction_id ROWS UNBOUNDED PRECEDING) ORDER BY interaction_id"""
+    t = retrying(lambda: con.execute(sql, [[mission]]).fetchnumpy(), sql)
     k = np.asarray(t["k"], dtype=np.int64)
     c = np.asarray(t["c"], dtype=np.float64)
     m = np.asarray(t["m"], dtype=np.float64)
@@ -270,9 +271,10 @@ def features_and_outcomes(con, missions: Sequence[str]) -> tuple[np.ndarray, np.
     """(σ (n, 6) in SIGMA_NAMES order, success (n,) bool, failure_mode (n,) str) of the
     interactions with an outcome, in mission then interaction order."""
     cols = ", ".join(SIGMA_NAMES)
-    t = con.execute(f"""SELECT {cols}, success, failure_mode FROM interactions
+    sql = f"""SELECT {cols}, success, failure_mode FROM interactions
         WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
-        ORDER BY mission_id, interaction_id""", [list(missions)]).fetchnumpy()
+        ORDER BY mission_id, interaction_id"""
+    t = retrying(lambda: con.execute(sql, [list(missions)]).fetchnumpy(), sql)
     sigma = np.column_stack([np.asarray(t[c], dtype=np.float64) for c in SIGMA_NAMES]) if len(t["success"]) else np.zeros((0, 6))
     return sigma, np.asarray(t["success"], dtype=bool), np.asarray(t["failure_mode"], dtype=object)
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from imrisk.schemas import SIGMA_NAMES
 from imrisk.schemas.errors import ConfigError, StoreError
+from imrisk.storage.catalog import retrying
 
 __all__ = ["RerunLogger", "RecordStats", "record_mission", "panda_urdf_path", "open_recording", "has_display",
            "OBJECT_HALF_SIZES_M", "THRESHOLD_M"]
@@ -357,7 +358,8 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
 
     t0 = time.perf_counter()
     con = con or open_store(store)
-    missions = [r[0] for r in con.execute("SELECT DISTINCT mission_id FROM detections").fetchall()]
+    missions = [r[0] for r in retrying(lambda: con.execute("SELECT DISTINCT mission_id FROM detections").fetchall(),
+                                       "SELECT DISTINCT mission_id FROM detections")]
     if not missions:
         raise StoreError("the store holds no interactions", reason="empty_store", field="store", value=str(store))
     if mission not in missions:
@@ -369,23 +371,26 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
     where = "mission_id = ?" + (" AND interaction_id = ?" if interaction is not None else "")
     params: list[Any] = [mission] + ([int(interaction)] if interaction is not None else [])
     sig = ", ".join(SIGMA_NAMES)
-    it = con.execute(f"""
+    sql_it = f"""
         SELECT interaction_id, {sig}, est_x_m, est_y_m, est_z_m, est_qx, est_qy, est_qz, est_qw,
                coalesce(p_success, 'NaN'::DOUBLE) AS p, coalesce(recommendation, '?') AS rec,
                coalesce(prediction_status, 'missing') AS status, success, failure_mode, fa_distance_m,
                true_x_m, true_y_m, true_z_m, true_qx, true_qy, true_qz, true_qw,
                end_x_m, end_y_m, end_z_m, end_qx, end_qy, end_qz, end_qw
-        FROM interactions WHERE {where} ORDER BY interaction_id""", params).fetchnumpy()
+        FROM interactions WHERE {where} ORDER BY interaction_id"""
+    it = retrying(lambda: con.execute(sql_it, params).fetchnumpy(), sql_it)
     ids = np.asarray(it["interaction_id"], dtype=np.int64)
     if interaction is not None and not len(ids):
         raise StoreError("no such interaction in the mission", reason="unknown_interaction", field="interaction",
                          value=interaction)
-    des = con.execute(f"""SELECT interaction_id, desired_x_m, desired_y_m, desired_z_m, desired_qx, desired_qy,
+    sql_des = f"""SELECT interaction_id, desired_x_m, desired_y_m, desired_z_m, desired_qx, desired_qy,
         desired_qz, desired_qw FROM outcomes WHERE {where}
         QUALIFY row_number() OVER (PARTITION BY interaction_id ORDER BY t_ns, source, seq) = 1
-        ORDER BY interaction_id""", params).fetchnumpy()
-    tr = con.sql(f"""SELECT interaction_id, t_s, q_rad, object_pose FROM trajectories WHERE {where}
-        ORDER BY interaction_id, t_ns, source, seq""", params=params).to_arrow_table()
+        ORDER BY interaction_id"""
+    des = retrying(lambda: con.execute(sql_des, params).fetchnumpy(), sql_des)
+    sql_tr = f"""SELECT interaction_id, t_s, q_rad, object_pose FROM trajectories WHERE {where}
+        ORDER BY interaction_id, t_ns, source, seq"""
+    tr = retrying(lambda: con.sql(sql_tr, params=params).to_arrow_table(), sql_tr)
 
     # mission sim clock: each interaction starts after the previous trajectory (+ gap)
     dur = {}

@@ -28,8 +28,8 @@ Robustness:
   them and opens it after its removal fails with ENOENT. `query` and `connect` then run
   the statement again (the glob is expanded afresh and finds the merged segment), up to
   ``retries`` times; only if the store keeps changing under it is that a
-  ``StoreError(reason="segment_removed")``. SQL run on the connection directly (not
-  through `query`) gets no retry.
+  ``StoreError(reason="segment_removed")``. Other SQL gets the same by running through
+  `retrying` (the report and the rerun logger do); SQL on the connection bare gets none.
 - **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
   file when a segment cannot be read, ``segment_removed`` (see above), ``bad_sql``
   otherwise.
@@ -50,7 +50,7 @@ from imrisk.schemas.errors import StoreError
 
 from .layout import events_dir, segment_glob
 
-__all__ = ["VIEW_OF_KIND", "connect", "query", "INTERACTIONS_SQL"]
+__all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "INTERACTIONS_SQL"]
 
 RETRIES = 5  # re-runs of a statement that opened a segment a compaction had just removed
 T = TypeVar("T")
@@ -116,7 +116,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
             def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
                 con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
                 con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
-            _retrying(create, view)
+            retrying(create, view)
         else:
             con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
@@ -124,7 +124,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
     interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
                     .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
-    _retrying(lambda: con.execute(interactions), "interactions")
+    retrying(lambda: con.execute(interactions), "interactions")
     return con
 
 
@@ -141,11 +141,13 @@ def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
         if rel is None:  # a statement without a result (SET, CREATE ...)
             return pa.table({})
         return rel.to_arrow_table()
-    return _retrying(run, sql)
+    return retrying(run, sql)
 
 
-def _retrying(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
-    """`fn()`, run again while it fails only because a segment it listed is gone."""
+def retrying(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
+    """`fn()` (DuckDB work over the store's views), run again while it fails only because
+    a segment it listed is gone (a compaction removed it meanwhile); other DuckDB errors
+    become StoreError. Use it for any SQL of your own on a `connect()` connection."""
     for attempt in range(retries + 1):
         try:
             return fn()
