@@ -42,8 +42,8 @@ Guarantees:
   `recover` removes the small ones.
 - `close()` (and SIGTERM/SIGINT in the CLI) undeclares the subscription first and stops
   accepting (zenoh still runs callbacks for samples it had queued: those are counted as
-  ``dropped_at_close``, neither stored nor acknowledged, so the publisher's re-send
-  covers them), waits for callbacks in progress, then flushes everything, finishes the
+  ``dropped_at_close``, neither stored nor acknowledged: the next incarnation fetches
+  them from the publishers' caches), waits for callbacks in progress, then flushes everything, finishes the
   MCAP files and runs the last compaction pass.
 """
 
