@@ -21,7 +21,7 @@ from .keys import check_id, parse_event_key
 
 log = logging.getLogger("imrisk.intake")
 
-__all__ = ["SeqTracker", "Counters", "Intake", "stream_of"]
+__all__ = ["SeqTracker", "Counters", "Intake", "stream_of", "stream_of_key"]
 
 
 def stream_of(ev: Event) -> str:
@@ -31,6 +31,11 @@ def stream_of(ev: Event) -> str:
     source that publishes several kinds.
     """
     return f"{ev.mission_id}/{ev.KIND}/{ev.source}"
+
+
+def stream_of_key(key) -> str:
+    """The stream of a parsed event key (`keys.EventKey`): the same string as `stream_of`."""
+    return f"{key.mission_id}/{key.kind}/{key.source}"
 
 
 class SeqTracker:

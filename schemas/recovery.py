@@ -28,7 +28,7 @@ from typing import Callable
 import zenoh
 
 from .errors import SchemaError
-from .intake import Counters, Intake
+from .intake import Counters, Intake, stream_of_key
 from .keys import cache_key, event_key_of_cache, parse_event_key
 
 log = logging.getLogger("imrisk.recovery")
@@ -64,7 +64,7 @@ class Recovery:
     """
 
     def __init__(self, session: zenoh.Session, intake: Intake, key_expr: str,
-                 feed: Callable[[bytes, str], object] | None = None, *, interval_s: float = 1.0,
+                 feed: Callable[[bytes, str], list] | None = None, *, interval_s: float = 1.0,
                  timeout_s: float = 2.0, counters: Counters | None = None):
         self.session, self.intake = session, intake
         self.pattern = cache_key(key_expr)
@@ -88,10 +88,6 @@ class Recovery:
         self._thread = threading.Thread(target=self._loop, name="recovery", daemon=True)
         self._thread.start()
         return self
-
-    def poke(self) -> None:
-        """Sweep now (e.g. after a reconnect) instead of at the next interval."""
-        self._wake.set()
 
     def close(self) -> None:
         self._stop.set()
@@ -134,8 +130,7 @@ class Recovery:
         accepted = 0
         heads = self.heads()
         for key, (first, last) in sorted(heads.items()):
-            k = parse_event_key(key)
-            stream = f"{k.mission_id}/{k.kind}/{k.source}"
+            stream = stream_of_key(parse_event_key(key))
             settled = min(last, self._prev_last.get(key, first - 1))
             ranges, lost = self.intake.wanted(stream, first, last)
             ranges = [(lo, min(hi, settled)) if hi == last else (lo, hi) for lo, hi in ranges]
@@ -159,8 +154,7 @@ class Recovery:
             if r.ok is None:
                 self.counters.add("recovery.errors")
                 continue
-            got = self.feed(r.ok.payload.to_bytes(), key)
-            n += len(got) if isinstance(got, list) else 0
+            n += len(self.feed(r.ok.payload.to_bytes(), key))
         return n
 
     def stats(self) -> dict[str, int]:
