@@ -9,7 +9,8 @@ caches (``recover=True``, see `schemas.recovery`); the core learns each once.
 
 Start-up: subscriptions are declared first (live events queue up), then the history
 (predictions, detections, outcomes — from the recorder's history queryable, or any
-callable) is folded with ``replaying=True``, then the queue is drained. Events seen in
+callable; of one mission, or of every mission) is folded with ``replaying=True``,
+mission after mission in the order they started, then the queue is drained. Events seen in
 both are learned once (the core is idempotent per interaction), so nothing arriving
 during the catch-up is missed or double-learned.
 
@@ -81,11 +82,20 @@ class PredictorService:
         t0 = time.perf_counter()
         n = 0
         out: list[Event] = []
+        by_mission: dict[str, dict[str, list[Event]]] = {}
+        for kind in ("prediction", "detection", "outcome"):
+            for ev in self.history(kind):
+                by_mission.setdefault(ev.mission_id, {}).setdefault(kind, []).append(ev)
         with self._lock:
-            for kind in ("prediction", "detection", "outcome"):  # predictions first: never re-published
-                for ev in self.history(kind):
-                    out += self.core.on_event(ev, replaying=True)
-                    n += 1
+            # Mission after mission, in the order they started (first detection), each with
+            # its predictions first (never re-published), then detections, then outcomes:
+            # models shared by missions learn in the order they did live when missions ran
+            # one after another.
+            for mission in sorted(by_mission, key=lambda m: (_start_ns(by_mission[m]), m)):
+                for kind in ("prediction", "detection", "outcome"):
+                    for ev in by_mission[mission].get(kind, ()):
+                        out += self.core.on_event(ev, replaying=True)
+                        n += 1
         self._publish(out)
         log.info("rebuilt from %d history events in %.2fs (%d learned)", n, time.perf_counter() - t0,
                  self.core.counts["learned"])
@@ -167,6 +177,12 @@ class PredictorService:
         except Exception as exc:  # never let a query kill the zenoh thread
             log.exception("rank query failed")
             query.reply_err(f"rank failed: {exc}".encode())
+
+
+def _start_ns(events: Mapping[str, list[Event]]) -> int:
+    """When a mission started: its first detection's t_ns (else its first event's)."""
+    first = events.get("detection") or [e for evs in events.values() for e in evs]
+    return min((e.t_ns for e in first), default=0)
 
 
 def _stamp(p: Prediction, source: str, seq: int, note: str) -> Prediction:

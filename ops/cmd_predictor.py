@@ -1,7 +1,8 @@
 """`imrisk predictor`: the streaming online GNB as its own process.
 
-On start it rebuilds from the mission's history (the recorder's history queryable over
-the bus, so it works from any machine), then goes live. It waits for a recorder to
+On start it rebuilds from the mission's history — or, without ``--mission``, from every
+mission's, mission after mission in the order they started (the recorder's history
+queryable over the bus, so it works from any machine), then goes live. It waits for a recorder to
 serve that history (``--history-wait``) rather than start from nothing: a predictor
 restarted while the recorder is also restarting must not forget what it had learned.
 Missed live events are fetched from the publishers' caches (`schemas.recovery`). SIGTERM/SIGINT publish final
@@ -17,7 +18,9 @@ import threading
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from .cli import _bus_args
-    p.add_argument("--mission", default=None, help="one mission id (default: all missions; history rebuild needs --mission)")
+    p.add_argument("--mission", default=None,
+                   help="one mission id (default: all missions; the rebuild then reads every mission's history, "
+                        "mission after mission in the order they started)")
     p.add_argument("--protocol", choices=["prequential", "live"], default="prequential")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (consequence cost, thresholds)")
     p.add_argument("--metrics-every", type=int, default=100, help="publish Metrics every N learned outcomes (default 100)")
@@ -55,11 +58,13 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with Bus.open(bus_config(args, connect=() if args.listen else (LOOPBACK,)), component="predictor") as bus:
         history = None
-        if args.mission and not args.no_history:
+        if not args.no_history:
+            whose = f"{args.mission}'s" if args.mission else "every mission's"
+
             def history(kind: str, waited: list = []):
                 if not waited:  # once, before the first kind is fetched
                     wait_for_history_server(bus, args.mission, args.history_wait, on_wait=lambda s: print(
-                        f"predictor: waiting {s:.0f}s for a recorder serving {args.mission}'s history "
+                        f"predictor: waiting {s:.0f}s for a recorder serving {whose} history "
                         "(--no-history starts empty)", flush=True))
                     waited.append(True)
                 return fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)

@@ -10,7 +10,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", default=None, help="router endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--store", default=None, help="store directory (default ./store)")
     p.add_argument("--workers", type=int, default=None, help="simulation workers (default 2)")
-    p.add_argument("--mission", default=None, help="record/predict one mission only (needed for the predictor's rebuild)")
+    p.add_argument("--mission", default=None, help="record/predict one mission only (default: every mission)")
 
 
 def run(args: argparse.Namespace) -> int:

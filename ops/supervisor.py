@@ -9,7 +9,7 @@ a worker rejoins through its liveliness token. Ctrl-C / SIGTERM stops workers, t
 predictor (final metrics), then the recorder (flushes), then the router.
 
 Config keys: ``listen`` (router endpoint, loopback by default), ``store``, ``workers``,
-``mission`` (null = all missions; the predictor's history rebuild needs one),
+``mission`` (null = all missions: the predictor then rebuilds from every mission's history),
 ``protocol``, ``zenoh_config`` (a json5 file given to every component, e.g. TLS),
 ``restart_backoff_s``.
 """

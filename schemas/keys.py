@@ -118,6 +118,9 @@ def history_token(mission_id: str | None, server: str) -> str:
     return f"{ROOT}/@history/{m}/{check_id('server', server)}"
 
 
-def history_tokens(mission_id: str) -> tuple[str, str]:
-    """The token patterns of servers that can answer for `mission_id` (its own, or all)."""
+def history_tokens(mission_id: str | None) -> tuple[str, ...]:
+    """The token patterns of servers that can answer for `mission_id` (its own, or all);
+    for None (every mission) only servers of all missions."""
+    if mission_id is None:
+        return (f"{ROOT}/@history/all/*",)
     return (f"{ROOT}/@history/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@history/all/*")

@@ -6,6 +6,9 @@ Key: ``imrisk/<mission>/history/<kind>`` with selector parameters
   hold to get what you missed; ``since=0`` gives everything;
 - ``source=<id>`` (optional): only that source's stream.
 
+``<mission>`` may be ``*``: every mission the server holds (a server of one mission
+answers for that one), mission by mission; ``since`` must then be 0.
+
 Replies: the stored events of that (mission, kind) as normal wire payloads — one Arrow
 IPC stream per reply of up to ``batch_rows`` (1000) rows — on the event key
 ``imrisk/<mission>/<kind>/<source>``, so they can be fed straight into an `Intake`.
@@ -40,8 +43,8 @@ from .segments import read_segment
 
 log = logging.getLogger("imrisk.storage.history")
 
-__all__ = ["stored_events_tables", "encode_table", "HistoryServer", "fetch_history", "parse_history_query",
-           "history_servers", "wait_for_history_server"]
+__all__ = ["stored_events_tables", "stored_missions", "encode_table", "HistoryServer", "fetch_history",
+           "parse_history_query", "history_servers", "wait_for_history_server"]
 
 
 def stored_events_tables(store: str | Path, kind: str, mission_id: str, *, since: int = 0,
@@ -88,12 +91,15 @@ def encode_table(table: pa.Table) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
-def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str, str, int, str | None]:
-    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source)."""
+def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | None, str, int, str | None]:
+    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source).
+
+    ``<mission>`` may be ``*``: every mission the server holds (mission None); then
+    ``since`` must be 0 (seqs count per mission)."""
     parts = str(key_expr).split("/")
     if len(parts) != 4 or parts[0] != "imrisk" or parts[2] != "history":
         raise SchemaError("expected imrisk/<mission>/history/<kind>", reason="bad_key", field="key_expr", value=key_expr)
-    mission = check_id("mission_id", parts[1])
+    mission = None if parts[1] == "*" else check_id("mission_id", parts[1])
     kind = parts[3]
     if kind not in EVENT_KINDS:
         raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)} (no wildcards)", reason="bad_key", field="kind", value=kind)
@@ -107,7 +113,15 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str, str
     source = params.get("source") or None
     if source is not None:
         check_id("source", source)
+    if mission is None and since:
+        raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
+                          value=raw)
     return mission, kind, since, source
+
+
+def stored_missions(store: str | Path, kind: str) -> list[str]:
+    """Missions with stored events of `kind`, sorted by id."""
+    return sorted({ref.mission_id for ref in list_segments(store, kind)})
 
 
 class HistoryServer:
@@ -121,6 +135,7 @@ class HistoryServer:
                  before_read: Callable[[str, str], None] | None = None, batch_rows: int = 1000):
         self.bus, self.store, self.before_read, self.batch_rows = bus, Path(store), before_read, batch_rows
         self.key = history_key(mission_id, None)
+        self.mission_id = mission_id
         self.queries = 0
         self._q = bus.declare(bus.session.declare_queryable(self.key, self._on_query, complete=True))
         import uuid
@@ -134,14 +149,17 @@ class HistoryServer:
     def _answer(self, query) -> None:
         params = {k: v for k in ("since", "source") if (v := query.parameters.get(k)) is not None}
         mission, kind, since, source = parse_history_query(str(query.key_expr), params)
+        if mission is None:
+            mission = self.mission_id  # `imrisk/*/history/...`: a one-mission server answers for its mission
         if self.before_read:
             self.before_read(kind, mission)
         n = 0
-        for src, table in stored_events_tables(self.store, kind, mission, since=since, source=source):
-            key = event_key(mission, kind, src)
-            for off in range(0, table.num_rows, self.batch_rows):
-                query.reply(key, encode_table(table.slice(off, self.batch_rows)), encoding=MEDIA_TYPE)
-            n += table.num_rows
+        for m in [mission] if mission is not None else stored_missions(self.store, kind):
+            for src, table in stored_events_tables(self.store, kind, m, since=since, source=source):
+                key = event_key(m, kind, src)
+                for off in range(0, table.num_rows, self.batch_rows):
+                    query.reply(key, encode_table(table.slice(off, self.batch_rows)), encoding=MEDIA_TYPE)
+                n += table.num_rows
         log.debug("history %s since=%s: %d events", query.key_expr, since, n)
 
     def close(self) -> None:
@@ -152,16 +170,18 @@ class HistoryServer:
                 pass
 
 
-def fetch_history(bus, mission_id: str, kind: str, since: int = 0, *, source: str | None = None,
+def fetch_history(bus, mission_id: str | None, kind: str, since: int = 0, *, source: str | None = None,
                   timeout_s: float = 5.0) -> list[Event]:
-    """Ask the recorder(s) for stored events of (mission, kind) with seq > since.
+    """Ask the recorder(s) for stored events of (mission, kind) with seq > since
+    (``mission_id=None``: of every mission, ``since`` 0).
 
-    Returns validated events in stream order (by source, then seq), each identity once
-    even if several recorders answer. Returns [] if nobody answers within `timeout_s`.
+    Returns validated events in stream order (by mission, source, then seq), each identity
+    once even if several recorders answer. Returns [] if nobody answers within `timeout_s`.
     Raises StoreError(reason="history_error") on an error reply or an invalid payload."""
     import zenoh
 
-    check_id("mission_id", mission_id)
+    if mission_id is not None:
+        check_id("mission_id", mission_id)
     if kind not in EVENT_KINDS:
         raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
     sel = f"{history_key(mission_id, kind)}?since={int(since)}" + (f";source={check_id('source', source)}" if source else "")
@@ -180,11 +200,12 @@ def fetch_history(bus, mission_id: str, kind: str, since: int = 0, *, source: st
                              value=str(sample.key_expr)) from None
         for e in events:
             seen.setdefault(e.identity, e)
-    return sorted(seen.values(), key=lambda e: (e.source, e.seq))
+    return sorted(seen.values(), key=lambda e: (e.mission_id, e.source, e.seq))
 
 
-def history_servers(bus, mission_id: str, timeout_s: float = 2.0) -> list[str]:
-    """Liveliness tokens of the history servers that answer for `mission_id` right now."""
+def history_servers(bus, mission_id: str | None, timeout_s: float = 2.0) -> list[str]:
+    """Liveliness tokens of the history servers that answer for `mission_id` (None: for
+    every mission) right now."""
     found = []
     for pattern in history_tokens(mission_id):
         for r in bus.session.liveliness().get(pattern, timeout=timeout_s):
@@ -193,7 +214,7 @@ def history_servers(bus, mission_id: str, timeout_s: float = 2.0) -> list[str]:
     return sorted(set(found))
 
 
-def wait_for_history_server(bus, mission_id: str, timeout_s: float | None = None, *,
+def wait_for_history_server(bus, mission_id: str | None, timeout_s: float | None = None, *,
                             on_wait: Callable[[float], None] | None = None) -> list[str]:
     """Block until a history server for `mission_id` is on the bus (None: forever).
 

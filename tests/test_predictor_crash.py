@@ -92,3 +92,57 @@ def test_predictor_sigkilled_and_restarted_learns_each_outcome_once(tmp_path, en
     assert final and final[-1].n_outcomes == N  # learned once each: not N + repeats
     s = ref.models[pairs[0][0].model_key].metrics.snapshot()
     assert (final[-1].cm_ff, final[-1].cm_fs, final[-1].cm_sf, final[-1].cm_ss) == (s["cm_ff"], s["cm_fs"], s["cm_sf"], s["cm_ss"])
+
+
+def _start_any_mission_predictor(endpoint):
+    return subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "predictor", "--connect", endpoint,
+                             "--metrics-every", "50", "--history-timeout", "3"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+@pytest.mark.slow
+def test_a_predictor_of_every_mission_rebuilds_the_shared_model_mission_after_mission(tmp_path, endpoint):
+    """Without --mission the predictor serves every mission, and two missions in a row
+    share one model. SIGKILLed during each and restarted, it rebuilds from the history of
+    every mission, in the order they started: every prediction equals an uninterrupted
+    run's, the second mission's included (which needs the first one's outcomes)."""
+    first, second = mission(120, seed=31, mission_id="m-a"), mission(120, seed=32, mission_id="m-b")
+    ref = PredictorCore()
+    ref_p = {}
+    for d, o in first + second:
+        for ev in ref.on_event(d) + ref.on_event(o):
+            if ev.KIND == "prediction":
+                ref_p[(ev.mission_id, ev.interaction_id)] = (ev.p_success, ev.model_version)
+    assert ref_p[("m-b", 1)][1] == 120  # the second mission starts from the first one's model
+    published: dict[tuple, list] = {}
+    with Bus.open(BusConfig(mode="router", listen=(endpoint,)), component="test-router") as bus:
+        rec = Recorder(bus, tmp_path / "store", flush_ms=100).start()
+        bus.subscribe("imrisk/*/prediction/*", lambda ev, key: published.setdefault(
+            (ev.mission_id, ev.interaction_id), []).append(ev))
+        proc = _start_any_mission_predictor(endpoint)
+        assert proc.stdout.readline().startswith("predictor")
+        kills = 0
+        for pairs in (first, second):
+            dpub = bus.publisher(pairs[0][0].mission_id, "detection", "perception-1")
+            opub = bus.publisher(pairs[0][0].mission_id, "outcome", "sim-1")
+            for k, (d, o) in enumerate(pairs):
+                dpub.put(d)
+                opub.put(o)
+                time.sleep(0.01)
+                if k == 70:  # mid-mission: kill, keep publishing, restart
+                    proc.send_signal(signal.SIGKILL)
+                    proc.wait()
+                    kills += 1
+                if k == 80:
+                    proc = _start_any_mission_predictor(endpoint)
+            end = time.monotonic() + 60
+            m = pairs[0][0].mission_id
+            while time.monotonic() < end and len([k for k in published if k[0] == m]) < len(pairs):
+                time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+        rec.close()
+    assert kills == 2
+    assert sorted(published) == sorted(ref_p)
+    for key, preds in published.items():
+        assert {(p.p_success, p.model_version) for p in preds} == {ref_p[key]}, key

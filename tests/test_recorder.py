@@ -65,6 +65,29 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
         assert e.value.reason == "history_error" and "since" in str(e.value)
 
 
+def test_history_of_every_mission_and_what_a_one_mission_server_answers(tmp_path, buses, endpoint):
+    from imrisk.storage.history import history_servers
+    a, b = buses
+    with Recorder(a, tmp_path / "all", flush_ms=50) as rec:
+        time.sleep(0.5)
+        _publish(b, 4, mission="m-1")
+        _publish(b, 3, mission="m-2")
+        assert _wait(lambda: rec.stats().get("intake.in.detection", 0) == 7)
+        got = fetch_history(b, None, "detection", timeout_s=5)
+        assert [(e.mission_id, e.seq) for e in got] == [("m-1", s) for s in range(1, 5)] + [("m-2", s) for s in range(1, 4)]
+        assert history_servers(b, None) and history_servers(b, "m-2")  # an all-missions server serves both
+        with pytest.raises(StoreError) as e:
+            fetch_history(b, None, "detection", since=2)  # seqs count per mission
+        assert "since" in str(e.value)
+    with Recorder(a, tmp_path / "one", mission_id="m-2", flush_ms=50) as rec:
+        time.sleep(0.5)
+        _publish(b, 2, mission="m-2", source="cam-9")
+        _publish(b, 2, mission="m-3", source="cam-9")
+        assert _wait(lambda: rec.stats().get("intake.in.detection", 0) == 2)
+        assert history_servers(b, None) == []  # it cannot answer for every mission ...
+        assert [e.mission_id for e in fetch_history(b, None, "detection", timeout_s=5)] == ["m-2", "m-2"]  # ... only its own
+
+
 def test_history_pages_in_batches_of_1000(tmp_path, buses):
     a, b = buses
     with Recorder(a, tmp_path, flush_events=500) as rec:
