@@ -61,12 +61,15 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_history:
             whose = f"{args.mission}'s" if args.mission else "every mission's"
 
-            def history(kind: str, waited: list = []):
+            waited = False
+
+            def history(kind: str):
+                nonlocal waited
                 if not waited:  # once, before the first kind is fetched
                     wait_for_history_server(bus, args.mission, args.history_wait, on_wait=lambda s: print(
                         f"predictor: waiting {s:.0f}s for a recorder serving {whose} history "
                         "(--no-history starts empty)", flush=True))
-                    waited.append(True)
+                    waited = True
                 return fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,

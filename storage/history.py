@@ -26,6 +26,7 @@ raises it as ``StoreError(reason="history_error")``.
 from __future__ import annotations
 
 import logging
+import uuid
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -138,7 +139,6 @@ class HistoryServer:
         self.mission_id = mission_id
         self.queries = 0
         self._q = bus.declare(bus.session.declare_queryable(self.key, self._on_query, complete=True))
-        import uuid
         self.token_key = history_token(mission_id, f"{bus.component}-{uuid.uuid4().hex[:6]}")
         self._token = bus.declare(bus.session.liveliness().declare_token(self.token_key))
 

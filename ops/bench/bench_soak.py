@@ -275,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  detection -> prediction  p50 {sl['p50']:7.2f} ms  p99 {sl['p99']:7.2f} ms")
         print(f"  bare zenoh round trip    p50 {br['p50']:7.2f} ms  p99 {br['p99']:7.2f} ms   (same router, same rate)")
         print(f"  ratio (ours / bare)      p50 {res.get('ratio_p50', float('nan')):7.1f}x    p99 {res.get('ratio_p99', float('nan')):7.1f}x")
-        print(f"  resident memory MiB, start -> end: " + ", ".join(
+        print("  resident memory MiB, start -> end: " + ", ".join(
             f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_end'][k]}" for k in procs))
     return 0
 
