@@ -142,7 +142,7 @@ def generate_candidates(
     (object frame, 6-vectors as everywhere here).  The default bias (3 cm along
     the flange, 1 cm across, 1 cm too high, 2.9°/3.4°/6.9°) is what the paper's
     section 5.4 describes: σ looks small, the mean is off.  3 cm along the flange
-    is beyond the simulator's measured grasp envelope (about +2.5 cm), so the
+    is beyond the simulator's measured grasp envelope (about +2 cm, v2), so the
     interaction mostly fails, as all six of the paper's Dataset 2 entries did.
     Returns the candidates and ``ground_truth = true_pose``.
     """

@@ -47,15 +47,20 @@ rim).  ~530 steps per interaction (2.2 s sim time).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
-from .world import FINGER_OPEN_M, FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
+from .robot_config import SimConfig
+from .tasks import CONFIG_KEY, CONFIGS
+from .world import FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
 
-__all__ = ["FAILURE_MODES", "SimResult", "Simulator"]
+__all__ = ["DEFAULT_CONFIG", "FAILURE_MODES", "SimResult", "Simulator"]
+
+DEFAULT_CONFIG = CONFIGS[CONFIG_KEY]
 
 FAILURE_MODES = ("none", "missed_grasp", "dropped", "inaccurate", "tipped")
 
@@ -92,10 +97,8 @@ def _lift(pose, dz: float) -> np.ndarray:
 class Simulator:
     """One pybullet world per instance (and per process); call :meth:`run` repeatedly."""
 
-    PRE_GRASP_M = 0.08
     LIFT_M = 0.10
     RETREAT_M = 0.08
-    DESCEND_S = 0.30
     CLOSE_MAX_S = 0.50
     LIFT_S = 0.35
     TRANSPORT_S = 0.70
@@ -105,16 +108,20 @@ class Simulator:
     SETTLE_MAX_S = 1.0
     TIPPED_RAD = math.radians(20.0)
 
-    def __init__(self, task: TaskSpec = DEFAULT_TASK, dt: float = 1 / 240, solver_iterations: int = 50,
-                 trajectory_hz: float = 30.0, control_hz: float = 60.0, stop_force_n: float = 20.0,
-                 grip_force_n: float = 40.0):
+    def __init__(self, task: TaskSpec = DEFAULT_TASK, config: SimConfig = DEFAULT_CONFIG, **overrides):
+        """``overrides`` replace fields of ``config`` (e.g. ``Simulator(dt_s=1/480)``)."""
+        if overrides:
+            config = dataclasses.replace(config, **overrides)
         self.task = task
-        self.dt = dt
-        self.control_every = max(1, int(round(1.0 / (control_hz * dt))))
-        self.stop_force_n = stop_force_n
-        self.grip_force_n = grip_force_n
-        self.record_every = max(1, int(math.floor(1.0 / (trajectory_hz * dt) + 1e-9)))
-        self.world = World(task.part, dt=dt, solver_iterations=solver_iterations)
+        self.config = config
+        self.dt = config.dt_s
+        self.control_every = max(1, int(round(1.0 / (config.control_hz * self.dt))))
+        self.stop_force_n = config.stop_force_n
+        self.grip_force_n = config.grip_force_n
+        self.finger_open_m = 0.5 * config.open_width_m
+        self.record_every = max(1, int(math.floor(1.0 / (config.trajectory_hz * self.dt) + 1e-9)))
+        self.world = World(task.part, dt=self.dt, solver_iterations=config.solver_iterations,
+                           pad_width_m=config.pad_width_m)
         self.T_part_grasp = task.part.grasp_in_body(FINGER_TIP_TO_GRASP_TARGET_M)
         self._nominal = self._nominal_plan()
 
@@ -173,7 +180,7 @@ class Simulator:
         grasp = compose(estimated_pose, self.T_part_grasp)
         place = compose(compose(estimated_pose, self.task.T_0d), self.T_part_grasp)
         return dict(
-            pre=compose(grasp, [0, 0, -self.PRE_GRASP_M, 0, 0, 0, 1]),
+            pre=compose(grasp, [0, 0, -self.config.pre_grasp_m, 0, 0, 0, 1]),
             grasp=grasp,
             lift=_lift(grasp, self.LIFT_M),
             above=_lift(place, self.LIFT_M),
@@ -209,12 +216,12 @@ class Simulator:
         plan = self.plan(estimated_pose)
         self._steps = 0
         self._t, self._q, self._obj = [], [], []
-        w.reset(plan["pre"], FINGER_OPEN_M, true_pose)
+        w.reset(plan["pre"], self.finger_open_m, true_pose)
         self._record()
 
         f_stop = self.stop_force_n
         # 1. guarded descent
-        self._move(plan["grasp"], self.DESCEND_S,
+        self._move(plan["grasp"], self.config.descend_s,
                    guard=lambda: w.robot_ground_n() > f_stop or w.robot_part_n() > f_stop)
         # 2. close
         w.command_fingers(0.0, self.grip_force_n)
@@ -239,7 +246,7 @@ class Simulator:
                            guard=lambda: w.part_ground_n() > f_stop + 0.0 or w.robot_ground_n() > f_stop)
             dropped = lost[0] >= 3
         # 5. release, retreat, settle
-        w.command_fingers(FINGER_OPEN_M, self.grip_force_n)
+        w.command_fingers(self.finger_open_m, self.grip_force_n)
         self._wait(self.OPEN_S, lambda: False)
         if lifted and not dropped:
             self._move(plan["retreat"], self.RETREAT_S)

@@ -27,8 +27,8 @@ The flange therefore points to world -x (towards the robot) at the start.
 
 ``XI0`` is the paper's ξ₀ = [0.6, 0.05, 0.02, 0, -π, 0] with z replaced by
 ``FLANGE_PART.z_rest_m`` (the height of the centre of mass above the ground when the
-part rests upright, 0.0212 m for the default geometry; the paper's 0.02 is the same
-within 1.2 mm).
+part rests upright, 0.0206 m for the default geometry; the paper's 0.02 is the same
+within 0.6 mm).
 
 Desired pose (⁰T_d)
 -------------------
@@ -49,6 +49,7 @@ geodesic angle of ``R_d⁻¹ R_end`` (radians) and ``rot_penalty_m_per_rad = 0.1
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -156,19 +157,39 @@ class FlangePart:
       (uniform density, the small overlap ignored); that fixes the centre of mass.
     * the gripper grasps the flange across its width (v) at ``u = grasp_u_m`` with the
       fingertips ``grasp_tip_h_m`` above the ground.
+
+    The grasp (configuration key ``panda-pybullet-v2``; issue 16) was chosen with
+    ``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``), which varies
+    each of these over a plausible range; the paper fixes the task but not the geometry
+    that decides how much estimation offset a grasp tolerates:
+
+    * ``flange_width_m`` 4.5 cm: a thick cast flange; with the Panda opened to its 8 cm
+      maximum (pymoveit2's Panda gripper, the paper's stack) it leaves 1.75 cm of
+      lateral clearance per side, so a lateral offset beyond ~1.5 cm lands a finger on
+      the flange (the guard stops the descent: ``missed_grasp``);
+    * ``grasp_u_m`` 8.95 cm: the stock 21 mm pad's outer edge flush with the rim (10 cm)
+      — "grasped by its extended flange", as far from the housing as the pad allows; an
+      offset beyond ~2 cm along the flange leaves no flange between the pads;
+    * ``grasp_tip_h_m`` 1.5 cm: 2 cm of the 3.5 cm flange between the pads; an estimate
+      more than ~1.75 cm too high closes the fingers above the flange.
+
+    Together these put the campaign near the paper's 641/1000 with every parameter
+    inside its plausible range (v1 — flange 2.5 cm wide, pads at u 8.5 cm, tips 1 cm —
+    tolerated ~2.5 cm on every axis and gave 782–806).  Nothing else changed: no
+    outcome post-processing, f_a as in eq. 5-6.  Measured numbers: ``producers/sim.py``.
     """
 
     housing_radius_m: float = 0.035
     housing_height_m: float = 0.045
     flange_u0_m: float = 0.030
     flange_u1_m: float = 0.100
-    flange_width_m: float = 0.025
+    flange_width_m: float = 0.045
     flange_height_m: float = 0.035
     mass_kg: float = 0.5
     lateral_friction: float = 0.8
     spinning_friction: float = 0.1
-    grasp_u_m: float = 0.085
-    grasp_tip_h_m: float = 0.010
+    grasp_u_m: float = 0.0895
+    grasp_tip_h_m: float = 0.015
 
     @property
     def housing_volume_m3(self) -> float:
@@ -241,6 +262,13 @@ class TaskSpec:
     threshold_m: float = 0.05
     rot_penalty_m_per_rad: float = 0.10
     part: FlangePart = FLANGE_PART
+
+    def with_part(self, part: FlangePart) -> "TaskSpec":
+        """The same task on another part geometry; the start pose keeps x, y and
+        orientation and rests the new part on the ground (z = its ``z_rest_m``)."""
+        start = np.array(self.start_pose, dtype=float)
+        start[2] = part.z_rest_m
+        return dataclasses.replace(self, part=part, start_pose=start)
 
     def desired_from(self, start_pose) -> np.ndarray:
         return desired_pose(start_pose, self.T_0d)

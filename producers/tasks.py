@@ -1,19 +1,35 @@
-"""Registry of interaction types the simulation knows, by (object_key, task_key).
+"""Registry of what the simulation knows: interaction types by (object_key, task_key), and
+robot configurations by configuration key.
 
-A Detection names its object and task; a simulation worker looks the spec up here. The
-configuration key names the robot setup (arm, gripper, planner, physics settings):
-outcomes only transfer within one (object, task, configuration) — paper 5.4.
+A Detection names its object, task and configuration; a simulation worker looks both up
+here. The configuration key names the robot setup (arm, gripper, planner, physics
+settings): outcomes only transfer within one (object, task, configuration) — paper 5.4 —
+so a change of the physics or the grasp that changes outcomes gets a new key, and a
+second physics profile is one more line in :data:`CONFIGS`.
+
+Keys
+    ``panda-pybullet-v1`` (retired, not served): the rim grasp of the first simulator;
+    782–806 successes of 1000 against the paper's 641 (issue 16).
+    ``panda-pybullet-v2`` (default): the grasp chosen from ``imrisk bench sensitivity``
+    (see :mod:`imrisk.producers.task` and :mod:`imrisk.producers.robot_config`).
+    ``panda-pybullet-v2-fine``: the same robot and task at dt/2 (1/480 s) — the
+    fidelity reference of ``tests/test_sim_fidelity.py``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 from imrisk.schemas.errors import ConfigError
 
+from .robot_config import SimConfig
 from .task import DEFAULT_TASK, TaskSpec
 
-__all__ = ["CONFIG_KEY", "TASKS", "task_for"]
+__all__ = ["CONFIG_KEY", "CONFIGS", "TASKS", "config_for", "task_for"]
 
-CONFIG_KEY = "panda-pybullet-v1"
+CONFIG_KEY = "panda-pybullet-v2"
+CONFIGS: dict[str, SimConfig] = {CONFIG_KEY: SimConfig()}
+CONFIGS["panda-pybullet-v2-fine"] = dataclasses.replace(CONFIGS[CONFIG_KEY], dt_s=1 / 480)
 TASKS: dict[tuple[str, str], TaskSpec] = {(DEFAULT_TASK.object_key, DEFAULT_TASK.task_key): DEFAULT_TASK}
 
 
@@ -23,3 +39,11 @@ def task_for(object_key: str, task_key: str) -> TaskSpec:
     except KeyError:
         raise ConfigError(f"no simulated task; known: {sorted(TASKS)}", reason="unknown_task",
                           field="object_key/task_key", value=f"{object_key}/{task_key}") from None
+
+
+def config_for(config_key: str) -> SimConfig:
+    try:
+        return CONFIGS[config_key]
+    except KeyError:
+        raise ConfigError(f"no simulated configuration; known: {sorted(CONFIGS)}", reason="unknown_config",
+                          field="config_key", value=config_key) from None

@@ -28,7 +28,7 @@ from imrisk.schemas.bus import Bus, incarnation_id
 from imrisk.schemas.errors import ImriskError
 
 from .sim import SimResult, Simulator
-from .tasks import task_for
+from .tasks import config_for, task_for
 
 log = logging.getLogger("imrisk.sim-worker")
 
@@ -61,14 +61,14 @@ class SimWorker:
         # starts its seq at 1 again, and an old (source, seq) would read as a duplicate.
         self.source = self.worker_id if worker_id is None else incarnation_id(worker_id)
         self._factory = simulator_factory
-        self._sims: dict[tuple[str, str], Simulator] = {}
+        self._sims: dict[tuple[str, str, str], Simulator] = {}
         self.done = 0
         self.rejected = 0
 
     def _sim(self, det: Detection) -> Simulator:
-        key = (det.object_key, det.task_key)
+        key = (det.object_key, det.task_key, det.config_key)
         if key not in self._sims:
-            self._sims[key] = self._factory(task_for(*key))
+            self._sims[key] = self._factory(task_for(det.object_key, det.task_key), config_for(det.config_key))
         return self._sims[key]
 
     def handle(self, payload: bytes) -> Outcome:

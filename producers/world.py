@@ -20,10 +20,11 @@ Part (stand-in for the paper's cast brass pump part, Fig. 3)
     One rigid base, built with ``createMultiBody`` from two primitive collision
     shapes (design numbers in :class:`imrisk.producers.task.FlangePart`):
     a cylindrical housing r = 3.5 cm, h = 4.5 cm and a flange box
-    7.0 x 2.5 x 3.5 cm (u ∈ [3, 10] cm), total length 13.5 cm, grasped across its
-    2.5 cm width near the rim (fingers centred at u = 8.5 cm, tips 1 cm above ground), mass 0.5 kg
-    split by volume (0.369 kg housing, 0.131 kg flange), centre of mass 1.70 cm
-    from the housing axis towards the flange and 2.12 cm above the ground.
+    7.0 x 4.5 x 3.5 cm (u ∈ [3, 10] cm), total length 13.5 cm, grasped across its
+    4.5 cm width at the rim (pads centred at u = 8.95 cm, so the 21 mm pad's outer edge
+    is flush with the rim; tips 1.5 cm above ground), mass 0.5 kg split by volume
+    (0.306 kg housing, 0.194 kg flange), centre of mass 2.53 cm from the housing axis
+    towards the flange and 2.06 cm above the ground (the choice: ``FlangePart``).
     ``baseInertialFramePosition`` is zero, so the base pose that pybullet reports
     and resets *is* the part frame of :mod:`imrisk.producers.task` (origin at the
     CoM, z down when upright).  Inertia: Bullet's compound-shape estimate (the
@@ -37,14 +38,17 @@ Part (stand-in for the paper's cast brass pump part, Fig. 3)
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 
 import numpy as np
 import pybullet as pb
 import pybullet_data
 
+from .robot_config import PANDA_STOCK_PAD_WIDTH_M
 from .task import FlangePart
 
-__all__ = ["World", "ARM_JOINTS", "FINGER_JOINTS", "GRASP_LINK", "HAND_LINK", "HOME_Q"]
+__all__ = ["World", "panda_urdf", "ARM_JOINTS", "FINGER_JOINTS", "GRASP_LINK", "HAND_LINK", "HOME_Q"]
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
@@ -59,10 +63,48 @@ GROUND_LATERAL_FRICTION = 0.6
 FAR_AWAY = (5.0, 5.0, 5.0)
 
 
+STOCK_PAD_WIDTH_M = PANDA_STOCK_PAD_WIDTH_M  # finger.obj collision mesh: x in [-10.5, 10.5] mm
+_URDFS: dict[float, str] = {}
+_URDF_DIR: tempfile.TemporaryDirectory | None = None  # removed at interpreter exit
+
+
+def panda_urdf(pad_width_m: float = STOCK_PAD_WIDTH_M) -> str:
+    """Path of a Panda URDF whose finger collision meshes are ``pad_width_m`` wide (hand x).
+
+    The stock URDF when the width is the stock 21 mm; otherwise a copy (one per width
+    and process, in a temp directory) whose two finger ``<collision>`` meshes carry
+    ``scale="s 1 1"`` with ``s = pad_width_m / 0.021`` and absolute mesh paths.  Only
+    the collision geometry changes: masses, inertias, joints and visuals are the stock
+    ones.
+    """
+    if abs(pad_width_m - STOCK_PAD_WIDTH_M) < 1e-9:
+        return "franka_panda/panda.urdf"
+    key = round(pad_width_m, 6)
+    if key not in _URDFS:
+        root = os.path.join(pybullet_data.getDataPath(), "franka_panda")
+        with open(os.path.join(root, "panda.urdf")) as f:
+            text = f.read()
+        s = pad_width_m / STOCK_PAD_WIDTH_M
+        finger = '<mesh filename="package://meshes/collision/finger.obj"/>'
+        if text.count(finger) != 2:
+            raise RuntimeError("unexpected panda.urdf: finger collision meshes not found")
+        text = text.replace(finger, f'<mesh filename="package://meshes/collision/finger.obj" scale="{s:.6f} 1 1"/>')
+        text = text.replace("package://meshes/", root + "/meshes/")
+        global _URDF_DIR
+        if _URDF_DIR is None:
+            _URDF_DIR = tempfile.TemporaryDirectory(prefix="imrisk-panda-")
+        path = os.path.join(_URDF_DIR.name, f"panda_pad{key * 1000:.1f}mm.urdf")
+        with open(path, "w") as f:
+            f.write(text)
+        _URDFS[key] = path
+    return _URDFS[key]
+
+
 class World:
     """Owns the pybullet clients and bodies; low-level state accessors only."""
 
-    def __init__(self, part: FlangePart, dt: float = 1 / 240, solver_iterations: int = 50):
+    def __init__(self, part: FlangePart, dt: float = 1 / 240, solver_iterations: int = 50,
+                 pad_width_m: float = STOCK_PAD_WIDTH_M):
         self.part_spec = part
         self.dt = dt
         self.cid = pb.connect(pb.DIRECT)
@@ -77,7 +119,7 @@ class World:
         )
         self.plane = pb.loadURDF("plane.urdf", physicsClientId=c)
         pb.changeDynamics(self.plane, -1, lateralFriction=GROUND_LATERAL_FRICTION, physicsClientId=c)
-        self.robot = pb.loadURDF("franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c)
+        self.robot = pb.loadURDF(panda_urdf(pad_width_m), [0, 0, 0], useFixedBase=True, physicsClientId=c)
         self.kin_robot = pb.loadURDF(
             "franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=self.kin_cid
         )
