@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from imrisk.schemas.bus import BusConfig
+from imrisk.schemas.transport.bus import BusConfig
 
 
 def bus_config(args: argparse.Namespace, *, mode: str | None = None, listen: tuple[str, ...] = (),

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _publish(args, detections, outcomes) -> None:
-    from imrisk.schemas.bus import Bus
+    from imrisk.schemas.transport.bus import Bus
 
     from .busargs import bus_config
 

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from imrisk.schemas.vocabulary import PROTOCOLS
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=["run"], help="run a mission")
@@ -28,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sampled: eq. 8-10 (Dataset 1); candidates: eq. 11 biased candidate sets (Dataset 2); perfect: σ = 0")
     p.add_argument("--candidates-file", default=None, help="real candidate set (.npz, see producers/perception.py) for --perception candidates")
     p.add_argument("--in-flight", type=int, default=None, help="interactions whose physics run at once (default = workers)")
-    p.add_argument("--protocol", choices=["prequential", "live"], default="prequential",
+    p.add_argument("--protocol", choices=PROTOCOLS, default="prequential",
                    help="prequential: the paper's protocol (default); live: each task waits for its prediction")
     p.add_argument("--mission-id", default=None, help="mission id (default m-<UTC time>)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447)")
@@ -57,10 +59,10 @@ def _check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
-    from imrisk.consumers.predictor_service import PredictorService
-    from imrisk.consumers.recorder import Recorder
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.consumers.services.recorder import Recorder
     from imrisk.producers.mission import MissionDriver, MissionPlan
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.storage.compaction import CompactionPolicy
 
     from .policy import load_policies
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                                      default_policy=default_policy).start()
         rerun = None
         if args.rerun:
-            from imrisk.consumers.rerun_live import attach_live
+            from imrisk.consumers.services.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
             procs += _spawn_workers(args.workers, args.listen, mission_id)
@@ -131,7 +133,7 @@ def _stop_all(procs: list[subprocess.Popen]) -> None:
 def _run_connected(args: argparse.Namespace, plan) -> int:
     """Drive on a running pipeline: its predictor predicts, its recorder stores."""
     from imrisk.producers.mission import MissionDriver
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
 
     latest: dict[str, object] = {}
     procs = _spawn_workers(args.workers, args.connect, plan.mission_id, args.zenoh_config)

@@ -15,13 +15,15 @@ import argparse
 import signal
 import threading
 
+from imrisk.schemas.vocabulary import PROTOCOLS
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from .cli import _bus_args
     p.add_argument("--mission", default=None,
                    help="one mission id (default: all missions; the rebuild then reads every mission's history, "
                         "mission after mission in the order they started)")
-    p.add_argument("--protocol", choices=["prequential", "live"], default="prequential")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="prequential")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (consequence cost, thresholds)")
     p.add_argument("--metrics-every", type=int, default=100, help="publish Metrics every N learned outcomes (default 100)")
     p.add_argument("--no-history", action="store_true", help="start empty instead of rebuilding from the recorder's history")
@@ -34,12 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imrisk.consumers.health import HealthPublisher
-    from imrisk.consumers.predictor_service import PredictorService
-    from imrisk.schemas.bus import LOOPBACK, Bus
+    from imrisk.schemas.transport.health import HealthPublisher
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.schemas.transport.bus import LOOPBACK, Bus
     from imrisk.schemas.errors import ConfigError
     from imrisk.schemas.keys import check_id
-    from imrisk.storage.history import fetch_history, wait_for_history_server
+    from imrisk.schemas.transport.history import fetch_history, wait_for_history_server
 
     from .busargs import bus_config
     from .policy import load_policies

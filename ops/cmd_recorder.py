@@ -64,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import threading
 
-    from imrisk.consumers.recorder import Recorder
+    from imrisk.consumers.services.recorder import Recorder
     from imrisk.ops.busargs import bus_config
-    from imrisk.schemas.bus import Bus
+    from imrisk.schemas.transport.bus import Bus
     from imrisk.schemas.errors import ConfigError
     from imrisk.schemas.keys import check_id
 
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
                            compaction=compaction)
             rec.start()
-            from imrisk.consumers.health import HealthPublisher
+            from imrisk.schemas.transport.health import HealthPublisher
             health = HealthPublisher(bus, "recorder", rec.stats).start()
             try:
                 emit({"event": "ready", "store": str(args.store), "mission": args.mission})

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from imrisk.ops.busargs import bus_config
-    from imrisk.schemas.bus import Bus
+    from imrisk.schemas.transport.bus import Bus
     from imrisk.schemas.errors import ConfigError, StoreError
     from imrisk.schemas.keys import check_id
     from imrisk.storage.layout import recording_paths

@@ -3,7 +3,7 @@
     imrisk replay --store DIR --mission ID --rrd FILE [--interaction I] [--spawn] [--no-robot]
 
 Writes FILE (.rrd, readable by any rerun 0.41 viewer or `rerun rrd verify`); see
-`imrisk.consumers.rerun_log` for the entities and timelines. ``--spawn`` also opens a
+`imrisk.consumers.analysis.rerun_log` for the entities and timelines. ``--spawn`` also opens a
 viewer where a display exists; headless it says so on stderr and only writes FILE.
 """
 
@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from imrisk.consumers.rerun_log import has_display, record_mission
+    from imrisk.consumers.analysis.rerun_log import has_display, record_mission
     from imrisk.schemas.errors import ConfigError
 
     if args.interaction is not None and args.interaction < 0:

@@ -5,7 +5,7 @@
 
 Writes ``<out>/report.md`` (Tables 1-2 with the paper's numbers beside ours, Brier,
 log loss, ECE, failure modes) and the PNGs beside it; ``--json`` prints one JSON object
-on stdout (see `imrisk.consumers.report.Report.to_json_obj`). Everything is computed
+on stdout (see `imrisk.consumers.analysis.report.Report.to_json_obj`). Everything is computed
 by DuckDB over the store's Parquet segments. Missing store, empty store or unknown
 mission → StoreError; bad numbers → ConfigError (the CLI exits 2).
 """
@@ -71,7 +71,7 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
     Returns ``{"report": Report, "json": dict, "markdown": Path | None, "figures": {name: Path},
     "timings_s": {...}}``.
     """
-    from imrisk.consumers import report as R
+    from imrisk.consumers.analysis import report as R
 
     t0 = time.perf_counter()
     con = R.open_store(store)
@@ -81,7 +81,7 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
     figs: dict[str, Path] = {}
     notes: list[str] = []
     if out is not None and figures:
-        from imrisk.consumers import figures as F
+        from imrisk.consumers.analysis import figures as F
 
         t1 = time.perf_counter()
         outd = Path(out)
@@ -126,7 +126,7 @@ def _pct(x: float | None) -> str:
 
 
 def _table1(r, title: str) -> list[str]:
-    from imrisk.consumers.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, fmt
+    from imrisk.consumers.analysis.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, fmt
 
     c, p = r.confusion, PAPER_TABLE1
     return [
@@ -147,7 +147,7 @@ def _table1(r, title: str) -> list[str]:
 
 
 def _table2(r, title: str) -> list[str]:
-    from imrisk.consumers.report import PAPER_TABLE2, fmt
+    from imrisk.consumers.analysis.report import PAPER_TABLE2, fmt
 
     lines = [
         f"### Table 2 — probability prediction after the initial learning phase ({title})", "",
@@ -178,7 +178,7 @@ def _modes(r, title: str) -> list[str]:
 
 
 def _compare(rep) -> list[str]:
-    from imrisk.consumers.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, PAPER_TABLE2, fmt
+    from imrisk.consumers.analysis.report import PAPER_ACCURACY, PAPER_PRECISION, PAPER_RECALL, PAPER_TABLE1, PAPER_TABLE2, fmt
 
     ms = list(rep.per_mission)
     cols = ms + ["pooled", "paper"]

@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
     if args.duration_s is not None and args.duration_s <= 0:
         raise ConfigError("must be > 0", field="--duration-s", value=args.duration_s)
 
-    from imrisk.consumers.ros_bridge import RosBridge
-    from imrisk.schemas.bus import Bus
+    from imrisk.consumers.services.ros_bridge import RosBridge
+    from imrisk.schemas.transport.bus import Bus
 
     from .busargs import bus_config
 
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
                            first_interaction=args.first_interaction).start()
         predictor = None
         if args.predictor:
-            from imrisk.consumers.predictor_service import PredictorService
+            from imrisk.consumers.services.predictor_service import PredictorService
             predictor = PredictorService(bus, mission_id=args.mission).start()
         print(f"ros-bridge: {args.pose_topic} -> imrisk/{args.mission}/detection/{bridge.source}; "
               f"predictions -> {args.prediction_topic} (domain {args.domain})", file=sys.stderr)

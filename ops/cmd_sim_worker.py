@@ -15,9 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imrisk.consumers.health import HealthPublisher
+    from imrisk.schemas.transport.health import HealthPublisher
     from imrisk.producers.worker import SimWorker
-    from imrisk.schemas.bus import LOOPBACK, Bus
+    from imrisk.schemas.transport.bus import LOOPBACK, Bus
     from imrisk.schemas.keys import check_id
 
     from .busargs import bus_config

@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from imrisk.schemas.bus import LOOPBACK, Bus
+    from imrisk.schemas.transport.bus import LOOPBACK, Bus
     from imrisk.schemas.keys import health_key
 
     from .busargs import bus_config

@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from imrisk.consumers.decision import CostPolicy
-from imrisk.consumers.predictor import DEFAULT_POLICY
+from imrisk.consumers.core.decision import CostPolicy
+from imrisk.consumers.core.predictor import DEFAULT_POLICY
 from imrisk.schemas.errors import ConfigError, ImriskError
 
 __all__ = ["load_policies"]

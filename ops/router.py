@@ -6,7 +6,7 @@ import argparse
 import signal
 import threading
 
-from imrisk.schemas.bus import LOOPBACK, Bus
+from imrisk.schemas.transport.bus import LOOPBACK, Bus
 
 from .busargs import bus_config
 
@@ -14,7 +14,7 @@ from .busargs import bus_config
 def run_router(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     cfg = bus_config(args, mode="router", listen=(LOOPBACK,))
     stop = stop or threading.Event()
-    from imrisk.consumers.health import HealthPublisher
+    from imrisk.schemas.transport.health import HealthPublisher
 
     with Bus.open(cfg, component="router") as bus:
         print(f"imrisk router {bus.session.zid()} listening on {', '.join(cfg.listen) or '(config file)'}", flush=True)

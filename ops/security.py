@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from imrisk.schemas.bus import BusConfig
+from imrisk.schemas.transport.bus import BusConfig
 from imrisk.schemas.errors import BusError
 
 __all__ = [

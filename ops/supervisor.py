@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from imrisk.schemas.errors import ConfigError
+from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas.keys import check_id
 
 log = logging.getLogger("imrisk.up")
@@ -49,7 +50,7 @@ class UpConfig:
     def __post_init__(self):
         if not isinstance(self.workers, int) or not 0 <= self.workers <= 64:
             raise ConfigError("must be a whole number 0..64", field="workers", value=self.workers)
-        if self.protocol not in ("prequential", "live"):
+        if self.protocol not in PROTOCOLS:
             raise ConfigError("must be prequential or live", field="protocol", value=self.protocol)
         if self.mission is not None:
             check_id("mission", self.mission)

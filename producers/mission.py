@@ -32,9 +32,10 @@ from typing import Callable, Iterator
 import numpy as np
 
 from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
-from imrisk.schemas.bus import Bus
+from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import check_id
+from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
 from .tasks import CONFIG_KEY
@@ -45,8 +46,6 @@ log = logging.getLogger("imrisk.mission")
 
 __all__ = ["MissionPlan", "MissionDriver", "plan_detections", "PERCEPTIONS", "PROTOCOLS"]
 
-PERCEPTIONS = ("sampled", "candidates", "perfect")
-PROTOCOLS = ("prequential", "live")
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from imrisk.schemas.vocabulary import S_EQ8
+
 from .task import compose, pose_from_xyzrpy, relative, xyzrpy_from_pose
 
 __all__ = [
@@ -59,7 +61,7 @@ __all__ = [
     "save_candidates",
 ]
 
-S_DATASET1 = (0.015, 0.015, 0.015, 0.04, 0.04, 0.04)
+S_DATASET1 = S_EQ8
 """eq. 8 scale of σ: metres for x y z, radians for roll pitch yaw."""
 
 QUAT_NORM_TOL = 1e-3

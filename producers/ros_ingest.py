@@ -32,13 +32,13 @@ from typing import Iterable, Sequence
 from imrisk.schemas.errors import SchemaError, StoreError
 from imrisk.schemas.events import Detection, Event, Outcome
 from imrisk.schemas.keys import check_id
+from imrisk.schemas.vocabulary import FAILURE_MODES
 
-from . import ros
+from imrisk.schemas import ros
 
 __all__ = ["IngestReport", "BagDetections", "read_bag", "read_bag_outcomes", "read_outcomes_csv",
            "outcomes_from_results", "write_segments", "bag_topics"]
 
-FAILURE_MODES = ("none", "missed_grasp", "dropped", "inaccurate", "tipped", "aborted", "unknown")
 
 
 @dataclass

@@ -52,12 +52,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imrisk.schemas.vocabulary import SIM_FAILURE_MODES
+
 from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
 from .world import FINGER_OPEN_M, FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
 
 __all__ = ["FAILURE_MODES", "SimResult", "Simulator"]
 
-FAILURE_MODES = ("none", "missed_grasp", "dropped", "inaccurate", "tipped")
+FAILURE_MODES = SIM_FAILURE_MODES
 
 
 @dataclass(frozen=True)

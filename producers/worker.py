@@ -24,7 +24,7 @@ import time
 import zenoh
 
 from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
-from imrisk.schemas.bus import Bus, incarnation_id
+from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import ImriskError
 
 from .sim import SimResult, Simulator

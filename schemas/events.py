@@ -1,6 +1,6 @@
 """Events: frozen values of the domain, one class per kind.
 
-Every event carries the envelope of DESIGN.md:
+Every event carries this envelope (docs/architecture.md):
 
 - ``source``: producer id (a key chunk); ``seq``: uint64 starting at 1, gap-free per
   stream = key expression (mission, kind, source) (0 = "not yet assigned": the
@@ -23,10 +23,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from .vocabulary import POSE_NAMES, SIGMA_NAMES
+
 SCHEMA_VERSION = 1
 
-SIGMA_NAMES = ("sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_roll_rad", "sigma_pitch_rad", "sigma_yaw_rad")
-POSE_NAMES = ("x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
 __all__ = [

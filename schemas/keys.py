@@ -25,6 +25,7 @@ EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "a
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
+    "parse_history_query",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
@@ -124,3 +125,31 @@ def history_tokens(mission_id: str | None) -> tuple[str, ...]:
     if mission_id is None:
         return (f"{ROOT}/@history/all/*",)
     return (f"{ROOT}/@history/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@history/all/*")
+
+
+def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | None, str, int, str | None]:
+    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source).
+
+    ``<mission>`` may be ``*``: every mission the server holds (mission None); then
+    ``since`` must be 0 (seqs count per mission)."""
+    parts = str(key_expr).split("/")
+    if len(parts) != 4 or parts[0] != "imrisk" or parts[2] != "history":
+        raise SchemaError("expected imrisk/<mission>/history/<kind>", reason="bad_key", field="key_expr", value=key_expr)
+    mission = None if parts[1] == "*" else check_id("mission_id", parts[1])
+    kind = parts[3]
+    if kind not in EVENT_KINDS:
+        raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)} (no wildcards)", reason="bad_key", field="kind", value=kind)
+    raw = params.get("since", "0") or "0"
+    try:
+        since = int(raw)
+        if since < 0:
+            raise ValueError
+    except ValueError:
+        raise SchemaError("must be an integer >= 0", reason="out_of_range", field="since", value=raw) from None
+    source = params.get("source") or None
+    if source is not None:
+        check_id("source", source)
+    if mission is None and since:
+        raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
+                          value=raw)
+    return mission, kind, since, source

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import socket
 
+from .vocabulary import PAPER_XI0_POSE
 from .events import Alert, DeadLetter, Detection, Gap, Metrics, Outcome, Pose, Prediction, Trajectory
 
-XI0 = Pose(0.6, 0.05, 0.02, 0.0, 1.0, 0.0, 0.0)  # the paper's ξ₀ (roll 0, pitch −π, yaw 0)
+XI0 = Pose(*PAPER_XI0_POSE)  # the paper's ξ₀ (roll 0, pitch −π, yaw 0)
 
 
 def free_port() -> int:

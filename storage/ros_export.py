@@ -8,7 +8,7 @@ writes
   (header.stamp = the detection's ``t_ns``, frame = its ``frame_id``, the full
   covariance, or σ² on the diagonal when the detection had none),
 - predictions as ``std_msgs/msg/Float64MultiArray`` on ``prediction_topic``
-  (layout `imrisk.producers.ros.PREDICTION_LAYOUT`),
+  (layout `imrisk.schemas.ros.PREDICTION_LAYOUT`),
 
 CDR-encoded (schema encoding ``ros2msg``, message encoding ``cdr``), log/publish time =
 the event's ``t_ns``, sequence = its ``seq``, messages in time order. Events are
@@ -21,7 +21,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from imrisk.producers import ros
+from imrisk.schemas import ros
 from imrisk.schemas.codec import from_table
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import check_id

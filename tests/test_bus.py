@@ -11,12 +11,14 @@ import time
 import pytest
 
 from imrisk.schemas import BusError, SchemaError
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 PUBLISHER = textwrap.dedent("""
     import sys, time
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import example_events
     bus = Bus.open(BusConfig(connect=(sys.argv[1],)), component="pub")
     pubs = {k: bus.publisher("m-test", k, "remote-1") for k in example_events()}

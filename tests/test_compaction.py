@@ -21,11 +21,11 @@ from dataclasses import replace
 
 import pytest
 
-from imrisk.consumers.recorder import Recorder
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.consumers.services.recorder import Recorder
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, wait_until
-from imrisk.storage import (CompactionPolicy, SegmentWriter, compact_store, connect, fetch_history, list_segments,
-                            query)
+from imrisk.schemas.transport.history import fetch_history
+from imrisk.storage import CompactionPolicy, SegmentWriter, compact_store, connect, list_segments, query
 from imrisk.storage.history import stored_events_tables
 from imrisk.storage.layout import split_covered
 

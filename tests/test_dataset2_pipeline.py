@@ -20,6 +20,8 @@ import pytest
 from imrisk.ops.supervisor import Supervisor, UpConfig
 from imrisk.storage import connect, query
 
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
 
 def _mission(endpoint, mission_id, *args):
     r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--connect", endpoint,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from imrisk.schemas.errors import ImriskError
-from imrisk.consumers.decision import CostPolicy, PolicyError, rank_alternatives
+from imrisk.consumers.core.decision import CostPolicy, PolicyError, rank_alternatives
 
 POLICY = CostPolicy(consequence_cost=1000.0, proceed_below=0.2, abort_above=0.6)
 

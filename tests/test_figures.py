@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from PIL import Image
 
-from imrisk.consumers.synthetic import write_mission
+from imrisk.producers.synthetic import write_mission
 from imrisk.ops.cmd_report import FIGURE_FILES, write_report
 
 

@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from imrisk.consumers.metrics import (
+from imrisk.consumers.core.metrics import (
     MetricsInputError,
     PrequentialMetrics,
     calibration_table,
     equal_count_bounds,
 )
-from imrisk.consumers.model import RiskModel
-from test_model_support import eq8_stream
+from imrisk.consumers.core.model import RiskModel
+from model_support import eq8_stream
 
 TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
 

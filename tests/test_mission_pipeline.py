@@ -8,9 +8,11 @@ import time
 
 import pytest
 
-from imrisk.consumers.predictor_service import PredictorService
+from imrisk.consumers.services.predictor_service import PredictorService
 from imrisk.producers.mission import MissionDriver, MissionPlan, plan_detections
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 
 def start_workers(endpoint, n, prefix="w"):

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from imrisk.consumers.calibration import OnlinePlatt
-from imrisk.consumers.metrics import expected_calibration_error
+from imrisk.consumers.core.calibration import OnlinePlatt
+from imrisk.consumers.core.metrics import expected_calibration_error
 
 
 def _miscalibrated(seed: int, n: int = 3000):

@@ -15,8 +15,8 @@ import pickle
 import numpy as np
 import pytest
 
-from imrisk.consumers.model import FEATURES, ModelInputError, RiskModel
-from test_model_support import eq8_stream
+from imrisk.consumers.core.model import FEATURES, ModelInputError, RiskModel
+from model_support import eq8_stream
 
 QUERIES = [s for s, _ in eq8_stream(300, seed=99)] + [(0.0,) * 6, (1.0,) * 6]
 

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from river import naive_bayes
 
-from imrisk.consumers.model import FEATURES, RiskModel
-from test_model_support import S_EQ8, eq8_stream
+from imrisk.consumers.core.model import FEATURES, RiskModel
+from model_support import S_EQ8, eq8_stream
 
 
 def _assert_identical(m: RiskModel, q) -> float:

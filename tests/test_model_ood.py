@@ -28,10 +28,10 @@ from river import naive_bayes
 from scipy.special import logsumexp
 from scipy.stats import norm
 
-from imrisk.consumers.model import FEATURES, RiskModel
+from imrisk.consumers.core.model import FEATURES, RiskModel
 from imrisk.producers.perception import detection_from_candidates, generate_candidates
 from imrisk.producers.task import DEFAULT_TASK, pose_from_xyzrpy
-from test_model_support import S_EQ8, eq8_sigmas, eq8_stream
+from model_support import S_EQ8, eq8_sigmas, eq8_stream
 
 
 def dataset2_sigmas(n: int, seed: int) -> list[np.ndarray]:

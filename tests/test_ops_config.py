@@ -15,6 +15,8 @@ from imrisk.ops.policy import load_policies
 from imrisk.ops.supervisor import Supervisor, UpConfig, load_up_config
 from imrisk.schemas.errors import ConfigError
 
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
 
 def test_policy_file_is_loaded_per_key(tmp_path):
     f = tmp_path / "p.json"
@@ -126,7 +128,7 @@ def test_router_and_recorder_run_alone_from_the_same_up_config(tmp_path):
                                stdout=subprocess.PIPE, text=True)
         ready = json.loads(rec.stdout.readline())
         assert ready == {"event": "ready", "store": cfg["store"], "mission": "m-cfg"}
-        from imrisk.schemas.bus import Bus, BusConfig
+        from imrisk.schemas.transport.bus import Bus, BusConfig
         from imrisk.schemas.testing import example_events, wait_until
         with Bus.open(BusConfig(mode="client", connect=(cfg["listen"],)), component="t") as bus:
             assert wait_until(lambda: [r for r in bus.session.liveliness().get("imrisk/@history/m-cfg/*", timeout=1)

@@ -29,6 +29,8 @@ import pytest
 from imrisk.ops.supervisor import Supervisor, UpConfig
 from imrisk.storage import connect, query
 
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
 N = 1000
 SEED = 7
 M = "m-faults"
@@ -52,7 +54,7 @@ def _predictions(store, mission):
 
 def _heads(endpoint):
     """(kind, source) → last seq each living publisher of the mission says it sent."""
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     with Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="probe") as bus:
         out = {}
         for r in bus.session.get(f"imrisk/@cache/{M}/*/*?head", timeout=5):

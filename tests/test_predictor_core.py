@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from imrisk.consumers.predictor import PredictorCore
+from imrisk.consumers.core.predictor import PredictorCore
 from imrisk.schemas import Detection, Outcome, Prediction
 from imrisk.schemas.testing import XI0
 

@@ -13,11 +13,13 @@ import time
 
 import pytest
 
-from imrisk.consumers.predictor import PredictorCore
-from imrisk.consumers.recorder import Recorder
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.consumers.core.predictor import PredictorCore
+from imrisk.consumers.services.recorder import Recorder
+from imrisk.schemas.transport.bus import Bus, BusConfig
 
 from test_predictor_core import mission
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 N = 300
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from imrisk.consumers.predictor import PredictorCore
+from imrisk.consumers.core.predictor import PredictorCore
 from imrisk.producers.mission import MissionPlan, plan_detections
 from imrisk.schemas import Alert, Outcome, Prediction
 from imrisk.schemas.testing import XI0
-from test_model_support import p_success_of
+from model_support import p_success_of
 
 N_SAMPLED = 600
 N_CANDIDATES = 40

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from imrisk.consumers.model import RiskModel
-from imrisk.consumers.quality import DriftMonitor
-from test_model_support import eq8_sigmas, p_success_of
+from imrisk.consumers.core.model import RiskModel
+from imrisk.consumers.core.quality import DriftMonitor
+from model_support import eq8_sigmas, p_success_of
 
 FLIP_AT = 1000
 

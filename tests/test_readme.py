@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from imrisk.consumers.synthetic import write_mission
+from imrisk.producers.synthetic import write_mission
 from imrisk.ops.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,12 +13,15 @@ from dataclasses import replace
 
 import pytest
 
-from imrisk.consumers.recorder import Recorder
+from imrisk.consumers.services.recorder import Recorder
 from imrisk.schemas import StoreError
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.intake import Intake
 from imrisk.schemas.testing import example_events
-from imrisk.storage import connect, fetch_history, list_segments, query, read_mission
+from imrisk.schemas.transport.history import fetch_history
+from imrisk.storage import connect, list_segments, query, read_mission
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 
 def _wait(pred, timeout=10.0):
@@ -66,7 +69,7 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
 
 
 def test_history_of_every_mission_and_what_a_one_mission_server_answers(tmp_path, buses, endpoint):
-    from imrisk.storage.history import history_servers
+    from imrisk.schemas.transport.history import history_servers
     a, b = buses
     with Recorder(a, tmp_path / "all", flush_ms=50) as rec:
         time.sleep(0.5)

@@ -36,13 +36,15 @@ from imrisk.schemas.testing import wait_until
 from imrisk.storage import connect, list_segments, query, read_mission
 from imrisk.storage.layout import split_covered
 
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
 MISSION = "m-crash"
 KILLS = int(os.environ.get("IMRISK_CRASH_KILLS", "15"))
 
 PUBLISHER = textwrap.dedent("""
     import sys, threading, time
     from dataclasses import replace
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import example_events
     bus = Bus.open(BusConfig(listen=(sys.argv[1],)), component="pub")
     ex = example_events(sys.argv[2])

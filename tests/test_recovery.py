@@ -16,9 +16,11 @@ from dataclasses import replace
 
 import pytest
 
-from imrisk.schemas.bus import Bus, BusConfig, PayloadCache
+from imrisk.schemas.transport.bus import Bus, BusConfig, PayloadCache
 from imrisk.schemas.intake import Intake
 from imrisk.schemas.testing import example_events, wait_until
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 M = "m-rec"
 
@@ -123,7 +125,7 @@ def _router(endpoint):
 
 @pytest.mark.slow
 def test_a_router_restart_loses_nothing_for_subscriber_and_recorder(tmp_path, endpoint):
-    from imrisk.consumers.recorder import Recorder
+    from imrisk.consumers.services.recorder import Recorder
     from imrisk.storage import connect, query
 
     router = _router(endpoint)

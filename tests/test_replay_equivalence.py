@@ -35,9 +35,11 @@ from pathlib import Path
 
 import pytest
 
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import loopback_endpoint, wait_until
 from imrisk.storage import connect, query, read_mission
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 MISSION = "m-replay"
 FRESH = "predictor-fresh"
@@ -139,8 +141,8 @@ def test_replaying_everything_puts_the_old_predictions_beside_the_new_and_change
     outcomes with outcomes out of order and one re-delivered), replayed with every kind."""
     from dataclasses import replace
 
-    from imrisk.consumers.predictor_service import PredictorService
-    from imrisk.consumers.recorder import Recorder
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.consumers.services.recorder import Recorder
     from imrisk.producers.mission import MissionPlan, plan_detections
     from imrisk.schemas.testing import example_events
 

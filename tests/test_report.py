@@ -1,5 +1,5 @@
 """The report's numbers against an independent recomputation from the Parquet files
-(plain pyarrow + numpy: no DuckDB, no helper of imrisk.consumers.report)."""
+(plain pyarrow + numpy: no DuckDB, no helper of imrisk.consumers.analysis.report)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from imrisk.consumers.report import build_report
-from imrisk.consumers.synthetic import mission_events
+from imrisk.consumers.analysis.report import build_report
+from imrisk.producers.synthetic import mission_events
 from imrisk.schemas import Detection, Outcome, Pose, Prediction, to_table
 from imrisk.schemas.errors import ConfigError, StoreError
 from imrisk.storage.layout import mission_dir, segment_name

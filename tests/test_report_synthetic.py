@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from imrisk.consumers.synthetic import S_PAPER, mission_tables, prequential_numpy, prequential_river, sample_outcomes, sample_sigma
+from imrisk.consumers.core.prequential import prequential_numpy, prequential_river
+from imrisk.producers.synthetic import S_PAPER, mission_tables, sample_outcomes, sample_sigma
 from imrisk.schemas import validate_table
 
 

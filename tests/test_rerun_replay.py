@@ -10,8 +10,8 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from imrisk.consumers.rerun_log import RerunLogger, open_recording, record_mission
-from imrisk.consumers.synthetic import mission_events, write_mission
+from imrisk.consumers.analysis.rerun_log import RerunLogger, open_recording, record_mission
+from imrisk.producers.synthetic import mission_events, write_mission
 from imrisk.schemas.errors import ConfigError, StoreError
 
 N, SAMPLES = 12, 25

@@ -11,10 +11,10 @@ import pytest
 from mcap_ros2._dynamic import generate_dynamic
 from zenoh.ext import Int64, z_serialize
 
-from imrisk.consumers import ros_bridge as rb
-from imrisk.producers import ros
+from imrisk.consumers.services import ros_bridge as rb
+from imrisk.schemas import ros
 from imrisk.schemas import Prediction, SchemaError
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import loopback_endpoint
 
 POSE_KEY = ("0/object_pose/geometry_msgs::msg::dds_::PoseWithCovarianceStamped_/"

@@ -10,7 +10,7 @@ import random
 import pytest
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-from imrisk.producers import ros
+from imrisk.schemas import ros
 from imrisk.schemas import SchemaError, encode
 
 # Published by ROS 2's own generators (rosidl_generator_c *__description.c / the issue).

@@ -11,7 +11,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from imrisk.ops import cmd_ros_export
-from imrisk.producers import ros, ros_ingest
+from imrisk.schemas import ros
+from imrisk.producers import ros_ingest
 from imrisk.schemas import ImriskError, Prediction
 from imrisk.schemas.testing import example_events
 

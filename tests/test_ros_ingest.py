@@ -11,11 +11,12 @@ import pyarrow.parquet as pq
 import pytest
 from mcap_ros2.writer import Writer
 
-from imrisk.consumers.model import RiskModel
+from imrisk.consumers.core.model import RiskModel
 from imrisk.ops import cmd_ingest
-from imrisk.producers import ros, ros_ingest
+from imrisk.schemas import ros
+from imrisk.producers import ros_ingest
 from imrisk.schemas import ImriskError, from_table
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import loopback_endpoint
 
 T0 = 1_765_000_000 * 10**9

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import pytest
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 from imrisk.schemas import EVENT_KINDS, Prediction, arrow_schema
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 README = Path(__file__).resolve().parents[1] / "schemas" / "README.md"
 

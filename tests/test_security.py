@@ -24,8 +24,10 @@ import zenoh
 
 from imrisk.ops.security import ROLES, ROUTED, client_config, render_secure
 from imrisk.schemas import BusError
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, free_port
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 OPS = Path(__file__).resolve().parents[1] / "ops"
 M = "m-sec"

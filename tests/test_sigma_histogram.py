@@ -8,8 +8,8 @@ import pickle
 import numpy as np
 import pytest
 
-from imrisk.consumers.sigma_histogram import HI_EXP, LO_EXP, N_BINS, SUB, SigmaHistogram
-from test_model_support import S_EQ8, eq8_sigmas
+from imrisk.consumers.core.sigma_histogram import HI_EXP, LO_EXP, N_BINS, SUB, SigmaHistogram
+from model_support import S_EQ8, eq8_sigmas
 
 
 def _filled(rows) -> SigmaHistogram:

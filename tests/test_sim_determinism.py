@@ -1,5 +1,6 @@
 """Same inputs -> bit-identical outcomes, in any episode order and in a fresh process."""
 
+import pytest
 import json
 import subprocess
 import sys
@@ -9,6 +10,8 @@ import numpy as np
 from imrisk.producers.perception import sample_detection
 from imrisk.producers.sim import Simulator
 from imrisk.producers.task import XI0
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 SCRIPT = """
 import json, sys

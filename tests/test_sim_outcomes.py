@@ -21,6 +21,7 @@ def sim():
         yield s
 
 
+@pytest.mark.slow
 def test_perfect_perception_succeeds_over_varied_start_poses(sim):
     # ξ₀ is fixed in the paper; to make 200 perfect runs more than one run repeated,
     # the true start pose varies by +-4 cm in x, y and +-0.3 rad in yaw.
@@ -33,6 +34,7 @@ def test_perfect_perception_succeeds_over_varied_start_poses(sim):
     assert ok >= 198
 
 
+@pytest.mark.slow
 def test_failure_rate_grows_with_offset(sim):
     rng = np.random.default_rng(2025)
     dets = [sample_detection(rng, XI0) for _ in range(300)]

@@ -25,8 +25,10 @@ import pytest
 import zenoh
 
 from imrisk.ops.security import CONFIG_DIR, TOPOLOGIES, client_config, render_committed, render_secure
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, free_port
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 OPS = Path(__file__).resolve().parents[1] / "ops"
 M = "m-topo"

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from imrisk.schemas.vocabulary import S_EQ8
+
 
 def _pct(xs, q):
     return float(np.percentile(np.asarray(xs) * 1e6, q))
@@ -32,14 +34,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     n = 300 if args.quick else args.n
 
-    from imrisk.consumers.predictor_service import PredictorService
+    from imrisk.consumers.services.predictor_service import PredictorService
     from imrisk.schemas import Detection, Outcome, encode
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import XI0, loopback_endpoint
 
     ep = loopback_endpoint()
     rng = np.random.default_rng(0)
-    s = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+    s = np.array(S_EQ8)
 
     def det(i):
         return Detection(mission_id="m-bench", interaction_id=i, object_key="pump", task_key="pnp", config_key="sim",

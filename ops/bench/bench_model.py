@@ -18,9 +18,10 @@ import time
 import numpy as np
 from river import naive_bayes
 
-from imrisk.consumers.model import FEATURES, RiskModel
+from imrisk.schemas.vocabulary import S_EQ8 as _S
+from imrisk.consumers.core.model import FEATURES, RiskModel
 
-S_EQ8 = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+S_EQ8 = np.array(_S)
 
 
 def _data(n: int, seed: int) -> tuple[list[dict[str, float]], list[bool]]:

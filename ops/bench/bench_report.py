@@ -30,8 +30,8 @@ def _t(fn, *a, **kw):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from imrisk.consumers.rerun_log import record_mission
-    from imrisk.consumers.synthetic import write_mission
+    from imrisk.consumers.analysis.rerun_log import record_mission
+    from imrisk.producers.synthetic import write_mission
     from imrisk.ops.cmd_report import write_report
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

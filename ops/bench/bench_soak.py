@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from imrisk.schemas.vocabulary import S_EQ8
+
 M = "m-soak"
 
 
@@ -94,7 +96,7 @@ class Load:
                 self.latency[p.interaction_id] = t - t0
 
     def run(self, rate: float, seconds: float) -> dict:
-        s = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+        s = np.array(S_EQ8)
         first, n = self.next_i, int(rate * seconds)
         sig = np.abs(self.rng.normal(0, 1, (n, 6))) * s
         t0 = time.perf_counter()
@@ -162,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.seconds, args.step_seconds = 10.0, 2.0
 
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import loopback_endpoint
     from imrisk.storage import connect, query
 

@@ -24,7 +24,7 @@ PUBLISHER = textwrap.dedent("""
     import sys, time
     from dataclasses import replace
     import zenoh
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.codec import MEDIA_TYPE, encode
     from imrisk.schemas.testing import example_events
     n = int(sys.argv[2])
@@ -49,8 +49,8 @@ PUBLISHER = textwrap.dedent("""
 def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
     import pyarrow.parquet as pq
 
-    from imrisk.consumers.recorder import Recorder
-    from imrisk.schemas.bus import Bus, BusConfig
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.codec import to_table
     from imrisk.schemas.testing import example_events, loopback_endpoint
     from imrisk.storage import connect, query

@@ -31,17 +31,19 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from imrisk.consumers.core.prequential import prequential_numpy, prequential_river
+from imrisk.schemas.vocabulary import PAPER_XI0_POSE, S_EQ8
 from imrisk.schemas import SIGMA_NAMES, arrow_schema, from_table
 from imrisk.storage.layout import mission_dir, segment_name
 
 __all__ = [
     "S_PAPER", "XI0_POSE", "THRESHOLD_M", "ROT_PENALTY_M_PER_RAD", "COST_OF_FAILURE", "SyntheticMission",
-    "sample_sigma", "sample_outcomes", "prequential_river", "prequential_numpy", "mission_tables",
+    "sample_sigma", "sample_outcomes", "mission_tables",
     "mission_events", "write_tables", "write_mission", "MODES",
 ]
 
-S_PAPER = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
-XI0_POSE = (0.6, 0.05, 0.02, 0.0, 1.0, 0.0, 0.0)  # the paper's ξ₀: roll 0, pitch −π, yaw 0
+S_PAPER = np.array(S_EQ8)
+XI0_POSE = PAPER_XI0_POSE  # the paper's ξ₀: roll 0, pitch −π, yaw 0
 THRESHOLD_M = 0.05  # f_a acceptance radius (eq. 6)
 ROT_PENALTY_M_PER_RAD = 0.10
 COST_OF_FAILURE = 10.0
@@ -97,65 +99,6 @@ def sample_outcomes(rng: np.random.Generator, sigma: np.ndarray) -> tuple[np.nda
 
 
 # ----------------------------------------------------------------------------- prequential GNB
-
-def prequential_river(sigma: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """river GaussianNB, predict-then-learn in row order → (p_success with NaN, status)."""
-    from river import naive_bayes
-
-    model = naive_bayes.GaussianNB()
-    n = len(sigma)
-    p = np.full(n, np.nan)
-    status = np.empty(n, dtype=object)
-    for i in range(n):
-        x = dict(zip(SIGMA_NAMES, map(float, sigma[i])))
-        proba = model.predict_proba_one(x)
-        if not proba:
-            status[i] = "untrained"
-        elif len(proba) < 2:
-            status[i] = "one_class"
-        else:
-            status[i] = "ok"
-            p[i] = proba[True]
-        model.learn_one(x, bool(success[i]))
-    return p, status
-
-
-_PDF_EPS = 10e-10  # river's additive floor inside log(pdf + eps)
-
-
-def prequential_numpy(sigma: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The same model as river's GaussianNB (population variance ddof=0, pdf 0 while a
-    class's variance is 0, log(pdf + 1e-9), prior = class count / total), vectorised over the
-    prequential sequence with prefix sums. Use for large benchmarks only."""
-    x = np.asarray(sigma, dtype=np.float64)
-    y = np.asarray(success, dtype=bool)
-    n = len(x)
-    jll = []
-    counts = []
-    for cls in (False, True):
-        m = (y == cls).astype(np.float64)
-        c = np.concatenate([[0.0], np.cumsum(m)[:-1]])                     # samples of cls before i
-        s1 = np.vstack([np.zeros(6), np.cumsum(x * m[:, None], axis=0)[:-1]])
-        s2 = np.vstack([np.zeros(6), np.cumsum(x * x * m[:, None], axis=0)[:-1]])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            mu = s1 / c[:, None]
-            var = (s2 - c[:, None] * mu * mu) / c[:, None]
-            ok = (c[:, None] > 0) & (var > 0)
-            sd = np.sqrt(np.where(ok, var, 1.0))
-            pdf = np.where(ok, np.exp(-0.5 * ((x - mu) / sd) ** 2) / (np.sqrt(2 * np.pi) * sd), 0.0)
-            prior = np.log(c / np.arange(n))
-        jll.append(prior + np.log(pdf + _PDF_EPS).sum(axis=1))
-        counts.append(c)
-    both = (counts[0] > 0) & (counts[1] > 0)
-    p = np.full(n, np.nan)
-    a, b = jll[0][both], jll[1][both]
-    mx = np.maximum(a, b)
-    p[both] = np.exp(b - mx) / (np.exp(a - mx) + np.exp(b - mx))
-    status = np.where(both, "ok", np.where(counts[0] + counts[1] > 0, "one_class", "untrained")).astype(object)
-    return p, status
-
-
-# ----------------------------------------------------------------------------- poses
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of (..., 4) quaternions in (x, y, z, w) order."""

@@ -63,7 +63,7 @@ from imrisk.schemas.events import DeadLetter, Event, Gap
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events
 from imrisk.storage.compaction import CompactionPolicy, compact_store
-from imrisk.storage.history import HistoryServer
+from imrisk.consumers.services.history_server import HistoryServer
 from imrisk.storage.layout import SegmentRef, next_recording_path
 from imrisk.storage.mcap_log import McapLog
 from imrisk.storage.segments import SegmentWriter, seed_tracker
@@ -152,7 +152,7 @@ class Recorder:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
         self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
         if self.recover:
-            from imrisk.schemas.recovery import Recovery
+            from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
                                      interval_s=self.recover_interval_s, counters=self.counters).start()
         self._started = True

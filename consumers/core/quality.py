@@ -24,7 +24,7 @@ from typing import Any
 
 from river import drift
 
-from imrisk.consumers.metrics import _check_actual, _check_p
+from imrisk.consumers.core.metrics import _check_actual, _check_p
 
 __all__ = ["DriftMonitor"]
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from imrisk.consumers.metrics import _check_actual, _check_p
+from imrisk.consumers.core.metrics import _check_actual, _check_p
 
 __all__ = ["OnlinePlatt"]
 

@@ -29,11 +29,11 @@ from typing import Callable, Iterable, Mapping
 import zenoh
 
 from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
-from imrisk.schemas.bus import Bus, incarnation_id
+from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import ROOT
 
-from .decision import CostPolicy, rank_alternatives
-from .predictor import DEFAULT_POLICY, PredictorCore
+from imrisk.consumers.core.decision import CostPolicy, rank_alternatives
+from imrisk.consumers.core.predictor import DEFAULT_POLICY, PredictorCore
 
 log = logging.getLogger("imrisk.predictor")
 

@@ -27,9 +27,9 @@ from typing import Callable
 
 import zenoh
 
-from .errors import SchemaError
-from .intake import Counters, Intake, stream_of_key
-from .keys import cache_key, event_key_of_cache, parse_event_key
+from imrisk.schemas.errors import SchemaError
+from imrisk.schemas.intake import Counters, Intake, stream_of_key
+from imrisk.schemas.keys import cache_key, event_key_of_cache, parse_event_key
 
 log = logging.getLogger("imrisk.recovery")
 

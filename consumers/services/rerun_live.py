@@ -13,7 +13,7 @@ import threading
 
 from imrisk.schemas import mission_events
 
-from .rerun_log import RerunLogger, open_recording
+from imrisk.consumers.analysis.rerun_log import RerunLogger, open_recording
 
 __all__ = ["LiveRerun", "attach_live"]
 

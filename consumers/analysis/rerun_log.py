@@ -354,7 +354,7 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
     interaction."""
     import rerun as rr
 
-    from imrisk.consumers.report import open_store
+    from imrisk.consumers.analysis.report import open_store
 
     t0 = time.perf_counter()
     con = con or open_store(store)

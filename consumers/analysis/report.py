@@ -290,10 +290,10 @@ def shuffled_accuracy_curves(sigma: np.ndarray, success: np.ndarray, orders: int
     re-run over the same σ/outcomes in `orders` shuffled orders (numpy seeds seed..seed+orders-1).
 
     river's GaussianNB is used up to `river_limit` interactions; above it the vectorised
-    twin `imrisk.consumers.synthetic.prequential_numpy` (same formulas, |Δp| ~ 1e-14).
+    twin `imrisk.consumers.core.prequential.prequential_numpy` (same formulas, |Δp| ~ 1e-14).
     Returns (array (orders, n) with NaN before the first usable prediction, engine name).
     """
-    from imrisk.consumers.synthetic import prequential_numpy, prequential_river
+    from imrisk.consumers.core.prequential import prequential_numpy, prequential_river
 
     n = len(success)
     engine = "river" if n <= river_limit else "numpy-twin"

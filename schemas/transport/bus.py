@@ -38,11 +38,11 @@ from typing import Callable, Sequence
 
 import zenoh
 
-from .codec import MEDIA_TYPE, encode
-from .errors import BusError, ImriskError, SchemaError
-from .events import Event
-from .intake import Counters, Intake, SeqTracker
-from .keys import cache_key, check_id, event_key
+from imrisk.schemas.codec import MEDIA_TYPE, encode
+from imrisk.schemas.errors import BusError, ImriskError, SchemaError
+from imrisk.schemas.events import Event
+from imrisk.schemas.intake import Counters, Intake, SeqTracker
+from imrisk.schemas.keys import cache_key, check_id, event_key
 
 log = logging.getLogger("imrisk.bus")
 
@@ -270,7 +270,7 @@ class EventSubscriber(Intake):
         self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
         self.recovery = None
         if recover:
-            from .recovery import Recovery
+            from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(bus.session, self, key_expr, interval_s=recover_interval_s).start()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:

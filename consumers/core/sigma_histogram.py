@@ -2,7 +2,7 @@
 
 ``SigmaHistogram`` keeps, for each of the six sigma components, integer counts in a
 fixed set of bins and answers a smoothed empirical CDF ``F_k(x)``. The risk model uses
-it for the low-side "too precise" OOD test (:mod:`imrisk.consumers.model`).
+it for the low-side "too precise" OOD test (:mod:`imrisk.consumers.core.model`).
 
 Guarantees and limits
 ---------------------
@@ -47,7 +47,7 @@ _FREXP = math.frexp
 class SigmaHistogram:
     """Counts of learned sigma values per axis; see the module docstring.
 
-    Values are validated by the caller (:func:`imrisk.consumers.model.as_features`):
+    Values are validated by the caller (:func:`imrisk.consumers.core.model.as_features`):
     six finite numbers >= 0 in feature order.
     """
 

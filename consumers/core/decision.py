@@ -8,7 +8,7 @@ cost is given in). The rule, in this order:
 
 1. no prediction (model untrained or one class seen: ``p_failure is None``) -> "re-observe";
 2. ``ood_flag`` (sigma unlike what the model learned: unlikely under it, or more precise
-   than it on every axis; see :mod:`imrisk.consumers.model`) -> "re-observe", whatever
+   than it on every axis; see :mod:`imrisk.consumers.core.model`) -> "re-observe", whatever
    the probability says: the number is an extrapolation;
 3. ``p_failure < proceed_below`` -> "proceed"; ``p_failure > abort_above`` -> "abort";
    otherwise (inclusive band) -> "re-observe": a better pose estimate may move it.
@@ -19,6 +19,7 @@ This is one input to a human's decision (the paper's caveat), not an interlock.
 from __future__ import annotations
 
 from imrisk.schemas.errors import ConfigError
+from imrisk.schemas.vocabulary import RECOMMENDATIONS
 
 import math
 from dataclasses import dataclass
@@ -26,7 +27,6 @@ from typing import Any, Iterable
 
 __all__ = ["PolicyError", "Decision", "CostPolicy", "rank_alternatives", "RECOMMENDATIONS"]
 
-RECOMMENDATIONS = ("proceed", "re-observe", "abort")
 
 
 class PolicyError(ConfigError, ValueError):

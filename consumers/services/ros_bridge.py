@@ -19,7 +19,7 @@ attachment is rejected as rmw_zenoh rejects it; a malformed payload raises the m
 typed error; both are counted by reason (`counters`), never published.
 Direction imrisk → ROS: each Prediction of the mission *for a detection this bridge
 published* becomes a ``std_msgs/msg/Float64MultiArray`` (layout
-`imrisk.producers.ros.PREDICTION_LAYOUT`) on the prediction topic, with attachment.
+`imrisk.schemas.ros.PREDICTION_LAYOUT`) on the prediction topic, with attachment.
 
 Limits: QoS is reliable/volatile/keep-last 10 both ways (no transient-local cache, no
 liveliness/deadline QoS); the GID is sha256(token)[:16] (rmw_zenoh uses XXH3-128 of the
@@ -39,9 +39,9 @@ from typing import Callable
 
 import zenoh
 
-from imrisk.producers import ros
+from imrisk.schemas import ros
 from imrisk.schemas import Prediction, SchemaError, mission_events
-from imrisk.schemas.bus import Bus, incarnation_id
+from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.intake import Counters
 from imrisk.schemas.keys import check_id
 

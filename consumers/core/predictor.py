@@ -1,9 +1,9 @@
 """The predictor's pure core: a fold over Detection and Outcome events.
 
 No zenoh, no files: `PredictorCore` takes events and returns the events to publish
-(Predictions, Alerts, Metrics). The bus shell is `consumers/predictor_service.py`.
+(Predictions, Alerts, Metrics). The bus shell is `consumers/services/predictor_service.py`.
 
-Semantics (DESIGN.md "Semantics that matter"):
+Semantics (docs/architecture.md):
 
 - **One model per (object, task, configuration)** = `Detection.model_key` (paper 5.4).
 - **Predict before learn.** An interaction is always predicted before its outcome is
@@ -19,7 +19,7 @@ Semantics (DESIGN.md "Semantics that matter"):
 - **Exactly once.** Each (mission, interaction) is learned at most once; repeated or
   replayed outcomes are ignored (counted). An outcome with ``failure_mode="aborted"``
   (task not executed) is never learned but does not block the mission order.
-- **OOD.** A detection the model flags (either test of :mod:`imrisk.consumers.model`:
+- **OOD.** A detection the model flags (either test of :mod:`imrisk.consumers.core.model`:
   evidence or precision) is recommended "re-observe"; the Prediction's ``reason`` ends
   with the model's words for the test that fired, and an ``ood`` Alert (value =
   ``ood_score``, message naming the test) is published with it (not when replaying).
@@ -35,17 +35,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
+from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 
-from .calibration import OnlinePlatt
-from .decision import CostPolicy
-from .metrics import PrequentialMetrics
-from .model import Assessment, RiskModel
-from .quality import DriftMonitor
+from imrisk.consumers.core.calibration import OnlinePlatt
+from imrisk.consumers.core.decision import CostPolicy
+from imrisk.consumers.core.metrics import PrequentialMetrics
+from imrisk.consumers.core.model import Assessment, RiskModel
+from imrisk.consumers.core.quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
 
-PROTOCOLS = ("prequential", "live")
 DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_above=0.6)
 
 

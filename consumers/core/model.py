@@ -58,7 +58,7 @@ densest at 0): its evidence is ordinary.
 
 **Precision test (low side: sigma smaller than learned on every axis at once).** The
 model keeps, per axis, the empirical distribution of every sigma it has learned from
-(:class:`~imrisk.consumers.sigma_histogram.SigmaHistogram`: fixed log-spaced bins,
+(:class:`~imrisk.consumers.core.sigma_histogram.SigmaHistogram`: fixed log-spaced bins,
 integer counts, part of the fold). For a query, with ``F_k`` the smoothed empirical CDF
 of axis ``k``::
 
@@ -104,6 +104,7 @@ pickled; the fast-path cache is rebuilt on load).
 from __future__ import annotations
 
 from imrisk.schemas.errors import SchemaError
+from imrisk.schemas.vocabulary import SIGMA_NAMES
 
 import math
 from collections.abc import Mapping
@@ -114,7 +115,7 @@ import numpy as np
 from river import naive_bayes, proba
 from scipy.special import ndtri
 
-from .sigma_histogram import SigmaHistogram
+from imrisk.consumers.core.sigma_histogram import SigmaHistogram
 
 __all__ = [
     "FEATURES",
@@ -127,21 +128,14 @@ __all__ = [
     "as_features",
 ]
 
-#: Feature names, in the order river sees them (units in the names: metres, radians).
-FEATURES: tuple[str, ...] = (
-    "sigma_x_m",
-    "sigma_y_m",
-    "sigma_z_m",
-    "sigma_roll_rad",
-    "sigma_pitch_rad",
-    "sigma_yaw_rad",
-)
+#: Feature names, in the order river sees them: the contract's σ names.
+FEATURES: tuple[str, ...] = SIGMA_NAMES
 
 STATUS_OK = "ok"
 STATUS_UNTRAINED = "untrained"
 STATUS_ONE_CLASS = "one_class"
 
-STATE_FORMAT = "imrisk.consumers.model.RiskModel"
+STATE_FORMAT = "imrisk.consumers.core.model.RiskModel"
 STATE_VERSION = 2  # 2: the sigma histogram and precision-test parameters
 
 # river/naive_bayes/gaussian.py: _PDF_EPS = 10e-10 (== 1e-9), and its log.

@@ -1,0 +1,1 @@
+"""imrisk.schemas.transport."""

@@ -1,0 +1,103 @@
+"""History over the bus, the client side: ask the recorders for stored events.
+
+The server is `imrisk.consumers.services.history_server.HistoryServer`.
+
+Key: ``imrisk/<mission>/history/<kind>`` with selector parameters
+
+- ``since=<seq>`` (default 0): only events with ``seq > since`` — pass the last seq you
+  hold to get what you missed; ``since=0`` gives everything;
+- ``source=<id>`` (optional): only that source's stream.
+
+``<mission>`` may be ``*``: every mission the server holds (a server of one mission
+answers for that one), mission by mission; ``since`` must then be 0.
+
+Replies: the stored events of that (mission, kind) as normal wire payloads — one Arrow
+IPC stream per reply of up to ``batch_rows`` (1000) rows — on the event key
+``imrisk/<mission>/<kind>/<source>``, so they can be fed straight into an `Intake`.
+Order: **stream order** — by source (ascending), then seq (ascending); no global
+interleaving across sources is promised. Events the recorder has accepted but not yet
+written are included (it flushes that kind and mission before answering).
+
+The reply keys differ from the query key, so a querier must accept any reply key
+(``accept_replies=ReplyKeyExpr.ANY``, or the ``_anyke`` selector parameter in other
+bindings) and must not consolidate (``ConsolidationMode.NONE``): several replies share a
+key. `fetch_history` does both. A bad parameter gets an error reply; `fetch_history`
+raises it as ``StoreError(reason="history_error")``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import zenoh
+
+from imrisk.schemas.codec import decode
+from imrisk.schemas.errors import SchemaError, StoreError
+from imrisk.schemas.events import Event
+from imrisk.schemas.keys import EVENT_KINDS, check_id, history_key, history_tokens
+
+__all__ = ["fetch_history", "history_servers", "wait_for_history_server"]
+
+
+def fetch_history(bus, mission_id: str | None, kind: str, since: int = 0, *, source: str | None = None,
+                  timeout_s: float = 5.0) -> list[Event]:
+    """Ask the recorder(s) for stored events of (mission, kind) with seq > since
+    (``mission_id=None``: of every mission, ``since`` 0).
+
+    Returns validated events in stream order (by mission, source, then seq), each identity
+    once even if several recorders answer. Returns [] if nobody answers within `timeout_s`.
+    Raises StoreError(reason="history_error") on an error reply or an invalid payload."""
+    if mission_id is not None:
+        check_id("mission_id", mission_id)
+    if kind not in EVENT_KINDS:
+        raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
+    sel = f"{history_key(mission_id, kind)}?since={int(since)}" + (f";source={check_id('source', source)}" if source else "")
+    replies = bus.session.get(sel, accept_replies=zenoh.ReplyKeyExpr.ANY,
+                              consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+    seen: dict[tuple, Event] = {}
+    for reply in replies:
+        if reply.ok is None:
+            raise StoreError(f"history query failed: {reply.err.payload.to_string()}", reason="history_error",
+                             field="selector", value=sel)
+        sample = reply.ok
+        try:
+            events = decode(sample.payload.to_bytes(), expect_kind=kind)
+        except SchemaError as err:
+            raise StoreError(f"history reply is invalid: {err}", reason="history_error", field="key_expr",
+                             value=str(sample.key_expr)) from None
+        for e in events:
+            seen.setdefault(e.identity, e)
+    return sorted(seen.values(), key=lambda e: (e.mission_id, e.source, e.seq))
+
+
+def history_servers(bus, mission_id: str | None, timeout_s: float = 2.0) -> list[str]:
+    """Liveliness tokens of the history servers that answer for `mission_id` (None: for
+    every mission) right now."""
+    found = []
+    for pattern in history_tokens(mission_id):
+        for r in bus.session.liveliness().get(pattern, timeout=timeout_s):
+            if r.ok is not None:
+                found.append(str(r.ok.key_expr))
+    return sorted(set(found))
+
+
+def wait_for_history_server(bus, mission_id: str | None, timeout_s: float | None = None, *,
+                            on_wait: Callable[[float], None] | None = None) -> list[str]:
+    """Block until a history server for `mission_id` is on the bus (None: forever).
+
+    Raises StoreError(reason="no_history") when `timeout_s` passes first. `on_wait(elapsed)`
+    is called about every 10 s while waiting (to tell a person why nothing happens)."""
+    t0 = last_note = time.monotonic()
+    while True:
+        found = history_servers(bus, mission_id)
+        if found:
+            return found
+        now = time.monotonic()
+        if timeout_s is not None and now - t0 >= timeout_s:
+            raise StoreError("no recorder serves this mission's history", reason="no_history",
+                             field="mission_id", value=mission_id)
+        if on_wait and now - last_note >= 10:
+            on_wait(now - t0)
+            last_note = now
+        time.sleep(0.2)
