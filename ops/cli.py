@@ -14,11 +14,13 @@ from typing import Callable, Sequence
 
 from imrisk.schemas.errors import ImriskError
 
+from .busargs import UP_COMPONENTS, add_bus_args
+
 # command → (help, "module:function" or None while not built, argument adder)
 _COMMANDS: dict[str, tuple[str, str | None, Callable[[argparse.ArgumentParser], None]]] = {}
 
 
-def command(name: str, help: str, target: str | None):
+def command(name: str, help: str, target: str):
     def deco(add_args: Callable[[argparse.ArgumentParser], None]):
         _COMMANDS[name] = (help, target, add_args)
         return add_args
@@ -32,26 +34,9 @@ def _lazy(module: str):
     return add
 
 
-# Commands that `imrisk up` starts: each also runs alone from the same up config file.
-UP_COMPONENTS = ("router", "recorder", "predictor", "sim-worker", "status")
-
-
-def _bus_args(p: argparse.ArgumentParser, listen_default: str | None = None) -> None:
-    g = p.add_argument_group("bus (zenoh)")
-    if p.prog.split()[-1] in UP_COMPONENTS:
-        g.add_argument("--config", dest="up_config", default=None, metavar="FILE",
-                       help="the `imrisk up` config (ops/configs/up.json): endpoint, zenoh config and, where they "
-                            "apply, store, mission and protocol come from it; flags given here override it")
-    g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="zenoh session mode (default peer)")
-    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable){' (default ' + listen_default + ')' if listen_default else ''}")
-    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh json5 config file (loaded first)")
-
-
 @command("router", "run a zenoh router (this Python process routes; no zenohd needed)", "imrisk.ops.router:main")
 def _router(p):
-    _bus_args(p, "tcp/127.0.0.1:7447")
+    add_bus_args(p, "tcp/127.0.0.1:7447")
 
 
 command("mission", "run a whole mission: detections -> predictions -> simulated outcomes -> store",
@@ -162,9 +147,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().print_help()
         return 2
     help_, target, _ = _COMMANDS[args.command]
-    if target is None:
-        print(f"imrisk {args.command}: not built yet", file=sys.stderr)
-        return 3
     mod, fn = target.split(":")
     try:
         return int(getattr(importlib.import_module(mod), fn)(args) or 0)

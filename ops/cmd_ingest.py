@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", required=True, metavar="ID", help="mission id (a key chunk: [A-Za-z0-9._-]{1,64})")
     p.add_argument("--object", default="brass_pump_flange_v1", help="object key (default brass_pump_flange_v1)")
     p.add_argument("--task", default="pick_place_x20cm_rz90", help="task key (default pick_place_x20cm_rz90)")
-    p.add_argument("--config", default="panda-pybullet-v1", help="configuration key (default panda-pybullet-v1)")
+    p.add_argument("--config-key", default="panda-pybullet-v1", help="configuration key of the model (default panda-pybullet-v1)")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--outcome-topic", default=None, help="std_msgs/msg/Bool topic in the same bag (k-th Bool = k-th pose)")
     out.add_argument("--outcomes-csv", default=None, metavar="FILE", help="CSV interaction_id,success,failure_mode")
@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     dest.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                       help="publish over zenoh to this endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     dest.add_argument("--store", default=None, metavar="DIR", help="write Parquet segments into this store instead")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="with --connect: a zenoh json5 config file (loaded first; e.g. the TLS client config)")
     p.add_argument("--source", default="ros-ingest", help="source id of the events (default ros-ingest)")
     p.add_argument("--wait-s", type=float, default=5.0,
                    help="with --connect: seconds to wait for a subscriber before publishing (default 5)")
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     check_id("--source", args.source)
 
     got = ros_ingest.read_bag(bag, args.topic, mission_id=args.mission, object_key=args.object,
-                              task_key=args.task, config_key=args.config)
+                              task_key=args.task, config_key=args.config_key)
     results: dict[int, tuple[bool, str, int | None]] = {}
     dropped = 0
     if args.outcome_topic:

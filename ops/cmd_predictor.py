@@ -19,7 +19,7 @@ from imrisk.schemas.vocabulary import PROTOCOLS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _bus_args
+    from .busargs import add_bus_args
     p.add_argument("--mission", default=None,
                    help="one mission id (default: all missions; the rebuild then reads every mission's history, "
                         "mission after mission in the order they started)")
@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds to wait for a recorder serving the mission's history before giving up "
                         "with an error (default: wait as long as it takes)")
     p.add_argument("--source", default=None, help="source id for published events (default predictor-<random>)")
-    _bus_args(p)
+    add_bus_args(p)
 
 
 def run(args: argparse.Namespace) -> int:

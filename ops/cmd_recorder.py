@@ -18,7 +18,7 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from imrisk.ops.cli import _bus_args
+    from imrisk.ops.busargs import add_bus_args
 
     parser.add_argument("--store", default=None, metavar="DIR", help="store directory (created if missing; required unless --config gives it)")
     parser.add_argument("--mission", default=None, metavar="ID", help="record one mission only (default: all)")
@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--compact-grace-s", type=float, default=1.0, metavar="S",
                    help="keep merged-away segments this long for readers that listed them (default 1)")
     g.add_argument("--no-compact", action="store_true", help="never compact (imrisk compact can do it later)")
-    _bus_args(parser)
+    add_bus_args(parser)
 
 
 def compaction_policy(args: argparse.Namespace):
@@ -115,16 +115,3 @@ def run(args: argparse.Namespace) -> int:
         for s, h in prev.items():
             signal.signal(s, h)
     return 0
-
-
-def main(argv=None) -> int:
-    """``python -m imrisk.ops.cmd_recorder``: the `imrisk recorder` command itself."""
-    import sys
-
-    from imrisk.ops.cli import main as cli_main
-
-    return cli_main(["recorder", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

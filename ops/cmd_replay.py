@@ -6,7 +6,7 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _bus_args
+    from .busargs import add_bus_args
     p.add_argument("--store", required=True, metavar="DIR", help="store directory")
     p.add_argument("--mission", required=True, metavar="ID", help="mission to replay")
     out = p.add_argument_group("destination (one of)")
@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--interaction", type=int, default=None, metavar="I", help="record only this interaction")
     r.add_argument("--spawn", action="store_true", help="also open a rerun viewer (needs a display)")
     r.add_argument("--no-robot", action="store_true", help="leave the Panda model out (smaller file)")
-    _bus_args(p)
+    add_bus_args(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -120,16 +120,3 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.2)  # let the last messages leave before the session closes
     print(f"replayed {n} messages of {args.mission}" + (f" ({', '.join(kinds)})" if kinds else ""), file=sys.stderr)
     return 0
-
-
-def main(argv=None) -> int:
-    """``python -m imrisk.ops.cmd_replay_bus``: the `imrisk replay` command itself."""
-    import sys
-
-    from imrisk.ops.cli import main as cli_main
-
-    return cli_main(["replay", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -8,10 +8,10 @@ import threading
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _bus_args
+    from .busargs import add_bus_args
     p.add_argument("--id", default=None, help="worker id (a key chunk; default sim-<random>)")
     p.add_argument("--max-tasks", type=int, default=None, help="exit after this many tasks (default: run until stopped)")
-    _bus_args(p)
+    add_bus_args(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -160,16 +160,3 @@ def run(args: argparse.Namespace) -> int:
         return prompt(con, args)
     run_statement(con, args.query, args)
     return 0
-
-
-def main(argv=None) -> int:
-    """``python -m imrisk.ops.cmd_sql``: the `imrisk sql` command itself."""
-    import sys
-
-    from imrisk.ops.cli import main as cli_main
-
-    return cli_main(["sql", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -6,10 +6,10 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _bus_args
+    from .busargs import add_bus_args
     p.add_argument("--once", action="store_true", help="collect for --wait seconds, print JSON, exit")
     p.add_argument("--wait", type=float, default=2.0, help="seconds to collect (default 2)")
-    _bus_args(p)
+    add_bus_args(p)
 
 
 def run(args: argparse.Namespace) -> int:

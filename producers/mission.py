@@ -34,13 +34,12 @@ import numpy as np
 from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
 from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
-from imrisk.schemas.keys import check_id
+from imrisk.schemas.keys import check_id, sim_run_key, sim_token
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
 from .tasks import CONFIG_KEY
 from .task import DEFAULT_TASK, TaskSpec
-from .worker import WORKER_TOKEN, run_key
 
 log = logging.getLogger("imrisk.mission")
 
@@ -121,7 +120,7 @@ class MissionDriver:
 
     # ------------------------------------------------------------------ workers
     def workers(self) -> list[str]:
-        replies = self.bus.session.liveliness().get(WORKER_TOKEN, timeout=2.0)
+        replies = self.bus.session.liveliness().get(sim_token(), timeout=2.0)
         return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None)
 
     def wait_for_workers(self, n: int, timeout_s: float = 60.0) -> list[str]:
@@ -172,7 +171,7 @@ class MissionDriver:
 
     def _ask(self, worker: str, payload: bytes) -> Outcome | None:
         try:
-            for r in self.bus.session.get(run_key(worker), payload=payload, timeout=self.task_timeout_s):
+            for r in self.bus.session.get(sim_run_key(worker), payload=payload, timeout=self.task_timeout_s):
                 if r.ok is not None:
                     oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
                     return oc  # type: ignore[return-value]

@@ -131,8 +131,8 @@ def _decode(dec, data: bytes, type_name: str):
                           field="payload", value=len(data)) from None
 
 
-def read_bag(path: str | Path, topic: str, *, mission_id: str, object_key: str = ros.DEFAULT_OBJECT,
-             task_key: str = ros.DEFAULT_TASK, config_key: str = ros.DEFAULT_CONFIG,
+def read_bag(path: str | Path, topic: str, *, mission_id: str, object_key: str = ros.DEFAULT_OBJECT_KEY,
+             task_key: str = ros.DEFAULT_TASK_KEY, config_key: str = ros.DEFAULT_CONFIG_KEY,
              first_interaction: int = 1) -> BagDetections:
     """Every PoseWithCovarianceStamped on `topic` → a Detection (or a counted rejection)."""
     ros.check_topic(topic, "--topic")

@@ -26,19 +26,14 @@ import zenoh
 from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import ImriskError
+from imrisk.schemas.keys import sim_run_key, sim_token
 
 from .sim import SimResult, Simulator
 from .tasks import task_for
 
 log = logging.getLogger("imrisk.sim-worker")
 
-__all__ = ["SimWorker", "WORKER_TOKEN", "run_key", "outcome_events"]
-
-WORKER_TOKEN = "imrisk/@sim/*"
-
-
-def run_key(worker_id: str) -> str:
-    return f"imrisk/@sim/{worker_id}/run"
+__all__ = ["SimWorker", "outcome_events"]
 
 
 def outcome_events(det: Detection, res: SimResult, worker: str) -> tuple[Outcome, Trajectory]:
@@ -85,8 +80,8 @@ class SimWorker:
     def serve(self, stop: threading.Event | None = None, max_tasks: int | None = None) -> None:
         stop = stop or threading.Event()
         s = self.bus.session
-        queryable = self.bus.declare(s.declare_queryable(run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
-        self.bus.declare(s.liveliness().declare_token(f"imrisk/@sim/{self.worker_id}"))
+        queryable = self.bus.declare(s.declare_queryable(sim_run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
+        self.bus.declare(s.liveliness().declare_token(sim_token(self.worker_id)))
         log.info("worker %s ready", self.worker_id)
         while not stop.is_set() and (max_tasks is None or self.done < max_tasks):
             query = queryable.try_recv()

@@ -11,4 +11,4 @@ from .events import (
     EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Alert, DeadLetter, Detection, Event, Gap,
     Metrics, Outcome, Pose, Prediction, Trajectory, now_ns,
 )
-from .keys import EVENT_KINDS, EventKey, all_events, check_id, event_key, health_key, history_key, mission_events, parse_event_key, rank_key
+from .keys import EVENT_KINDS, EventKey, check_id, event_key, health_key, history_key, mission_events, parse_event_key, rank_key

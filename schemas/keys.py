@@ -27,7 +27,7 @@ _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 __all__ = [
     "parse_history_query",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
-    "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
+    "mission_events", "history_key", "rank_key", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
 ]
 
@@ -76,10 +76,6 @@ def mission_events(mission_id: str | None = None, kind: str | None = None) -> st
     return f"{ROOT}/{m}/{k}/*"
 
 
-def all_events() -> str:
-    return mission_events(None, None)
-
-
 def history_key(mission_id: str | None, kind: str | None = None) -> str:
     m = "*" if mission_id is None else check_id("mission_id", mission_id)
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
@@ -87,6 +83,17 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
 
 def rank_key(mission_id: str) -> str:
     return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+
+
+def sim_token(worker_id: str | None = None) -> str:
+    """A sim worker's liveliness token ``imrisk/@sim/<worker>`` (None: the pattern for every worker)."""
+    return f"{ROOT}/@sim/" + ("*" if worker_id is None else check_id("worker", worker_id))
+
+
+def sim_run_key(worker_id: str | None = None) -> str:
+    """Where a sim worker takes tasks: ``imrisk/@sim/<worker>/run`` (a query whose payload
+    is one Detection; the reply is the Outcome and Trajectory). None: every worker."""
+    return sim_token(worker_id) + "/run"
 
 
 def health_key(component: str | None = None) -> str:

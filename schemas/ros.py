@@ -41,12 +41,12 @@ __all__ = [
     "type_hash", "dds_type_name", "encode_cdr", "decode_cdr", "PoseCovMsg", "pose_cov_from_ros",
     "encode_pose_cov", "decode_pose_cov", "detection_from_pose_cov", "pose_cov_from_detection",
     "PREDICTION_LAYOUT", "RECOMMENDATION_CODES", "prediction_to_array", "encode_prediction",
-    "DEFAULT_OBJECT", "DEFAULT_TASK", "DEFAULT_CONFIG", "check_topic", "rotation_block_in_body_frame",
+    "DEFAULT_OBJECT_KEY", "DEFAULT_TASK_KEY", "DEFAULT_CONFIG_KEY", "check_topic", "rotation_block_in_body_frame",
 ]
 
-DEFAULT_OBJECT = "brass_pump_flange_v1"
-DEFAULT_TASK = "pick_place_x20cm_rz90"
-DEFAULT_CONFIG = "panda-pybullet-v1"
+DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
+DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
+DEFAULT_CONFIG_KEY = "panda-pybullet-v1"
 
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
@@ -408,8 +408,8 @@ def _unit_quaternion(q: Sequence[float], tol: float) -> tuple[float, float, floa
 
 
 def detection_from_pose_cov(m: PoseCovMsg, *, mission_id: str, interaction_id: int,
-                            object_key: str = DEFAULT_OBJECT, task_key: str = DEFAULT_TASK,
-                            config_key: str = DEFAULT_CONFIG, perception: str = "ros2",
+                            object_key: str = DEFAULT_OBJECT_KEY, task_key: str = DEFAULT_TASK_KEY,
+                            config_key: str = DEFAULT_CONFIG_KEY, perception: str = "ros2",
                             t_ns: int | None = None, quaternion_tol: float = 1e-3) -> Detection:
     """One PoseWithCovarianceStamped → one Detection (source/seq left to the publisher).
 

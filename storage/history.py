@@ -15,7 +15,6 @@ import pyarrow.compute as pc
 
 from imrisk.schemas.codec import arrow_schema
 from imrisk.schemas.errors import StoreError
-from imrisk.schemas.keys import EVENT_KINDS, check_id
 
 from .layout import list_segments, split_covered
 from .segments import read_segment

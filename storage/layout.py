@@ -4,7 +4,6 @@
     <store>/recordings/<mission>.mcap            first recorder incarnation of a mission
     <store>/recordings/<mission>+<n>.mcap        later incarnations (n = 1, 2, ...; an MCAP
                                                  file cannot be appended to after a crash)
-    <store>/snapshots/<model-key with / as __>/<version>.json
     <store>/.maintenance.lock                    flock of recovery/compaction (`segments.maintenance_lock`)
 
 Parquet rows are exactly the wire schema of their kind (`imrisk.schemas.arrow_schema`);
@@ -24,7 +23,7 @@ from imrisk.schemas.keys import EVENT_KINDS, check_id
 
 __all__ = ["events_dir", "mission_dir", "segment_glob", "segment_name", "parse_segment_name", "SegmentRef",
            "list_segments", "Cover", "split_covered", "temp_path", "recordings_dir", "recording_path", "recording_paths",
-           "next_recording_path", "snapshot_dir"]
+           "next_recording_path"]
 
 _SEGMENT = re.compile(r"^part-(?P<source>[A-Za-z0-9._-]{1,64})-(?P<first>\d{12,})-(?P<last>\d{12,})\.parquet$")
 _RECORDING = re.compile(r"^(?P<mission>[A-Za-z0-9._-]{1,64})(?:\+(?P<n>\d+))?\.mcap$")
@@ -174,6 +173,3 @@ def next_recording_path(store: str | Path, mission_id: str) -> Path:
     last = _RECORDING.match(existing[-1].name)
     return recordings_dir(store) / f"{mission_id}+{int(last['n'] or 0) + 1}.mcap"
 
-
-def snapshot_dir(store: str | Path, model_key: str) -> Path:
-    return Path(store) / "snapshots" / model_key.replace("/", "__")

@@ -49,7 +49,7 @@ from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_
 
 log = logging.getLogger("imrisk.storage.segments")
 
-__all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "Recovery", "remove_covered",
+__all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "CrashCleanup", "remove_covered",
            "maintenance_lock", "stored_streams", "StreamCoverage", "seed_tracker", "fsync_dir"]
 
 LOCK_NAME = ".maintenance.lock"
@@ -141,7 +141,7 @@ def read_segment(path: Path, kind: str) -> pa.Table:
 # ----------------------------------------------------------------------------- recovery
 
 @dataclass
-class Recovery:
+class CrashCleanup:
     """What `recover` cleaned up."""
 
     temp_files: list[Path] = field(default_factory=list)
@@ -184,7 +184,7 @@ def remove_covered(store: str | Path, *, kind: str | None = None, mission_id: st
     return removed
 
 
-def recover(store: str | Path) -> Recovery:
+def recover(store: str | Path) -> CrashCleanup:
     """Make the store consistent after a crash: delete temp files (never renamed, so never
     durable), and delete segments whose seq range is covered by a (compacted) segment of
     the same stream. Partial overlaps (not produced by imrisk) are reported, not touched.
@@ -192,7 +192,7 @@ def recover(store: str | Path) -> Recovery:
     Holds `maintenance_lock`; if another process holds it (a compaction is running), it
     does nothing — that process is making the store consistent — and says so in the log."""
     store = Path(store)
-    rec = Recovery()
+    rec = CrashCleanup()
     if not store.is_dir():
         return rec
     with maintenance_lock(store, blocking=False) as held:

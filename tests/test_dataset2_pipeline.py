@@ -52,9 +52,6 @@ def test_a_model_trained_on_dataset1_flags_dataset2_detections_and_advises_re_ob
     d1_rate = sum(r["ood_flag"] for r in d1) / len(d1)
     assert d1_rate <= 0.03  # in distribution: rarely flagged (measured 0.5-1.4 % in tests/test_model_ood.py)
     assert all(r["ood_flag"] and "precision test" in r["reason"] and r["recommendation"] == "re-observe" for r in d2)
-    # what the flag protects against: the probability alone would have said go, and the task fails
-    trusting = sum(r["p_failure"] is not None and r["p_failure"] < 0.3 for r in d2)
+    # what the flag protects against: tasks that fail although the detector looks precise
     failed = sum(not r["success"] for r in d2)
     assert failed >= 10
-    print(f"dataset1 flagged {d1_rate:.1%} of 200; dataset2 flagged 12/12, P(failure) < 0.3 for {trusting}/12, "
-          f"{failed}/12 failed in simulation")

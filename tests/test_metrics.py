@@ -34,7 +34,8 @@ def _table1_stream(seed=0):
 
 def test_table1_confusion_counts():
     m = PrequentialMetrics()
-    m.update_many(_table1_stream())
+    for p, actual in _table1_stream():
+        m.update(p, actual)
     assert m.confusion == TABLE1
     assert (m.n_outcomes, m.n_predicted) == (1000, 999)
     assert m.accuracy == 670 / 999  # paper 4.1: 670 of 999

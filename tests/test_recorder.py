@@ -215,7 +215,7 @@ def test_sql_formats_and_errors(small_store, tmp_path_factory, capsys):
 
 def test_sql_cli_bad_sql_and_bad_args_exit_2_without_traceback(small_store):
     def cli(*argv, stdin=None):
-        return subprocess.run([sys.executable, "-m", "imrisk.ops.cmd_sql", *argv], input=stdin,
+        return subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "sql", *argv], input=stdin,
                               capture_output=True, text=True, timeout=60)
     r = cli("--store", str(small_store), "SELEKT 1")
     assert r.returncode == 2 and "bad_sql" in r.stderr and "Traceback" not in r.stderr
@@ -233,21 +233,22 @@ def test_sql_cli_bad_sql_and_bad_args_exit_2_without_traceback(small_store):
 
 
 def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
-    def cli(mod, *argv):
-        return subprocess.run([sys.executable, "-m", mod, *argv], capture_output=True, text=True, timeout=60)
-    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--flush-events", "0")
+    def cli(command, *argv):
+        return subprocess.run([sys.executable, "-m", "imrisk.ops.cli", command, *argv], capture_output=True, text=True,
+                              timeout=60)
+    r = cli("recorder", "--store", str(tmp_path), "--flush-events", "0")
     assert r.returncode == 2 and "--flush-events" in r.stderr
-    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--mission", "a/b")
+    r = cli("recorder", "--store", str(tmp_path), "--mission", "a/b")
     assert r.returncode == 2 and "bad_key" in r.stderr
-    r = cli("imrisk.ops.cmd_recorder")
+    r = cli("recorder")
     assert r.returncode == 2 and "--store" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1", "--to-bus")
     assert r.returncode == 2 and "no_recording" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path / "x"), "--mission", "m-1", "--to-bus")
+    r = cli("replay", "--store", str(tmp_path / "x"), "--mission", "m-1", "--to-bus")
     assert r.returncode == 2 and "no_store" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1")
     assert r.returncode == 2 and "--to-bus" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
     assert r.returncode == 2 and "--kinds" in r.stderr and "nope" in r.stderr
 
 

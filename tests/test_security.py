@@ -29,7 +29,6 @@ from imrisk.schemas.testing import example_events, free_port
 
 pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
-OPS = Path(__file__).resolve().parents[1] / "ops"
 M = "m-sec"
 SETTLE_S = 0.8
 ROUTER_WITH_ACL_LOG = "import sys, zenoh; zenoh.try_init_log_from_env(); from imrisk.ops.cli import main; sys.exit(main(sys.argv[1:]))"  # declarations propagate client -> router -> client
@@ -40,12 +39,8 @@ def _wait(pred, timeout=10.0):
 
 
 @pytest.fixture(scope="module")
-def certs(tmp_path_factory):
-    d = tmp_path_factory.mktemp("pki")
-    subprocess.run(["bash", str(OPS / "make_certs.sh"), str(d)], check=True, capture_output=True, timeout=120,
-                   env={"PATH": "/usr/bin:/bin", "ROUTERS": "router",
-                        "IDENTITIES": "perception sim predictor recorder vessel mission"})
-    return d
+def certs(make_pki):
+    return make_pki("router", "perception sim predictor recorder vessel mission")
 
 
 @pytest.fixture(scope="module")

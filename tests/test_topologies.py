@@ -19,7 +19,6 @@ import subprocess
 import sys
 import time
 from contextlib import ExitStack, contextmanager
-from pathlib import Path
 
 import pytest
 import zenoh
@@ -30,7 +29,6 @@ from imrisk.schemas.testing import example_events, free_port
 
 pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
-OPS = Path(__file__).resolve().parents[1] / "ops"
 M = "m-topo"
 
 
@@ -98,12 +96,9 @@ def test_vessel_rov_shore_detection_crosses_three_routers_and_a_query_is_answere
 
 
 @pytest.fixture(scope="module")
-def certs(tmp_path_factory):
-    d = tmp_path_factory.mktemp("pki")
-    subprocess.run(["bash", str(OPS / "make_certs.sh"), str(d)], check=True, capture_output=True, timeout=180,
-                   env={"PATH": "/usr/bin:/bin", "IDENTITIES": "perception sim recorder mission vessel",
-                        "ROUTERS": "vessel-router rov-router shore-router farm-a-router farm-b-router"})
-    return d
+def certs(make_pki):
+    return make_pki("vessel-router rov-router shore-router farm-a-router farm-b-router",
+                    "perception sim recorder mission vessel")
 
 
 @pytest.mark.parametrize("mtls", [True, False], ids=["mtls", "server-tls-only"])

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from imrisk.consumers.core.metrics import _check_actual, _check_p
+from imrisk.consumers.core.metrics import check_actual, check_p
 
 __all__ = ["OnlinePlatt"]
 
@@ -52,14 +52,14 @@ class OnlinePlatt:
         """Calibrated P(success); None passes through (no prediction, nothing to calibrate)."""
         if p_success is None:
             return None
-        return _sigmoid(self.a * self._logit(_check_p(p_success)) + self.b)
+        return _sigmoid(self.a * self._logit(check_p(p_success)) + self.b)
 
     def learn_one(self, p_success: float | None, actual: bool) -> None:
         """One SGD step on the log loss of ``sigmoid(a logit(p) + b)``; None is skipped."""
-        y = _check_actual(actual)
+        y = check_actual(actual)
         if p_success is None:
             return
-        z = self._logit(_check_p(p_success))
+        z = self._logit(check_p(p_success))
         g = _sigmoid(self.a * z + self.b) - (1.0 if y else 0.0)
         self.a -= self.lr * g * z
         self.b -= self.lr * g

@@ -32,7 +32,7 @@ from __future__ import annotations
 from imrisk.schemas.errors import SchemaError
 
 import math
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -54,7 +54,7 @@ class MetricsInputError(SchemaError, ValueError):
         SchemaError.__init__(self, message, reason="out_of_range", field=field, value=value)
 
 
-def _check_p(p: Any, field: str = "p_success") -> float:
+def check_p(p: Any, field: str = "p_success") -> float:
     try:
         f = float(p)
     except (TypeError, ValueError):
@@ -64,7 +64,7 @@ def _check_p(p: Any, field: str = "p_success") -> float:
     return f
 
 
-def _check_actual(a: Any) -> bool:
+def check_actual(a: Any) -> bool:
     if isinstance(a, (bool, np.bool_)):
         return bool(a)
     raise MetricsInputError("the outcome must be a bool (True = success)", field="actual", value=a)
@@ -120,7 +120,7 @@ def calibration_table(
         raise MetricsInputError(f"lengths differ ({len(p_success_list)} vs {len(actual_list)})", field="actual_list", value=len(actual_list))
     if discard_first < 0:
         raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
-    pairs = [(_check_p(p), _check_actual(a)) for p, a in zip(p_success_list, actual_list) if p is not None]
+    pairs = [(check_p(p), check_actual(a)) for p, a in zip(p_success_list, actual_list) if p is not None]
     pairs = pairs[discard_first:]
     b = equal_count_bounds(len(pairs), n_bins)
     ps, ys = _sorted([p for p, _ in pairs], [a for _, a in pairs])
@@ -167,11 +167,11 @@ class PrequentialMetrics:
 
     def update(self, p_success: float | None, actual: bool) -> None:
         """Account one outcome and the prediction made before it (None = no prediction)."""
-        y = _check_actual(actual)
+        y = check_actual(actual)
         if p_success is None:
             self.n_outcomes += 1
             return
-        p = _check_p(p_success)
+        p = check_p(p_success)
         self.n_outcomes += 1
         self.n_predicted += 1
         pred = p >= 0.5
@@ -183,10 +183,6 @@ class PrequentialMetrics:
         self._log_loss_sum -= math.log(pc) if y else math.log(1.0 - pc)
         self._p.append(p)
         self._y.append(y)
-
-    def update_many(self, pairs: Iterable[tuple[float | None, bool]]) -> None:
-        for p, a in pairs:
-            self.update(p, a)
 
     # --------------------------------------------------------------- scores
     @property

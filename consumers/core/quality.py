@@ -24,7 +24,7 @@ from typing import Any
 
 from river import drift
 
-from imrisk.consumers.core.metrics import _check_actual, _check_p
+from imrisk.consumers.core.metrics import check_actual, check_p
 
 __all__ = ["DriftMonitor"]
 
@@ -62,10 +62,10 @@ class DriftMonitor:
         ("worse"/"better"), ``n_predictions`` (predictions seen, warm-up included),
         ``signal``, ``detector``.
         """
-        y = _check_actual(actual)
+        y = check_actual(actual)
         if p_success is None:
             return None
-        p = _check_p(p_success)
+        p = check_p(p_success)
         self.n_predictions += 1
         if self.n_predictions <= self.warmup:
             return None

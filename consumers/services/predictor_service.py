@@ -30,7 +30,7 @@ import zenoh
 
 from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
 from imrisk.schemas.transport.bus import Bus, incarnation_id
-from imrisk.schemas.keys import ROOT
+from imrisk.schemas.keys import rank_key
 
 from imrisk.consumers.core.decision import CostPolicy, rank_alternatives
 from imrisk.consumers.core.predictor import DEFAULT_POLICY, PredictorCore
@@ -71,7 +71,7 @@ class PredictorService:
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
                                                        lambda ev, key: self._q.put(ev), recover=self.recover))
         m = "*" if self.mission_id is None else self.mission_id
-        self.bus.declare(self.bus.session.declare_queryable(f"{ROOT}/{m}/rank", self._on_rank))
+        self.bus.declare(self.bus.session.declare_queryable(rank_key(m), self._on_rank))
         if self.history is not None:
             self._rebuild()
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)

@@ -139,8 +139,8 @@ class RosBridge:
 
     def __init__(self, bus: Bus, *, mission_id: str, pose_topic: str, prediction_topic: str = "/imrisk/prediction",
                  domain: int = 0, node: str = "imrisk_bridge", namespace: str = "/",
-                 object_key: str = ros.DEFAULT_OBJECT, task_key: str = ros.DEFAULT_TASK,
-                 config_key: str = ros.DEFAULT_CONFIG, source: str | None = None, first_interaction: int = 1,
+                 object_key: str = ros.DEFAULT_OBJECT_KEY, task_key: str = ros.DEFAULT_TASK_KEY,
+                 config_key: str = ros.DEFAULT_CONFIG_KEY, source: str | None = None, first_interaction: int = 1,
                  clock: Callable[[], int] = time.time_ns):
         self.bus = bus
         self.mission_id = check_id("mission_id", mission_id)

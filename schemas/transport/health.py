@@ -2,8 +2,8 @@
 
 A JSON object ``{"component", "pid", "t_ns", "uptime_s", "counters": {...}}`` every
 ``interval_s`` (default 1 s); `imrisk status` subscribes to ``imrisk/@health/*``. A
-liveliness token ``imrisk/@alive/<component>`` disappears within milliseconds when the
-process dies, so a supervisor sees a crash without waiting for a missed heartbeat.
+component that stops publishing simply goes quiet (`imrisk status` shows the last snapshot it got);
+the supervisor of `imrisk up` watches its child processes directly.
 """
 
 from __future__ import annotations
@@ -16,11 +16,7 @@ from typing import Callable
 
 from imrisk.schemas.keys import check_id, health_key
 
-__all__ = ["HealthPublisher", "alive_key"]
-
-
-def alive_key(component: str) -> str:
-    return f"imrisk/@alive/{check_id('component', component)}"
+__all__ = ["HealthPublisher"]
 
 
 class HealthPublisher:
@@ -30,14 +26,12 @@ class HealthPublisher:
         self._stop = threading.Event()
         self._t0 = time.monotonic()
         self._thread: threading.Thread | None = None
-        self._token = None
 
     def snapshot(self) -> dict:
         return {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
                 "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters()}
 
     def start(self) -> "HealthPublisher":
-        self._token = self.bus.session.liveliness().declare_token(alive_key(self.component))
         self._thread = threading.Thread(target=self._run, name=f"health-{self.component}", daemon=True)
         self._thread.start()
         return self
@@ -54,8 +48,3 @@ class HealthPublisher:
         self._stop.set()
         if self._thread:
             self._thread.join(timeout=5)
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception:
-                pass
