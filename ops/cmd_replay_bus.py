@@ -57,7 +57,8 @@ def replay_to_bus(bus, store: str | Path, mission_id: str, *, speed: float = 1.0
     from imrisk.schemas.codec import MEDIA_TYPE
     from imrisk.schemas.errors import StoreError
     from imrisk.schemas.keys import check_id
-    from imrisk.storage.mcap_log import kind_of_key, read_mission
+    from imrisk.schemas.keys import kind_of_key
+    from imrisk.storage.mcap_log import read_mission
 
     check_id("mission_id", mission_id)
     if speed < 0:

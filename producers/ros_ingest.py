@@ -24,12 +24,11 @@ from __future__ import annotations
 
 import collections
 import csv
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from imrisk.schemas.errors import SchemaError, StoreError
+from imrisk.schemas.errors import SchemaError
 from imrisk.schemas.events import Detection, Event, Outcome
 from imrisk.schemas.keys import check_id
 from imrisk.schemas.vocabulary import FAILURE_MODES
@@ -227,40 +226,20 @@ def outcomes_from_results(detections: Sequence[Detection], results: dict[int, tu
 
 
 def write_segments(store: str | Path, source: str, events: Iterable[Event]) -> list[Path]:
-    """Events (one mission, any kinds) → one Parquet segment per kind, seq 1..n per kind.
-
-    Atomic: written to the layout's temp name, fsynced, renamed, directory fsynced."""
+    """Events (one mission, any kinds) → one Parquet segment per kind, seq 1..n per kind,
+    through the store's own event log (atomic writes; a stream already stored is refused
+    with StoreError(reason="duplicate"): use another --source)."""
     import dataclasses
 
-    import pyarrow.parquet as pq
-
-    from imrisk.schemas.codec import to_table, validate_table
-    from imrisk.storage.layout import mission_dir, segment_name, temp_path
+    from imrisk.storage.eventlog import ParquetEventLog
+    from imrisk.storage.layout import list_segments
 
     check_id("source", source)
     by_kind: dict[tuple[str, str], list[Event]] = {}
     for ev in events:
         by_kind.setdefault((ev.mission_id, ev.KIND), []).append(ev)
-    written = []
-    for (mission, kind), evs in by_kind.items():
-        evs = [dataclasses.replace(e, source=source, seq=i) for i, e in enumerate(evs, start=1)]
-        table = to_table(evs)
-        validate_table(table, kind)
-        d = mission_dir(store, kind, mission)
-        d.mkdir(parents=True, exist_ok=True)
-        final = d / segment_name(source, 1, len(evs))
-        if final.exists():
-            raise StoreError("a segment of this source already exists: use another --source", reason="exists",
-                             field="segment", value=str(final))
-        tmp = temp_path(final)
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-        fd = os.open(d, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        written.append(final)
-    return written
+    renumbered = [dataclasses.replace(e, source=source, seq=i)
+                  for evs in by_kind.values() for i, e in enumerate(evs, start=1)]
+    before = {ref.path for ref in list_segments(store)}
+    ParquetEventLog(store).append(renumbered)
+    return sorted(ref.path for ref in list_segments(store) if ref.path not in before)

@@ -17,7 +17,7 @@ from typing import Callable, Iterable
 from .codec import decode
 from .errors import SchemaError
 from .events import DeadLetter, Event, Gap
-from .keys import check_id, parse_event_key
+from .keys import mission_of_key, parse_event_key
 
 log = logging.getLogger("imrisk.intake")
 
@@ -181,12 +181,7 @@ class Intake:
     def _reject(self, payload: bytes, key: str, err: SchemaError) -> None:
         self.counters.add(f"rejects.{err.reason}")
         self.counters.add("rejects")
-        parts = key.split("/")
-        mission = parts[1] if len(parts) > 1 else "unknown"
-        try:
-            check_id("mission_id", mission)
-        except SchemaError:
-            mission = "unknown"
+        mission = mission_of_key(key)
         dl = DeadLetter(mission_id=mission, source=self.component, key_expr=key[:1024], reason=err.reason,
                         field_name=str(err.field), value=repr(err.value)[:256], message=str(err)[:1024],
                         payload=bytes(payload))

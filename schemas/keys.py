@@ -25,7 +25,7 @@ EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "a
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
-    "parse_history_query",
+    "parse_history_query", "key_matches", "kind_of_key", "mission_of_key",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "history_key", "rank_key", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
@@ -60,6 +60,22 @@ class EventKey:
 def event_key(mission_id: str, kind: str, source: str) -> str:
     """`imrisk/<mission>/<kind>/<source>` after validating each chunk."""
     return str(EventKey(check_id("mission_id", mission_id), _check_kind(kind), check_id("source", source)))
+
+
+def kind_of_key(key_expr: str) -> str | None:
+    """The event kind of ``imrisk/<mission>/<kind>/<source>``, None for any other key."""
+    parts = str(key_expr).split("/")
+    return parts[2] if len(parts) == 4 and parts[0] == ROOT and parts[2] in EVENT_KINDS else None
+
+
+def mission_of_key(key_expr: str) -> str:
+    """The mission chunk of ``imrisk/<mission>/...`` if it is a valid id, else ``"unknown"``
+    (to file a rejected payload under a mission without trusting its key)."""
+    parts = str(key_expr).split("/")
+    try:
+        return check_id("mission_id", parts[1]) if len(parts) > 1 and parts[0] == ROOT else "unknown"
+    except SchemaError:
+        return "unknown"
 
 
 def parse_event_key(key: str) -> EventKey:
@@ -160,3 +176,26 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | No
         raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
                           value=raw)
     return mission, kind, since, source
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Does the concrete `key` match the key expression `pattern` (zenoh's rules)?
+
+    ``*`` is exactly one chunk, ``**`` zero or more chunks; neither matches a verbatim
+    chunk (one that starts with ``@``, e.g. ``@cache``), which only matches itself.
+    In-memory doubles use this; on the bus zenoh decides."""
+    pat, chunks = pattern.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(chunks)
+        if pat[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(chunks) + 1)
+                       if all(not c.startswith("@") for c in chunks[j:k]))
+        if j == len(chunks):
+            return False
+        if pat[i] == "*":
+            return not chunks[j].startswith("@") and match(i + 1, j + 1)
+        return pat[i] == chunks[j] and match(i + 1, j + 1)
+
+    return match(0, 0)

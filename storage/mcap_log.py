@@ -43,22 +43,15 @@ from mcap.writer import CompressionType, Writer
 from imrisk.schemas.codec import arrow_schema
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import SCHEMA_VERSION
-from imrisk.schemas.keys import EVENT_KINDS
+from imrisk.schemas.keys import kind_of_key
 
 __all__ = ["PROFILE", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "McapLog", "RecordedMessage",
-           "read_recording", "salvage_recording", "read_mission", "kind_of_key"]
+           "read_recording", "salvage_recording", "read_mission"]
 
 PROFILE = "imrisk"
 MESSAGE_ENCODING = "arrow.ipc.stream"
 SCHEMA_ENCODING = "arrow"
 RAW_ENCODING = "application/octet-stream"
-
-
-def kind_of_key(key_expr: str) -> str | None:
-    parts = key_expr.split("/")
-    if len(parts) == 4 and parts[0] == "imrisk" and parts[2] in EVENT_KINDS:
-        return parts[2]
-    return None
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,13 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from imrisk.schemas import ros
-from imrisk.schemas.codec import from_table
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import check_id
 
-from .layout import list_segments, temp_path
+from .layout import temp_path
 
-__all__ = ["ExportSummary", "read_mission", "export_mission"]
+__all__ = ["ExportSummary", "export_mission"]
 
 
 @dataclass(frozen=True)
@@ -39,21 +38,12 @@ class ExportSummary:
     bytes: int
 
 
-def read_mission(store: str | Path, mission_id: str, kind: str) -> list:
-    """Every event of `kind` in the mission's segments, deduplicated, in (t_ns, source, seq) order."""
-    import pyarrow.parquet as pq
+def _mission_events(store: str | Path, mission_id: str, kind: str) -> list:
+    """Every stored event of `kind` in the mission (the store's own read path: covered
+    segments skipped, each identity once), in (t_ns, source, seq) order."""
+    from .eventlog import ParquetEventLog
 
-    check_id("mission_id", mission_id)
-    seen, out = set(), []
-    for seg in list_segments(store, kind, mission_id):
-        try:
-            table = pq.read_table(seg.path)
-        except Exception as exc:
-            raise StoreError(f"cannot read segment ({exc})", reason="bad_segment", field="segment", value=str(seg.path)) from None
-        for ev in from_table(table, kind):
-            if (ev.source, ev.seq) not in seen:
-                seen.add((ev.source, ev.seq))
-                out.append(ev)
+    out = ParquetEventLog(store).read(check_id("mission_id", mission_id), kind)
     out.sort(key=lambda e: (e.t_ns, e.source, e.seq))
     return out
 
@@ -64,8 +54,8 @@ def export_mission(store: str | Path, mission_id: str, out: str | Path, *, pose_
 
     ros.check_topic(pose_topic, "--pose-topic")
     ros.check_topic(prediction_topic, "--prediction-topic")
-    detections = read_mission(store, mission_id, "detection")
-    predictions = read_mission(store, mission_id, "prediction")
+    detections = _mission_events(store, mission_id, "detection")
+    predictions = _mission_events(store, mission_id, "prediction")
     if not detections and not predictions:
         raise StoreError("no detection or prediction segments for this mission", reason="empty",
                          field="--mission", value=mission_id)

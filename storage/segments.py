@@ -227,6 +227,10 @@ class StreamCoverage:
     missing: frozenset[int]
     count: int
 
+    def holds(self, seq: int) -> bool:
+        """Is `seq` of this stream stored?"""
+        return 1 <= seq <= self.last_seq and seq not in self.missing
+
 
 def stored_streams(store: str | Path, mission_id: str | None = None) -> dict[str, StreamCoverage]:
     """Per stream (``mission/kind/source``): highest stored seq and the seqs below it

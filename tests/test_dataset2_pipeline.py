@@ -10,7 +10,6 @@ simulated interactions do fail, as all six of the paper's did.
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time

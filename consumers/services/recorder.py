@@ -58,10 +58,10 @@ from typing import Callable
 
 import pyarrow as pa
 
-from imrisk.schemas.errors import ImriskError, SchemaError
+from imrisk.schemas.errors import ImriskError
 from imrisk.schemas.events import DeadLetter, Event, Gap
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
-from imrisk.schemas.keys import check_id, mission_events
+from imrisk.schemas.keys import check_id, mission_events, mission_of_key
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
 from imrisk.storage.layout import SegmentRef, next_recording_path
@@ -230,11 +230,7 @@ class Recorder:
         return accepted
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
-        parts = key.split("/")
-        try:
-            mission = check_id("mission_id", parts[1]) if len(parts) > 1 else "unknown"
-        except SchemaError:
-            mission = "unknown"
+        mission = mission_of_key(key)
         m = self._mcaps.get(mission)
         if m is None:
             with self._mcap_lock:

@@ -1,0 +1,124 @@
+"""`MemoryBus`: the bus port in one process, with no zenoh (a test double, and a way to run
+pure services in a notebook).
+
+It offers what services use of `imrisk.schemas.transport.bus.Bus` for events:
+``publisher(mission, kind, source, first_seq)`` whose ``put(events)`` stamps source, seq
+and mission and sends one wire payload; ``subscribe(key_expr, handler)`` whose
+subscriber is an `Intake` (decode, validate, dedupe, gaps, dead letters — the very code
+the zenoh subscriber runs); ``counters``, ``component``, ``close()`` and ``with``.
+
+Delivery: synchronous, on the publishing thread, to every subscriber whose key
+expression matches (`keys.key_matches`), in publication order, each payload once. There
+are no caches, queryables or liveliness tokens: services that need those are tested
+on real zenoh (the `integration` tests). `tests/test_bus_contract.py` runs one suite
+over this double and the real bus.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import replace
+from typing import Callable, Sequence
+
+from .codec import encode
+from .errors import SchemaError
+from .events import Event
+from .intake import Counters, Intake
+from .keys import check_id, event_key, key_matches
+
+__all__ = ["MemoryBus", "MemoryPublisher", "MemorySubscriber"]
+
+
+class MemoryPublisher:
+    """One stream's publisher: ``imrisk/<mission>/<kind>/<source>``, seqs from `first_seq`."""
+
+    def __init__(self, bus: "MemoryBus", mission_id: str, kind: str, source: str, first_seq: int = 1):
+        self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
+        self.key = event_key(mission_id, kind, source)
+        self.next_seq = first_seq
+        self._lock = threading.Lock()
+
+    def put(self, events: Event | Sequence[Event]) -> list[Event]:
+        """Stamp, encode as one payload, deliver. SchemaError: nothing sent, no seq used."""
+        return self.put_payload(events)[0]
+
+    def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
+        evs = [events] if isinstance(events, Event) else list(events)
+        with self._lock:
+            stamped = [replace(e, source=self.source, seq=self.next_seq + i, mission_id=self.mission_id)
+                       for i, e in enumerate(evs)]
+            for e in stamped:
+                if e.KIND != self.kind:
+                    raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind",
+                                      value=e.KIND)
+            payload = encode(stamped)
+            self.next_seq += len(stamped)
+        self.bus.counters.add(f"out.{self.kind}", len(stamped))
+        self.bus.deliver(self.key, payload)
+        return stamped, payload
+
+    def close(self) -> None:
+        pass
+
+
+class MemorySubscriber(Intake):
+    """An `Intake` fed by the MemoryBus for every payload on a matching key."""
+
+    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw):
+        super().__init__(handler, component=bus.component, **kw)
+        self.bus, self.key_expr = bus, key_expr
+
+    def close(self) -> None:
+        self.bus.unsubscribe(self)
+
+
+class MemoryBus:
+    """An in-process bus: publishers, subscribers, nothing else (see the module doc)."""
+
+    def __init__(self, component: str = "imrisk"):
+        self.component = check_id("component", component)
+        self.counters = Counters()
+        self._publishers: dict[str, MemoryPublisher] = {}
+        self._subscribers: list[MemorySubscriber] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def publisher(self, mission_id: str, kind: str, source: str, first_seq: int = 1) -> MemoryPublisher:
+        """The one publisher of this bus for the stream (asking again returns it, seq going on)."""
+        key = event_key(mission_id, kind, source)
+        with self._lock:
+            p = self._publishers.get(key)
+            if p is None:
+                p = self._publishers[key] = MemoryPublisher(self, mission_id, kind, source, first_seq)
+            return p
+
+    def subscribe(self, key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw) -> MemorySubscriber:
+        s = MemorySubscriber(self, key_expr, handler, **kw)
+        with self._lock:
+            self._subscribers.append(s)
+        return s
+
+    def unsubscribe(self, sub: MemorySubscriber) -> None:
+        with self._lock:
+            if sub in self._subscribers:
+                self._subscribers.remove(sub)
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Hand one payload to every matching subscriber (also for raw payloads in tests)."""
+        if self._closed:
+            return
+        with self._lock:
+            subs = [s for s in self._subscribers if key_matches(s.key_expr, key)]
+        for s in subs:
+            s.feed(payload, key)
+
+    def close(self) -> None:
+        self._closed = True
+        with self._lock:
+            self._subscribers.clear()
+
+    def __enter__(self) -> "MemoryBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
