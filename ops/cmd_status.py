@@ -6,10 +6,10 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _bus_args
+    from .busargs import add_bus_args
     p.add_argument("--once", action="store_true", help="collect for --wait seconds, print JSON, exit")
     p.add_argument("--wait", type=float, default=2.0, help="seconds to collect (default 2)")
-    _bus_args(p)
+    add_bus_args(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from imrisk.schemas.bus import LOOPBACK, Bus
+    from imrisk.schemas.transport.bus import LOOPBACK, Bus
     from imrisk.schemas.keys import health_key
 
     from .busargs import bus_config

@@ -53,6 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imrisk.schemas.vocabulary import SIM_FAILURE_MODES
+
 from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
 from .robot_config import SimConfig
 from .tasks import CONFIG_KEY, CONFIGS
@@ -62,7 +64,7 @@ __all__ = ["DEFAULT_CONFIG", "FAILURE_MODES", "SimResult", "Simulator"]
 
 DEFAULT_CONFIG = CONFIGS[CONFIG_KEY]
 
-FAILURE_MODES = ("none", "missed_grasp", "dropped", "inaccurate", "tipped")
+FAILURE_MODES = SIM_FAILURE_MODES
 
 
 @dataclass(frozen=True)

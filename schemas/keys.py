@@ -25,8 +25,9 @@ EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "a
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
+    "parse_history_query", "key_matches", "kind_of_key", "mission_of_key",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
-    "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
+    "mission_events", "history_key", "rank_key", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
 ]
 
@@ -61,6 +62,22 @@ def event_key(mission_id: str, kind: str, source: str) -> str:
     return str(EventKey(check_id("mission_id", mission_id), _check_kind(kind), check_id("source", source)))
 
 
+def kind_of_key(key_expr: str) -> str | None:
+    """The event kind of ``imrisk/<mission>/<kind>/<source>``, None for any other key."""
+    parts = str(key_expr).split("/")
+    return parts[2] if len(parts) == 4 and parts[0] == ROOT and parts[2] in EVENT_KINDS else None
+
+
+def mission_of_key(key_expr: str) -> str:
+    """The mission chunk of ``imrisk/<mission>/...`` if it is a valid id, else ``"unknown"``
+    (to file a rejected payload under a mission without trusting its key)."""
+    parts = str(key_expr).split("/")
+    try:
+        return check_id("mission_id", parts[1]) if len(parts) > 1 and parts[0] == ROOT else "unknown"
+    except SchemaError:
+        return "unknown"
+
+
 def parse_event_key(key: str) -> EventKey:
     parts = str(key).split("/")
     if len(parts) != 4 or parts[0] != ROOT:
@@ -75,10 +92,6 @@ def mission_events(mission_id: str | None = None, kind: str | None = None) -> st
     return f"{ROOT}/{m}/{k}/*"
 
 
-def all_events() -> str:
-    return mission_events(None, None)
-
-
 def history_key(mission_id: str | None, kind: str | None = None) -> str:
     m = "*" if mission_id is None else check_id("mission_id", mission_id)
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
@@ -86,6 +99,17 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
 
 def rank_key(mission_id: str) -> str:
     return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+
+
+def sim_token(worker_id: str | None = None) -> str:
+    """A sim worker's liveliness token ``imrisk/@sim/<worker>`` (None: the pattern for every worker)."""
+    return f"{ROOT}/@sim/" + ("*" if worker_id is None else check_id("worker", worker_id))
+
+
+def sim_run_key(worker_id: str | None = None) -> str:
+    """Where a sim worker takes tasks: ``imrisk/@sim/<worker>/run`` (a query whose payload
+    is one Detection; the reply is the Outcome and Trajectory). None: every worker."""
+    return sim_token(worker_id) + "/run"
 
 
 def health_key(component: str | None = None) -> str:
@@ -124,3 +148,54 @@ def history_tokens(mission_id: str | None) -> tuple[str, ...]:
     if mission_id is None:
         return (f"{ROOT}/@history/all/*",)
     return (f"{ROOT}/@history/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@history/all/*")
+
+
+def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | None, str, int, str | None]:
+    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source).
+
+    ``<mission>`` may be ``*``: every mission the server holds (mission None); then
+    ``since`` must be 0 (seqs count per mission)."""
+    parts = str(key_expr).split("/")
+    if len(parts) != 4 or parts[0] != "imrisk" or parts[2] != "history":
+        raise SchemaError("expected imrisk/<mission>/history/<kind>", reason="bad_key", field="key_expr", value=key_expr)
+    mission = None if parts[1] == "*" else check_id("mission_id", parts[1])
+    kind = parts[3]
+    if kind not in EVENT_KINDS:
+        raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)} (no wildcards)", reason="bad_key", field="kind", value=kind)
+    raw = params.get("since", "0") or "0"
+    try:
+        since = int(raw)
+        if since < 0:
+            raise ValueError
+    except ValueError:
+        raise SchemaError("must be an integer >= 0", reason="out_of_range", field="since", value=raw) from None
+    source = params.get("source") or None
+    if source is not None:
+        check_id("source", source)
+    if mission is None and since:
+        raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
+                          value=raw)
+    return mission, kind, since, source
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Does the concrete `key` match the key expression `pattern` (zenoh's rules)?
+
+    ``*`` is exactly one chunk, ``**`` zero or more chunks; neither matches a verbatim
+    chunk (one that starts with ``@``, e.g. ``@cache``), which only matches itself.
+    In-memory doubles use this; on the bus zenoh decides."""
+    pat, chunks = pattern.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(chunks)
+        if pat[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(chunks) + 1)
+                       if all(not c.startswith("@") for c in chunks[j:k]))
+        if j == len(chunks):
+            return False
+        if pat[i] == "*":
+            return not chunks[j].startswith("@") and match(i + 1, j + 1)
+        return pat[i] == chunks[j] and match(i + 1, j + 1)
+
+    return match(0, 0)

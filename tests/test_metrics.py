@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from imrisk.consumers.metrics import (
+from imrisk.consumers.core.metrics import (
     MetricsInputError,
     PrequentialMetrics,
     calibration_table,
     equal_count_bounds,
 )
-from imrisk.consumers.model import RiskModel
-from test_model_support import eq8_stream
+from imrisk.consumers.core.model import RiskModel
+from model_support import eq8_stream
 
 TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
 
@@ -34,7 +34,8 @@ def _table1_stream(seed=0):
 
 def test_table1_confusion_counts():
     m = PrequentialMetrics()
-    m.update_many(_table1_stream())
+    for p, actual in _table1_stream():
+        m.update(p, actual)
     assert m.confusion == TABLE1
     assert (m.n_outcomes, m.n_predicted) == (1000, 999)
     assert m.accuracy == 670 / 999  # paper 4.1: 670 of 999

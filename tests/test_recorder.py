@@ -13,12 +13,15 @@ from dataclasses import replace
 
 import pytest
 
-from imrisk.consumers.recorder import Recorder
+from imrisk.consumers.services.recorder import Recorder
 from imrisk.schemas import StoreError
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.intake import Intake
 from imrisk.schemas.testing import example_events
-from imrisk.storage import connect, fetch_history, list_segments, query, read_mission
+from imrisk.schemas.transport.history import fetch_history
+from imrisk.storage import connect, list_segments, query, read_mission
+
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
 
 
 def _wait(pred, timeout=10.0):
@@ -66,7 +69,7 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
 
 
 def test_history_of_every_mission_and_what_a_one_mission_server_answers(tmp_path, buses, endpoint):
-    from imrisk.storage.history import history_servers
+    from imrisk.schemas.transport.history import history_servers
     a, b = buses
     with Recorder(a, tmp_path / "all", flush_ms=50) as rec:
         time.sleep(0.5)
@@ -212,7 +215,7 @@ def test_sql_formats_and_errors(small_store, tmp_path_factory, capsys):
 
 def test_sql_cli_bad_sql_and_bad_args_exit_2_without_traceback(small_store):
     def cli(*argv, stdin=None):
-        return subprocess.run([sys.executable, "-m", "imrisk.ops.cmd_sql", *argv], input=stdin,
+        return subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "sql", *argv], input=stdin,
                               capture_output=True, text=True, timeout=60)
     r = cli("--store", str(small_store), "SELEKT 1")
     assert r.returncode == 2 and "bad_sql" in r.stderr and "Traceback" not in r.stderr
@@ -230,21 +233,22 @@ def test_sql_cli_bad_sql_and_bad_args_exit_2_without_traceback(small_store):
 
 
 def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
-    def cli(mod, *argv):
-        return subprocess.run([sys.executable, "-m", mod, *argv], capture_output=True, text=True, timeout=60)
-    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--flush-events", "0")
+    def cli(command, *argv):
+        return subprocess.run([sys.executable, "-m", "imrisk.ops.cli", command, *argv], capture_output=True, text=True,
+                              timeout=60)
+    r = cli("recorder", "--store", str(tmp_path), "--flush-events", "0")
     assert r.returncode == 2 and "--flush-events" in r.stderr
-    r = cli("imrisk.ops.cmd_recorder", "--store", str(tmp_path), "--mission", "a/b")
+    r = cli("recorder", "--store", str(tmp_path), "--mission", "a/b")
     assert r.returncode == 2 and "bad_key" in r.stderr
-    r = cli("imrisk.ops.cmd_recorder")
+    r = cli("recorder")
     assert r.returncode == 2 and "--store" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1", "--to-bus")
     assert r.returncode == 2 and "no_recording" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path / "x"), "--mission", "m-1", "--to-bus")
+    r = cli("replay", "--store", str(tmp_path / "x"), "--mission", "m-1", "--to-bus")
     assert r.returncode == 2 and "no_store" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1")
     assert r.returncode == 2 and "--to-bus" in r.stderr
-    r = cli("imrisk.ops.cmd_replay_bus", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
+    r = cli("replay", "--store", str(tmp_path), "--mission", "m-1", "--to-bus", "--kinds", "detection,nope")
     assert r.returncode == 2 and "--kinds" in r.stderr and "nope" in r.stderr
 
 

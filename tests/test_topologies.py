@@ -19,16 +19,16 @@ import subprocess
 import sys
 import time
 from contextlib import ExitStack, contextmanager
-from pathlib import Path
 
 import pytest
 import zenoh
 
 from imrisk.ops.security import CONFIG_DIR, TOPOLOGIES, client_config, render_committed, render_secure
-from imrisk.schemas.bus import Bus, BusConfig
+from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.schemas.testing import example_events, free_port
 
-OPS = Path(__file__).resolve().parents[1] / "ops"
+pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
 M = "m-topo"
 
 
@@ -96,12 +96,9 @@ def test_vessel_rov_shore_detection_crosses_three_routers_and_a_query_is_answere
 
 
 @pytest.fixture(scope="module")
-def certs(tmp_path_factory):
-    d = tmp_path_factory.mktemp("pki")
-    subprocess.run(["bash", str(OPS / "make_certs.sh"), str(d)], check=True, capture_output=True, timeout=180,
-                   env={"PATH": "/usr/bin:/bin", "IDENTITIES": "perception sim recorder mission vessel",
-                        "ROUTERS": "vessel-router rov-router shore-router farm-a-router farm-b-router"})
-    return d
+def certs(make_pki):
+    return make_pki("vessel-router rov-router shore-router farm-a-router farm-b-router",
+                    "perception sim recorder mission vessel")
 
 
 @pytest.mark.parametrize("mtls", [True, False], ids=["mtls", "server-tls-only"])
