@@ -143,7 +143,19 @@ def _table1(r, title: str) -> list[str]:
         f"| accuracy (FF+SS)/N | {fmt(r.accuracy)} | {fmt(PAPER_ACCURACY)} |",
         f"| precision SS/(FS+SS) | {fmt(r.precision)} | {fmt(PAPER_PRECISION)} |",
         f"| recall SS/(SF+SS) | {fmt(r.recall)} | {fmt(PAPER_RECALL)} |", "",
-    ]
+    ] + _replication(r)
+
+
+def _replication(r) -> list[str]:
+    from imrisk.consumers.analysis.report import fmt, replication
+    lines = ["Replication at a glance: each paper figure with its binomial (Wilson) 95 % interval, and whether ours "
+             "falls inside (the spread the paper's own 1000 interactions allow by chance).", "",
+             "| figure | paper | paper 95 % interval | ours | inside |", "|---|---:|---|---:|:---:|"]
+    for x in replication(r):
+        mark = "—" if x["inside"] is None else ("yes" if x["inside"] else "**no**")
+        lines.append(f"| {x['figure']} | {fmt(x['paper'])} ({x['paper_k']}/{x['paper_n']}) | "
+                     f"[{fmt(x['ci95'][0])}, {fmt(x['ci95'][1])}] | {fmt(x['ours'])} | {mark} |")
+    return lines + [""]
 
 
 def _table2(r, title: str) -> list[str]:

@@ -62,19 +62,26 @@ class SimConfig:
 
     def __post_init__(self):
         from imrisk.schemas.errors import ConfigError
-        checks = {
-            "dt_s": 1e-4 <= self.dt_s <= 1 / 30,
-            "solver_iterations": isinstance(self.solver_iterations, int) and 1 <= self.solver_iterations <= 1000,
-            "control_hz": 1.0 <= self.control_hz <= 1 / self.dt_s + 1e-9,
-            "trajectory_hz": 0.0 < self.trajectory_hz <= 1 / self.dt_s + 1e-9,
-            "open_width_m": 0.0 < self.open_width_m <= 0.08,
-            "pad_width_m": 0.005 <= self.pad_width_m <= 0.06,
-            "grip_force_n": 0.0 < self.grip_force_n <= 140.0,
-            "pre_grasp_m": 0.0 < self.pre_grasp_m <= 0.3,
-            "descend_s": 0.02 <= self.descend_s <= 5.0,
-            "stop_force_n": self.stop_force_n > 0.0,
-        }
-        for name, ok in checks.items():
-            if not ok:
+        dt_ok = isinstance(self.dt_s, (int, float)) and 1e-4 <= self.dt_s <= 1 / 30
+        max_hz = 1 / self.dt_s if dt_ok else 0.0
+        checks = (  # in order: the first failing field is reported
+            ("dt_s", lambda: dt_ok),
+            ("solver_iterations", lambda: isinstance(self.solver_iterations, int)
+             and 1 <= self.solver_iterations <= 1000),
+            ("control_hz", lambda: 1.0 <= self.control_hz <= max_hz + 1e-9),
+            ("trajectory_hz", lambda: 0.0 < self.trajectory_hz <= max_hz + 1e-9),
+            ("open_width_m", lambda: 0.0 < self.open_width_m <= 0.08),
+            ("pad_width_m", lambda: 0.005 <= self.pad_width_m <= 0.06),
+            ("grip_force_n", lambda: 0.0 < self.grip_force_n <= 140.0),
+            ("pre_grasp_m", lambda: 0.0 < self.pre_grasp_m <= 0.3),
+            ("descend_s", lambda: 0.02 <= self.descend_s <= 5.0),
+            ("stop_force_n", lambda: self.stop_force_n > 0.0),
+        )
+        for name, ok in checks:
+            try:
+                good = bool(ok())
+            except TypeError:
+                good = False
+            if not good:
                 raise ConfigError("out of the simulator's range (see SimConfig)", reason="out_of_range",
                                   field=name, value=getattr(self, name))

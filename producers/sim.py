@@ -36,13 +36,28 @@ Determinism: no randomness inside; every episode starts from a state that does n
 depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
 give bit-identical results in any order and in any process (tested).
 
-Settings and fidelity: dt = 1/240 s, 50 solver iterations, control at 60 Hz (every 4
-steps), trajectory samples at 30 Hz.  Success/failure agreement between dt and dt/2
-(1/480 s, same control rate) on 200 sampled Dataset-1 interactions (seed 2024,
-``tests/test_sim_fidelity.py``): 197/200 = 98.5% with the far-away reset, 194/200 =
-97.0% with the final re-create reset -- at the 97% bar, so treat it as marginal; the
-disagreements are grasps on the edge of the envelope (|z| offset ≈ 2.2 cm, flange
-rim).  ~530 steps per interaction (2.2 s sim time).
+Settings (configuration key ``panda-pybullet-v2``, :class:`SimConfig`): dt = 1/240 s,
+50 solver iterations, control at 60 Hz (every 4 steps), trajectory samples at 30 Hz;
+the grasp geometry is :class:`imrisk.producers.task.FlangePart`'s, chosen with
+``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``).
+
+Campaign (1000 sampled interactions, ``plan_detections`` as ``imrisk mission run``
+draws them, in-process): seed 0: 636 successes, GNB prequential accuracy 0.685
+(paper: 641, 0.67); seeds 1 and 2: see ``ops/bench/results/campaign.md``.  Failures
+are ~95 % ``missed_grasp`` (the rest ``inaccurate``, a few ``dropped``).
+
+Fidelity: success/failure agreement between v2 and ``v2-fine`` (dt/2 = 1/480 s, the
+same control rate) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
+``imrisk bench sim``): 391/400 = 97.75 % — short of issue 16's 98.5 %.  All nine
+disagreements are grasps on the envelope's edge that the coarse step misses and the
+fine step holds (successes 265 vs 274): six shallow grasps (estimate 1.5-1.9 cm too
+high, 1-3 mm of flange between the pads: the part rises ~1 cm at dt and slips out) and
+three lateral ones (1.6-1.9 cm across: the pad lands on the flange's corner and the
+20 N guard trips at dt, the finger slides past at dt/2).  Tried and not kept:
+dt 1/360 with 30 iterations vs 1/720 (96.75 %: at 1/720 parts drop in transport; the
+URDF's soft finger contact, stiffness 3e4 / damping 1e3, turns into a dt-dependent
+ERP/CFM); 100 iterations at 1/240 fixes three of the nine.  ~530 steps per
+interaction (2.2 s sim time).
 """
 
 from __future__ import annotations

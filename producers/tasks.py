@@ -13,7 +13,7 @@ Keys
     ``panda-pybullet-v2`` (default): the grasp chosen from ``imrisk bench sensitivity``
     (see :mod:`imrisk.producers.task` and :mod:`imrisk.producers.robot_config`).
     ``panda-pybullet-v2-fine``: the same robot and task at dt/2 (1/480 s) — the
-    fidelity reference of ``tests/test_sim_fidelity.py``.
+    fidelity reference of ``tests/test_sim_fidelity.py`` and ``imrisk bench sim``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ __all__ = ["CONFIG_KEY", "CONFIGS", "TASKS", "config_for", "task_for"]
 
 CONFIG_KEY = "panda-pybullet-v2"
 CONFIGS: dict[str, SimConfig] = {CONFIG_KEY: SimConfig()}
-CONFIGS["panda-pybullet-v2-fine"] = dataclasses.replace(CONFIGS[CONFIG_KEY], dt_s=1 / 480)
+CONFIGS[CONFIG_KEY + "-fine"] = dataclasses.replace(CONFIGS[CONFIG_KEY], dt_s=CONFIGS[CONFIG_KEY].dt_s / 2)
 TASKS: dict[tuple[str, str], TaskSpec] = {(DEFAULT_TASK.object_key, DEFAULT_TASK.task_key): DEFAULT_TASK}
 
 

@@ -242,3 +242,24 @@ def test_cli_json_prints_one_object(store):
     assert set(obj["calibration"][0]) >= {"p_lower", "p_upper", "n", "s", "median_p", "rate", "delta"}
     assert "missions" not in obj
     assert math.isfinite(obj["brier"])
+
+
+def test_paper_figures_carry_wilson_95_intervals():
+    from imrisk.consumers.analysis.report import PAPER_FIGURES, wilson_ci95
+    lo, hi = wilson_ci95(*PAPER_FIGURES["success rate"])  # 641 of 1000
+    assert (round(lo, 3), round(hi, 3)) == (0.611, 0.670)  # centre (k + 1.92)/(n + 3.84), half-width ≈ 0.0297
+    lo, hi = wilson_ci95(*PAPER_FIGURES["accuracy"])  # 670 of 999
+    assert lo < 0.67 < hi and hi - lo == pytest.approx(2 * 1.96 * (0.67 * 0.33 / 999) ** 0.5, rel=0.01)
+    assert wilson_ci95(0, 10)[0] == 0.0 and wilson_ci95(10, 10)[1] == pytest.approx(1.0)
+    assert wilson_ci95(0, 0) == (0.0, 1.0)
+
+
+def test_replication_says_whether_ours_falls_inside(tmp_path):
+    from imrisk.consumers.analysis.report import replication
+    # 8 interactions, 5 successes: 0.625 is inside the paper's success interval, accuracy 5/7 is not
+    rows = [(None, True), (0.1, False), (0.2, False), (0.7, False), (0.3, True), (0.5, True), (0.9, True), (0.8, True)]
+    _hand_mission(tmp_path, "hand", rows)
+    rep = {x["figure"]: x for x in replication(build_report(tmp_path, ["hand"], discard_first=0, bins=2).pooled)}
+    assert rep["success rate"]["ours"] == 5 / 8 and rep["success rate"]["inside"] is True
+    assert rep["accuracy"]["ours"] == pytest.approx(5 / 7) and rep["accuracy"]["inside"] is False
+    assert rep["SS share"]["ours"] == pytest.approx(3 / 7) and rep["SS share"]["paper"] == pytest.approx(543 / 999)

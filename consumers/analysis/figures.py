@@ -75,6 +75,9 @@ def _thin(k: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.ndar
     return k[idx], y[idx]
 
 
+from .report import PAPER_ACCURACY as PAPER_FINAL_ACCURACY  # noqa: E402  (670/999, section 4.1)
+
+
 def fig5_accuracy(recorded: Mapping[str, tuple[np.ndarray, np.ndarray]],
                   shuffled: Mapping[str, np.ndarray | None], path: str | Path, *, initial: int = 100,
                   note: str = "") -> Path:
@@ -110,6 +113,8 @@ def fig5_accuracy(recorded: Mapping[str, tuple[np.ndarray, np.ndarray]],
         ax.plot(kt, at, color=col if several else "#d62728", lw=1.6,
                 label=f"{label}: recorded order" if several else f"recorded order ({label})")
     ax.axvline(initial, color="k", lw=1, ls="-.", label=f"end of initial learning ({initial})")
+    ax.axhline(PAPER_FINAL_ACCURACY, color="#2ca02c", lw=1.2, ls="--",
+               label=f"paper's final accuracy ({PAPER_FINAL_ACCURACY:.0%}, 670 of 999)")
     ax.set_ylim(0, 1)
     n_max = max((len(k) for k, _ in recorded.values()), default=0)
     if n_max > 10_000:  # a linear axis would hide the initial learning phase

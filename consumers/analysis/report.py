@@ -49,13 +49,53 @@ __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_ACCURACY", "PAPER_PRECISION", "PAPER_RECALL",
     "CalibrationBin", "MissionReport", "Report", "open_store", "list_missions", "resolve_missions",
     "compute", "build_report", "running_accuracy", "features_and_outcomes", "shuffled_accuracy_curves",
-    "sigma_sums",
+    "sigma_sums", "PAPER_FIGURES", "wilson_ci95", "replication",
 ]
 
 PAPER_TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
 PAPER_ACCURACY = 670 / 999
 PAPER_PRECISION = 543 / 774
 PAPER_RECALL = 543 / 641
+#: The paper's figures as binomial counts (k of n): section 4 and Table 1.
+PAPER_FIGURES: dict[str, tuple[int, int]] = {
+    "success rate": (641, 1000), "accuracy": (670, 999), "precision": (543, 774), "recall": (543, 641),
+    "FF share": (127, 999), "FS share": (231, 999), "SF share": (98, 999), "SS share": (543, 999),
+}
+
+
+def wilson_ci95(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score 95 % interval of the binomial proportion ``k / n`` (``(0, 1)`` for n = 0)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1.0 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def replication(r: "MissionReport") -> list[dict[str, Any]]:
+    """Each paper figure (:data:`PAPER_FIGURES`) with its Wilson 95 % interval, ours beside it.
+
+    ``inside`` says whether our proportion lies in the paper's interval — the range the
+    paper's own campaign could have produced by sampling alone — so False means a
+    difference that chance in the paper's 1000 interactions does not explain (our own
+    sampling spread adds to it: two honest campaigns disagree more often than 5 %).
+    Ours: successes / interactions, the Table 1 ratios, confusion cells / predicted.
+    """
+    c, n = r.confusion, r.predicted
+    ours = {"success rate": _ratio(r.successes, r.interactions), "accuracy": r.accuracy,
+            "precision": r.precision, "recall": r.recall}
+    ours.update({f"{k} share": _ratio(c[k], n) for k in ("FF", "FS", "SF", "SS")})
+    out = []
+    for name, (k, m) in PAPER_FIGURES.items():
+        lo, hi = wilson_ci95(k, m)
+        v = ours[name]
+        out.append(dict(figure=name, paper=k / m, paper_k=k, paper_n=m, ci95=(lo, hi), ours=v,
+                        inside=None if v is None else bool(lo <= v <= hi)))
+    return out
+
+
 # Table 2 of the paper: (lower, upper, n, s, M(P̂), R, Δ)
 PAPER_TABLE2 = (
     (0.00, 0.23, 90, 33, 0.09, 0.37, -0.27), (0.23, 0.45, 90, 43, 0.36, 0.48, -0.12),

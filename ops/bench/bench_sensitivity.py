@@ -142,8 +142,8 @@ def _detections(task, n: int, seed: int):
 
 
 def _gnb(sigmas, successes) -> tuple[float | None, dict[str, int]]:
-    from imrisk.consumers.metrics import PrequentialMetrics
-    from imrisk.consumers.model import RiskModel
+    from imrisk.consumers.core.metrics import PrequentialMetrics
+    from imrisk.consumers.core.model import RiskModel
     model, metrics = RiskModel(), PrequentialMetrics()
     for s, y in zip(sigmas, successes):
         p = model.predict_proba_one(s)
