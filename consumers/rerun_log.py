@@ -1,27 +1,53 @@
-"""Rerun recordings of missions: the robot, the object, the estimate, the target, and
-per interaction σ, P(success), recommendation, outcome and failure mode.
+"""Rerun recordings of missions: the robot, the object, the estimate and the goal in one
+3D scene referenced to the world, and per interaction σ, P(success), recommendation,
+outcome and failure mode, laid out by the blueprint of `rerun_blueprint`.
 
-Entities (world frame, metres, quaternions x y z w):
+Frames. Every 3D entity resolves to the world frame ``tf#/world`` (rerun's implicit frame
+of the ``/world`` entity; `rerun_blueprint.WORLD_FRAME`). The Panda's URDF loader puts
+its links in named frames (``panda_link0`` … ``panda_hand``, joints as parent/child
+Transform3D); a static Transform3D at ``world/robot/base`` makes ``panda_link0`` a child
+of ``tf#/world`` with `T_WORLD_PANDA_BASE` (identity: the simulator loads the base link
+frame at the world origin, producers/world.py). Without it the robot and the task
+objects are two trees a 3D view cannot show together.
 
-    world/robot/...            the Panda (pybullet_data franka_panda/panda.urdf, rerun's
-                               built-in URDF loader, static); joints animated by
-    world/robot/joints/<joint> Transform3D per trajectory sample (rerun.urdf joint
-                               transforms with parent/child frames)
-    world/object (+ /box)      the true object, pose per trajectory sample (a box stand-in)
-    world/estimate (+ /box)    the estimated pose ξ̂₀ of the detection (translucent ghost)
-    world/target               desired pose ξ_d; /acceptance: sphere of radius f_a threshold
-    world/grasp, world/place   grasp frame (= ξ̂₀, where the arm aims) and planned place
-                               frame (ξ̂₀ ξ₀⁻¹ ξ_d), as axes
-    metrics/sigma/<axis>       σ per interaction (m, rad)
-    metrics/p_success, metrics/outcome_success, metrics/running_accuracy,
-    metrics/running_brier, metrics/calibration_error_last100   scalars per interaction
-    log/interactions           one text line per interaction (σ, P, recommendation, outcome)
+Entities (metres, quaternions x y z w; colours by outcome: blue/grey while the
+interaction runs, green on success, red on failure):
 
-Timelines: ``interaction`` (sequence = interaction_id) on everything; ``sim_time``
-(duration, s) on a mission sim clock: interaction i starts where the previous recorded
-trajectory ended (+0.5 s), and its samples sit at start + t_s, so the clock is monotonic
-across a mission while ``t_s`` within an interaction is kept as recorded. With one
-interaction, sim_time equals t_s.
+    world/robot/...                 the Panda (pybullet_data franka_panda/panda.urdf, rerun's
+                                    built-in URDF loader, static)
+    world/robot/base                static Transform3D panda_link0 → tf#/world
+    world/robot/joints/<joint>      joint Transform3D per trajectory sample (rerun.urdf)
+    world/object (+ /housing, /flange)    the true part (orange), pose per trajectory sample
+    world/estimate (+ /housing, /flange)  the estimated pose ξ̂₀ as a ghost, by outcome
+    world/target                    desired pose ξ_d (axes); /housing, /flange: the part at
+                                    the goal (wireframe, by outcome); /acceptance: sphere of
+                                    radius f_a threshold, labelled with the verdict
+                                    ("SUCCESS · f_a 1.6 cm", "FAILURE: missed grasp · …")
+    world/grasp, world/place        grasp frame (= ξ̂₀, where the arm aims) and planned place
+                                    frame (ξ̂₀ ξ₀⁻¹ ξ_d), as axes
+    metrics/sigma_mm/{x,y,z}        σ translation per interaction (mm)
+    metrics/sigma_mrad/{roll,pitch,yaw}  σ rotation per interaction (mrad)
+    metrics/p_success/<name>        one line per probability column of the prediction
+                                    (``p_success`` → ``gnb``, ``p_success_calibrated`` →
+                                    ``calibrated``, ``p_success_published`` → ``published``,
+                                    any other ``p_success_<x>`` → ``<x>``; absent ones are
+                                    simply not drawn)
+    metrics/p_success/outcome_success, …/outcome_failure   outcome markers at 1 and 0
+    metrics/running/{accuracy,brier,calibration_error_last100}  per interaction (first
+                                    probability column, i.e. the GNB)
+    interaction/current             markdown: σ, P(failure), recommendation, outcome,
+                                    failure mode, f_a distance of the interaction
+    log/interactions                one text line per interaction
+    mission                         what the recording holds
+
+Timelines: ``interaction`` (sequence = interaction_id) on everything, the blueprint's
+default; ``sim_time`` (duration, s) on a mission sim clock: interaction i starts where the
+previous recorded trajectory ended (+0.5 s), and its samples sit at start + t_s, so the
+clock is monotonic across a mission while ``t_s`` within an interaction is kept as
+recorded. With one interaction, sim_time equals t_s. What is known at the start of an
+interaction (estimate, σ, prediction, goal) sits at its start; the outcome, its colours
+and the verdict at its end, so on ``sim_time`` the scene shows the task running, and on
+``interaction`` each step shows an interaction's end state.
 
 `RerunLogger` logs live events one at a time (`log_detection`, `log_prediction`,
 `log_outcome`, `log_trajectory`); `record_mission` replays a stored mission in bulk with
@@ -32,9 +58,9 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -42,14 +68,37 @@ from imrisk.schemas import SIGMA_NAMES
 from imrisk.schemas.errors import ConfigError, StoreError
 from imrisk.storage.catalog import retrying
 
+from .rerun_blueprint import WORLD_FRAME, blueprint
+
 __all__ = ["RerunLogger", "RecordStats", "record_mission", "panda_urdf_path", "open_recording", "has_display",
-           "OBJECT_HALF_SIZES_M", "THRESHOLD_M"]
+           "THRESHOLD_M", "T_WORLD_PANDA_BASE", "probability_series"]
 
 THRESHOLD_M = 0.05
-OBJECT_HALF_SIZES_M = (0.06, 0.035, 0.02)  # a box stand-in for the brass part
+T_WORLD_PANDA_BASE = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # producers/world.py: base link frame at the origin
 _GAP_S = 0.5
 _ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 _FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+
+# colours (RGBA): the truth is orange; the ghost and the goal are painted by outcome
+TRUE_RGBA = (235, 150, 45, 255)
+GHOST_RGBA = {None: (80, 160, 255, 120), True: (60, 210, 100, 130), False: (235, 60, 60, 150)}
+GOAL_RGBA = {None: (210, 210, 210, 255), True: (60, 210, 100, 255), False: (235, 60, 60, 255)}
+ACCEPT_RGBA = {None: (210, 210, 210, 90), True: (60, 210, 100, 120), False: (235, 60, 60, 120)}
+VERDICT_OFFSET_M = (0.0, -0.14, 0.0)  # the verdict label: beside the goal, on the camera's side
+_AXIS_RGBA = {"x": (230, 80, 80, 255), "y": (80, 200, 90, 255), "z": (90, 140, 255, 255),
+              "roll": (230, 80, 80, 255), "pitch": (80, 200, 90, 255), "yaw": (90, 140, 255, 255)}
+_SIGMA_AXES = {"sigma_x_m": ("sigma_mm", "x", "σx [mm]"), "sigma_y_m": ("sigma_mm", "y", "σy [mm]"),
+               "sigma_z_m": ("sigma_mm", "z", "σz [mm]"), "sigma_roll_rad": ("sigma_mrad", "roll", "σroll [mrad]"),
+               "sigma_pitch_rad": ("sigma_mrad", "pitch", "σpitch [mrad]"),
+               "sigma_yaw_rad": ("sigma_mrad", "yaw", "σyaw [mrad]")}
+_P_LABELS = {"gnb": "GNB (paper)", "calibrated": "calibrated", "published": "published"}
+_P_RGBA = {"gnb": (240, 200, 60, 255), "calibrated": (120, 200, 255, 255), "published": (255, 255, 255, 255)}
+
+
+def probability_series(column: str) -> tuple[str, str]:
+    """(entity leaf, legend label) of a prediction's probability column ``p_success[_x]``."""
+    leaf = "gnb" if column == "p_success" else column.removeprefix("p_success_")
+    return leaf, _P_LABELS.get(leaf, leaf)
 
 
 def panda_urdf_path() -> Path:
@@ -63,7 +112,8 @@ def has_display() -> bool:
 
 
 def open_recording(target: str, *, application_id: str = "imrisk", recording_id: str | None = None):
-    """A RecordingStream for ``save:FILE``, ``spawn`` or ``connect[:ADDR]``.
+    """A RecordingStream for ``save:FILE``, ``spawn`` or ``connect[:ADDR]``, with the imrisk
+    blueprint (`rerun_blueprint.blueprint`) sent first, made active and default.
 
     ``spawn`` needs a display; headless it raises ConfigError (record to a file instead)."""
     import rerun as rr
@@ -85,6 +135,7 @@ def open_recording(target: str, *, application_id: str = "imrisk", recording_id:
         rec.connect_grpc(target[8:] or None)
     else:
         raise ConfigError("expected save:FILE, spawn or connect[:ADDR]", reason="bad_argument", field="rerun", value=target)
+    rec.send_blueprint(blueprint(), make_active=True, make_default=True)
     return rec
 
 
@@ -139,46 +190,79 @@ def _running(p: np.ndarray, y: np.ndarray, window: int = 100) -> tuple[np.ndarra
     return acc, brier, gap
 
 
+def _part_shapes(part) -> dict[str, Any]:
+    """The part's housing (cylinder) and flange (box) in its body frame (task.FlangePart)."""
+    hh, r = part.housing_height_m, part.housing_radius_m
+    u0, u1, w, fh = part.flange_u0_m, part.flange_u1_m, part.flange_width_m, part.flange_height_m
+    return {"housing_center": part.design_to_body(0.0, 0.0, hh / 2).tolist(), "housing_length": hh,
+            "housing_radius": r, "flange_center": part.design_to_body((u0 + u1) / 2, 0.0, fh / 2).tolist(),
+            "flange_half_sizes": [(u1 - u0) / 2, w / 2, fh / 2],
+            "ground_below_com": part.design_to_body(part.com_design_m[0], 0.0, 0.0).tolist(),
+            "label_low": part.design_to_body(0.0, 0.0, hh + 0.02).tolist(),
+            "label_high": part.design_to_body(0.0, 0.0, hh + 0.09).tolist()}
+
+
+def _verdict(success: bool | None, mode: str = "", fa_m: float = float("nan"), threshold_m: float = THRESHOLD_M) -> str:
+    if success is None:
+        return f"goal (f_a ≤ {threshold_m * 100:.0f} cm)"
+    fa = "" if np.isnan(fa_m) else f" · f_a {fa_m * 100:.1f} cm"
+    if success:
+        return "SUCCESS" + fa
+    return "FAILURE: " + (mode or "?").replace("_", " ") + fa
+
+
 @dataclass
 class RecordStats:
-    """What `record_mission` wrote."""
+    """What `record_mission` wrote. `starts_s`: interaction → its start on ``sim_time`` (s);
+    `failure_modes`: interaction → its outcome's failure mode ("none" on success), for
+    interactions with an outcome; `predicted`: interactions whose prediction status is "ok"."""
 
     path: str
     interactions: int
     samples: int
     bytes: int
     seconds: float
+    starts_s: dict[int, float] = field(default_factory=dict)
+    failure_modes: dict[int, str] = field(default_factory=dict)
+    predicted: set[int] = field(default_factory=set)
 
 
 class RerunLogger:
     """Logs imrisk events into a rerun RecordingStream (see the module doc for entities).
 
-    Usable live: construct with a stream (`open_recording("save:FILE"|"spawn"|"connect:ADDR")`),
-    call `log_scene()` once, then `log_detection`, `log_prediction`, `log_outcome`,
-    `log_trajectory` as events arrive (any order within an interaction). Not thread-safe.
+    Usable live: construct with a stream (`open_recording("save:FILE"|"spawn"|"connect:ADDR")`,
+    which sends the blueprint), call `log_scene()` once, then `log_detection`,
+    `log_prediction`, `log_outcome`, `log_trajectory` as events arrive (any order within
+    an interaction). Not thread-safe.
     """
 
-    def __init__(self, rec, *, robot: bool = True, threshold_m: float = THRESHOLD_M,
-                 object_half_sizes_m: Sequence[float] = OBJECT_HALF_SIZES_M):
+    def __init__(self, rec, *, robot: bool = True, threshold_m: float = THRESHOLD_M, part=None):
         import rerun as rr
 
+        if part is None:
+            from imrisk.producers.task import FLANGE_PART as part
         self.rr = rr
         self.rec = rec
         self.robot = robot
         self.threshold_m = float(threshold_m)
-        self.object_half_sizes_m = tuple(float(x) for x in object_half_sizes_m)
+        self.shapes = _part_shapes(part)
         self._tree = None
         self._start_s: dict[int, float] = {}
         self._clock_s = 0.0
         self._est: dict[int, np.ndarray] = {}
-        self._pred: dict[int, tuple[float, str, str]] = {}
+        self._sigma: dict[int, np.ndarray] = {}
+        self._probs: dict[int, dict[str, float]] = {}
+        self._pred: dict[int, tuple[str, str]] = {}
+        self._series: set[str] = set()
+        self._desired: np.ndarray | None = None
         self._p: list[float] = []
         self._y: list[bool] = []
         self._with_traj: set[int] = set()
 
     # ------------------------------------------------------------------ static scene
     def log_scene(self) -> None:
-        """Static parts: the robot model, the boxes, the acceptance sphere, frame axes."""
+        """Static parts: the robot model and its base in the world, the part shapes, the
+        acceptance sphere, frame axes, series styles."""
         rr, rec = self.rr, self.rec
         if self.robot:
             urdf = panda_urdf_path()
@@ -193,20 +277,58 @@ class RerunLogger:
                     os.environ.pop("ROS_PACKAGE_PATH", None)
                 else:
                     os.environ["ROS_PACKAGE_PATH"] = prev
-        hs = [self.object_half_sizes_m]
-        rec.log("world/object/box", rr.Boxes3D(half_sizes=hs, colors=[(200, 140, 60, 255)], fill_mode="solid",
-                                               labels=["true object"]), static=True)
-        rec.log("world/estimate/box", rr.Boxes3D(half_sizes=hs, colors=[(80, 160, 255, 90)], fill_mode="solid",
-                                                 labels=["estimate ξ̂₀"]), static=True)
+            base = np.asarray(T_WORLD_PANDA_BASE)
+            rec.log("world/robot/base", rr.Transform3D(translation=base[:3], quaternion=base[3:],
+                                                       parent_frame=WORLD_FRAME, child_frame="panda_link0"),
+                    static=True)
+        s = self.shapes
+        for e, fill, line in (("world/object", "solid", None),
+                              ("world/estimate", "transparentfillmajorwireframe", 0.0012),
+                              ("world/target", "majorwireframe", 0.0015)):
+            lr = None if line is None else [line]
+            rec.log(f"{e}/housing", rr.Cylinders3D.from_fields(lengths=[s["housing_length"]], radii=[s["housing_radius"]],
+                                                                centers=[s["housing_center"]], fill_mode=fill,
+                                                                line_radii=lr, show_labels=True), static=True)
+            rec.log(f"{e}/flange", rr.Boxes3D.from_fields(half_sizes=[s["flange_half_sizes"]], centers=[s["flange_center"]],
+                                                           fill_mode=fill, radii=lr, show_labels=True), static=True)
+        rec.log("world/object/housing", rr.Cylinders3D.from_fields(colors=[TRUE_RGBA]), static=True)
+        rec.log("world/object/flange", rr.Boxes3D.from_fields(colors=[TRUE_RGBA]), static=True)
+        # labels stacked above the part (body z points down when upright), so that they do not
+        # overlap when the truth and the estimate coincide
+        rec.log("world/object/label", rr.Points3D([s["label_low"]], radii=[0.002], colors=[TRUE_RGBA],
+                                                  labels=["true object"], show_labels=True), static=True)
+        rec.log("world/estimate/label", rr.Points3D.from_fields(positions=[s["label_high"]], radii=[0.002],
+                                                                labels=["estimate"], show_labels=True), static=True)
         r = self.threshold_m
-        rec.log("world/target/acceptance", rr.Ellipsoids3D(half_sizes=[(r, r, r)], colors=[(40, 200, 80, 50)],
-                                                           fill_mode="solid", labels=[f"f_a ≤ {r * 100:.0f} cm"]),
+        # the acceptance region drawn as a disc of radius threshold around the goal position (f_a
+        # also charges 10 cm per radian of rotation error, so the disc is the zero-rotation bound)
+        rec.log("world/target/acceptance", rr.Ellipsoids3D.from_fields(half_sizes=[(r, r, 0.0015)],
+                                                                        centers=[s["ground_below_com"]],
+                                                                        fill_mode="solid"), static=True)
+        rec.log("world/verdict", rr.Points3D.from_fields(radii=[0.004], show_labels=True), static=True)
+        for e, size in (("world/target", 0.08), ("world/grasp", 0.05), ("world/place", 0.05)):
+            rec.log(e, rr.TransformAxes3D(size), static=True)
+        for key, (group, leaf, label) in _SIGMA_AXES.items():
+            rec.log(f"metrics/{group}/{leaf}", rr.SeriesLines(names=[label], colors=[_AXIS_RGBA[leaf]], widths=[2.0]),
+                    static=True)
+        rec.log("metrics/p_success/outcome_success", rr.SeriesPoints(names=["success"], markers=["circle"],
+                                                                     colors=[GOAL_RGBA[True]], marker_sizes=[4.0]),
                 static=True)
-        for e in ("world/target", "world/grasp", "world/place"):
-            rec.log(e, rr.TransformAxes3D(0.08), static=True)
-        rec.log("metrics/p_success", rr.SeriesLines(names=["P(success)"]), static=True)
-        rec.log("metrics/outcome_success", rr.SeriesPoints(names=["outcome (1 = success)"], markers=["circle"]),
+        rec.log("metrics/p_success/outcome_failure", rr.SeriesPoints(names=["failure"], markers=["cross"],
+                                                                     colors=[GOAL_RGBA[False]], marker_sizes=[7.0]),
                 static=True)
+        for leaf, label, rgba in (("accuracy", "accuracy", (120, 200, 255, 255)), ("brier", "Brier", (240, 200, 60, 255)),
+                                  ("calibration_error_last100", "|calibration gap| (last 100)", (200, 120, 255, 255))):
+            rec.log(f"metrics/running/{leaf}", rr.SeriesLines(names=[label], colors=[rgba]), static=True)
+
+    def _declare_series(self, column: str) -> str:
+        leaf, label = probability_series(column)
+        if leaf not in self._series:
+            self._series.add(leaf)
+            self.rec.log(f"metrics/p_success/{leaf}", self.rr.SeriesLines(
+                names=[f"P(success) {label}"], colors=[_P_RGBA.get(leaf, (200, 200, 200, 255))], widths=[2.0]),
+                static=True)
+        return leaf
 
     # ------------------------------------------------------------------ timelines
     def _start(self, interaction_id: int) -> float:
@@ -228,44 +350,86 @@ class RerunLogger:
         self.rec.send_columns(entity, indexes=self._idx(ids, sim_s),
                               columns=self.rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
+    def _paint(self, ids, sim_s, success: Sequence[bool | None], verdicts: Sequence[str], goal_pos=None) -> None:
+        """Ghost and goal colours by outcome, per interaction; the verdict as a label above
+        the goal position (`goal_pos`, (n, 3) world), when known."""
+        rr, idx = self.rr, self._idx(ids, sim_s)
+        ghost = np.array([GHOST_RGBA[s] for s in success], dtype=np.uint8)
+        goal = np.array([GOAL_RGBA[s] for s in success], dtype=np.uint8)
+        accept = np.array([ACCEPT_RGBA[s] for s in success], dtype=np.uint8)
+        self.rec.send_columns("world/estimate/housing", indexes=idx, columns=rr.Cylinders3D.columns(colors=ghost))
+        self.rec.send_columns("world/estimate/label", indexes=idx, columns=rr.Points3D.columns(colors=ghost))
+        self.rec.send_columns("world/estimate/flange", indexes=idx, columns=rr.Boxes3D.columns(colors=ghost))
+        self.rec.send_columns("world/target/housing", indexes=idx, columns=rr.Cylinders3D.columns(colors=goal))
+        self.rec.send_columns("world/target/flange", indexes=idx, columns=rr.Boxes3D.columns(colors=goal))
+        self.rec.send_columns("world/target/acceptance", indexes=idx, columns=rr.Ellipsoids3D.columns(colors=accept))
+        if goal_pos is not None:
+            above = np.asarray(goal_pos, dtype=np.float64).reshape(-1, 3) + np.asarray(VERDICT_OFFSET_M)
+            self.rec.send_columns("world/verdict", indexes=idx, columns=rr.Points3D.columns(
+                positions=above, colors=goal, labels=list(verdicts)))
+
+    def send_documents(self, ids, sim_s, texts: Sequence[str]) -> None:
+        self.rec.send_columns("interaction/current", indexes=self._idx(ids, sim_s),
+                              columns=self.rr.TextDocument.columns(text=list(texts),
+                                                                   media_type=["text/markdown"] * len(texts)))
+
     # ------------------------------------------------------------------ bulk (columns)
     def send_detections(self, ids, est_pose: np.ndarray, sigma: np.ndarray, starts=None) -> None:
-        """Per interaction: the estimate ghost, the grasp frame and σ (n rows)."""
+        """Per interaction at its start: the estimate ghost (pending colour), the grasp frame and σ (n rows)."""
         starts = [self._start(int(i)) for i in ids] if starts is None else starts
         self._poses("world/estimate", ids, starts, est_pose)
         self._poses("world/grasp", ids, starts, est_pose)
+        sigma = np.asarray(sigma, dtype=np.float64).reshape(-1, len(SIGMA_NAMES))
         for k, name in enumerate(SIGMA_NAMES):
-            self._scalars(f"metrics/sigma/{name.removeprefix('sigma_')}", ids, starts, np.asarray(sigma)[:, k])
+            group, leaf, _ = _SIGMA_AXES[name]
+            self._scalars(f"metrics/{group}/{leaf}", ids, starts, sigma[:, k] * 1e3)  # m → mm, rad → mrad
 
-    def send_predictions(self, ids, p_success: np.ndarray, starts=None) -> None:
-        starts = [self._start(int(i)) for i in ids] if starts is None else starts
-        p = np.asarray(p_success, dtype=np.float64)
-        ok = ~np.isnan(p)
-        if ok.any():
-            self._scalars("metrics/p_success", np.asarray(ids)[ok], np.asarray(starts)[ok], p[ok])
+    def send_predictions(self, ids, probabilities: Mapping[str, np.ndarray], starts=None) -> None:
+        """Per interaction at its start: one series per probability column (NaN = no probability)."""
+        starts = np.asarray([self._start(int(i)) for i in ids] if starts is None else starts, dtype=np.float64)
+        for column, values in probabilities.items():
+            leaf = self._declare_series(column)
+            p = np.asarray(values, dtype=np.float64)
+            ok = ~np.isnan(p)
+            if ok.any():
+                self._scalars(f"metrics/p_success/{leaf}", np.asarray(ids)[ok], starts[ok], p[ok])
 
-    def send_outcomes(self, ids, ends, est_pose, true_pose, desired_pose, success, p_success, texts,
-                      object_end_pose=None) -> None:
-        """Per interaction at its end time: target, planned place frame, outcome, running metrics, text.
-        `object_end_pose` (n, 7) with NaN rows: the object's end pose for interactions with no
-        recorded trajectory (others are moved by their samples)."""
+    def send_goals(self, ids, starts, est_pose, true_pose, desired_pose) -> None:
+        """Per interaction at its start: the goal ξ_d and the planned place frame, painted pending."""
         ids = np.asarray(ids)
-        self._poses("world/target", ids, ends, desired_pose)
+        self._poses("world/target", ids, starts, desired_pose)
         if est_pose is not None:
-            self._poses("world/place", ids, ends, _planned_place(np.asarray(est_pose).reshape(-1, 7),
-                                                                 np.asarray(true_pose).reshape(-1, 7),
-                                                                 np.asarray(desired_pose).reshape(-1, 7)))
+            self._poses("world/place", ids, starts, _planned_place(np.asarray(est_pose).reshape(-1, 7),
+                                                                   np.asarray(true_pose).reshape(-1, 7),
+                                                                   np.asarray(desired_pose).reshape(-1, 7)))
+        self._paint(ids, starts, [None] * len(ids), [_verdict(None, threshold_m=self.threshold_m)] * len(ids),
+                    np.asarray(desired_pose).reshape(-1, 7)[:, :3])
+
+    def send_outcomes(self, ids, ends, success, modes, fa_m, p_success, texts, object_end_pose=None,
+                      desired_pose=None) -> None:
+        """Per interaction at its end time: outcome colours and verdict, outcome markers,
+        running metrics, the log line. `object_end_pose` (n, 7) with NaN rows: the object's
+        end pose for interactions with no recorded trajectory (others are moved by their samples)."""
+        ids = np.asarray(ids)
+        ends = np.asarray(ends, dtype=np.float64)
+        success = np.asarray(success, dtype=bool)
+        self._paint(ids, ends, success.tolist(), [_verdict(bool(s), str(m), float(f)) for s, m, f in
+                                                  zip(success, modes, fa_m)],
+                    None if desired_pose is None else np.asarray(desired_pose).reshape(-1, 7)[:, :3])
         if object_end_pose is not None:
             ob = np.asarray(object_end_pose, dtype=np.float64).reshape(-1, 7)
             ok = ~np.isnan(ob).any(axis=1)
             if ok.any():
-                self._poses("world/object", ids[ok], np.asarray(ends)[ok], ob[ok])
-        self._scalars("metrics/outcome_success", ids, ends, np.asarray(success, dtype=np.float64))
-        acc, brier, gap = _running(np.asarray(p_success, dtype=np.float64), np.asarray(success, dtype=bool))
-        for name, v in (("running_accuracy", acc), ("running_brier", brier), ("calibration_error_last100", gap)):
+                self._poses("world/object", ids[ok], ends[ok], ob[ok])
+        if success.any():
+            self._scalars("metrics/p_success/outcome_success", ids[success], ends[success], np.ones(success.sum()))
+        if (~success).any():
+            self._scalars("metrics/p_success/outcome_failure", ids[~success], ends[~success], np.zeros((~success).sum()))
+        acc, brier, gap = _running(np.asarray(p_success, dtype=np.float64), success)
+        for name, v in (("accuracy", acc), ("brier", brier), ("calibration_error_last100", gap)):
             ok = ~np.isnan(v)
             if ok.any():
-                self._scalars(f"metrics/{name}", ids[ok], np.asarray(ends)[ok], v[ok])
+                self._scalars(f"metrics/running/{name}", ids[ok], ends[ok], v[ok])
         self.rec.send_columns("log/interactions", indexes=self._idx(ids, ends),
                               columns=self.rr.TextLog.columns(text=list(texts), level=[
                                   "INFO" if s else "WARN" for s in success]))
@@ -288,38 +452,59 @@ class RerunLogger:
         self._poses("world/object", ids, sim_s, object_pose)
 
     # ------------------------------------------------------------------ live (one event)
+    def _document_now(self, i: int, t_s: float, outcome=None) -> None:
+        rec, status = self._pred.get(i, ("?", "missing"))
+        self.send_documents([i], [t_s], [_current_md(i, self._sigma.get(i), self._probs.get(i, {}), rec, status,
+                                                 outcome, self.threshold_m)])
+
     def log_detection(self, det) -> None:
         i = int(det.interaction_id)
         est = det.estimated_pose.as_array()
         self._est[i] = est
-        self.send_detections([i], est[None], np.asarray(det.sigma, dtype=np.float64)[None])
+        self._sigma[i] = np.asarray(det.sigma, dtype=np.float64)
+        start = self._start(i)
+        self.send_detections([i], est[None], self._sigma[i][None])
+        if self._desired is not None:  # the goal of the previous interaction, until this one's outcome says
+            self._poses("world/target", [i], [start], self._desired)
+            self._paint([i], [start], [None], [_verdict(None, threshold_m=self.threshold_m)], self._desired[None, :3])
+        self._document_now(i, start)
 
     def log_prediction(self, pred) -> None:
         i = int(pred.interaction_id)
-        p = np.nan if pred.p_success is None else float(pred.p_success)
-        self._pred[i] = (p, pred.recommendation, pred.status)
-        self.send_predictions([i], np.array([p]))
+        probs = {f.name: (np.nan if getattr(pred, f.name) is None else float(getattr(pred, f.name)))
+                 for f in fields(pred) if f.name.startswith("p_success")}
+        self._probs[i] = probs
+        self._pred[i] = (pred.recommendation, pred.status)
+        self.send_predictions([i], {k: np.array([v]) for k, v in probs.items()})
+        self._document_now(i, self._start(i))
 
     def log_outcome(self, out) -> None:
         i = int(out.interaction_id)
-        p, rec, status = self._pred.get(i, (np.nan, "?", "missing"))
+        probs = self._probs.get(i, {})
+        p = probs.get("p_success", np.nan)
+        rec, status = self._pred.get(i, ("?", "missing"))
         self._p.append(p)
         self._y.append(bool(out.success))
         end = max(self._clock_s, self._start(i))
         true = out.true_start_pose.as_array()
+        desired = out.desired_pose.as_array()
+        self._desired = desired
         est = self._est.get(i)
         text = _line(i, p, rec, status, bool(out.success), out.failure_mode, out.fa_distance_m)
         # running metrics need the history: compute on the whole sequence, send the last row
         acc, brier, gap = _running(np.array(self._p), np.array(self._y))
-        self._poses("world/target", [i], [end], out.desired_pose.as_array())
+        self._poses("world/target", [i], [end], desired)
         if est is not None:
-            self._poses("world/place", [i], [end], _planned_place(est[None], true[None], out.desired_pose.as_array()[None]))
-        self._scalars("metrics/outcome_success", [i], [end], [float(out.success)])
-        for name, v in (("running_accuracy", acc), ("running_brier", brier), ("calibration_error_last100", gap)):
+            self._poses("world/place", [i], [end], _planned_place(est[None], true[None], desired[None]))
+        s = bool(out.success)
+        self._paint([i], [end], [s], [_verdict(s, out.failure_mode, float(out.fa_distance_m))], desired[None, :3])
+        self._scalars(f"metrics/p_success/outcome_{'success' if s else 'failure'}", [i], [end], [float(s)])
+        for name, v in (("accuracy", acc), ("brier", brier), ("calibration_error_last100", gap)):
             if not np.isnan(v[-1]):
-                self._scalars(f"metrics/{name}", [i], [end], [v[-1]])
+                self._scalars(f"metrics/running/{name}", [i], [end], [v[-1]])
         if i not in self._with_traj:
             self._poses("world/object", [i], [end], out.end_pose.as_array())
+        self._document_now(i, end, (s, out.failure_mode, float(out.fa_distance_m)))
         self.rec.log("log/interactions", self.rr.TextLog(text, level="INFO" if out.success else "WARN"))
         self._clock_s = max(self._clock_s, end + _GAP_S)
 
@@ -343,11 +528,48 @@ def _line(i: int, p: float, rec: str, status: str, success: bool, mode: str, fa_
     return f"interaction {i}: P(success)={ps} [{status}] → {rec}; outcome {out}, f_a={fa_m * 100:.1f} cm"
 
 
+def _current_md(i: int, sigma: np.ndarray | None, probs: Mapping[str, float], rec: str, status: str,
+                outcome: tuple[bool, str, float] | None, threshold_m: float = THRESHOLD_M) -> str:
+    """The text panel of one interaction (markdown): σ, P(failure), recommendation, outcome."""
+    if outcome is None:
+        head, out, fa = "running …", "pending", "pending"
+    else:
+        s, mode, fa_m = outcome
+        head = "SUCCESS" if s else f"FAILURE: {mode.replace('_', ' ')}"
+        out = "success" if s else "failure"
+        fa = f"{fa_m * 100:.1f} cm ({'≤' if fa_m <= threshold_m else '>'} {threshold_m * 100:.0f} cm)"
+    if sigma is None:
+        st = sr = "—"
+    else:
+        st = " · ".join(f"{a} {v * 1e3:.1f}" for a, v in zip("xyz", sigma[:3])) + " mm"
+        sr = " · ".join(f"{a} {v * 1e3:.0f}" for a, v in zip(("roll", "pitch", "yaw"), sigma[3:])) + " mrad"
+    pf = " · ".join(f"{probability_series(k)[1]} {'—' if np.isnan(v) else f'{1 - v:.2f}'}" for k, v in probs.items())
+    mode = "" if outcome is None or outcome[0] else f" ({outcome[1]})"
+    rows = [("σ translation", st), ("σ rotation", sr), ("P(failure)", pf or "—"), ("recommendation", f"{rec} ({status})"),
+            ("outcome (failure mode)", out + mode), ("f_a distance", fa)]
+    return (f"### Interaction {i}: {head}\n\n{_LEGEND_MD}\n\n| | |\n|---|---|\n"
+            + "\n".join(f"| **{k}** | {v} |" for k, v in rows) + "\n")
+
+
+_LEGEND_MD = ("orange: true object · ghost: estimate ξ̂₀ · wireframe + disc: goal ξ_d (f_a ≤ 5 cm) — "
+              "blue/grey while running, **green** success, **red** failure")
+
+
 # ----------------------------------------------------------------------------- bulk replay
+
+def _probability_columns(con) -> list[str]:
+    """The prediction's probability columns in the interactions view: ``p_success`` first,
+    then any other ``p_success_*`` (calibrated, published, per expert …) in view order."""
+    sql = "SELECT * FROM interactions LIMIT 0"
+    names = [d[0] for d in retrying(lambda: con.execute(sql).description, sql)]
+    cols = [n for n in names if n == "p_success" or n.startswith("p_success_")]
+    return sorted(cols, key=lambda n: n != "p_success")
+
 
 def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, interaction: int | None = None,
                    robot: bool = True, spawn: bool = False, con=None) -> RecordStats:
-    """Replay `mission` of `store` into a .rrd file (send_columns per entity).
+    """Replay `mission` of `store` into a .rrd file (send_columns per entity), with the
+    imrisk blueprint (`rerun_blueprint.blueprint`) in the file, active and default.
 
     `interaction`: only that one. `spawn`: also stream to a viewer (needs a display;
     headless → ConfigError). StoreError for a missing store, unknown mission or
@@ -371,9 +593,11 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
     where = "mission_id = ?" + (" AND interaction_id = ?" if interaction is not None else "")
     params: list[Any] = [mission] + ([int(interaction)] if interaction is not None else [])
     sig = ", ".join(SIGMA_NAMES)
+    pcols = _probability_columns(con)
+    psel = "".join(f"coalesce({c}, 'NaN'::DOUBLE) AS {c}, " for c in pcols)
     sql_it = f"""
         SELECT interaction_id, {sig}, est_x_m, est_y_m, est_z_m, est_qx, est_qy, est_qz, est_qw,
-               coalesce(p_success, 'NaN'::DOUBLE) AS p, coalesce(recommendation, '?') AS rec,
+               {psel}coalesce(recommendation, '?') AS rec,
                coalesce(prediction_status, 'missing') AS status, success, failure_mode, fa_distance_m,
                true_x_m, true_y_m, true_z_m, true_qx, true_qy, true_qz, true_qw,
                end_x_m, end_y_m, end_z_m, end_qx, end_qy, end_qz, end_qw
@@ -415,17 +639,32 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
         rec.set_sinks(rr.FileSink(str(rrd_path)), rr.GrpcSink())
     else:
         rec.save(str(rrd_path))
+    rec.send_blueprint(blueprint(), make_active=True, make_default=True)
     lg = RerunLogger(rec, robot=robot)
     lg.log_scene()
-    rec.log("mission", rr.TextDocument(f"mission {mission}: {len(ids)} interaction(s) from {store}"), static=True)
+    plabels = ", ".join(probability_series(c)[1] for c in pcols) or "none"
+    rec.log("mission", rr.TextDocument(f"mission {mission}: {len(ids)} interaction(s) from {store}; "
+                                       f"probability columns: {plabels}"), static=True)
     if len(ids):
         sigma = np.column_stack([np.asarray(it[c], dtype=np.float64) for c in SIGMA_NAMES])
         est = np.column_stack([np.asarray(it[c], dtype=np.float64) for c in
                                ("est_x_m", "est_y_m", "est_z_m", "est_qx", "est_qy", "est_qz", "est_qw")])
-        p = np.asarray(it["p"], dtype=np.float64)
+        probs = {c: np.asarray(it[c], dtype=np.float64) for c in pcols}
+        p = probs.get("p_success", np.full(len(ids), np.nan))
         lg.send_detections(ids, est, sigma, starts)
-        lg.send_predictions(ids, p, starts)
+        lg.send_predictions(ids, probs, starts)
+        recs, stats = it["rec"], it["status"]
         has_out = ~np.ma.getmaskarray(np.ma.asarray(it["success"]))
+        succ_all = np.ma.asarray(it["success"]).filled(False).astype(bool)
+        modes_all = np.ma.asarray(it["failure_mode"]).filled("")
+        fa_all = np.ma.asarray(it["fa_distance_m"]).filled(np.nan).astype(np.float64)
+
+        def doc(k: int, done: bool) -> str:
+            outcome = (bool(succ_all[k]), str(modes_all[k]), float(fa_all[k])) if done else None
+            return _current_md(int(ids[k]), sigma[k], {c: float(v[k]) for c, v in probs.items()}, str(recs[k]),
+                               str(stats[k]), outcome, lg.threshold_m)
+
+        lg.send_documents(ids, starts, [doc(k, False) for k in range(len(ids))])
         if has_out.any():
             o_ids = ids[has_out]
             true = np.column_stack([np.ma.asarray(it[c]).filled(np.nan).astype(np.float64) for c in
@@ -434,17 +673,19 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
                 [np.asarray(des[c], dtype=np.float64) for c in ("desired_x_m", "desired_y_m", "desired_z_m",
                                                                 "desired_qx", "desired_qy", "desired_qz", "desired_qw")]))}
             desired = np.array([dmap[int(i)] for i in o_ids])
-            succ = np.ma.asarray(it["success"]).filled(False).astype(bool)[has_out]
-            modes = np.ma.asarray(it["failure_mode"]).filled("")[has_out]
-            fa = np.ma.asarray(it["fa_distance_m"]).filled(np.nan).astype(np.float64)[has_out]
+            succ, modes, fa = succ_all[has_out], modes_all[has_out], fa_all[has_out]
             texts = [_line(int(i), float(pp), str(r), str(s), bool(y), str(m), float(f)) for i, pp, r, s, y, m, f in
-                     zip(o_ids, p[has_out], it["rec"][has_out], it["status"][has_out], succ, modes, fa)]
+                     zip(o_ids, p[has_out], recs[has_out], stats[has_out], succ, modes, fa)]
             endp = np.column_stack([np.ma.asarray(it[c]).filled(np.nan).astype(np.float64) for c in
                                     ("end_x_m", "end_y_m", "end_z_m", "end_qx", "end_qy", "end_qz", "end_qw")])[has_out]
             no_traj = np.array([int(i) not in dur for i in o_ids])
+            if no_traj.any():  # no samples: the true object stands at its start pose until the end
+                lg._poses("world/object", o_ids[no_traj], starts[has_out][no_traj], true[no_traj])
             endp[~no_traj] = np.nan
-            lg.send_outcomes(o_ids, ends[has_out], est[has_out], true, desired, succ, p[has_out], texts,
-                             object_end_pose=endp)
+            lg.send_goals(o_ids, starts[has_out], est[has_out], true, desired)
+            lg.send_outcomes(o_ids, ends[has_out], succ, modes, fa, p[has_out], texts, object_end_pose=endp,
+                             desired_pose=desired)
+            lg.send_documents(o_ids, ends[has_out], [doc(k, True) for k in np.flatnonzero(has_out)])
     n_samples = 0
     if tr.num_rows:
         import pyarrow.compute as pc
@@ -461,7 +702,12 @@ def record_mission(store: str | Path, mission: str, rrd_path: str | Path, *, int
     rec.flush()
     rec.disconnect()
     size = rrd_path.stat().st_size if rrd_path.exists() else 0
-    return RecordStats(str(rrd_path), int(len(ids)), int(n_samples), int(size), time.perf_counter() - t0)
+    modes = {}
+    if len(ids):
+        modes = {int(i): ("none" if y else str(m)) for i, y, m, o in zip(ids, succ_all, modes_all, has_out) if o}
+    predicted = {int(i) for i, s in zip(ids, it["status"]) if s == "ok"} if len(ids) else set()
+    return RecordStats(str(rrd_path), int(len(ids)), int(n_samples), int(size), time.perf_counter() - t0,
+                       {int(i): float(t) for i, t in zip(ids, starts)}, modes, predicted)
 
 
 def _lookup(mapping: dict[int, float], keys: np.ndarray) -> np.ndarray:

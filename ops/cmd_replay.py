@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--interaction", type=int, default=None, metavar="I", help="record only this interaction")
     r.add_argument("--spawn", action="store_true", help="also open a rerun viewer (needs a display)")
     r.add_argument("--no-robot", action="store_true", help="leave the Panda model out (smaller file)")
+    r.add_argument("--screenshots", metavar="DIR", default=None,
+                   help="also open FILE in rerun's headless viewer (needs a Vulkan device, e.g. mesa-vulkan-drivers) "
+                        "and save approach/place/missed-grasp PNGs into DIR; exit 1 if any view reports an error")
     _bus_args(p)
 
 

@@ -1,10 +1,16 @@
 """``imrisk replay``: a stored mission as a rerun recording.
 
     imrisk replay --store DIR --mission ID --rrd FILE [--interaction I] [--spawn] [--no-robot]
+                  [--screenshots DIR]
 
-Writes FILE (.rrd, readable by any rerun 0.41 viewer or `rerun rrd verify`); see
-`imrisk.consumers.rerun_log` for the entities and timelines. ``--spawn`` also opens a
-viewer where a display exists; headless it says so on stderr and only writes FILE.
+Writes FILE (.rrd, readable by any rerun 0.41 viewer or `rerun rrd verify`) with its
+blueprint (the layout it opens with); see `imrisk.consumers.rerun_log` for the entities,
+frames and timelines and `imrisk.consumers.rerun_blueprint` for the layout. ``--spawn``
+also opens a viewer where a display exists; headless it says so on stderr and only writes
+FILE. ``--screenshots DIR`` opens FILE in rerun's own viewer, headless (a Vulkan device is
+needed; Debian's mesa-vulkan-drivers gives a software one), saves ``approach.png``,
+``place.png`` and ``missed_grasp.png`` (see `rerun_viewer.mission_moments`) into DIR, prints
+every error a view reports and exits 1 if there is any.
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--interaction", type=int, default=None, metavar="I", help="record only this interaction")
     parser.add_argument("--spawn", action="store_true", help="also stream to a rerun viewer (needs a display)")
     parser.add_argument("--no-robot", action="store_true", help="leave the Panda model out (smaller file)")
+    parser.add_argument("--screenshots", metavar="DIR", default=None,
+                        help="also save approach/place/missed-grasp PNGs from rerun's headless viewer into DIR")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,4 +48,15 @@ def run(args: argparse.Namespace) -> int:
                         robot=not args.no_robot, spawn=spawn)
     print(f"wrote {st.path}: {st.interactions} interaction(s), {st.samples} trajectory samples, "
           f"{st.bytes / 1e6:.2f} MB in {st.seconds:.2f} s")
+    if getattr(args, "screenshots", None):
+        from imrisk.consumers.rerun_viewer import mission_moments, save_screenshots
+
+        moments = mission_moments(st)
+        paths, errors = save_screenshots(st.path, args.screenshots, moments, settle_s=6.0)
+        for m, path in zip(moments, paths):
+            print(f"screenshot {path}: {m.caption}")
+        for moment, view, summary in errors:
+            print(f"imrisk replay: at {moment}, view {view!r} reports: {summary}", file=sys.stderr)
+        if errors:
+            return 1
     return 0
