@@ -4,8 +4,8 @@
                   [--screenshots DIR]
 
 Writes FILE (.rrd, readable by any rerun 0.41 viewer or `rerun rrd verify`) with its
-blueprint (the layout it opens with); see `imrisk.consumers.rerun_log` for the entities,
-frames and timelines and `imrisk.consumers.rerun_blueprint` for the layout. ``--spawn``
+blueprint (the layout it opens with); see `imrisk.consumers.analysis.rerun_log` for the entities,
+frames and timelines and `imrisk.consumers.analysis.rerun_blueprint` for the layout. ``--spawn``
 also opens a viewer where a display exists; headless it says so on stderr and only writes
 FILE. ``--screenshots DIR`` opens FILE in rerun's own viewer, headless (a Vulkan device is
 needed; Debian's mesa-vulkan-drivers gives a software one), saves ``approach.png``,
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from imrisk.consumers.rerun_log import has_display, record_mission
+    from imrisk.consumers.analysis.rerun_log import has_display, record_mission
     from imrisk.schemas.errors import ConfigError
 
     if args.interaction is not None and args.interaction < 0:
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {st.path}: {st.interactions} interaction(s), {st.samples} trajectory samples, "
           f"{st.bytes / 1e6:.2f} MB in {st.seconds:.2f} s")
     if getattr(args, "screenshots", None):
-        from imrisk.consumers.rerun_viewer import mission_moments, save_screenshots
+        from imrisk.consumers.analysis.rerun_viewer import mission_moments, save_screenshots
 
         moments = mission_moments(st)
         paths, errors = save_screenshots(st.path, args.screenshots, moments, settle_s=6.0)

@@ -11,9 +11,9 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from imrisk.consumers.rerun_blueprint import WORLD_FRAME
-from imrisk.consumers.rerun_log import RerunLogger, open_recording, record_mission
-from imrisk.consumers.synthetic import mission_events, write_mission
+from imrisk.consumers.analysis.rerun_blueprint import WORLD_FRAME
+from imrisk.consumers.analysis.rerun_log import RerunLogger, open_recording, record_mission
+from imrisk.producers.synthetic import mission_events, write_mission
 from imrisk.schemas.errors import ConfigError, StoreError
 
 N, SAMPLES = 12, 25
@@ -186,7 +186,7 @@ def test_a_blueprint_is_in_the_file(m1_rrd):
 
 
 def test_sigma_is_in_mm_and_mrad(store, m1_rrd):
-    from imrisk.consumers.report import open_store
+    from imrisk.consumers.analysis.report import open_store
 
     con = open_store(store)
     x_m, yaw_rad = (np.array(c) for c in zip(*con.execute(
@@ -238,8 +238,8 @@ def _last_per_interaction(batches, component):
 
 
 def test_ghost_goal_and_verdict_follow_the_outcome(store, m1_rrd):
-    from imrisk.consumers.report import open_store
-    from imrisk.consumers.rerun_log import GHOST_RGBA, GOAL_RGBA
+    from imrisk.consumers.analysis.report import open_store
+    from imrisk.consumers.analysis.rerun_log import GHOST_RGBA, GOAL_RGBA
 
     con = open_store(store)
     truth = dict(con.execute("SELECT interaction_id, success FROM interactions WHERE mission_id = 'm1'").fetchall())
@@ -266,7 +266,7 @@ def test_ghost_goal_and_verdict_follow_the_outcome(store, m1_rrd):
 
 def _custom_interactions(store, select: str):
     """A store connection whose `interactions` view is replaced by `select` over the original."""
-    from imrisk.consumers.report import open_store
+    from imrisk.consumers.analysis.report import open_store
 
     con = open_store(store)
     con.execute(f"CREATE TABLE interactions_original AS SELECT {select} FROM interactions")

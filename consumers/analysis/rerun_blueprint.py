@@ -20,7 +20,7 @@ viewer opens on it instead of rerun's automatic grid:
 The camera looks at the work area (robot base at the world origin, object and goal at
 x 0.4–0.6 m) from the front right, so the arm from its base to its highest reach, the
 part and the goal are in the picture. The entity paths it names are those of
-`imrisk.consumers.rerun_log` (the module doc lists them).
+`imrisk.consumers.analysis.rerun_log` (the module doc lists them).
 """
 
 from __future__ import annotations
