@@ -185,6 +185,16 @@ def test_a_blueprint_is_in_the_file(m1_rrd):
                      "/metrics/sigma_mrad/pitch", "/metrics/sigma_mrad/roll", "/metrics/sigma_mrad/yaw"]
 
 
+def test_the_drawn_part_is_the_simulated_part():
+    from imrisk.consumers.analysis.rerun_log import PART_SHAPES_M, part_shapes
+    from imrisk.producers.task import FLANGE_PART
+
+    want = part_shapes(FLANGE_PART)
+    assert set(want) == set(PART_SHAPES_M)
+    for k, v in want.items():
+        np.testing.assert_allclose(PART_SHAPES_M[k], v, atol=1e-6, err_msg=k)
+
+
 def test_sigma_is_in_mm_and_mrad(store, m1_rrd):
     from imrisk.consumers.analysis.report import open_store
 
@@ -313,6 +323,7 @@ def test_live_logger_writes_the_same_entities_and_blueprint(tmp_path):
     assert {"/world/object", "/world/estimate", "/world/target", "/world/verdict", "/interaction/current",
             "/metrics/p_success/gnb"} <= paths
     assert len(timeline(rows["/world/object"], "sim_time")) == 40
+    assert sorted(timeline(rows["/log/interactions"], "interaction")) == [1, 2, 3, 4]  # the log on the timeline too
     assert sum(len(timeline(rows[p], "interaction")) for p in ("/metrics/p_success/outcome_success",
                                                                 "/metrics/p_success/outcome_failure") if rows.get(p)) == 4
     assert unreachable_from_world(tmp_path / "live.rrd") == {}

@@ -17,7 +17,8 @@ interaction runs, green on success, red on failure):
                                     built-in URDF loader, static)
     world/robot/base                static Transform3D panda_link0 → tf#/world
     world/robot/joints/<joint>      joint Transform3D per trajectory sample (rerun.urdf)
-    world/object (+ /housing, /flange)    the true part (orange), pose per trajectory sample
+    world/object (+ /housing, /flange)    the true part (orange; the flanged stand-in of
+                                    producers/task.py, `PART_SHAPES_M`), pose per trajectory sample
     world/estimate (+ /housing, /flange)  the estimated pose ξ̂₀ as a ghost, by outcome
     world/target                    desired pose ξ_d (axes); /housing, /flange: the part at
                                     the goal (wireframe, by outcome); /acceptance: sphere of
@@ -71,7 +72,7 @@ from imrisk.storage.catalog import retrying
 from .rerun_blueprint import WORLD_FRAME, blueprint
 
 __all__ = ["RerunLogger", "RecordStats", "record_mission", "panda_urdf_path", "open_recording", "has_display",
-           "THRESHOLD_M", "T_WORLD_PANDA_BASE", "probability_series"]
+           "THRESHOLD_M", "T_WORLD_PANDA_BASE", "PART_SHAPES_M", "part_shapes", "probability_series"]
 
 THRESHOLD_M = 0.05
 T_WORLD_PANDA_BASE = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # producers/world.py: base link frame at the origin
@@ -93,6 +94,14 @@ _SIGMA_AXES = {"sigma_x_m": ("sigma_mm", "x", "σx [mm]"), "sigma_y_m": ("sigma_
                "sigma_yaw_rad": ("sigma_mrad", "yaw", "σyaw [mrad]")}
 _P_LABELS = {"gnb": "GNB (paper)", "calibrated": "calibrated", "published": "published"}
 _P_RGBA = {"gnb": (240, 200, 60, 255), "calibrated": (120, 200, 255, 255), "published": (255, 255, 255, 255)}
+
+
+# `part_shapes(imrisk.producers.task.FLANGE_PART)` (analysis may not import producers: the
+# folders import one way); tests/test_rerun_replay.py asserts that the two agree
+PART_SHAPES_M = {"housing_center": [-0.016983, 0.0, -0.001306], "housing_length": 0.045, "housing_radius": 0.035,
+                 "flange_center": [0.048017, 0.0, 0.003694], "flange_half_sizes": [0.035, 0.0125, 0.0175],
+                 "ground_below_com": [0.0, 0.0, 0.021194], "label_low": [-0.016983, 0.0, -0.043806],
+                 "label_high": [-0.016983, 0.0, -0.113806]}
 
 
 def probability_series(column: str) -> tuple[str, str]:
@@ -190,8 +199,10 @@ def _running(p: np.ndarray, y: np.ndarray, window: int = 100) -> tuple[np.ndarra
     return acc, brier, gap
 
 
-def _part_shapes(part) -> dict[str, Any]:
-    """The part's housing (cylinder) and flange (box) in its body frame (task.FlangePart)."""
+def part_shapes(part) -> dict[str, Any]:
+    """Where to draw a part with `imrisk.producers.task.FlangePart`'s fields, in its body
+    frame (m): the housing (cylinder), the flange (box), the ground under the centre of mass
+    (the acceptance disc), and two label anchors above it."""
     hh, r = part.housing_height_m, part.housing_radius_m
     u0, u1, w, fh = part.flange_u0_m, part.flange_u1_m, part.flange_width_m, part.flange_height_m
     return {"housing_center": part.design_to_body(0.0, 0.0, hh / 2).tolist(), "housing_length": hh,
@@ -236,16 +247,15 @@ class RerunLogger:
     an interaction). Not thread-safe.
     """
 
-    def __init__(self, rec, *, robot: bool = True, threshold_m: float = THRESHOLD_M, part=None):
+    def __init__(self, rec, *, robot: bool = True, threshold_m: float = THRESHOLD_M,
+                 shapes: Mapping[str, Any] | None = None):
         import rerun as rr
 
-        if part is None:
-            from imrisk.producers.task import FLANGE_PART as part
         self.rr = rr
         self.rec = rec
         self.robot = robot
         self.threshold_m = float(threshold_m)
-        self.shapes = _part_shapes(part)
+        self.shapes = dict(PART_SHAPES_M if shapes is None else shapes)
         self._tree = None
         self._start_s: dict[int, float] = {}
         self._clock_s = 0.0
@@ -505,7 +515,8 @@ class RerunLogger:
         if i not in self._with_traj:
             self._poses("world/object", [i], [end], out.end_pose.as_array())
         self._document_now(i, end, (s, out.failure_mode, float(out.fa_distance_m)))
-        self.rec.log("log/interactions", self.rr.TextLog(text, level="INFO" if out.success else "WARN"))
+        self.rec.send_columns("log/interactions", indexes=self._idx([i], [end]), columns=self.rr.TextLog.columns(
+            text=[text], level=["INFO" if out.success else "WARN"]))  # on both timelines, like the bulk replay
         self._clock_s = max(self._clock_s, end + _GAP_S)
 
     def log_trajectory(self, traj) -> None:

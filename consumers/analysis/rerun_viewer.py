@@ -116,8 +116,24 @@ class HeadlessViewer:
         return self.client.get_state()
 
     def view_errors(self) -> list[tuple[str, str]]:
-        """(view name, summary) of every error any view of the current blueprint reports."""
+        """(view name, summary) of every error any view of the current blueprint reports at
+        the current time cursor (a frame is painted first: reports describe the last paint)."""
+        self.client.take_screenshot(max_size=64)
         return [(v.name, r.summary) for v in self.state().views for r in v.reports if r.severity == "error"]
+
+    def set_time(self, timeline: str, *, sequence: int | None = None, duration_s: float | None = None) -> None:
+        """Move the time cursor, paused."""
+        if sequence is not None:
+            self.client.set_time(timeline, sequence=int(sequence), play_state="paused")
+        else:
+            self.client.set_time(timeline, duration=float(duration_s), play_state="paused")
+
+    def frame_parents(self) -> dict[str, set[str]]:
+        """The viewer's own transform graph at the time cursor: child frame → parent frames."""
+        parents: dict[str, set[str]] = {}
+        for e in self.client.get_transform_graph().get("edges", []):
+            parents.setdefault(e["child"], set()).add(e["parent"])
+        return parents
 
     def screenshot(self, path: str | Path, *, timeline: str, sequence: int | None = None,
                    duration_s: float | None = None, palette: bool = False) -> Path:
@@ -127,10 +143,7 @@ class HeadlessViewer:
         ~650 KB at 1920×1080, text stays sharp), small enough to commit under docs/."""
         path = Path(path).resolve()
         path.parent.mkdir(parents=True, exist_ok=True)
-        if sequence is not None:
-            self.client.set_time(timeline, sequence=int(sequence), play_state="paused")
-        else:
-            self.client.set_time(timeline, duration=float(duration_s), play_state="paused")
+        self.set_time(timeline, sequence=sequence, duration_s=duration_s)
         # one frame for the views to settle (plot bounds follow the data a frame late), then the file
         self.client.take_screenshot(max_size=64)
         self.client.save_screenshot(str(path))  # blocks until the viewer painted and saved it

@@ -3,7 +3,10 @@
 Subscribes to the mission's detections, predictions, outcomes and trajectories and logs
 each through `RerunLogger` on one thread (rerun's stream is not shared across threads
 here). Target: ``save:FILE`` (an .rrd), ``spawn`` (a viewer; needs a display) or
-``connect:ADDR``.
+``connect:ADDR``. `open_recording` sends the imrisk blueprint first (the same layout as
+``imrisk replay --rrd``), and the entities, frames and timelines are those of
+`imrisk.consumers.analysis.rerun_log`; the goal is drawn from the second interaction on
+(its pose arrives with the first outcome).
 """
 
 from __future__ import annotations
