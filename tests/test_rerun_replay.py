@@ -360,3 +360,18 @@ def test_cli_spawn_headless_says_so_and_writes_the_file(store, tmp_path, monkeyp
                                           "--no-robot", "--interaction", "2"]))
     assert rc == 0 and out.stat().st_size > 0
     assert "no display" in capsys.readouterr().err
+
+
+def test_cli_screenshots_without_a_vulkan_device_is_a_typed_error_and_keeps_the_file(store, tmp_path, monkeypatch):
+    from imrisk.consumers.analysis import rerun_viewer
+    from imrisk.ops import cmd_replay_rrd
+
+    monkeypatch.setattr(rerun_viewer, "vulkan_available", lambda: False)
+    p = argparse.ArgumentParser()
+    cmd_replay_rrd.add_arguments(p)
+    out = tmp_path / "kept.rrd"
+    with pytest.raises(rerun_viewer.ViewerUnavailable) as e:
+        cmd_replay_rrd.run(p.parse_args(["--store", str(store), "--mission", "m1", "--rrd", str(out), "--no-robot",
+                                         "--screenshots", str(tmp_path / "shots")]))
+    assert e.value.reason == "no_vulkan" and e.value.field == "vulkan"
+    assert out.stat().st_size > 0 and blueprint_views(out)  # the recording itself is written and whole

@@ -111,3 +111,24 @@ def test_the_viewer_reports_the_error_on_a_recording_without_the_base_transform(
         assert not reaches(v.frame_parents(), "panda_link0", WORLD_FRAME)
     finally:
         v.close()
+
+
+def test_cli_screenshots_writes_three_small_pngs(tmp_path):
+    import argparse
+
+    from imrisk.ops import cmd_replay_rrd
+
+    if not vulkan_available():
+        pytest.skip(SKIP_NO_VULKAN)
+    write_mission(tmp_path / "store", "m1", N, 0, trajectories=True, samples_per_interaction=SAMPLES)
+    p = argparse.ArgumentParser()
+    cmd_replay_rrd.add_arguments(p)
+    rc = cmd_replay_rrd.run(p.parse_args(["--store", str(tmp_path / "store"), "--mission", "m1", "--rrd",
+                                          str(tmp_path / "m1.rrd"), "--screenshots", str(tmp_path / "shots")]))
+    assert rc == 0  # 1 if any view had reported an error
+    pngs = sorted(q.name for q in (tmp_path / "shots").glob("*.png"))
+    assert pngs == ["approach.png", "missed_grasp.png", "place.png"]  # the synthetic mission has missed grasps
+    for q in (tmp_path / "shots").glob("*.png"):
+        with Image.open(q) as im:
+            assert im.size == (1920, 1080) and im.mode == "P"  # palette: small enough for docs/
+        assert q.stat().st_size < 400_000
