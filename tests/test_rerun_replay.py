@@ -324,6 +324,8 @@ def test_live_logger_writes_the_same_entities_and_blueprint(tmp_path):
             "/metrics/p_success/gnb"} <= paths
     assert len(timeline(rows["/world/object"], "sim_time")) == 40
     assert sorted(timeline(rows["/log/interactions"], "interaction")) == [1, 2, 3, 4]  # the log on the timeline too
+    # the goal has a pose from the first interaction's start on (no goal drawn at the origin)
+    assert timeline(rows["/world/target"], "sim_time").min() == timeline(rows["/world/estimate"], "sim_time").min()
     assert sum(len(timeline(rows[p], "interaction")) for p in ("/metrics/p_success/outcome_success",
                                                                 "/metrics/p_success/outcome_failure") if rows.get(p)) == 4
     assert unreachable_from_world(tmp_path / "live.rrd") == {}

@@ -21,9 +21,11 @@ interaction runs, green on success, red on failure):
                                     producers/task.py, `PART_SHAPES_M`), pose per trajectory sample
     world/estimate (+ /housing, /flange)  the estimated pose ξ̂₀ as a ghost, by outcome
     world/target                    desired pose ξ_d (axes); /housing, /flange: the part at
-                                    the goal (wireframe, by outcome); /acceptance: sphere of
-                                    radius f_a threshold, labelled with the verdict
+                                    the goal (wireframe, by outcome); /acceptance: disc of
+                                    radius f_a threshold on the ground under it, by outcome
+    world/verdict                   a point beside the goal labelled with the verdict
                                     ("SUCCESS · f_a 1.6 cm", "FAILURE: missed grasp · …")
+    world/object/label, world/estimate/label   "true object" / "estimate" labels
     world/grasp, world/place        grasp frame (= ξ̂₀, where the arm aims) and planned place
                                     frame (ξ̂₀ ξ₀⁻¹ ξ_d), as axes
     metrics/sigma_mm/{x,y,z}        σ translation per interaction (mm)
@@ -34,8 +36,8 @@ interaction runs, green on success, red on failure):
                                     any other ``p_success_<x>`` → ``<x>``; absent ones are
                                     simply not drawn)
     metrics/p_success/outcome_success, …/outcome_failure   outcome markers at 1 and 0
-    metrics/running/{accuracy,brier,calibration_error_last100}  per interaction (first
-                                    probability column, i.e. the GNB)
+    metrics/running/{accuracy,brier,calibration_error_last100}  per interaction, of the
+                                    GNB's ``p_success`` (NaN-free rows only)
     interaction/current             markdown: σ, P(failure), recommendation, outcome,
                                     failure mode, f_a distance of the interaction
     log/interactions                one text line per interaction
@@ -265,14 +267,16 @@ class RerunLogger:
         self._pred: dict[int, tuple[str, str]] = {}
         self._series: set[str] = set()
         self._desired: np.ndarray | None = None
+        self._goal_declared = False
         self._p: list[float] = []
         self._y: list[bool] = []
         self._with_traj: set[int] = set()
 
     # ------------------------------------------------------------------ static scene
     def log_scene(self) -> None:
-        """Static parts: the robot model and its base in the world, the part shapes, the
-        acceptance sphere, frame axes, series styles."""
+        """Static parts: the robot model and its base in the world, the true part and the
+        ghost, frame axes, series styles. The goal's shapes follow with its first pose
+        (`_declare_goal`), so that nothing is drawn at the world origin before."""
         rr, rec = self.rr, self.rec
         if self.robot:
             urdf = panda_urdf_path()
@@ -292,15 +296,8 @@ class RerunLogger:
                                                        parent_frame=WORLD_FRAME, child_frame="panda_link0"),
                     static=True)
         s = self.shapes
-        for e, fill, line in (("world/object", "solid", None),
-                              ("world/estimate", "transparentfillmajorwireframe", 0.0012),
-                              ("world/target", "majorwireframe", 0.0015)):
-            lr = None if line is None else [line]
-            rec.log(f"{e}/housing", rr.Cylinders3D.from_fields(lengths=[s["housing_length"]], radii=[s["housing_radius"]],
-                                                                centers=[s["housing_center"]], fill_mode=fill,
-                                                                line_radii=lr, show_labels=True), static=True)
-            rec.log(f"{e}/flange", rr.Boxes3D.from_fields(half_sizes=[s["flange_half_sizes"]], centers=[s["flange_center"]],
-                                                           fill_mode=fill, radii=lr, show_labels=True), static=True)
+        self._part("world/object", "solid", None)
+        self._part("world/estimate", "transparentfillmajorwireframe", 0.0012)
         rec.log("world/object/housing", rr.Cylinders3D.from_fields(colors=[TRUE_RGBA]), static=True)
         rec.log("world/object/flange", rr.Boxes3D.from_fields(colors=[TRUE_RGBA]), static=True)
         # labels stacked above the part (body z points down when upright), so that they do not
@@ -309,15 +306,7 @@ class RerunLogger:
                                                   labels=["true object"], show_labels=True), static=True)
         rec.log("world/estimate/label", rr.Points3D.from_fields(positions=[s["label_high"]], radii=[0.002],
                                                                 labels=["estimate"], show_labels=True), static=True)
-        r = self.threshold_m
-        # the acceptance region drawn as a disc of radius threshold around the goal position (f_a
-        # also charges 10 cm per radian of rotation error, so the disc is the zero-rotation bound)
-        rec.log("world/target/acceptance", rr.Ellipsoids3D.from_fields(half_sizes=[(r, r, 0.0015)],
-                                                                        centers=[s["ground_below_com"]],
-                                                                        fill_mode="solid"), static=True)
-        rec.log("world/verdict", rr.Points3D.from_fields(radii=[0.004], show_labels=True), static=True)
-        for e, size in (("world/target", 0.08), ("world/grasp", 0.05), ("world/place", 0.05)):
-            rec.log(e, rr.TransformAxes3D(size), static=True)
+        rec.log("world/grasp", rr.TransformAxes3D(0.05), static=True)
         for key, (group, leaf, label) in _SIGMA_AXES.items():
             rec.log(f"metrics/{group}/{leaf}", rr.SeriesLines(names=[label], colors=[_AXIS_RGBA[leaf]], widths=[2.0]),
                     static=True)
@@ -330,6 +319,29 @@ class RerunLogger:
         for leaf, label, rgba in (("accuracy", "accuracy", (120, 200, 255, 255)), ("brier", "Brier", (240, 200, 60, 255)),
                                   ("calibration_error_last100", "|calibration gap| (last 100)", (200, 120, 255, 255))):
             rec.log(f"metrics/running/{leaf}", rr.SeriesLines(names=[label], colors=[rgba]), static=True)
+
+    def _part(self, entity: str, fill: str, line_radius_m: float | None) -> None:
+        s, rr, lr = self.shapes, self.rr, None if line_radius_m is None else [line_radius_m]
+        self.rec.log(f"{entity}/housing", rr.Cylinders3D.from_fields(
+            lengths=[s["housing_length"]], radii=[s["housing_radius"]], centers=[s["housing_center"]], fill_mode=fill,
+            line_radii=lr), static=True)
+        self.rec.log(f"{entity}/flange", rr.Boxes3D.from_fields(
+            half_sizes=[s["flange_half_sizes"]], centers=[s["flange_center"]], fill_mode=fill, radii=lr), static=True)
+
+    def _declare_goal(self) -> None:
+        """The goal's static shapes, once, when its first pose is logged."""
+        if self._goal_declared:
+            return
+        self._goal_declared = True
+        rr, rec, r = self.rr, self.rec, self.threshold_m
+        self._part("world/target", "majorwireframe", 0.0015)
+        # the acceptance region drawn as a disc of radius threshold around the goal position (f_a
+        # also charges 10 cm per radian of rotation error, so the disc is the zero-rotation bound)
+        rec.log("world/target/acceptance", rr.Ellipsoids3D.from_fields(
+            half_sizes=[(r, r, 0.0015)], centers=[self.shapes["ground_below_com"]], fill_mode="solid"), static=True)
+        rec.log("world/verdict", rr.Points3D.from_fields(radii=[0.004], show_labels=True), static=True)
+        for e, size in (("world/target", 0.08), ("world/place", 0.05)):
+            rec.log(e, rr.TransformAxes3D(size), static=True)
 
     def _declare_series(self, column: str) -> str:
         leaf, label = probability_series(column)
@@ -361,7 +373,7 @@ class RerunLogger:
                               columns=self.rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
     def _paint(self, ids, sim_s, success: Sequence[bool | None], verdicts: Sequence[str], goal_pos=None) -> None:
-        """Ghost and goal colours by outcome, per interaction; the verdict as a label above
+        """Ghost and goal colours by outcome, per interaction; the verdict as a label beside
         the goal position (`goal_pos`, (n, 3) world), when known."""
         rr, idx = self.rr, self._idx(ids, sim_s)
         ghost = np.array([GHOST_RGBA[s] for s in success], dtype=np.uint8)
@@ -407,6 +419,7 @@ class RerunLogger:
     def send_goals(self, ids, starts, est_pose, true_pose, desired_pose) -> None:
         """Per interaction at its start: the goal ξ_d and the planned place frame, painted pending."""
         ids = np.asarray(ids)
+        self._declare_goal()
         self._poses("world/target", ids, starts, desired_pose)
         if est_pose is not None:
             self._poses("world/place", ids, starts, _planned_place(np.asarray(est_pose).reshape(-1, 7),
@@ -474,9 +487,11 @@ class RerunLogger:
         self._sigma[i] = np.asarray(det.sigma, dtype=np.float64)
         start = self._start(i)
         self.send_detections([i], est[None], self._sigma[i][None])
+        goal = None
         if self._desired is not None:  # the goal of the previous interaction, until this one's outcome says
             self._poses("world/target", [i], [start], self._desired)
-            self._paint([i], [start], [None], [_verdict(None, threshold_m=self.threshold_m)], self._desired[None, :3])
+            goal = self._desired[None, :3]
+        self._paint([i], [start], [None], [_verdict(None, threshold_m=self.threshold_m)], goal)
         self._document_now(i, start)
 
     def log_prediction(self, pred) -> None:
@@ -498,8 +513,13 @@ class RerunLogger:
         end = max(self._clock_s, self._start(i))
         true = out.true_start_pose.as_array()
         desired = out.desired_pose.as_array()
-        self._desired = desired
         est = self._est.get(i)
+        if self._desired is None:  # the first goal: its shapes, and its pose back to this interaction's start
+            self._declare_goal()
+            start = self._start(i)
+            self._poses("world/target", [i], [start], desired)
+            self._paint([i], [start], [None], [_verdict(None, threshold_m=self.threshold_m)], desired[None, :3])
+        self._desired = desired
         text = _line(i, p, rec, status, bool(out.success), out.failure_mode, out.fa_distance_m)
         # running metrics need the history: compute on the whole sequence, send the last row
         acc, brier, gap = _running(np.array(self._p), np.array(self._y))
