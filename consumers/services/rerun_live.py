@@ -5,8 +5,8 @@ each through `RerunLogger` on one thread (rerun's stream is not shared across th
 here). Target: ``save:FILE`` (an .rrd), ``spawn`` (a viewer; needs a display) or
 ``connect:ADDR``. `open_recording` sends the imrisk blueprint first (the same layout as
 ``imrisk replay --rrd``), and the entities, frames and timelines are those of
-`imrisk.consumers.analysis.rerun_log`; the goal is drawn from the second interaction on
-(its pose arrives with the first outcome).
+`imrisk.consumers.analysis.rerun_log`; the goal appears with the first outcome (which
+carries its pose), back-dated to that interaction's start.
 """
 
 from __future__ import annotations
