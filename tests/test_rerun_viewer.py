@@ -5,14 +5,15 @@ screenshots show a scene (skipped, saying why, where no Vulkan device can be had
 from __future__ import annotations
 
 import numpy as np
+import psutil
 import pytest
 from PIL import Image
 from rerun.chunk import RrdReader
 
 from imrisk.consumers.analysis.rerun_blueprint import WORLD_FRAME
 from imrisk.consumers.analysis.rerun_log import record_mission
-from imrisk.consumers.analysis.rerun_viewer import (HeadlessViewer, ViewerUnavailable, mission_moments,
-                                                    vulkan_available)
+from imrisk.consumers.analysis.rerun_viewer import (HeadlessViewer, ViewerUnavailable, group_alive,
+                                                    mission_moments, vulkan_available)
 from imrisk.producers.synthetic import write_mission
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
@@ -80,8 +81,13 @@ def test_no_view_reports_an_error_and_the_screenshots_show_the_scene(recording, 
         assert [m.name for m in moments][:2] == ["approach", "place"] and len(moments) == 3
         shots = {m.name: v.screenshot(tmp_path / f"{m.name}.png", timeline=m.timeline, sequence=m.sequence,
                                       duration_s=m.duration_s) for m in moments}
+        wrapper = psutil.Process(v.proc.pid)
+        binary = wrapper.children(recursive=True)  # `rerun` is a Python wrapper around the viewer binary
+        assert binary
     finally:
         v.close()
+    assert not group_alive(wrapper.pid)
+    assert not [b for b in binary if b.is_running() and b.status() != psutil.STATUS_ZOMBIE]  # nothing left running
     scenes = {k: scene_pixels(p) for k, p in shots.items()}
     # measured on a real mission at this camera: the arm, part and goal cover ~12 % of the scene
     # (std ≈ 45); the same recording without the robot ~1 % (std ≈ 8–12); an empty view less

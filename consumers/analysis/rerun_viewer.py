@@ -15,7 +15,9 @@ cannot start (`ViewerUnavailable`). Waiting is bounded: every wait polls at most
 from __future__ import annotations
 
 import glob
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -26,7 +28,7 @@ from pathlib import Path
 from imrisk.schemas.errors import ImriskError
 
 __all__ = ["HeadlessViewer", "ViewerUnavailable", "Moment", "mission_moments", "save_screenshots",
-           "vulkan_available", "rerun_executable"]
+           "vulkan_available", "rerun_executable", "group_alive"]
 
 _ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
 
@@ -46,6 +48,17 @@ def rerun_executable() -> str | None:
     return str(here) if here.exists() else shutil.which("rerun")
 
 
+def group_alive(pgid: int) -> bool:
+    """True while any process of group `pgid` exists (zombies included)."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -55,8 +68,8 @@ def _free_port() -> int:
 class HeadlessViewer:
     """A headless rerun viewer showing one .rrd file; use as a context manager.
 
-    On exit the viewer process (and only it) is terminated. `log` holds the viewer's
-    stdout/stderr file for diagnosis."""
+    On exit the viewer's process group (the ``rerun`` wrapper and the viewer binary it
+    starts, nothing else) is terminated. `log` holds the viewer's stdout/stderr for diagnosis."""
 
     def __init__(self, rrd: str | Path, *, port: int | None = None, timeout_s: float = 60.0,
                  log: str | Path | None = None):
@@ -77,8 +90,10 @@ class HeadlessViewer:
         from rerun.experimental import ViewerClient
 
         with open(self.log, "wb") as out:
+            # its own process group: the ``rerun`` entry point is a Python wrapper that starts the
+            # viewer binary as a child, and terminating the wrapper alone leaves the viewer running
             self.proc = subprocess.Popen([exe, "--headless", "--port", str(self.port), str(self.rrd)],
-                                         stdout=out, stderr=subprocess.STDOUT)
+                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.monotonic() + self.timeout_s
         last: Exception | None = None
         while time.monotonic() < deadline:
@@ -102,13 +117,27 @@ class HeadlessViewer:
         self.close()
 
     def close(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
+        """Terminate the viewer's process group (the wrapper and the viewer binary it started):
+        SIGTERM, then SIGKILL if anything of it is left after 10 s."""
+        if self.proc is None:
+            return
+        pgid = self.proc.pid  # start_new_session: the group id is the wrapper's pid
+        try:
+            os.killpg(pgid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            self.proc.poll()  # reap the wrapper, or its zombie keeps the group alive
+            if not group_alive(pgid):
+                break
+            time.sleep(0.1)
+        else:
             try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
+                os.killpg(pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self.proc.wait(timeout=10)
         self.proc = None
 
     # ------------------------------------------------------------------ queries
