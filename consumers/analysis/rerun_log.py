@@ -100,10 +100,10 @@ _P_RGBA = {"gnb": (240, 200, 60, 255), "calibrated": (120, 200, 255, 255), "publ
 
 # `part_shapes(imrisk.producers.task.FLANGE_PART)` (analysis may not import producers: the
 # folders import one way); tests/test_rerun_replay.py asserts that the two agree
-PART_SHAPES_M = {"housing_center": [-0.016983, 0.0, -0.001306], "housing_length": 0.045, "housing_radius": 0.035,
-                 "flange_center": [0.048017, 0.0, 0.003694], "flange_half_sizes": [0.035, 0.0125, 0.0175],
-                 "ground_below_com": [0.0, 0.0, 0.021194], "label_low": [-0.016983, 0.0, -0.043806],
-                 "label_high": [-0.016983, 0.0, -0.113806]}
+PART_SHAPES_M = {"housing_center": [-0.025284, 0.0, -0.001945], "housing_length": 0.045, "housing_radius": 0.035,
+                 "flange_center": [0.039716, 0.0, 0.003055], "flange_half_sizes": [0.035, 0.0225, 0.0175],
+                 "ground_below_com": [0.0, 0.0, 0.020555], "label_low": [-0.025284, 0.0, -0.044445],
+                 "label_high": [-0.025284, 0.0, -0.114445]}
 
 
 def probability_series(column: str) -> tuple[str, str]:
