@@ -5,7 +5,7 @@ The robot plans from the ESTIMATED start pose only; physics acts on the TRUE par
 One interaction (:meth:`Simulator.run`)
     0. reset (deterministic, see :meth:`World.reset`): part at the true pose, arm
        *teleported* to the pre-grasp pose 8 cm above the estimated grasp (the
-       free-space approach is not simulated), fingers open;
+       free-space approach is not simulated), fingers open to ``open_width_m`` (8 cm);
     1. guarded descent to the grasp pose (0.30 s); the descent stops when the
        robot pushes on the ground or the part with more than ``stop_force_n``
        (20 N) - a collision reflex, since physics alone lets fingers dig into the
@@ -41,10 +41,17 @@ Settings (configuration key ``panda-pybullet-v2``, :class:`SimConfig`): dt = 1/2
 the grasp geometry is :class:`imrisk.producers.task.FlangePart`'s, chosen with
 ``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``).
 
-Campaign (1000 sampled interactions, ``plan_detections`` as ``imrisk mission run``
-draws them, in-process): seed 0: 636 successes, GNB prequential accuracy 0.685
-(paper: 641, 0.67); seeds 1 and 2: see ``ops/bench/results/campaign.md``.  Failures
-are ~95 % ``missed_grasp`` (the rest ``inaccurate``, a few ``dropped``).
+Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the detections
+``imrisk mission run --seed S`` draws, in-process; ``ops/bench/results/campaign.md``):
+
+====  =========  ============  ==================  =========================
+seed  successes  GNB accuracy  FF / FS / SF / SS   failures
+====  =========  ============  ==================  =========================
+0     636        0.685         159 / 204 / 110 / 525  missed 349, inaccurate 14, dropped 1
+1     679        0.727         114 / 206 / 64 / 604   missed 298, inaccurate 21, dropped 2
+2     646        0.710         171 / 182 / 107 / 538  missed 336, inaccurate 17, dropped 1
+mean  653.7      0.708         paper: 641, 0.671, 127 / 231 / 98 / 543
+====  =========  ============  ==================  =========================
 
 Fidelity: success/failure agreement between v2 and ``v2-fine`` (dt/2 = 1/480 s, the
 same control rate) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
