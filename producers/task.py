@@ -173,6 +173,13 @@ class FlangePart:
     * ``grasp_tip_h_m`` 1.5 cm: 2 cm of the 3.5 cm flange between the pads; an estimate
       more than ~1.75 cm too high closes the fingers above the flange.
 
+    What the study shows (one parameter at a time from this default, 120 interactions per
+    value, seed 7): the success rate moves with the flange width (0.75 at 2.5 cm, 0.62 at
+    4.5 cm, 0.57 at 5.5 cm), the pre-grasp opening (0.38 at 6 cm) and the fingertip height
+    (0.66 at 0.5-1 cm, 0.50 at 2.5 cm), less with the grasp position (0.67 at 6.5 cm, 0.58
+    at 9.5 cm); friction 0.3-1.0, pad width 12-30 mm, approach height 4-12 cm, descent
+    0.15-0.6 s, the 5-100 N guard and 10-70 N grip move it by at most 2 points.
+
     Together these put the campaign near the paper's 641/1000 with every parameter
     inside its plausible range (v1 — flange 2.5 cm wide, pads at u 8.5 cm, tips 1 cm —
     tolerated ~2.5 cm on every axis and gave 782–806).  Nothing else changed: no
