@@ -24,9 +24,10 @@ from .errors import SchemaError
 from .events import (
     EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
 )
+from .vocabulary import FAILURE_MODES
 
 MEDIA_TYPE = "application/vnd.apache.arrow.stream"
-SUPPORTED_VERSIONS = (1,)
+SUPPORTED_VERSIONS = (1, 2)
 QUAT_TOL = 1e-6
 _ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
@@ -47,7 +48,7 @@ class Col:
     name: str
     type: pa.DataType
     nullable: bool = False
-    check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov"
+    check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov" | "failure_mode"
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,9 @@ def _scalar(attr, typ, nullable=False, check=None) -> Part:
     return Part(attr, (Col(attr, typ, nullable, check),))
 
 
-def _pose(attr, prefix) -> Part:
-    return Part(attr, tuple(Col(prefix + n, F64) for n in POSE_NAMES), "pose")
+def _pose(attr, prefix, nullable=False) -> Part:
+    """A pose as 7 float columns; a nullable pose is all null (absent) or all set."""
+    return Part(attr, tuple(Col(prefix + n, F64, nullable) for n in POSE_NAMES), "pose")
 
 
 ENVELOPE = (
@@ -95,7 +97,7 @@ PAYLOAD: dict[str, tuple[Part, ...]] = {
         _scalar("reason", STR), _scalar("protocol", STR),
     ),
     "outcome": (
-        _scalar("success", BOOL), _scalar("failure_mode", STR),
+        _scalar("success", BOOL), _scalar("failure_mode", STR, check="failure_mode"),
         _scalar("fa_distance_m", F64, check="nonneg"),
         _pose("end_pose", "end_"), _pose("desired_pose", "desired_"), _pose("true_start_pose", "true_"),
         _scalar("sim_steps", U32), _scalar("worker", STR),
@@ -126,17 +128,40 @@ PAYLOAD: dict[str, tuple[Part, ...]] = {
     ),
 }
 
-_PARTS: dict[str, tuple[Part, ...]] = {k: ENVELOPE + v for k, v in PAYLOAD.items()}
+# Version 2, additive: new columns go at the end of their kind; Outcome's simulation
+# columns become nullable (a real operation has no f_a distance, poses or physics steps).
+PAYLOAD_V2: dict[str, tuple[Part, ...]] = dict(PAYLOAD)
+PAYLOAD_V2["detection"] = PAYLOAD["detection"] + (_scalar("sensor_t_ns", I64, True),)
+PAYLOAD_V2["outcome"] = (
+    _scalar("success", BOOL), _scalar("failure_mode", STR, check="failure_mode"),
+    _scalar("fa_distance_m", F64, True, "nonneg"),
+    _pose("end_pose", "end_", True), _pose("desired_pose", "desired_", True),
+    _pose("true_start_pose", "true_", True),
+    _scalar("sim_steps", U32, True), _scalar("worker", STR),
+    _scalar("reported_by", STR, True), _scalar("note", STR, True),
+)
+
+_BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
+_PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
+    (k, ver): ENVELOPE + v for ver, payload in _BY_VERSION.items() for k, v in payload.items()}
+_PARTS: dict[str, tuple[Part, ...]] = {k: _PARTS_V[(k, SCHEMA_VERSION)] for k in PAYLOAD}
 _SCHEMAS: dict[str, pa.Schema] = {}
 
 
+def _parts(kind: str, version: int = SCHEMA_VERSION) -> tuple[Part, ...]:
+    return _PARTS_V[(kind, version)]
+
+
 def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
-    """The Arrow schema of `kind` (with its kind/version metadata)."""
+    """The Arrow schema of `kind` in `version` (with its kind/version metadata)."""
     key = f"{kind}@{version}"
     if key not in _SCHEMAS:
         if kind not in _PARTS:
             raise SchemaError(f"known kinds: {', '.join(_PARTS)}", reason="unknown_kind", field="imrisk.kind", value=kind)
-        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS[kind] for c in p.cols]
+        if version not in SUPPORTED_VERSIONS:
+            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
+                              field="imrisk.schema_version", value=version)
+        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _parts(kind, version) for c in p.cols]
         _SCHEMAS[key] = pa.schema(fields, metadata={"imrisk.kind": kind, "imrisk.schema_version": str(version)})
     return _SCHEMAS[key]
 
@@ -168,7 +193,8 @@ def _row(ev: Event, parts: Sequence[Part]) -> dict[str, Any]:
         if p.shape == "scalar":
             row[p.attr] = v
         elif p.shape == "pose":
-            for c, x in zip(p.cols, (v.x_m, v.y_m, v.z_m, v.qx, v.qy, v.qz, v.qw)):
+            vals = (None,) * 7 if v is None else (v.x_m, v.y_m, v.z_m, v.qx, v.qy, v.qz, v.qw)
+            for c, x in zip(p.cols, vals):
                 row[c.name] = x
         elif p.shape == "sigma":
             for c, x in zip(p.cols, v):
@@ -248,17 +274,17 @@ def _check_floats(name: str, arr: np.ndarray, check: str | None) -> None:
             raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=_first_bad(bad, arr))
 
 
-def _plan(kind: str):
-    """Per kind: (name, nullable, check, is_float, is_list) for every column, computed once."""
-    plan = _PLANS.get(kind)
+def _plan(kind: str, version: int = SCHEMA_VERSION):
+    """Per kind and version: (name, nullable, check, is_float, is_list) for every column, computed once."""
+    plan = _PLANS.get((kind, version))
     if plan is None:
-        plan = _PLANS[kind] = tuple(
+        plan = _PLANS[(kind, version)] = tuple(
             (c.name, c.nullable, c.check, c.type == F64, pa.types.is_list(c.type) and c.check != "cov")
-            for p in _PARTS[kind] for c in p.cols)
+            for p in _parts(kind, version) for c in p.cols)
     return plan
 
 
-_PLANS: dict[str, tuple] = {}
+_PLANS: dict[tuple[str, int], tuple] = {}
 
 
 def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
@@ -275,12 +301,15 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
         raise SchemaError("must be 1-64 chars of [A-Za-z0-9._-]", reason="bad_key", field=name, value=v)
     elif check == "cov":
         check_covariance(v)
+    elif check == "failure_mode" and v not in FAILURE_MODES:
+        raise SchemaError(f"must be one of {', '.join(FAILURE_MODES)}", reason="out_of_range", field=name, value=v)
 
 
-def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None) -> None:
+def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None,
+                  version: int = SCHEMA_VERSION) -> None:
     """Value checks of the contract on rows (dicts of column → Python value) of `kind`."""
-    plan = _plan(kind)
-    poses = [p for p in _PARTS[kind] if p.shape == "pose"]
+    plan = _plan(kind, version)
+    poses = [p for p in _parts(kind, version) if p.shape == "pose"]
     for row in rows:
         for name, nullable, check, is_float, is_list in plan:
             v = row[name]
@@ -293,7 +322,13 @@ def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | N
             raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
                               field="schema_version", value=row["schema_version"])
         for p in poses:
-            q = [row[c.name] for c in p.cols[3:]]
+            vals = [row[c.name] for c in p.cols]
+            if all(x is None for x in vals):
+                continue  # an absent pose (nullable: the null check above let it through)
+            if any(x is None for x in vals):
+                bad = next(c.name for c, x in zip(p.cols, vals) if x is None)
+                raise SchemaError("a pose is all null (absent) or all set", reason="null", field=bad, value=None)
+            q = vals[3:]
             norm = math.sqrt(sum(x * x for x in q))
             if abs(norm - 1.0) > QUAT_TOL:
                 raise SchemaError(f"quaternion norm {norm:.9g} is not 1 (tol {QUAT_TOL})",
@@ -365,7 +400,8 @@ def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
         if p.shape == "scalar":
             kw[p.attr] = row[p.attr]
         elif p.shape == "pose":
-            kw[p.attr] = Pose(*(row[c.name] for c in p.cols))
+            vals = [row[c.name] for c in p.cols]
+            kw[p.attr] = None if vals[0] is None else Pose(*vals)
         elif p.shape == "sigma":
             kw[p.attr] = tuple(row[c.name] for c in p.cols)
         else:
@@ -412,8 +448,8 @@ def _decode(payload, expect_kind: str | None) -> list[Event]:
         raise SchemaError("payload holds no event", reason="empty", field="payload", value=0)
     names = schema.names  # column by column is ~40 % cheaper than Table.to_pylist here (measured)
     rows = [dict(zip(names, vals)) for b in batches for vals in zip(*[c.to_pylist() for c in b.columns])]
-    validate_rows(rows, kind, table)
-    parts = _PARTS[kind]
+    validate_rows(rows, kind, table, version)
+    parts = _parts(kind, version)  # a v1 payload leaves the v2 fields at their defaults (null)
     return [_event(kind, parts, r) for r in rows]
 
 

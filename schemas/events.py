@@ -7,7 +7,9 @@ Every event carries this envelope (docs/architecture.md):
   publisher assigns it);
 - ``mission_id``; ``interaction_id``: uint64, the interaction's ordinal in its mission
   (mission order = interaction_id order; 0 for events not about one interaction);
-- ``t_ns``: UTC wall time in integer nanoseconds at creation; ``schema_version``.
+- ``t_ns``: UTC wall time in integer nanoseconds at creation/publication (never a
+  sensor's or a simulator's clock: a sensor stamp has its own field,
+  ``Detection.sensor_t_ns``); ``schema_version``.
 
 ``(mission, kind, source, seq)`` is an event's identity (DESIGN's ``(source, seq)``
 per stream). Units are in the names (``_m``, ``_rad``,
@@ -25,7 +27,10 @@ import numpy as np
 
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""Version 2 (additive over 1): Outcome's simulation fields are nullable and it gains
+``reported_by`` and ``note``; Detection gains ``sensor_t_ns``. Version-1 payloads and
+segments still decode (the new fields are null)."""
 
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
@@ -92,6 +97,9 @@ class Detection(Event):
     ``sigma``: 6 standard deviations (x y z in m, roll pitch yaw in rad; eq. 2), the
     classifier's features. ``covariance``: optional full 6x6 row-major (36 values, same
     axis order). ``n_candidates``: pose candidates behind the estimate (0 = not a set).
+    ``sensor_t_ns``: the sensor's own stamp of the estimate (e.g. a ROS header.stamp, which
+    may be sim time), integer ns on the sensor's clock, or None; ``t_ns`` stays the UTC
+    wall time of publication.
     """
 
     KIND: ClassVar[str] = "detection"
@@ -105,6 +113,7 @@ class Detection(Event):
     n_candidates: int = 0
     perception: str = "sampled"
     frame_id: str = "world"
+    sensor_t_ns: int | None = None
 
     @property
     def model_key(self) -> str:
@@ -144,21 +153,29 @@ class Prediction(Event):
 class Outcome(Event):
     """What happened: f_a (eq. 5-6) applied to the end pose, and how it failed.
 
-    ``failure_mode``: "none", "missed_grasp", "dropped", "inaccurate", "tipped", or
-    "aborted" (the task was not executed). ``fa_distance_m``: the acceptance distance.
-    ``true_start_pose`` is known in simulation; a real operation may repeat the estimate.
+    ``failure_mode``: one of `vocabulary.FAILURE_MODES`: "none" (success), the
+    simulator's "missed_grasp", "dropped", "inaccurate", "tipped", or "aborted" (the task
+    was not executed: never learned) and "unknown" (it failed, nobody can tell how).
+
+    The simulation fields are None for a real operation (schema v2): ``fa_distance_m``
+    (the acceptance distance), the end/desired/true start poses and ``sim_steps``.
+    ``worker``: who executed it; ``reported_by``: who reported it (an operator, a vessel
+    system); ``note``: free text. A real Outcome needs only the envelope, ``success`` and
+    ``failure_mode``.
     """
 
     KIND: ClassVar[str] = "outcome"
 
     success: bool
     failure_mode: str
-    fa_distance_m: float
-    end_pose: Pose
-    desired_pose: Pose
-    true_start_pose: Pose
-    sim_steps: int = 0
+    fa_distance_m: float | None = None
+    end_pose: Pose | None = None
+    desired_pose: Pose | None = None
+    true_start_pose: Pose | None = None
+    sim_steps: int | None = None
     worker: str = ""
+    reported_by: str | None = None
+    note: str | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

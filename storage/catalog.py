@@ -82,7 +82,8 @@ SELECT d.mission_id, d.interaction_id, d.object_key, d.task_key, d.config_key, d
        o.true_x_m, o.true_y_m, o.true_z_m, o.true_qx, o.true_qy, o.true_qz, o.true_qw,
        o.end_x_m, o.end_y_m, o.end_z_m, o.end_qx, o.end_qy, o.end_qz, o.end_qw,
        o.desired_x_m, o.desired_y_m, o.desired_z_m,
-       o.worker, o.sim_steps, o.t_ns AS outcome_t_ns
+       o.worker, o.sim_steps, o.reported_by, o.note, o.t_ns AS outcome_t_ns,
+       d.sensor_t_ns AS detection_sensor_t_ns
 FROM d
 LEFT JOIN p USING (mission_id, interaction_id)
 LEFT JOIN o USING (mission_id, interaction_id)

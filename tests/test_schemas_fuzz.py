@@ -41,7 +41,7 @@ def _bad_value_payload(rng: random.Random, kind: str) -> bytes:
         col = pa.array([rng.choice(["", "a/b", "x*", "with space", "é", "a" * 65])], pa.string())
     else:
         name = "schema_version"
-        col = pa.array([rng.choice([0, 2, 99, 65535])], pa.uint16())
+        col = pa.array([rng.choice([0, 3, 99, 65535])], pa.uint16())
     i = table.schema.get_field_index(name)
     return _ipc(table.set_column(i, table.schema.field(i), col))
 

@@ -9,10 +9,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from imrisk.schemas import (
-    Detection, Outcome, Pose, Prediction, SchemaError, Trajectory, arrow_schema, decode, decode_one, encode,
+    SCHEMA_VERSION, Detection, Outcome, Pose, Prediction, SchemaError, Trajectory, arrow_schema, decode, decode_one, encode,
     event_key, parse_event_key,
 )
 from imrisk.schemas.testing import example_events
+from imrisk.schemas.vocabulary import FAILURE_MODES
 
 ids = st.from_regex(r"^[A-Za-z0-9._-]{1,20}$", fullmatch=True)
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -45,7 +46,8 @@ def detections(draw):
     cov = draw(st.none() | st.just(tuple(float(i == j) * 0.01 for i in range(6) for j in range(6))))
     return Detection(**envelope(draw), object_key=draw(ids), task_key=draw(ids), config_key=draw(ids),
                      estimated_pose=draw(poses()), sigma=sigma, covariance=cov,
-                     n_candidates=draw(st.integers(0, 2**32 - 1)), perception=draw(st.text(max_size=10)))
+                     n_candidates=draw(st.integers(0, 2**32 - 1)), perception=draw(st.text(max_size=10)),
+                     sensor_t_ns=draw(st.none() | st.integers(-2**63, 2**63 - 1)))
 
 
 probs = st.none() | st.floats(0, 1)
@@ -63,9 +65,11 @@ def predictions(draw):
 
 @st.composite
 def outcomes(draw):
-    return Outcome(**envelope(draw), success=draw(st.booleans()), failure_mode=draw(st.text(max_size=12)),
-                   fa_distance_m=draw(st.floats(0, 100)), end_pose=draw(poses()), desired_pose=draw(poses()),
-                   true_start_pose=draw(poses()), sim_steps=draw(st.integers(0, 2**32 - 1)), worker=draw(st.text()))
+    return Outcome(**envelope(draw), success=draw(st.booleans()), failure_mode=draw(st.sampled_from(FAILURE_MODES)),
+                   fa_distance_m=draw(st.none() | st.floats(0, 100)), end_pose=draw(st.none() | poses()),
+                   desired_pose=draw(st.none() | poses()), true_start_pose=draw(st.none() | poses()),
+                   sim_steps=draw(st.none() | st.integers(0, 2**32 - 1)), worker=draw(st.text()),
+                   reported_by=draw(st.none() | st.text(max_size=12)), note=draw(st.none() | st.text(max_size=40)))
 
 
 @st.composite
@@ -97,7 +101,7 @@ def test_example_of_each_kind_roundtrips(kind):
 def test_schema_carries_kind_and_version_metadata():
     s = arrow_schema("detection")
     assert s.metadata[b"imrisk.kind"] == b"detection"
-    assert s.metadata[b"imrisk.schema_version"] == b"1"
+    assert s.metadata[b"imrisk.schema_version"] == str(SCHEMA_VERSION).encode()
     assert s.names[:6] == ["source", "seq", "mission_id", "interaction_id", "t_ns", "schema_version"]
 
 
@@ -126,3 +130,73 @@ def test_encode_refuses_invalid_values_naming_the_field():
     with pytest.raises(SchemaError) as e:
         encode(replace(d, sigma=(math.nan, 0, 0, 0, 0, 0)))
     assert e.value.reason == "non_finite" and e.value.field == "sigma_x_m"
+
+
+# ----------------------------------------------------------------------------- schema version 2
+
+def _ipc(table) -> bytes:
+    import pyarrow as pa
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as w:
+        w.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def test_v2_real_outcome_needs_no_simulation_fields():
+    oc = Outcome(mission_id="m-1", interaction_id=3, source="operator", seq=1, success=False,
+                 failure_mode="unknown", reported_by="operator-anna", note="gripper slipped?")
+    back = decode_one(encode(oc))
+    assert back == oc
+    assert back.fa_distance_m is None and back.end_pose is None and back.sim_steps is None
+
+
+@pytest.mark.parametrize("mode", ["failed", "", "None", "Dropped"])
+def test_failure_mode_outside_the_vocabulary_is_rejected(mode):
+    oc = Outcome(mission_id="m-1", interaction_id=1, source="op", seq=1, success=False, failure_mode=mode)
+    with pytest.raises(SchemaError) as e:
+        encode(oc)
+    assert e.value.reason == "out_of_range" and e.value.field == "failure_mode" and e.value.value == mode
+
+
+def test_a_half_null_pose_is_rejected():
+    import pyarrow as pa
+    oc = Outcome(mission_id="m-1", interaction_id=1, source="op", seq=1, success=True, failure_mode="none",
+                 end_pose=Pose(0.8, 0.05, 0.02))
+    row = arrow_schema("outcome")
+    table = pa.Table.from_pylist([{**{f.name: None for f in row}, **_row_of(oc), "end_qw": None}], schema=row)
+    with pytest.raises(SchemaError) as e:
+        decode(_ipc(table))
+    assert e.value.reason == "null" and e.value.field == "end_qw"
+
+
+def _row_of(ev):
+    from imrisk.schemas.codec import to_table
+    return to_table([ev]).to_pylist()[0]
+
+
+@pytest.mark.parametrize("kind", ["detection", "outcome"])
+def test_v1_payloads_still_decode_with_the_new_fields_null(kind):
+    import pyarrow as pa
+    ev = example_events()[kind]
+    v1 = arrow_schema(kind, 1)
+    row = {k: v for k, v in _row_of(ev).items() if k in v1.names}
+    row["schema_version"] = 1
+    back = decode_one(_ipc(pa.Table.from_pylist([row], schema=v1)))
+    assert back.schema_version == 1
+    if kind == "detection":
+        assert back.sensor_t_ns is None and back.sigma == ev.sigma
+    else:
+        assert back.reported_by is None and back.note is None and back.end_pose == ev.end_pose
+
+
+def test_v1_outcome_with_a_null_pose_is_still_rejected():
+    """Version 1 did not allow nulls there; a v1 payload is judged by v1's rules."""
+    import pyarrow as pa
+    ev = example_events()["outcome"]
+    v1 = arrow_schema("outcome", 1)
+    row = {k: v for k, v in _row_of(ev).items() if k in v1.names}
+    row["schema_version"] = 1
+    row["fa_distance_m"] = None
+    with pytest.raises(SchemaError) as e:
+        decode_one(_ipc(pa.Table.from_pylist([row], schema=v1)))
+    assert e.value.reason == "null" and e.value.field == "fa_distance_m"
