@@ -33,7 +33,7 @@ import pyarrow.parquet as pq
 
 from imrisk.consumers.core.prequential import prequential_numpy, prequential_river
 from imrisk.schemas.vocabulary import PAPER_XI0_POSE, S_EQ8
-from imrisk.schemas import SIGMA_NAMES, arrow_schema, from_table
+from imrisk.schemas import SCHEMA_VERSION, SIGMA_NAMES, arrow_schema, from_table
 from imrisk.storage.layout import mission_dir, segment_name
 
 __all__ = [
@@ -154,12 +154,15 @@ def _envelope(source: str, mission_id: str, n: int, t0_ns: int, dt_ns: int, lag_
     return {"source": pa.array([source] * n, pa.string()), "seq": pa.array(ids, pa.uint64()),
             "mission_id": pa.array([mission_id] * n, pa.string()), "interaction_id": pa.array(ids, pa.uint64()),
             "t_ns": pa.array(t0_ns + lag_ns + dt_ns * np.arange(n, dtype=np.int64), pa.int64()),
-            "schema_version": pa.array(np.ones(n, dtype=np.uint16), pa.uint16())}
+            "schema_version": pa.array(np.full(n, SCHEMA_VERSION, dtype=np.uint16), pa.uint16())}
 
 
 def _table(kind: str, cols: dict[str, pa.Array]) -> pa.Table:
+    """The columns given, nulls for the nullable ones not given (e.g. v2's real-operation fields)."""
     schema = arrow_schema(kind)
-    return pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
+    n = len(cols["seq"])
+    return pa.Table.from_arrays([cols[f.name] if f.name in cols or not f.nullable else pa.nulls(n, f.type)
+                                 for f in schema], schema=schema)
 
 
 def _pose_cols(prefix: str, poses: np.ndarray) -> dict[str, pa.Array]:
