@@ -68,7 +68,7 @@ def _caches(*kinds: str) -> tuple[str, ...]:
 HISTORY_TOKEN = ("imrisk/@history/*/*",)
 SIM_RUN = ("imrisk/@sim/*/run",)
 SIM_TOKEN = ("imrisk/@sim/*",)
-HISTORY = ("imrisk/*/history/*",)
+HISTORY = ("imrisk/*/history/**",)  # queries and their replies (…/<kind>/<source>/<seq>)
 RANK = ("imrisk/*/rank",)
 ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")  # `**` does not match `@` chunks
 

@@ -3,11 +3,14 @@
 Layout (see schemas/README.md):
 
     imrisk/<mission>/<kind>/<source>         events (kind: detection, prediction, outcome, ...)
-    imrisk/<mission>/history/<kind>          recorder's history queryable (?since=<seq>)
+    imrisk/<mission>/history/<kind>          recorder's history queryable (?since=<seq>;format=json|arrow)
+    imrisk/<mission>/history/<kind>/<source>/<first_seq>   its replies to a ``/**`` query
     imrisk/<mission>/rank                    predictor queryable: rank alternatives
     imrisk/@health/<component>               component health and counters
     imrisk/@cache/<mission>/<kind>/<source>  a publisher's recent payloads (?head, ?from=&to=)
     imrisk/@history/<mission|all>/<server>   liveliness: a history queryable serves that mission
+    imrisk/@sim/<scope>/<worker>             liveliness: a simulation worker (scope: a mission, or ``any``)
+    imrisk/@sim/<scope>/<worker>/run         its task queryable
 
 A mission or source id is one key chunk: 1-64 chars of ``[A-Za-z0-9._-]`` (no ``/``,
 no wildcards ``*``/``$``, no ``#``/``?``, not starting with ``@``).
@@ -25,7 +28,8 @@ EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "a
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
-    "parse_history_query",
+    "parse_history_query", "HistoryQuery", "history_pattern", "history_reply_key", "deadletter_key",
+    "sim_token", "sim_run_key", "sim_tokens", "parse_sim_token", "SIM_ANY",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
@@ -85,6 +89,24 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
 
 
+def history_pattern(mission_id: str | None) -> str:
+    """What a history server declares: ``imrisk/<m>/history/**`` (every kind, every reply key)."""
+    m = "*" if mission_id is None else check_id("mission_id", mission_id)
+    return f"{ROOT}/{m}/history/**"
+
+
+def history_reply_key(mission_id: str, kind: str, source: str, first_seq: int) -> str:
+    """The key of one history reply: the events of one source from `first_seq` on."""
+    return (f"{ROOT}/{check_id('mission_id', mission_id)}/history/{_check_kind(kind)}/"
+            f"{check_id('source', source)}/{int(first_seq)}")
+
+
+def deadletter_key(mission_id: str, source: str) -> str:
+    """Where the component `source` publishes what it rejected for `mission_id`:
+    ``imrisk/<mission>/deadletter/<source>`` (mission ``unknown`` when the key had none)."""
+    return event_key(mission_id, "deadletter", source)
+
+
 def rank_key(mission_id: str) -> str:
     return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
 
@@ -127,18 +149,43 @@ def history_tokens(mission_id: str | None) -> tuple[str, ...]:
     return (f"{ROOT}/@history/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@history/all/*")
 
 
-def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | None, str, int, str | None]:
-    """``imrisk/<mission>/history/<kind>`` + parameters → (mission, kind, since, source).
+@dataclass(frozen=True, slots=True)
+class HistoryQuery:
+    """A parsed history selector. ``mission_id`` None: every mission (``*``)."""
 
-    ``<mission>`` may be ``*``: every mission the server holds (mission None); then
-    ``since`` must be 0 (seqs count per mission)."""
+    mission_id: str | None
+    kind: str
+    since: int
+    source: str | None
+    fmt: str  # "json" | "arrow"
+
+
+HISTORY_FORMATS = ("json", "arrow")
+
+
+def parse_history_query(key_expr: str, params: dict[str, str]) -> HistoryQuery:
+    """A history selector → `HistoryQuery`, or SchemaError naming the part at fault.
+
+    Keys: ``imrisk/<mission>/history/<kind>`` (one reply), ``…/<kind>/**`` (one reply per
+    batch on `history_reply_key`), ``…/<kind>/<source>`` and ``…/<kind>/<source>/**`` (one
+    source). Parameters: ``since`` (seq, default 0), ``source`` (the same as the key's),
+    ``format`` (``json``, the default, or ``arrow``). ``<mission>`` may be ``*``: every
+    mission the server holds; then ``since`` must be 0 (seqs count per mission)."""
     parts = str(key_expr).split("/")
-    if len(parts) != 4 or parts[0] != "imrisk" or parts[2] != "history":
-        raise SchemaError("expected imrisk/<mission>/history/<kind>", reason="bad_key", field="key_expr", value=key_expr)
+    if not 4 <= len(parts) <= 6 or parts[0] != ROOT or parts[2] != "history":
+        raise SchemaError("expected imrisk/<mission>/history/<kind>[/<source>][/**]", reason="bad_key",
+                          field="key_expr", value=key_expr)
     mission = None if parts[1] == "*" else check_id("mission_id", parts[1])
     kind = parts[3]
     if kind not in EVENT_KINDS:
         raise SchemaError(f"must be one of {', '.join(EVENT_KINDS)} (no wildcards)", reason="bad_key", field="kind", value=kind)
+    tail = parts[4:]
+    if tail and tail[-1] in ("**", "*"):
+        tail = tail[:-1]
+    if len(tail) > 1 or (tail and tail[0] in ("*", "**")):
+        raise SchemaError("after the kind: a source, then optionally /**", reason="bad_key", field="key_expr",
+                          value=key_expr)
+    source = check_id("source", tail[0]) if tail else None
     raw = params.get("since", "0") or "0"
     try:
         since = int(raw)
@@ -146,10 +193,46 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> tuple[str | No
             raise ValueError
     except ValueError:
         raise SchemaError("must be an integer >= 0", reason="out_of_range", field="since", value=raw) from None
-    source = params.get("source") or None
-    if source is not None:
-        check_id("source", source)
+    p_source = params.get("source") or None
+    if p_source is not None:
+        check_id("source", p_source)
+        if source is not None and p_source != source:
+            raise SchemaError(f"the key names source {source}", reason="out_of_range", field="source", value=p_source)
+        source = p_source
+    fmt = params.get("format") or "json"
+    if fmt not in HISTORY_FORMATS:
+        raise SchemaError(f"must be one of {', '.join(HISTORY_FORMATS)}", reason="out_of_range", field="format",
+                          value=fmt)
     if mission is None and since:
         raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
                           value=raw)
-    return mission, kind, since, source
+    return HistoryQuery(mission, kind, since, source, fmt)
+
+
+# ----------------------------------------------------------------------------- simulation workers
+
+SIM_ANY = "any"
+
+
+def sim_token(worker: str, mission_id: str | None = None) -> str:
+    """The liveliness token of a simulation worker serving `mission_id` only (None: any mission)."""
+    scope = SIM_ANY if mission_id is None else check_id("mission_id", mission_id)
+    return f"{ROOT}/@sim/{scope}/{check_id('worker', worker)}"
+
+
+def sim_run_key(worker: str, mission_id: str | None = None) -> str:
+    """The task queryable of that worker."""
+    return sim_token(worker, mission_id) + "/run"
+
+
+def sim_tokens(mission_id: str) -> tuple[str, ...]:
+    """The token patterns of workers that may run `mission_id`'s tasks: its own and ``any``."""
+    return (f"{ROOT}/@sim/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@sim/{SIM_ANY}/*")
+
+
+def parse_sim_token(key: str) -> tuple[str | None, str]:
+    """A worker token → (mission it serves or None for any, worker id)."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "@sim":
+        raise SchemaError("expected imrisk/@sim/<scope>/<worker>", reason="bad_key", field="key_expr", value=key)
+    return (None if parts[2] == SIM_ANY else check_id("mission_id", parts[2])), check_id("worker", parts[3])

@@ -56,16 +56,47 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
         assert [(e.source, e.seq) for e in got] == [("cam-0", s) for s in range(1, 6)] + [("cam-1", s) for s in range(1, 26)]
         assert [e.seq for e in fetch_history(b, "m-1", "detection", since=20, source="cam-1")] == [21, 22, 23, 24, 25]
         assert fetch_history(b, "m-1", "outcome", since=25) == []
-        # replies are normal wire payloads on event keys: an Intake takes them as they come
-        import zenoh
-        intake = Intake()
-        for r in b.session.get("imrisk/m-1/history/outcome?since=0", accept_replies=zenoh.ReplyKeyExpr.ANY,
-                               consolidation=zenoh.ConsolidationMode.NONE, timeout=5):
-            intake.feed(r.ok.payload.to_bytes(), str(r.ok.key_expr))
-        assert intake.counters["in.outcome"] == 30 and intake.counters["rejects"] == 0
+        # format=arrow replies are normal wire payloads, one per batch on its own key
+        from imrisk.schemas import decode
+        got = []
+        for r in b.session.get("imrisk/m-1/history/outcome/**?since=0;format=arrow", timeout=5):
+            assert str(r.ok.key_expr).startswith("imrisk/m-1/history/outcome/")
+            got += decode(r.ok.payload.to_bytes(), expect_kind="outcome")
+        assert len(got) == 30
         with pytest.raises(StoreError) as e:
             fetch_history(b, "m-1", "detection", since=-3)
         assert e.value.reason == "history_error" and "since" in str(e.value)
+
+
+def test_a_plain_get_on_history_returns_json_lines_and_logs_no_error(tmp_path, buses, caplog):
+    """What the stock zenoh-python ``z_get -s imrisk/m-1/history/detection`` does: a plain
+    ``session.get(selector, target=BEST_MATCHING, timeout=10)``, then
+    ``reply.ok.payload.to_string()`` for each reply (it would crash on a non-UTF-8 payload)."""
+    import logging
+
+    import zenoh
+    a, b = buses
+    caplog.set_level(logging.DEBUG, logger="imrisk")
+    with Recorder(a, tmp_path, flush_ms=50) as rec:
+        time.sleep(0.5)
+        _publish(b, 12)
+        _publish(b, 3, source="cam-0")
+        assert _wait(lambda: rec.intake.counters["in.detection"] == 15)
+        for selector, sources in (("imrisk/m-1/history/detection", ["cam-0"] * 3 + ["cam-1"] * 12),
+                                  ("imrisk/m-1/history/detection/**", ["cam-0"] * 3 + ["cam-1"] * 12),
+                                  ("imrisk/m-1/history/detection/cam-0", ["cam-0"] * 3),
+                                  ("imrisk/m-1/history/detection?since=10;source=cam-1", ["cam-1"] * 2)):
+            replies = list(b.session.get(selector, target=zenoh.QueryTarget.BEST_MATCHING, timeout=10))
+            assert all(r.ok is not None for r in replies), selector
+            rows = [json.loads(line) for r in replies for line in r.ok.payload.to_string().splitlines()]
+            assert sorted(r["source"] for r in rows) == sources, selector
+            assert all(r["mission_id"] == "m-1" and isinstance(r["sigma_x_m"], float) for r in rows)
+        (only,) = list(b.session.get("imrisk/m-1/history/detection", timeout=10))
+        assert str(only.ok.key_expr) == "imrisk/m-1/history/detection"
+        (bad,) = list(b.session.get("imrisk/m-1/history/detection?since=x", timeout=10))
+        assert bad.ok is None and "since" in bad.err.payload.to_string()
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING and r.name.startswith("imrisk")], \
+        [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
 
 
 def test_history_of_every_mission_and_what_a_one_mission_server_answers(tmp_path, buses, endpoint):

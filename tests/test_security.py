@@ -246,7 +246,7 @@ def test_roles_grant_only_their_own_kinds():
     # predictions live, the predictions it missed (from the predictor's cache), history
     assert data == {("declare_subscriber", "ingress", "imrisk/*/prediction/*"), ("put", "egress", "imrisk/*/prediction/*"),
                     ("query", "ingress", "imrisk/@cache/*/prediction/*"), ("reply", "egress", "imrisk/@cache/*/prediction/*"),
-                    ("query", "ingress", "imrisk/*/history/*"), ("reply", "egress", "imrisk/*/history/*")}
+                    ("query", "ingress", "imrisk/*/history/**"), ("reply", "egress", "imrisk/*/history/**")}
     # besides, it is told where queryables are (key expressions only, egress)
     assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in ROUTED}
     # every cache a role may serve is of a kind it may put

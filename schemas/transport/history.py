@@ -2,27 +2,34 @@
 
 The server is `imrisk.consumers.services.history_server.HistoryServer`.
 
-Key: ``imrisk/<mission>/history/<kind>`` with selector parameters
+Keys (every one a plain zenoh ``get``: no ``_anyke``, no special options):
+
+- ``imrisk/<mission>/history/<kind>``: **one reply** on exactly that key holding every
+  stored event of that (mission, kind) — what the stock ``z_get -s …`` asks;
+- ``imrisk/<mission>/history/<kind>/**``: **one reply per batch** of up to
+  ``batch_rows`` (1000) events of one source, on
+  ``imrisk/<mission>/history/<kind>/<source>/<first seq of the batch>`` (unique keys, so
+  zenoh's default consolidation keeps them all);
+- ``…/<kind>/<source>`` and ``…/<kind>/<source>/**``: the same, for one source.
+
+Selector parameters:
 
 - ``since=<seq>`` (default 0): only events with ``seq > since`` — pass the last seq you
-  hold to get what you missed; ``since=0`` gives everything;
-- ``source=<id>`` (optional): only that source's stream.
+  hold to get what you missed;
+- ``source=<id>`` (optional): only that source's stream;
+- ``format=json`` (default): UTF-8 newline-delimited JSON, one object per event with the
+  kind's columns (schemas/README.md) in order, binary columns base64 — what a person or
+  a stock tool prints; ``format=arrow``: the contract's Arrow IPC stream (what
+  `fetch_history` asks).
 
 ``<mission>`` may be ``*``: every mission the server holds (a server of one mission
 answers for that one), mission by mission; ``since`` must then be 0.
 
-Replies: the stored events of that (mission, kind) as normal wire payloads — one Arrow
-IPC stream per reply of up to ``batch_rows`` (1000) rows — on the event key
-``imrisk/<mission>/<kind>/<source>``, so they can be fed straight into an `Intake`.
 Order: **stream order** — by source (ascending), then seq (ascending); no global
 interleaving across sources is promised. Events the recorder has accepted but not yet
-written are included (it flushes that kind and mission before answering).
-
-The reply keys differ from the query key, so a querier must accept any reply key
-(``accept_replies=ReplyKeyExpr.ANY``, or the ``_anyke`` selector parameter in other
-bindings) and must not consolidate (``ConsolidationMode.NONE``): several replies share a
-key. `fetch_history` does both. A bad parameter gets an error reply; `fetch_history`
-raises it as ``StoreError(reason="history_error")``.
+written are included (it flushes that kind and mission before answering). A bad
+parameter gets an error reply naming it; `fetch_history` raises it as
+``StoreError(reason="history_error")``.
 """
 
 from __future__ import annotations
@@ -52,9 +59,9 @@ def fetch_history(bus, mission_id: str | None, kind: str, since: int = 0, *, sou
         check_id("mission_id", mission_id)
     if kind not in EVENT_KINDS:
         raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
-    sel = f"{history_key(mission_id, kind)}?since={int(since)}" + (f";source={check_id('source', source)}" if source else "")
-    replies = bus.session.get(sel, accept_replies=zenoh.ReplyKeyExpr.ANY,
-                              consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+    sel = (f"{history_key(mission_id, kind)}/**?since={int(since)};format=arrow"
+           + (f";source={check_id('source', source)}" if source else ""))
+    replies = bus.session.get(sel, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
     seen: dict[tuple, Event] = {}
     for reply in replies:
         if reply.ok is None:
