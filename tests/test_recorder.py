@@ -170,6 +170,63 @@ def test_dead_letters_and_gaps_are_stored_under_their_kinds_with_seqs_continued(
                     {"seq": 2, "observed_source": "cam-1", "expected_seq": 1, "received_seq": 5}]
 
 
+def _first_try_mistakes(mission: str, source: str) -> dict[str, tuple[bytes, str, str]]:
+    """The issue's first-try mistakes of a third-party client → (payload, reason, field)."""
+    import pyarrow as pa
+
+    from imrisk.schemas import arrow_schema
+    from imrisk.schemas.codec import to_table
+    from imrisk.storage.history import encode_table
+    det = replace(example_events(mission)["detection"], source=source, seq=1)
+    good = to_table([det])
+    schema = arrow_schema("detection")
+    out = {}
+    out["no_kind"] = (encode_table(good.replace_schema_metadata({"imrisk.schema_version": "2"})), "unknown_kind",
+                      "imrisk.kind")
+    i = schema.get_field_index("seq")
+    t = good.set_column(i, pa.field("seq", pa.int64(), False), pa.array([1], pa.int64()))
+    out["seq_int64"] = (encode_table(t), "wrong_type", "seq")
+    out["missing_nullable"] = (encode_table(good.drop_columns(["covariance"])), "missing_field", "covariance")
+    i = schema.get_field_index("covariance")
+    t = good.set_column(i, pa.field("covariance", pa.list_(pa.float64()), True),
+                        pa.array([[0.0] * 36], pa.list_(pa.float64())))
+    out["list_not_fixed"] = (encode_table(t), "wrong_type", "covariance")
+    return out
+
+
+def test_dead_letters_are_published_on_the_contract_key_once_each(tmp_path, endpoint):
+    """A client sees its own rejections on imrisk/<mission>/deadletter/*: reason, field,
+    value and the key it published on; each is stored once."""
+    from imrisk.schemas import decode
+    mistakes = _first_try_mistakes("m-1", "vessel-1")
+    seen = []
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+         Bus.open(BusConfig(connect=(endpoint,)), component="pub") as b:
+        sub = b.session.declare_subscriber("imrisk/m-1/deadletter/*", lambda s: seen.append(
+            (str(s.key_expr), decode(s.payload.to_bytes(), expect_kind="deadletter"))))
+        with Recorder(a, tmp_path, flush_ms=50) as rec:
+            time.sleep(0.5)
+            for payload, _, _ in mistakes.values():
+                b.session.put("imrisk/m-1/detection/vessel-1", payload)
+            assert _wait(lambda: len(seen) == len(mistakes))
+            time.sleep(0.3)  # nothing more comes (no echo, no second publisher)
+            assert len(seen) == len(mistakes)
+            st = rec.stats()
+        sub.undeclare()
+    assert st["own.deadletter"] == 4 and st.get("intake.duplicates", 0) == 0
+    got = [(k, e) for k, evs in seen for e in evs]
+    assert {k for k, _ in got} == {"imrisk/m-1/deadletter/recorder"}
+    assert [e.seq for _, e in got] == [1, 2, 3, 4]
+    for (_, dl), (name, (payload, reason, field)) in zip(got, mistakes.items()):
+        assert (dl.reason, dl.field_name, dl.key_expr) == (reason, field, "imrisk/m-1/detection/vessel-1"), name
+        assert dl.payload == payload
+    assert got[1][1].value == "'int64'"  # the value at fault, as text
+    con = connect(tmp_path)
+    rows = query(con, "SELECT seq, reason FROM deadletters ORDER BY seq").to_pylist()
+    assert [(r["seq"], r["reason"]) for r in rows] == [(1, "unknown_kind"), (2, "wrong_type"), (3, "missing_field"),
+                                                       (4, "wrong_type")]
+
+
 def test_replay_to_the_bus_republishes_the_recording_with_its_timing(tmp_path, endpoint):
     from imrisk.ops.cmd_replay_bus import replay_to_bus
 

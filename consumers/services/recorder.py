@@ -10,7 +10,12 @@
    MCAP recording (`mcap_log`), log time = receive time;
 3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
    under their own kinds with ``source`` = the bus component (seq continued from the
-   store across restarts).
+   store across restarts). Each DeadLetter is also **published** at once on
+   ``imrisk/<mission>/deadletter/<recorder>`` (mission ``unknown`` when the key named
+   none), so the client whose payload was rejected sees why (reason, field, value, the
+   offending key) without querying the store. The recorder is the one component that
+   publishes dead letters (it sees every payload); the predictor only counts its own
+   rejects, so a rejection is published once per recorder.
 
 Guarantees:
 
@@ -60,8 +65,8 @@ import pyarrow as pa
 
 from imrisk.schemas.errors import ImriskError, SchemaError
 from imrisk.schemas.events import DeadLetter, Event, Gap
-from imrisk.schemas.intake import Counters, Intake, SeqTracker
-from imrisk.schemas.keys import check_id, mission_events
+from imrisk.schemas.intake import Counters, Intake, SeqTracker, stream_of
+from imrisk.schemas.keys import check_id, deadletter_key, mission_events
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
 from imrisk.storage.layout import SegmentRef, next_recording_path
@@ -112,6 +117,7 @@ class Recorder:
         self._mcap_lock = threading.Lock()
         self._own_seq: dict[tuple[str, str], int] = {}
         self._own_lock = threading.Lock()
+        self._own_keys: set[str] = set()  # keys this recorder publishes on (its dead letters)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
@@ -222,6 +228,8 @@ class Recorder:
 
     def _ingest(self, payload: bytes, key: str) -> list[Event]:
         """One payload received live or recovered: into the Intake and the raw recording."""
+        if key in self._own_keys:  # our own dead letters coming back: stored when made
+            return []
         self.counters.add("received")
         t_recv = time.time_ns()
         accepted = self.intake.feed(payload, key)
@@ -259,7 +267,26 @@ class Recorder:
             self._wake.set()
 
     def _on_reject(self, dl: DeadLetter) -> None:
-        self._own(dl)
+        """Publish the dead letter (seq continued from the store), then store it; its
+        stream is marked seen, so neither the echo nor a cache recovery stores it twice."""
+        with self._own_lock:
+            k = (dl.mission_id, dl.KIND)
+            key = deadletter_key(dl.mission_id, self.component)
+            self._own_keys.add(key)
+            pub = self.bus.publisher(dl.mission_id, dl.KIND, self.component, first_seq=self._own_seq.get(k, 0) + 1)
+            try:
+                (stamped,) = pub.put(dl)
+            except ImriskError as err:  # cannot happen for a DeadLetter we built; never lose it
+                log.error("dead letter not published: %s", err)
+                self.counters.add("deadletters.unpublished")
+                stamped = replace(dl, source=self.component, seq=pub.next_seq)
+                pub.next_seq += 1
+            self._own_seq[k] = stamped.seq
+            self.intake.tracker.offer(stream_of(stamped), stamped.seq)
+        self.counters.add("own.deadletter")
+        self.counters.add("deadletters.published")
+        if self.writer.add(stamped):
+            self._wake.set()
 
     def _on_gap(self, gap: Gap) -> None:
         self._own(gap)
