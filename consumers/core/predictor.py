@@ -23,9 +23,24 @@ Semantics (docs/architecture.md):
   evidence or precision) is recommended "re-observe"; the Prediction's ``reason`` ends
   with the model's words for the test that fired, and an ``ood`` Alert (value =
   ``ood_score``, message naming the test) is published with it (not when replaying).
-- Rebuild: feed the history (detections, outcomes, predictions) with ``replaying=True``:
-  the state comes back, predictions already published are not repeated, and
-  metrics/alerts of the past are not re-published.
+- **No silent holds** (prequential). Time enters only as `on_tick(now_ns)` (the shell
+  calls it; the core reads no clock). A detection still held ``hold_alert_s`` after the
+  first tick that saw it held raises one ``held`` Alert per blocking interaction
+  (``value`` = the interaction whose outcome it waits for, named in the message);
+  `holds()` lists what is held and why. With ``hold_timeout_s``, a detection held that
+  long is predicted with what is learned by then: every earlier interaction still
+  without an outcome is *given up*, and each run of them is a ``hold_timeout`` Alert
+  (``interaction_id`` = the first of the run, ``value`` = its last; one Alert per run,
+  so an id gap costs one Alert, not one per missing id). A given-up interaction is never
+  learned, even if its outcome arrives later (counted ``late_outcomes``), so the model a
+  prediction sees stays a function of the log: folding those Alerts back
+  (`on_event`, before the outcomes) reproduces every prediction. Limit: a detection
+  that arrives after its own interaction was given up (it had no detection then) is
+  predicted at once with what is learned at that moment (``late_detections``); only its
+  logged Prediction, which a rebuild folds first, says which model that was.
+- Rebuild: feed the history (predictions, detections, hold_timeout alerts, outcomes) with
+  ``replaying=True``: the state comes back, predictions already published are not
+  repeated, and metrics/alerts of the past are not re-published.
 """
 
 from __future__ import annotations
@@ -44,9 +59,10 @@ from imrisk.consumers.core.metrics import PrequentialMetrics
 from imrisk.consumers.core.model import Assessment, RiskModel
 from imrisk.consumers.core.quality import DriftMonitor
 
-__all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
+__all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS", "HELD", "HOLD_TIMEOUT"]
 
 DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_above=0.6)
+HELD, HOLD_TIMEOUT = "held", "hold_timeout"  # Alert kinds of held detections
 
 
 @dataclass
@@ -72,7 +88,10 @@ class MissionState:
     outcomes: dict[int, Outcome | None] = field(default_factory=dict)
     predicted: dict[int, Prediction | None] = field(default_factory=dict)
     learned: set[int] = field(default_factory=set)
-    learned_through: int = 0  # prequential: outcomes 1..learned_through are learned
+    learned_through: int = 0  # prequential: outcomes 1..learned_through are learned (or given up)
+    held: dict[int, int | None] = field(default_factory=dict)  # held detection → first tick that saw it held
+    given_up: list[tuple[int, int]] = field(default_factory=list)  # runs lo..hi whose outcomes are not waited for
+    alerted: set[int] = field(default_factory=set)  # blocking interactions a `held` Alert named
 
 
 class PredictorCore:
@@ -84,9 +103,14 @@ class PredictorCore:
     """
 
     def __init__(self, protocol: str = "prequential", *, policies: Mapping[str, CostPolicy] | None = None,
-                 default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100):
+                 default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100,
+                 hold_alert_s: float | None = 10.0, hold_timeout_s: float | None = None):
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol={protocol!r}: must be one of {PROTOCOLS}")
+        for name, v in (("hold_alert_s", hold_alert_s), ("hold_timeout_s", hold_timeout_s)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r}: must be a finite number of seconds >= 0, or None")
+        self.hold_alert_s, self.hold_timeout_s = hold_alert_s, hold_timeout_s
         self.protocol = protocol
         self.policies = dict(policies or {})
         self.default_policy = default_policy
@@ -94,7 +118,8 @@ class PredictorCore:
         self.models: dict[str, ModelState] = {}
         self.missions: dict[str, MissionState] = {}
         self.counts = {"detections": 0, "outcomes": 0, "learned": 0, "predicted": 0, "duplicate_outcomes": 0,
-                       "duplicate_detections": 0, "aborted": 0, "held": 0}
+                       "duplicate_detections": 0, "aborted": 0, "held": 0, "given_up": 0, "late_outcomes": 0,
+                       "late_detections": 0}
 
     # ------------------------------------------------------------------ inputs
     def on_event(self, ev: Event, *, replaying: bool = False) -> list[Event]:
@@ -104,6 +129,8 @@ class PredictorCore:
             return self.on_outcome(ev, replaying=replaying)
         if isinstance(ev, Prediction):
             self.on_prediction_seen(ev)
+        if isinstance(ev, Alert) and ev.alert_kind == HOLD_TIMEOUT:
+            return self.on_given_up(ev, replaying=replaying)
         return []
 
     def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
@@ -121,10 +148,14 @@ class PredictorCore:
                 out += self._predict(ms, det, replaying)
             if iid in ms.outcomes and iid not in ms.learned:
                 out += self._learn(ms, iid, replaying)
+        elif iid <= ms.learned_through:  # its turn was given up before it came: predict it now
+            self.counts["late_detections"] += 1
+            out += self._predict(ms, det, replaying)
         else:
             out += self._advance(ms, replaying)
             if iid not in ms.predicted:
                 self.counts["held"] += 1
+                ms.held[iid] = None
         return out
 
     def on_outcome(self, oc: Outcome, *, replaying: bool = False) -> list[Event]:
@@ -135,11 +166,85 @@ class PredictorCore:
             return []
         ms.outcomes[iid] = oc
         self.counts["outcomes"] += 1
+        if iid not in ms.learned and _given_up(ms, iid) is not None:  # too late: later ones were predicted without it
+            self.counts["late_outcomes"] += 1
+            return []
         if self.protocol == "live":
             if iid in ms.detections and iid not in ms.learned:
                 return self._learn(ms, iid, replaying)
             return []
         return self._advance(ms, replaying)
+
+    def on_given_up(self, alert: Alert, *, replaying: bool = False) -> list[Event]:
+        """A ``hold_timeout`` decision from the log: the outcomes of interactions
+        ``alert.interaction_id`` … ``alert.value`` are not waited for (nor learned) any more."""
+        ms = self.missions.setdefault(alert.mission_id, MissionState())
+        lo = alert.interaction_id
+        hi = int(alert.value) if alert.value is not None and alert.value >= lo else lo
+        if (lo, hi) in ms.given_up or hi <= ms.learned_through:
+            return []
+        ms.given_up.append((lo, hi))
+        self.counts["given_up"] += 1
+        return self._advance(ms, replaying)
+
+    def on_tick(self, now_ns: int) -> list[Event]:
+        """Time passes (UTC ns, from the shell): alert on long holds, give up on outcomes
+        that keep a detection held past ``hold_timeout_s``. Prequential only."""
+        if self.protocol != "prequential":
+            return []
+        out: list[Event] = []
+        for mission, ms in self.missions.items():
+            if not ms.held:
+                continue
+            for iid, since in ms.held.items():
+                if since is None:
+                    ms.held[iid] = now_ns
+            blocker = ms.learned_through + 1
+            oldest = min(ms.held)
+            age_s = (now_ns - ms.held[oldest]) / 1e9
+            det = ms.detections[oldest]
+            if (self.hold_alert_s is not None and age_s >= self.hold_alert_s and blocker not in ms.alerted):
+                ms.alerted.add(blocker)
+                what = "outcome" if ms.detections.get(blocker) is not None or blocker in ms.predicted \
+                    else "detection and outcome"
+                out.append(Alert(mission_id=mission, interaction_id=oldest, model_key=det.model_key,
+                                 alert_kind=HELD, value=float(blocker),
+                                 message=f"{len(ms.held)} detection(s) held (oldest: interaction {oldest}, "
+                                         f"{age_s:.1f} s): waiting for the {what} of interaction {blocker}"))
+            if self.hold_timeout_s is None:
+                continue
+            due = [i for i, t in ms.held.items() if (now_ns - t) / 1e9 >= self.hold_timeout_s]
+            if not due:
+                continue
+            last = max(due)
+            learnable = sorted(j for j in ms.outcomes if blocker < j < last and ms.detections.get(j) is not None)
+            lo = blocker
+            for stop in learnable + [last]:  # runs of blocker..last-1 without a learnable outcome
+                if lo <= stop - 1:
+                    hi = stop - 1
+                    ms.given_up.append((lo, hi))
+                    self.counts["given_up"] += 1
+                    ids = f"interaction {lo}" if lo == hi else f"interactions {lo}-{hi}"
+                    out.append(Alert(mission_id=mission, interaction_id=lo, model_key=det.model_key,
+                                     alert_kind=HOLD_TIMEOUT, value=float(hi),
+                                     message=f"gave up waiting for the outcome of {ids} after "
+                                             f"{self.hold_timeout_s:g} s: later interactions are predicted without "
+                                             f"it, and it is not learned if it comes"))
+                lo = stop + 1
+            out += self._advance(ms, False)
+        return out
+
+    def holds(self) -> list[dict]:
+        """What is held right now: per mission, the held interactions, the one they wait
+        for, and since when (the first tick that saw each held; None before any tick)."""
+        out = []
+        for mission, ms in sorted(self.missions.items()):
+            if ms.held:
+                blocker = ms.learned_through + 1
+                out.append({"mission_id": mission, "waiting_for": blocker, "held": len(ms.held),
+                            "interactions": sorted(ms.held)[:20], "oldest_since_ns": min(
+                                (t for t in ms.held.values() if t is not None), default=None)})
+        return out
 
     def on_prediction_seen(self, pred: Prediction) -> None:
         """A prediction already published (from history): never publish it again."""
@@ -202,22 +307,27 @@ class PredictorCore:
         for ms in self.missions.values():
             if any(i not in ms.predicted for i in ms.detections):
                 return False
-            if any(i not in ms.learned and i in ms.detections and ms.outcomes[i].failure_mode != "aborted"
-                   for i in ms.outcomes):
+            if any(i not in ms.learned and _given_up(ms, i) is None and i in ms.detections
+                   and ms.outcomes[i].failure_mode != "aborted" for i in ms.outcomes):
                 return False
         return True
 
     # ------------------------------------------------------------------ fold steps
     def _advance(self, ms: MissionState, replaying: bool) -> list[Event]:
-        """Prequential: predict/learn as far as mission order allows."""
+        """Prequential: predict/learn as far as mission order allows (past given-up runs)."""
         out: list[Event] = []
         while True:
             j = ms.learned_through + 1
             det = ms.detections.get(j)
+            if det is not None and j not in ms.predicted:
+                out += self._predict(ms, det, replaying)
+            hi = _given_up(ms, j)
+            if hi is not None:  # jump to the next interaction we know of inside the run
+                nxt = min((k for k in ms.detections if j < k <= hi), default=hi + 1)
+                ms.learned_through = nxt - 1
+                continue
             if det is None:
                 break
-            if j not in ms.predicted:
-                out += self._predict(ms, det, replaying)
             if j not in ms.outcomes:
                 break
             out += self._learn(ms, j, replaying)
@@ -227,6 +337,7 @@ class PredictorCore:
     def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
         pred, a = self._assess(det)
         ms.predicted[det.interaction_id] = pred
+        ms.held.pop(det.interaction_id, None)
         self.counts["predicted"] += 1
         out: list[Event] = [pred]
         if pred.ood_flag:
@@ -273,6 +384,14 @@ class PredictorCore:
             out.append(self.metrics_event(det.model_key, det.mission_id))
             st.unpublished = 0
         return out
+
+
+def _given_up(ms: MissionState, iid: int) -> int | None:
+    """The end of the given-up run holding `iid`, or None."""
+    for lo, hi in ms.given_up:
+        if lo <= iid <= hi:
+            return hi
+    return None
 
 
 def _finite(x) -> float | None:
