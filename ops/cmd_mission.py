@@ -41,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "also given to the workers this command starts")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
     p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
+    from .cmd_predictor import add_hold_arguments
+    add_hold_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -48,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _check(args: argparse.Namespace) -> None:
     """What MissionPlan cannot see (it validates interactions, in-flight, perception, protocol)."""
     from imrisk.schemas.errors import ConfigError
+
+    from .cmd_predictor import check_hold_arguments
+    check_hold_arguments(args)
     if args.workers < 0 or args.workers > 64:
         raise ConfigError("must be 0..64", field="--workers", value=args.workers)
     if args.zenoh_config and not args.connect:
@@ -80,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
     with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
         recorder = Recorder(bus, store, compaction=CompactionPolicy()).start()  # compacted as it records
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
-                                     default_policy=default_policy).start()
+                                     default_policy=default_policy, hold_alert_s=args.hold_alert,
+                                     hold_timeout_s=args.hold_timeout).start()
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live

@@ -32,7 +32,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds to wait for a recorder serving the mission's history before giving up "
                         "with an error (default: wait as long as it takes)")
     p.add_argument("--source", default=None, help="source id for published events (default predictor-<random>)")
+    add_hold_arguments(p)
     _bus_args(p)
+
+
+def add_hold_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--hold-alert", type=float, default=10.0, metavar="S",
+                   help="prequential: raise a 'held' Alert naming the awaited interaction when a detection is held "
+                        "S seconds (default 10)")
+    p.add_argument("--hold-timeout", type=float, default=None, metavar="S",
+                   help="prequential: predict a detection held S seconds with what is learned by then, giving up on "
+                        "the missing earlier outcomes (each give-up is a 'hold_timeout' Alert in the log, so a replay "
+                        "reproduces it; default: wait for every outcome)")
+
+
+def check_hold_arguments(args: argparse.Namespace) -> None:
+    import math
+
+    from imrisk.schemas.errors import ConfigError
+    for flag, v in (("--hold-alert", args.hold_alert), ("--hold-timeout", args.hold_timeout)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ConfigError("must be a number of seconds >= 0", field=flag, value=v)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.history_wait is not None and args.history_wait < 0:
         raise ConfigError("must be >= 0", field="--history-wait", value=args.history_wait)
+    check_hold_arguments(args)
     if args.metrics_every < 1:
         raise ConfigError("must be >= 1", field="--metrics-every", value=args.metrics_every)
     if args.mission is not None:
@@ -75,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
                 return fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,
-                               history=history, source=args.source).start()
+                               history=history, source=args.source, hold_alert_s=args.hold_alert,
+                               hold_timeout_s=args.hold_timeout).start()
         health = HealthPublisher(bus, "predictor", svc.counters).start()
         print(f"predictor {svc.source} ready ({svc.core.counts['learned']} outcomes rebuilt)", flush=True)
         stop.wait()

@@ -14,6 +14,16 @@ mission after mission in the order they started, then the queue is drained. Even
 both are learned once (the core is idempotent per interaction), so nothing arriving
 during the catch-up is missed or double-learned.
 
+Holds (prequential): the fold thread ticks the core every ``tick_s`` with the wall clock,
+so a held detection raises a ``held`` Alert after ``hold_alert_s`` and, with
+``hold_timeout_s``, is predicted with what is learned by then (the ``hold_timeout``
+Alerts record each give-up; the rebuild folds them back, before the outcomes).
+`counters()` (the health heartbeat, `imrisk status`) shows ``holding`` and, per mission,
+the interaction the held detections wait for.
+
+``lag_ms``: publication (the event's ``t_ns``, UTC wall time) → folded, of the last live
+event: pipeline lag only (a sensor's own stamp is ``sensor_t_ns`` and never enters it).
+
 Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Detections
 (alternatives) is answered with their Predictions, best P(success) first (paper 5.3).
 """
@@ -33,24 +43,27 @@ from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import ROOT
 
 from imrisk.consumers.core.decision import CostPolicy, rank_alternatives
-from imrisk.consumers.core.predictor import DEFAULT_POLICY, PredictorCore
+from imrisk.consumers.core.predictor import DEFAULT_POLICY, HOLD_TIMEOUT, PredictorCore
 
 log = logging.getLogger("imrisk.predictor")
 
 __all__ = ["PredictorService"]
 
 HistoryFn = Callable[[str], Iterable[Event]]
+REBUILD_KINDS = ("prediction", "detection", "alert", "outcome")
 
 
 class PredictorService:
     def __init__(self, bus: Bus, *, mission_id: str | None = None, protocol: str = "prequential",
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
-                 source: str | None = None, recover: bool = True):
+                 source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
+                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
-                                  metrics_every=metrics_every)
+                                  metrics_every=metrics_every, hold_alert_s=hold_alert_s, hold_timeout_s=hold_timeout_s)
+        self.tick_s, self.clock = tick_s, clock
         self.metrics_interval_s = metrics_interval_s
         self.history = history
         self.source = source or incarnation_id("predictor")
@@ -83,16 +96,18 @@ class PredictorService:
         n = 0
         out: list[Event] = []
         by_mission: dict[str, dict[str, list[Event]]] = {}
-        for kind in ("prediction", "detection", "outcome"):
+        for kind in REBUILD_KINDS:
             for ev in self.history(kind):
+                if kind == "alert" and ev.alert_kind != HOLD_TIMEOUT:
+                    continue  # only the hold decisions change what the core learns
                 by_mission.setdefault(ev.mission_id, {}).setdefault(kind, []).append(ev)
         with self._lock:
             # Mission after mission, in the order they started (first detection), each with
-            # its predictions first (never re-published), then detections, then outcomes:
-            # models shared by missions learn in the order they did live when missions ran
-            # one after another.
+            # its predictions first (never re-published), then detections, then the hold
+            # decisions, then outcomes: models shared by missions learn in the order they
+            # did live when missions ran one after another.
             for mission in sorted(by_mission, key=lambda m: (_start_ns(by_mission[m]), m)):
-                for kind in ("prediction", "detection", "outcome"):
+                for kind in REBUILD_KINDS:
                     for ev in by_mission[mission].get(kind, ()):
                         out += self.core.on_event(ev, replaying=True)
                         n += 1
@@ -110,10 +125,18 @@ class PredictorService:
 
     # ------------------------------------------------------------------ fold thread
     def _run(self) -> None:
-        last_flush = time.monotonic()
+        last_flush = last_tick = time.monotonic()
         while not self._stop.is_set():
+            if time.monotonic() - last_tick >= self.tick_s:
+                last_tick = time.monotonic()
+                try:
+                    with self._lock:
+                        out = self.core.on_tick(self.clock())
+                    self._publish(out)
+                except Exception:
+                    log.exception("tick failed")
             try:
-                ev = self._q.get(timeout=0.05)
+                ev = self._q.get(timeout=min(0.05, self.tick_s))
             except queue.Empty:
                 self._busy.clear()
                 if time.monotonic() - last_flush >= self.metrics_interval_s:
@@ -155,6 +178,11 @@ class PredictorService:
         c["published"] = self.published
         c["queue"] = self._q.qsize()
         c["lag_ms"] = round(self.lag_ms, 3)
+        with self._lock:
+            holds = self.core.holds()
+        c["holding"] = sum(h["held"] for h in holds)
+        for h in holds[:10]:  # what each mission's held detections wait for (status lists it)
+            c[f"held.{h['mission_id']}"] = f"{h['held']} waiting for the outcome of interaction {h['waiting_for']}"
         for s in self.subscribers:
             if s.recovery is not None:
                 for k, v in s.recovery.stats().items():
