@@ -96,6 +96,8 @@ command("ros-bridge", "join a ROS 2 graph over rmw_zenoh: poses in, predictions 
     _lazy("imrisk.ops.cmd_ros_bridge"))
 command("ros-export", "export a mission as a ros2-profile MCAP (CDR) for ROS tools and Foxglove",
         "imrisk.ops.cmd_ros_export:run")(_lazy("imrisk.ops.cmd_ros_export"))
+command("outcome", "report one interaction's outcome (an operator or a vessel system) on the bus",
+        "imrisk.ops.cmd_outcome:run")(_lazy("imrisk.ops.cmd_outcome"))
 command("status", "live health and counters of every component", "imrisk.ops.cmd_status:run")(
     _lazy("imrisk.ops.cmd_status"))
 
