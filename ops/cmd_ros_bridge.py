@@ -22,9 +22,15 @@ import time
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", required=True, metavar="ID", help="mission id")
-    p.add_argument("--pose-topic", required=True, help="PoseWithCovarianceStamped topic, e.g. /object_pose")
+    p.add_argument("--pose-topic", required=True, help="pose topic, e.g. /object_pose or /odometry/filtered")
+    p.add_argument("--pose-type", default="geometry_msgs/msg/PoseWithCovarianceStamped",
+                   choices=["geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"],
+                   help="message type of --pose-topic (default PoseWithCovarianceStamped)")
     p.add_argument("--prediction-topic", default="/imrisk/prediction",
                    help="Float64MultiArray topic the predictions go to (default /imrisk/prediction)")
+    p.add_argument("--diagnostics-topic", default="/imrisk/prediction_diagnostics",
+                   help="DiagnosticArray topic the predictions go to, with the header (stamp, frame) of the pose "
+                        "they answer (default /imrisk/prediction_diagnostics)")
     p.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (default 0)")
     p.add_argument("--node", default="imrisk_bridge", help="ROS node name (default imrisk_bridge)")
     p.add_argument("--namespace", default="/", help="ROS namespace (default /)")
@@ -62,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     with Bus.open(bus_config(args), component="ros-bridge") as bus:
         bridge = RosBridge(bus, mission_id=args.mission, pose_topic=args.pose_topic,
-                           prediction_topic=args.prediction_topic, domain=args.domain, node=args.node,
+                           prediction_topic=args.prediction_topic, diagnostics_topic=args.diagnostics_topic,
+                           pose_type=args.pose_type, domain=args.domain, node=args.node,
                            namespace=args.namespace, object_key=args.object, task_key=args.task,
                            config_key=args.config, source=args.source,
                            first_interaction=args.first_interaction).start()

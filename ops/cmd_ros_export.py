@@ -4,7 +4,10 @@
     ros2 bag play m-dive-7.ros2.mcap        # or open it in Foxglove
 
 Detections → geometry_msgs/msg/PoseWithCovarianceStamped on --pose-topic, predictions →
-std_msgs/msg/Float64MultiArray on --prediction-topic (layout in docs/ros2.md).
+diagnostic_msgs/msg/DiagnosticArray (with the header of the detection they answer) on
+--diagnostics-topic and std_msgs/msg/Float64MultiArray on --prediction-topic (layouts in
+docs/ros2.md). One timeline: the detections' sensor stamps (a bag's own clock) when they
+have them, predictions after their detection by the pipeline's delay.
 Exit: 0 written, 2 bad arguments or nothing to export.
 """
 
@@ -19,7 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="FILE.mcap", help="output file (replaced atomically)")
     p.add_argument("--pose-topic", default="/imrisk/detection", help="topic of the detections (default /imrisk/detection)")
     p.add_argument("--prediction-topic", default="/imrisk/prediction",
-                   help="topic of the predictions (default /imrisk/prediction)")
+                   help="topic of the predictions as Float64MultiArray (default /imrisk/prediction)")
+    p.add_argument("--diagnostics-topic", default="/imrisk/prediction_diagnostics",
+                   help="topic of the predictions as DiagnosticArray, with a header "
+                        "(default /imrisk/prediction_diagnostics)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     if not Path(args.out).parent.is_dir():
         raise ConfigError("its directory does not exist", field="--out", value=args.out)
     s = export_mission(args.store, args.mission, args.out, pose_topic=args.pose_topic,
-                       prediction_topic=args.prediction_topic)
+                       prediction_topic=args.prediction_topic, diagnostics_topic=args.diagnostics_topic)
     print(f"wrote {s.path}: {s.detections} detections on {args.pose_topic}, {s.predictions} predictions on "
-          f"{args.prediction_topic}, {s.bytes} bytes")
+          f"{args.prediction_topic} and {args.diagnostics_topic}, {s.bytes} bytes")
     return 0

@@ -1,6 +1,7 @@
 """ROS 2 bags (MCAP, profile ``ros2``) → Detections and Outcomes of a mission.
 
-`read_bag` reads one ``geometry_msgs/msg/PoseWithCovarianceStamped`` topic, in log-time
+`read_bag` reads one ``geometry_msgs/msg/PoseWithCovarianceStamped`` or
+``nav_msgs/msg/Odometry`` topic (its header and pose; the twist is not used), in log-time
 order, decoding each message with mcap-ros2-support (an implementation we did not
 write). Every message either becomes one Detection or is rejected with a typed
 `SchemaError` that is counted by reason and reported; the rest go through.
@@ -9,12 +10,14 @@ Guarantees and limits:
 
 - Interaction ids are 1, 2, … over the *accepted* detections in bag order (gap-free,
   so the prequential predictor never waits for an interaction that has no detection).
-- ``t_ns`` is the header stamp; a zero stamp falls back to the bag's log time.
+- Two clocks: ``t_ns`` is the UTC wall time of the ingest (the contract's publication
+  time); ``sensor_t_ns`` is the header stamp (sim time stays sim time), or the bag's log
+  time for a zero stamp. Export and replay place the mission on the sensor's timeline.
 - Outcomes come from a ``std_msgs/msg/Bool`` topic (``True`` = success), matched by
   order: the k-th Bool belongs to the k-th pose message (an outcome whose pose message
   was rejected is dropped and counted), or from a CSV ``interaction_id,success,failure_mode``
-  keyed by the ids above (`read_outcomes_csv`). A real operation knows no f_a distance
-  or true start pose: ``fa_distance_m`` is 0 and the poses repeat the estimate.
+  keyed by the ids above (`read_outcomes_csv`). They are real-operation Outcomes (schema
+  v2): no f_a distance, no poses, no physics steps (null), ``reported_by`` the ingest.
 - `write_segments` writes straight into a store (one atomic Parquet segment per kind,
   temp name + fsync + ``os.replace``); an existing segment of the same name is never
   overwritten (StoreError).
@@ -87,14 +90,17 @@ def bag_topics(path: str | Path) -> dict[str, str]:
             for c in summary.channels.values()}
 
 
-def _check_channel(path, topic: str, want_type: str) -> None:
+def _check_channel(path, topic: str, want_type: str | tuple[str, ...]) -> str:
+    """The topic's type, if it is (one of) `want_type`; else SchemaError naming the flag."""
     topics = bag_topics(path)
+    want = (want_type,) if isinstance(want_type, str) else want_type
     if topic not in topics:
         raise SchemaError(f"not in the bag (it has: {', '.join(sorted(topics)) or 'no topics'})",
                           reason="bad_key", field="--topic", value=topic)
-    if topics[topic] != want_type:
-        raise SchemaError(f"carries {topics[topic]!r}, expected {want_type}", reason="wrong_type",
+    if topics[topic] not in want:
+        raise SchemaError(f"carries {topics[topic]!r}, expected {' or '.join(want)}", reason="wrong_type",
                           field="--topic", value=topic)
+    return topics[topic]
 
 
 def _iter_raw(path, topic: str):
@@ -134,12 +140,12 @@ def _decode(dec, data: bytes, type_name: str):
 def read_bag(path: str | Path, topic: str, *, mission_id: str, object_key: str = ros.DEFAULT_OBJECT,
              task_key: str = ros.DEFAULT_TASK, config_key: str = ros.DEFAULT_CONFIG,
              first_interaction: int = 1) -> BagDetections:
-    """Every PoseWithCovarianceStamped on `topic` → a Detection (or a counted rejection)."""
+    """Every PoseWithCovarianceStamped or Odometry on `topic` → a Detection (or a counted rejection)."""
     ros.check_topic(topic, "--topic")
     check_id("mission_id", mission_id)
     for name, v in (("--object", object_key), ("--task", task_key), ("--config", config_key)):
         check_id(name, v)
-    _check_channel(path, topic, ros.POSE_COV_STAMPED)
+    type_name = _check_channel(path, topic, ros.POSE_TYPES)
     report = IngestReport()
     out: list[Detection] = []
     index_map: dict[int, int] = {}
@@ -147,11 +153,11 @@ def read_bag(path: str | Path, topic: str, *, mission_id: str, object_key: str =
     for i, schema, channel, message in _iter_raw(path, topic):
         report.messages += 1
         try:
-            msg = ros.pose_cov_from_ros(_decode(_decoder(schema, channel, cache), message.data, ros.POSE_COV_STAMPED))
+            msg = ros.pose_cov_from_ros(_decode(_decoder(schema, channel, cache), message.data, type_name))
             iid = first_interaction + len(out)
             det = ros.detection_from_pose_cov(
                 msg, mission_id=mission_id, interaction_id=iid, object_key=object_key, task_key=task_key,
-                config_key=config_key, perception=f"ros2:{topic}", t_ns=msg.stamp_ns or message.log_time)
+                config_key=config_key, perception=f"ros2:{topic}", sensor_t_ns=msg.stamp_ns or message.log_time)
         except SchemaError as err:
             report.reject(i, err)
             continue
@@ -210,19 +216,19 @@ def read_outcomes_csv(path: str | Path) -> dict[int, tuple[bool, str]]:
 
 
 def outcomes_from_results(detections: Sequence[Detection], results: dict[int, tuple[bool, str, int | None]]) -> list[Outcome]:
-    """Outcomes for the detections that have a result {interaction_id: (success, mode, t_ns or None)}.
+    """Outcomes for the detections that have a result {interaction_id: (success, mode, bag time or None)}.
 
-    A real outcome has no measured f_a distance or true pose: 0.0 and the estimate."""
+    A real outcome has no measured f_a distance, poses or physics steps: they are null.
+    ``t_ns`` is the wall time of the ingest (the bag time of a Bool is not a publication time)."""
     by_id = {d.interaction_id: d for d in detections}
     out = []
     for iid in sorted(results):
         d = by_id.get(iid)
         if d is None:
             continue
-        ok, mode, t_ns = results[iid]
-        out.append(Outcome(mission_id=d.mission_id, interaction_id=iid, t_ns=t_ns or d.t_ns, success=ok,
-                           failure_mode=mode, fa_distance_m=0.0, end_pose=d.estimated_pose,
-                           desired_pose=d.estimated_pose, true_start_pose=d.estimated_pose, worker="ros-ingest"))
+        ok, mode, _bag_t = results[iid]
+        out.append(Outcome(mission_id=d.mission_id, interaction_id=iid, success=ok, failure_mode=mode,
+                           worker="", reported_by="ros-ingest"))
     return out
 
 

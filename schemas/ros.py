@@ -34,14 +34,16 @@ import numpy as np
 
 from imrisk.schemas.codec import check_covariance
 from imrisk.schemas.errors import SchemaError
-from imrisk.schemas.events import Detection, Pose
+from imrisk.schemas.events import Detection, Pose, now_ns
 
 __all__ = [
     "POSE_COV_STAMPED", "FLOAT64_MULTI_ARRAY", "BOOL", "MSG_TEXT", "msgdef", "type_description",
     "type_hash", "dds_type_name", "encode_cdr", "decode_cdr", "PoseCovMsg", "pose_cov_from_ros",
     "encode_pose_cov", "decode_pose_cov", "detection_from_pose_cov", "pose_cov_from_detection",
     "PREDICTION_LAYOUT", "RECOMMENDATION_CODES", "prediction_to_array", "encode_prediction",
-    "DEFAULT_OBJECT", "DEFAULT_TASK", "DEFAULT_CONFIG", "check_topic", "rotation_block_in_body_frame",
+    "ODOMETRY", "DIAGNOSTIC_ARRAY", "POSE_TYPES", "prediction_to_diagnostics", "encode_prediction_diagnostics",
+    "OFFERED_QOS_YAML", "channel_metadata",
+    "DEFAULT_OBJECT", "DEFAULT_TASK", "DEFAULT_CONFIG", "check_topic", "rotation_block_in_body_frame", "stamp_of",
 ]
 
 DEFAULT_OBJECT = "brass_pump_flange_v1"
@@ -51,6 +53,11 @@ DEFAULT_CONFIG = "panda-pybullet-v1"
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 BOOL = "std_msgs/msg/Bool"
+ODOMETRY = "nav_msgs/msg/Odometry"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+POSE_TYPES = (POSE_COV_STAMPED, ODOMETRY)
+"""Message types a pose estimate is read from (bags, the bridge): both carry a header and
+a ``PoseWithCovariance`` at ``.pose``; Odometry's twist is ignored."""
 
 # The interface definitions of ROS 2 (rosidl .msg syntax; comments dropped). Constants
 # and default values would not enter the type hash; none of these types has any.
@@ -66,6 +73,15 @@ MSG_TEXT: dict[str, str] = {
     "std_msgs/msg/MultiArrayDimension": "string label\nuint32 size\nuint32 stride\n",
     "std_msgs/msg/MultiArrayLayout": "MultiArrayDimension[] dim\nuint32 data_offset\n",
     "std_msgs/msg/Float64MultiArray": "MultiArrayLayout layout\nfloat64[] data\n",
+    "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Twist": "Vector3 linear\nVector3 angular\n",
+    "geometry_msgs/msg/TwistWithCovariance": "Twist twist\nfloat64[36] covariance\n",
+    "nav_msgs/msg/Odometry": ("std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
+                              "geometry_msgs/TwistWithCovariance twist\n"),
+    "diagnostic_msgs/msg/KeyValue": "string key\nstring value\n",
+    "diagnostic_msgs/msg/DiagnosticStatus": ("byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\nbyte level\n"
+                                             "string name\nstring message\nstring hardware_id\nKeyValue[] values\n"),
+    "diagnostic_msgs/msg/DiagnosticArray": "std_msgs/Header header\nDiagnosticStatus[] status\n",
 }
 
 # REP 2011 / type_description_interfaces FieldType ids.
@@ -392,9 +408,13 @@ def encode_pose_cov(m: PoseCovMsg) -> bytes:
     return head + _PCS_BODY.pack(*m.position_m, *m.orientation, *m.covariance)
 
 
-def decode_pose_cov(data: bytes | bytearray | memoryview) -> PoseCovMsg:
-    """CDR PoseWithCovarianceStamped → `PoseCovMsg` (SchemaError on malformed bytes)."""
-    return pose_cov_from_ros(decode_cdr(POSE_COV_STAMPED, data))
+def decode_pose_cov(data: bytes | bytearray | memoryview, type_name: str = POSE_COV_STAMPED) -> PoseCovMsg:
+    """CDR PoseWithCovarianceStamped (or nav_msgs/msg/Odometry: its header and
+    ``pose``; the twist is not used) → `PoseCovMsg` (SchemaError on malformed bytes)."""
+    if type_name not in POSE_TYPES:
+        raise SchemaError(f"pose estimates come as {', '.join(POSE_TYPES)}", reason="wrong_type", field="type_name",
+                          value=type_name)
+    return pose_cov_from_ros(decode_cdr(type_name, data))
 
 
 def _unit_quaternion(q: Sequence[float], tol: float) -> tuple[float, float, float, float]:
@@ -410,10 +430,13 @@ def _unit_quaternion(q: Sequence[float], tol: float) -> tuple[float, float, floa
 def detection_from_pose_cov(m: PoseCovMsg, *, mission_id: str, interaction_id: int,
                             object_key: str = DEFAULT_OBJECT, task_key: str = DEFAULT_TASK,
                             config_key: str = DEFAULT_CONFIG, perception: str = "ros2",
-                            t_ns: int | None = None, quaternion_tol: float = 1e-3) -> Detection:
+                            t_ns: int | None = None, sensor_t_ns: int | None = None,
+                            quaternion_tol: float = 1e-3) -> Detection:
     """One PoseWithCovarianceStamped → one Detection (source/seq left to the publisher).
 
-    ``t_ns``: header.stamp unless given (a zero stamp is kept: pass the bag's log time).
+    Two clocks, two fields: ``t_ns`` is the UTC wall time of publication (now unless
+    given: the contract's meaning); ``sensor_t_ns`` is the message's header.stamp unless
+    given (ROS sim time stays sim time; a bag passes its log time for a zero stamp).
     The quaternion is renormalised if its norm is within ``quaternion_tol`` of 1 (float
     noise of the sender), rejected otherwise. Raises SchemaError for a non-finite
     position (``non_finite``), a covariance that is non-finite, has a negative variance,
@@ -427,7 +450,8 @@ def detection_from_pose_cov(m: PoseCovMsg, *, mission_id: str, interaction_id: i
     cov = _check_ros_covariance(m.covariance)
     sigma = tuple(float(math.sqrt(cov[i, i])) for i in range(6))
     return Detection(
-        mission_id=mission_id, interaction_id=interaction_id, t_ns=m.stamp_ns if t_ns is None else t_ns,
+        mission_id=mission_id, interaction_id=interaction_id, t_ns=now_ns() if t_ns is None else t_ns,
+        sensor_t_ns=m.stamp_ns if sensor_t_ns is None else sensor_t_ns,
         object_key=object_key, task_key=task_key, config_key=config_key,
         estimated_pose=Pose(*m.position_m, *q), sigma=sigma,  # type: ignore[arg-type]
         covariance=tuple(float(x) for x in cov.ravel()), n_candidates=0, perception=perception,
@@ -449,7 +473,8 @@ def _check_ros_covariance(cov: Sequence[float]) -> np.ndarray:
 def pose_cov_from_detection(d: Detection) -> PoseCovMsg:
     """A Detection → PoseWithCovarianceStamped content (for export).
 
-    The full covariance when the detection has one whose diagonal is σ² (σ is what the
+    header.stamp = the sensor's stamp (``sensor_t_ns``) when the detection has one, else
+    its publication time ``t_ns``. The full covariance when the detection has one whose diagonal is σ² (σ is what the
     model saw); otherwise diag(σ²) with zero off-diagonals."""
     if d.covariance is not None and all(
             math.isclose(math.sqrt(max(d.covariance[7 * i], 0.0)), d.sigma[i], rel_tol=1e-9, abs_tol=1e-15)
@@ -458,7 +483,12 @@ def pose_cov_from_detection(d: Detection) -> PoseCovMsg:
     else:
         cov = tuple(float(d.sigma[i]) ** 2 if i == j else 0.0 for i in range(6) for j in range(6))
     p = d.estimated_pose
-    return PoseCovMsg(d.t_ns, d.frame_id, (p.x_m, p.y_m, p.z_m), (p.qx, p.qy, p.qz, p.qw), cov)
+    return PoseCovMsg(stamp_of(d), d.frame_id, (p.x_m, p.y_m, p.z_m), (p.qx, p.qy, p.qz, p.qw), cov)
+
+
+def stamp_of(d: Detection) -> int:
+    """The time a detection is about: its sensor stamp if it has one, else its publication time."""
+    return d.t_ns if d.sensor_t_ns is None else int(d.sensor_t_ns)
 
 
 def rotation_block_in_body_frame(covariance: Sequence[float], quaternion_xyzw: Sequence[float]) -> np.ndarray:
@@ -499,3 +529,47 @@ def prediction_to_array(p: Any) -> dict[str, Any]:
 
 def encode_prediction(p: Any) -> bytes:
     return encode_cdr(FLOAT64_MULTI_ARRAY, prediction_to_array(p))
+
+
+DIAGNOSTIC_LEVELS = {"proceed": 0, "re-observe": 1, "abort": 2}  # OK, WARN, ERROR
+DIAGNOSTIC_NAME = "imrisk/prediction"
+
+
+def prediction_to_diagnostics(p: Any, *, stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    """A Prediction → a ``diagnostic_msgs/msg/DiagnosticArray`` value with a header (docs/ros2.md).
+
+    ``header.stamp`` = `stamp_ns` (the stamp of the detection it answers), ``frame_id`` that
+    detection's frame; one status: ``level`` OK/WARN/ERROR for proceed/re-observe/abort,
+    ``name`` ``imrisk/prediction``, ``message`` the recommendation and reason,
+    ``hardware_id`` the model key, ``values`` = the :data:`PREDICTION_LAYOUT` numbers as
+    text (null = ``nan``) then ``status``, ``mission_id``, ``detection_source``,
+    ``detection_seq``, ``ood_flag``."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    nums = dict(zip(PREDICTION_LAYOUT, prediction_to_array(p)["data"]))
+    values = [{"key": k, "value": repr(float(v))} for k, v in nums.items()]
+    values += [{"key": "status", "value": str(p.status)}, {"key": "mission_id", "value": str(p.mission_id)},
+               {"key": "detection_source", "value": str(p.detection_source)},
+               {"key": "detection_seq", "value": str(int(p.detection_seq))},
+               {"key": "ood_flag", "value": "true" if p.ood_flag else "false"}]
+    return {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id},
+            "status": [{"level": DIAGNOSTIC_LEVELS.get(p.recommendation, 1), "name": DIAGNOSTIC_NAME,
+                        "message": f"{p.recommendation}: {p.reason}"[:1000], "hardware_id": str(p.model_key),
+                        "values": values}]}
+
+
+def encode_prediction_diagnostics(p: Any, *, stamp_ns: int, frame_id: str) -> bytes:
+    return encode_cdr(DIAGNOSTIC_ARRAY, prediction_to_diagnostics(p, stamp_ns=stamp_ns, frame_id=frame_id))
+
+
+_INFINITE = "    sec: 9223372036\n    nsec: 854775807\n"
+OFFERED_QOS_YAML = (
+    "- history: keep_last\n  depth: 10\n  reliability: reliable\n  durability: volatile\n"
+    "  deadline:\n" + _INFINITE + "  lifespan:\n" + _INFINITE + "  liveliness: automatic\n"
+    "  liveliness_lease_duration:\n" + _INFINITE + "  avoid_ros_namespace_conventions: false\n")
+"""The ``offered_qos_profiles`` channel metadata rosbag2 (Jazzy and later) writes: one
+profile, rclcpp's default (reliable, volatile, keep-last 10, infinite durations)."""
+
+
+def channel_metadata(type_name: str) -> dict[str, str]:
+    """MCAP channel metadata as rosbag2 writes it: the QoS YAML and the RIHS01 type hash."""
+    return {"offered_qos_profiles": OFFERED_QOS_YAML, "topic_type_hash": type_hash(type_name)}

@@ -123,7 +123,7 @@ def test_bridge_against_an_rmw_zenoh_style_peer():
         assert c["ros.rejected.missing_attachment"] == 1 and c["ros.rejected.truncated"] == 1
         assert c["ros.accepted"] == 2
         d1, d2 = detections
-        assert (d1.interaction_id, d2.interaction_id) == (1, 2) and d1.t_ns == 1_765_000_000 * 10**9 + 1
+        assert (d1.interaction_id, d2.interaction_id) == (1, 2) and d1.sensor_t_ns == 1_765_000_000 * 10**9 + 1
         assert d1.sigma[2] == 0.0 and d1.sigma[0] == pytest.approx(1e-2) and d1.source == "ros-bridge-1"
 
         # the predictor (here: a test publisher on the imrisk bus) answers interaction 2
@@ -154,6 +154,55 @@ def test_bridge_against_an_rmw_zenoh_style_peer():
         assert _wait(lambda: not any(t.startswith(f"@ros2_lv/0/{zid}/") for t in side.tokens)), side.tokens
     finally:
         side.bus.close()
+        bridge.close()
+        imrisk_bus.close()
+
+
+ODOM_KEY = "0/odometry/filtered/nav_msgs::msg::dds_::Odometry_/RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+
+
+def test_bridge_takes_odometry_and_answers_with_a_stamped_diagnostic_array():
+    """nav_msgs/msg/Odometry in (an EKF's output, sim-time stamp); the prediction goes back as a
+    DiagnosticArray whose header is the stamp and frame of the pose it answers."""
+    ep = loopback_endpoint()
+    imrisk_bus = Bus.open(BusConfig(listen=(ep,)), component="bridge")
+    detections, diags = [], []
+    imrisk_bus.subscribe("imrisk/m-odo/detection/*", lambda ev, key: detections.append(ev))
+    bridge = rb.RosBridge(imrisk_bus, mission_id="m-odo", pose_topic="/odometry/filtered", source="ros-bridge-2",
+                          pose_type=ros.ODOMETRY).start()
+    assert bridge.pose_key == ODOM_KEY
+    side = Bus.open(BusConfig(connect=(ep,)), component="ros-side")
+    try:
+        diag_key = rb.topic_key(0, "/imrisk/prediction_diagnostics", ros.DIAGNOSTIC_ARRAY)
+        side.declare(side.session.declare_subscriber(diag_key, lambda smp: diags.append(
+            (smp.payload.to_bytes(), smp.attachment.to_bytes()))))
+        pub = side.declare(side.session.declare_publisher(ODOM_KEY))
+        assert _wait(lambda: pub.matching_status.matching)
+        cov = [0.0] * 36
+        cov[0], cov[7], cov[35] = 0.01, 0.04, 0.0025  # planar EKF: z, roll, pitch variance exactly 0
+        odom = {"header": {"stamp": {"sec": 42, "nanosec": 7}, "frame_id": "odom"}, "child_frame_id": "base_link",
+                "pose": {"pose": {"position": {"x": 1.0, "y": 2.0, "z": 0.0},
+                                  "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, "covariance": cov},
+                "twist": {"twist": {"linear": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                    "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}, "covariance": [0.0] * 36}}
+        pub.put(ros.encode_cdr(ros.ODOMETRY, odom), attachment=rb.encode_attachment(1, time.time_ns(), b"g" * 16))
+        assert _wait(lambda: len(detections) == 1), bridge.snapshot()
+        (d,) = detections
+        assert d.sigma == (0.1, 0.2, 0.0, 0.0, 0.0, 0.05) and d.sensor_t_ns == 42 * 10**9 + 7 and d.frame_id == "odom"
+        assert d.t_ns > d.sensor_t_ns  # publication wall time, not the sim-time stamp
+        ppub = imrisk_bus.publisher("m-odo", "prediction", "predictor-1")
+        assert _wait(lambda: ppub._pub.matching_status.matching)
+        ppub.put(Prediction(mission_id="m-odo", interaction_id=1, detection_source="ros-bridge-2",
+                            detection_seq=d.seq, model_key=d.model_key, model_version=0, status="untrained",
+                            recommendation="re-observe", reason="no outcome learned yet"))
+        assert _wait(lambda: len(diags) == 1)
+        payload, att = diags[0]
+        msg = generate_dynamic(ros.DIAGNOSTIC_ARRAY, ros.msgdef(ros.DIAGNOSTIC_ARRAY))[ros.DIAGNOSTIC_ARRAY](payload)
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (42, 7, "odom")
+        assert msg.status[0].level == 1 and msg.status[0].message.startswith("re-observe: no outcome")
+        assert rb.decode_attachment(att).source_gid == bridge.entities[3].gid
+    finally:
+        side.close()
         bridge.close()
         imrisk_bus.close()
 

@@ -21,6 +21,8 @@ KNOWN_HASHES = {
     "geometry_msgs/msg/Point": "6963084842a9b04494d6b2941d11444708d892da2f4b09843b9c43f42a7f6881",
     "std_msgs/msg/Float64MultiArray": "1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f",
     "std_msgs/msg/Bool": "feb91e995ff9ebd09c0cb3d2aed18b11077585839fb5db80193b62d74528f6c9",
+    # as a live rmw_zenoh graph names it (a topic key `…/nav_msgs::msg::dds_::Odometry_/RIHS01_3cc9…`)
+    "nav_msgs/msg/Odometry": "3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
 }
 
 
@@ -120,7 +122,7 @@ def test_sigma_is_sqrt_of_the_diagonal_and_zero_variance_is_legal():
     assert d.sigma == tuple(math.sqrt(v) for v in var)
     assert d.covariance == tuple(cov)
     assert d.object_key == "brass_pump_flange_v1" and d.task_key == "pick_place_x20cm_rz90"
-    assert d.config_key == "panda-pybullet-v1" and d.frame_id == "map" and d.t_ns == 1
+    assert d.config_key == "panda-pybullet-v1" and d.frame_id == "map" and d.sensor_t_ns == 1
     encode(dataclasses.replace(d, source="ros-1", seq=1))  # the wire contract accepts it
 
 
@@ -176,3 +178,37 @@ def test_export_mapping_keeps_sigma_the_model_saw():
     assert [m.covariance[7 * i] for i in range(6)] == [s * s for s in d.sigma]
     back = ros.detection_from_pose_cov(m, mission_id="m", interaction_id=1)
     assert back.sigma == pytest.approx(d.sigma, abs=1e-15)
+
+
+def test_odometry_is_read_as_a_pose_estimate_and_agrees_with_mcap_ros2():
+    """nav_msgs/msg/Odometry (robot_localization, EKFs): header and pose are used, the twist not."""
+    enc, dec = _theirs(ros.ODOMETRY)
+    cov = _diag_cov([0.01, 0.04, 0.0, 0.0, 0.0, 0.0025])  # planar: exactly-zero z/roll/pitch variance
+    value = {"header": {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": "odom"}, "child_frame_id": "base_link",
+             "pose": {"pose": {"position": {"x": 1.0, "y": 2.0, "z": 0.0},
+                               "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, "covariance": list(cov)},
+             "twist": {"twist": {"linear": {"x": 0.1, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.2}},
+                       "covariance": [0.0] * 36}}
+    ours = ros.encode_cdr(ros.ODOMETRY, value)
+    assert bytes(enc(value)) == ours
+    m = ros.decode_pose_cov(ours, ros.ODOMETRY)
+    assert (m.stamp_ns, m.frame_id, m.position_m) == (12 * 10**9 + 5, "odom", (1.0, 2.0, 0.0))
+    assert ros.pose_cov_from_ros(dec(ours)) == m
+    d = ros.detection_from_pose_cov(m, mission_id="m-odo", interaction_id=1)
+    assert d.sigma == (0.1, 0.2, 0.0, 0.0, 0.0, 0.05) and d.sensor_t_ns == 12 * 10**9 + 5
+    with pytest.raises(SchemaError) as e:
+        ros.decode_pose_cov(ours, ros.BOOL)
+    assert e.value.reason == "wrong_type"
+
+
+def test_prediction_diagnostics_agree_with_mcap_ros2():
+    from imrisk.schemas.testing import example_events
+    p = example_events("m-1")["prediction"]
+    enc, dec = _theirs(ros.DIAGNOSTIC_ARRAY)
+    ours = ros.encode_prediction_diagnostics(p, stamp_ns=7 * 10**9 + 3, frame_id="rov_base")
+    assert bytes(enc(ros.prediction_to_diagnostics(p, stamp_ns=7 * 10**9 + 3, frame_id="rov_base"))) == ours
+    msg = dec(ours)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (7, 3, "rov_base")
+    values = {kv.key: kv.value for kv in msg.status[0].values}
+    assert set(ros.PREDICTION_LAYOUT) <= set(values) and values["detection_source"] == p.detection_source
+    assert msg.status[0].level == ros.DIAGNOSTIC_LEVELS[p.recommendation]

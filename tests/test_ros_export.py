@@ -75,6 +75,25 @@ def test_export_reads_back_through_mcap_ros2_with_the_right_types(tmp_path):
     last = dict(zip(ros.PREDICTION_LAYOUT, arrays[3][3].data))
     assert (last["p_success"], last["p_failure"], last["expected_cost"]) == (0.6, 0.4, 40.0)
     assert arrays[0][3].layout.dim[0].label == "imrisk_prediction_v1"
+    # predictions with a header: DiagnosticArray, stamped and framed like their detection
+    diags = [(s, c, m, d) for s, c, m, d in msgs if c.topic == "/imrisk/prediction_diagnostics"]
+    assert len(diags) == 4 and {s.name for s, *_ in diags} == {ros.DIAGNOSTIC_ARRAY}
+    for (_, _, m, msg), det, pred in zip(diags, dets, preds):
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == det.t_ns
+        assert msg.header.frame_id == "rov_base" and m.log_time == pred.t_ns  # delay 1 µs after its detection
+        (st,) = msg.status
+        values = {kv.key: kv.value for kv in st.values}
+        assert st.name == "imrisk/prediction" and st.hardware_id == pred.model_key
+        assert int(values["detection_seq"]) == pred.detection_seq and values["detection_source"] == "ros-ingest"
+    last = {kv.key: kv.value for kv in diags[3][3].status[0].values}
+    assert (float(last["p_success"]), float(last["expected_cost"]), diags[3][3].status[0].level) == (0.6, 40.0, 1)
+    # channel metadata as rosbag2 writes it
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    for ch in summary.channels.values():
+        typ = summary.schemas[ch.schema_id].name
+        assert ch.metadata == {"offered_qos_profiles": ros.OFFERED_QOS_YAML, "topic_type_hash": ros.type_hash(typ)}
+    assert ros.OFFERED_QOS_YAML.startswith("- history: keep_last\n  depth: 10\n  reliability: reliable\n")
 
 
 def test_export_bad_args_exit_2(tmp_path):

@@ -55,12 +55,15 @@ def write_bag(path: Path, n: int, bad: dict[int, list[float]] | None = None, out
 
 def test_bag_messages_become_detections_with_sqrt_diagonal_sigma(tmp_path):
     bag = write_bag(tmp_path / "run.mcap", 30)
+    before = time.time_ns()
     got = ros_ingest.read_bag(bag, "/object_pose", mission_id="m-bag")
+    after = time.time_ns()
     assert got.report.messages == 30 and got.report.accepted == 30 and not got.report.rejected
     assert [d.interaction_id for d in got.detections] == list(range(1, 31))
     for k, d in enumerate(got.detections):
         assert d.sigma == tuple(math.sqrt(v) for v in variances(k))
-        assert d.t_ns == T0 + k * 10**8  # the header stamp, not the log time
+        assert d.sensor_t_ns == T0 + k * 10**8  # the header stamp, not the log time
+        assert before <= d.t_ns <= after  # t_ns: the wall time of the ingest (publication)
         assert d.frame_id == "rov_base" and d.perception == "ros2:/object_pose"
         assert d.model_key == "brass_pump_flange_v1/pick_place_x20cm_rz90/panda-pybullet-v1"
     assert sum(d.sigma[2] == 0.0 for d in got.detections) == 10

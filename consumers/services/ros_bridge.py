@@ -12,14 +12,19 @@ It speaks rmw_zenoh's wire conventions directly on a zenoh session (see docs/ros
   (int64 LE sequence number, int64 LE source timestamp ns, LEB128 length 16, 16-byte
   publisher GID) — zenoh-ext's serialisation of ``(i64, i64, [u8])``.
 
-Direction ROS → imrisk: each ``geometry_msgs/msg/PoseWithCovarianceStamped`` on the pose
-topic becomes one Detection on ``imrisk/<mission>/detection/<source>``; interaction ids
+Direction ROS → imrisk: each ``geometry_msgs/msg/PoseWithCovarianceStamped`` (or, with
+``pose_type=nav_msgs/msg/Odometry``, each Odometry: header and pose, the twist unused) on
+the pose topic becomes one Detection (``t_ns`` = wall time of publication,
+``sensor_t_ns`` = header.stamp) on ``imrisk/<mission>/detection/<source>``; interaction ids
 are 1, 2, … over accepted messages in arrival order. A sample without a valid
 attachment is rejected as rmw_zenoh rejects it; a malformed payload raises the mapping's
 typed error; both are counted by reason (`counters`), never published.
 Direction imrisk → ROS: each Prediction of the mission *for a detection this bridge
-published* becomes a ``std_msgs/msg/Float64MultiArray`` (layout
-`imrisk.schemas.ros.PREDICTION_LAYOUT`) on the prediction topic, with attachment.
+published* becomes a ``diagnostic_msgs/msg/DiagnosticArray`` on the diagnostics topic
+whose header carries the stamp and frame of the pose message it answers
+(`imrisk.schemas.ros.prediction_to_diagnostics`), and a ``std_msgs/msg/Float64MultiArray``
+(layout `imrisk.schemas.ros.PREDICTION_LAYOUT`, no header) on the prediction topic, each
+with attachment.
 
 Limits: QoS is reliable/volatile/keep-last 10 both ways (no transient-local cache, no
 liveliness/deadline QoS); the GID is sha256(token)[:16] (rmw_zenoh uses XXH3-128 of the
@@ -56,6 +61,7 @@ QOS_DEFAULT_KEY = ":2:,10:,:,:,,"
 infinite deadline/lifespan, automatic liveliness — rmw_zenoh's encoding of rclcpp's
 default QoS (fields equal to rmw_zenoh's own defaults are left empty)."""
 _ATTACHMENT = struct.Struct("<qqB16s")
+MAX_PENDING_STAMPS = 100_000  # header stamps kept for detections not yet predicted
 
 
 def mangle(name: str) -> str:
@@ -138,6 +144,7 @@ class RosBridge:
     """
 
     def __init__(self, bus: Bus, *, mission_id: str, pose_topic: str, prediction_topic: str = "/imrisk/prediction",
+                 diagnostics_topic: str = "/imrisk/prediction_diagnostics", pose_type: str = ros.POSE_COV_STAMPED,
                  domain: int = 0, node: str = "imrisk_bridge", namespace: str = "/",
                  object_key: str = ros.DEFAULT_OBJECT, task_key: str = ros.DEFAULT_TASK,
                  config_key: str = ros.DEFAULT_CONFIG, source: str | None = None, first_interaction: int = 1,
@@ -145,6 +152,11 @@ class RosBridge:
         self.bus = bus
         self.mission_id = check_id("mission_id", mission_id)
         self.pose_topic = ros.check_topic(pose_topic, "pose_topic")
+        self.diagnostics_topic = ros.check_topic(diagnostics_topic, "diagnostics_topic")
+        if pose_type not in ros.POSE_TYPES:
+            raise SchemaError(f"one of {', '.join(ros.POSE_TYPES)}", reason="wrong_type", field="pose_type",
+                              value=pose_type)
+        self.pose_type = pose_type
         self.prediction_topic = ros.check_topic(prediction_topic, "prediction_topic")
         if namespace != "/":
             ros.check_topic(namespace, "namespace")
@@ -158,7 +170,12 @@ class RosBridge:
         self.clock = clock
         self.counters = Counters()
         self.next_interaction = first_interaction
-        self.pose_key = topic_key(domain, pose_topic, ros.POSE_COV_STAMPED)
+        self.pose_key = topic_key(domain, pose_topic, pose_type)
+        self.diagnostics_key = topic_key(domain, diagnostics_topic, ros.DIAGNOSTIC_ARRAY)
+        self._stamps: dict[int, tuple[int, str]] = {}  # detection seq → (header stamp, frame) of its pose
+        self._diag_pub = None
+        self._diag_seq = 0
+        self._diag_gid = b"\0" * 16
         self.prediction_key = topic_key(domain, prediction_topic, ros.FLOAT64_MULTI_ARRAY)
         self.entities: list[RosEntity] = []
         self._lock = threading.Lock()
@@ -174,13 +191,18 @@ class RosBridge:
         s = self.bus.session
         zid = str(s.zid())
         common = dict(domain=self.domain, zid=zid, nid=0, node=self.node, namespace=self.namespace)
-        specs = [("NN", 0, None, None), ("MS", 1, self.pose_topic, ros.POSE_COV_STAMPED),
-                 ("MP", 2, self.prediction_topic, ros.FLOAT64_MULTI_ARRAY)]
+        specs = [("NN", 0, None, None), ("MS", 1, self.pose_topic, self.pose_type),
+                 ("MP", 2, self.prediction_topic, ros.FLOAT64_MULTI_ARRAY),
+                 ("MP", 3, self.diagnostics_topic, ros.DIAGNOSTIC_ARRAY)]
         for kind, eid, topic, typ in specs:
             key = liveliness_key(eid=eid, kind=kind, topic=topic, type_name=typ, **common)
             self._declare(s.liveliness().declare_token(key))
             self.entities.append(RosEntity(kind, key, gid_of(key)))
         self._pub_gid = self.entities[2].gid
+        self._diag_gid = self.entities[3].gid
+        self._diag_pub = self._declare(s.declare_publisher(
+            self.diagnostics_key, congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE))
         self._det_pub = self.bus.publisher(self.mission_id, "detection", self.source)
         self._ros_pub = self._declare(s.declare_publisher(
             self.prediction_key, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -207,12 +229,15 @@ class RosBridge:
         try:
             att = sample.attachment
             decode_attachment(None if att is None else att.to_bytes())
-            msg = ros.decode_pose_cov(sample.payload.to_bytes())
+            msg = ros.decode_pose_cov(sample.payload.to_bytes(), self.pose_type)
             with self._lock:
                 det = ros.detection_from_pose_cov(msg, mission_id=self.mission_id, interaction_id=self.next_interaction,
                                                   perception=f"ros2:{self.pose_topic}", **self.keys)
                 stamped = self._det_pub.put(det)[0]
                 self._ours.add(stamped.seq)
+                self._stamps[stamped.seq] = (msg.stamp_ns, msg.frame_id)
+                while len(self._stamps) > MAX_PENDING_STAMPS:  # never answered: forget the oldest
+                    self._stamps.pop(next(iter(self._stamps)))
                 self.next_interaction += 1
             self.counters.add("ros.accepted")
         except SchemaError as err:
@@ -229,9 +254,13 @@ class RosBridge:
             return
         payload = ros.encode_prediction(ev)
         with self._lock:
+            stamp, frame = self._stamps.pop(ev.detection_seq, (ev.t_ns, "world"))
+            now = self.clock()
             self._ros_seq += 1
-            att = encode_attachment(self._ros_seq, self.clock(), self._pub_gid)
-            self._ros_pub.put(payload, attachment=att)
+            self._ros_pub.put(payload, attachment=encode_attachment(self._ros_seq, now, self._pub_gid))
+            self._diag_seq += 1
+            self._diag_pub.put(ros.encode_prediction_diagnostics(ev, stamp_ns=stamp, frame_id=frame),
+                               attachment=encode_attachment(self._diag_seq, now, self._diag_gid))
         self.counters.add("ros.published")
 
     def snapshot(self) -> dict[str, int]:
