@@ -4,6 +4,12 @@ This process is the zenoh router (listening on loopback), and runs the recorder 
 the predictor in-process; K simulation workers run as separate processes (one pybullet
 each) that connect to it. Other machines can join the same mission by connecting to
 ``--listen`` (more `imrisk sim-worker`s, vessel systems subscribing to predictions).
+
+Isolation: the embedded recorder and predictor serve this mission only, and the workers
+it starts are bound to it (``imrisk sim-worker --mission``): another mission that reaches
+this endpoint never gets its tasks run here, and this mission never uses another's
+workers. A busy ``--listen`` endpoint fails at once (exit 2, naming it);
+``--listen tcp/127.0.0.1:0`` takes a free port and prints the endpoint it bound.
 """
 
 from __future__ import annotations
@@ -33,7 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", choices=PROTOCOLS, default="prequential",
                    help="prequential: the paper's protocol (default); live: each task waits for its prediction")
     p.add_argument("--mission-id", default=None, help="mission id (default m-<UTC time>)")
-    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447",
+                   help="endpoint this mission's router listens on (default tcp/127.0.0.1:7447; port 0: a free port, "
+                        "printed)")
     p.add_argument("--connect", default=None, metavar="ENDPOINT",
                    help="drive a mission on a running pipeline (imrisk up) instead of embedding router, recorder and predictor")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
@@ -67,7 +75,6 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.consumers.services.predictor_service import PredictorService
     from imrisk.consumers.services.recorder import Recorder
     from imrisk.producers.mission import MissionDriver, MissionPlan
-    from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.storage.compaction import CompactionPolicy
 
     from .policy import load_policies
@@ -82,8 +89,11 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)  # stop like Ctrl-C: workers ended, store flushed
     if args.connect:
         return _run_connected(args, plan)
-    with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
-        recorder = Recorder(bus, store, compaction=CompactionPolicy()).start()  # compacted as it records
+    with _open_router(args.listen) as bus:
+        endpoint = _bound_endpoint(bus, args.listen)
+        if endpoint != args.listen or not args.json:
+            print(f"mission {mission_id}: listening on {endpoint}", file=sys.stderr, flush=True)
+        recorder = Recorder(bus, store, mission_id=mission_id, compaction=CompactionPolicy()).start()
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
                                      default_policy=default_policy, hold_alert_s=args.hold_alert,
                                      hold_timeout_s=args.hold_timeout).start()
@@ -92,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             from imrisk.consumers.services.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
-            procs += _spawn_workers(args.workers, args.listen, mission_id)
+            procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
@@ -120,10 +130,40 @@ def _interrupt(*_) -> None:
     raise KeyboardInterrupt
 
 
-def _spawn_workers(n: int, endpoint: str, prefix: str, zenoh_config: str | None = None) -> list[subprocess.Popen]:
+def _open_router(listen: str):
+    """The mission's router session; a busy endpoint is a clear, typed error at once."""
+    from imrisk.schemas.errors import BusError, ConfigError
+    from imrisk.schemas.transport.bus import ADMINSPACE_READ, Bus, BusConfig
+
+    extra = ADMINSPACE_READ if listen.endswith(":0") else {}
+    try:
+        return Bus.open(BusConfig(mode="router", listen=(listen,), extra=extra), component="mission")
+    except BusError as err:
+        if "already in use" in str(err):
+            raise ConfigError("the endpoint is busy (another mission run or router?): pick another port, or "
+                              "tcp/127.0.0.1:0 for a free one", reason="endpoint_busy", field="--listen",
+                              value=listen) from None
+        raise
+
+
+def _bound_endpoint(bus, listen: str) -> str:
+    """`listen` itself, or with port 0 the endpoint the OS bound."""
+    if not listen.endswith(":0"):
+        return listen
+    from imrisk.schemas.errors import BusError
+    host = listen.rsplit(":", 1)[0]
+    for loc in bus.locators():
+        if loc.rsplit(":", 1)[0] == host:
+            return loc
+    raise BusError("could not read the port the router bound", reason="no_locator", field="--listen", value=listen)
+
+
+def _spawn_workers(n: int, endpoint: str, mission_id: str, zenoh_config: str | None = None) -> list[subprocess.Popen]:
+    """K workers bound to this mission (they serve no other)."""
     zc = ["--zenoh-config", zenoh_config] if zenoh_config else []
     return [subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", endpoint,
-                              "--id", f"{prefix}-sim{k + 1}"] + zc, stdout=subprocess.DEVNULL) for k in range(n)]
+                              "--id", f"{mission_id}-sim{k + 1}", "--mission", mission_id] + zc,
+                             stdout=subprocess.DEVNULL) for k in range(n)]
 
 
 def _stop_all(procs: list[subprocess.Popen]) -> None:

@@ -67,7 +67,7 @@ def _caches(*kinds: str) -> tuple[str, ...]:
 
 HISTORY_TOKEN = ("imrisk/@history/*/*",)
 SIM_RUN = ("imrisk/@sim/*/run",)
-SIM_TOKEN = ("imrisk/@sim/*",)
+SIM_TOKEN = ("imrisk/@sim/*", "imrisk/@sim/*/mission/*")  # a worker, and the mission it is bound to
 HISTORY = ("imrisk/*/history/**",)  # queries and their replies (…/<kind>/<source>/<seq>)
 RANK = ("imrisk/*/rank",)
 ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")  # `**` does not match `@` chunks
@@ -115,7 +115,8 @@ def _ask(*keys: str) -> list[Grant]:
 # subscriber may ask the caches of what it may read: recovery never widens who sees what.
 ROLES: dict[str, list[Grant]] = {
     # perception producers: Detections and their health, nothing else
-    "perception": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH),
+    "perception": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH)
+                  + _subscribe(*_kinds("deadletter")),  # it sees its own rejections
     # simulation / evaluation workers: Outcomes + Trajectories, answer tasks, announce liveliness
     "sim": _publish(*_kinds("outcome", "trajectory")) + _serve(*_caches("outcome", "trajectory")) + _publish(*HEALTH)
            + _serve(*SIM_RUN) + [Grant(("liveliness_token",), "ingress", SIM_TOKEN)],
@@ -125,8 +126,9 @@ ROLES: dict[str, list[Grant]] = {
                  + _publish(*HEALTH) + _serve(*RANK) + _ask(*HISTORY)
                  + [Grant(("liveliness_query",), "ingress", HISTORY_TOKEN),
                     Grant(("liveliness_token", "reply"), "egress", HISTORY_TOKEN)],
-    # the recorder: reads every event, serves history
+    # the recorder: reads every event, serves history, publishes what it rejects
     "recorder": _subscribe("imrisk/*/*/*") + _ask("imrisk/@cache/*/*/*") + _publish(*HEALTH) + _serve(*HISTORY)
+                + _publish(*_kinds("deadletter")) + _serve(*_caches("deadletter"))
                 + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
     # the mission driver: publishes detections, hands tasks to workers, follows predictions
     "mission": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH) + _ask(*SIM_RUN)

@@ -34,13 +34,13 @@ import numpy as np
 from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
 from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
-from imrisk.schemas.keys import check_id
+from imrisk.schemas.keys import SIM_SCOPES, SIM_TOKENS, check_id, parse_sim_token
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
 from .tasks import CONFIG_KEY
 from .task import DEFAULT_TASK, TaskSpec
-from .worker import WORKER_TOKEN, run_key
+from .worker import run_key
 
 log = logging.getLogger("imrisk.mission")
 
@@ -99,6 +99,10 @@ def plan_detections(plan: MissionPlan) -> Iterator[Detection]:
                         n_candidates=n_cand, perception=plan.perception)
 
 
+def liveliness_keys(bus: Bus, pattern: str, timeout_s: float = 2.0) -> list[str]:
+    return [str(r.ok.key_expr) for r in bus.session.liveliness().get(pattern, timeout=timeout_s) if r.ok is not None]
+
+
 class MissionDriver:
     """Runs one mission's interactions across the workers on the bus."""
 
@@ -118,11 +122,27 @@ class MissionDriver:
         self._slots: queue.Queue[str] = queue.Queue()
         self._known: set[str] = set()
         self._dead: set[str] = set()
+        self.foreign: set[str] = set()  # workers seen bound to another mission (never asked)
 
     # ------------------------------------------------------------------ workers
     def workers(self) -> list[str]:
-        replies = self.bus.session.liveliness().get(WORKER_TOKEN, timeout=2.0)
-        return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None)
+        """Workers on the bus that may run this mission: unbound ones and those bound to it
+        (a worker bound to another mission is never used)."""
+        live = liveliness_keys(self.bus, SIM_TOKENS)
+        bound = {}
+        for key in liveliness_keys(self.bus, SIM_SCOPES):
+            w, m = parse_sim_token(key)
+            bound.setdefault(w, set()).add(m)
+        out = []
+        for key in live:
+            w, _ = parse_sim_token(key)
+            if w in self.foreign:
+                continue
+            if w not in bound or self.plan.mission_id in bound[w]:
+                out.append(w)
+            else:
+                self.foreign.add(w)
+        return sorted(out)
 
     def wait_for_workers(self, n: int, timeout_s: float = 60.0) -> list[str]:
         end = time.monotonic() + timeout_s
@@ -176,7 +196,10 @@ class MissionDriver:
                 if r.ok is not None:
                     oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
                     return oc  # type: ignore[return-value]
-                log.warning("worker %s refused: %s", worker, r.err.payload.to_bytes()[:200])
+                why = r.err.payload.to_bytes()[:200]
+                if b"[wrong_mission]" in why:  # bound to another mission: never ask it again
+                    self.foreign.add(worker)
+                log.warning("worker %s refused: %s", worker, why)
         except Exception as exc:
             log.warning("query to %s failed: %s", worker, exc)
         return None
@@ -237,4 +260,6 @@ class MissionDriver:
                 "failure_modes": dict(sorted(modes.items())), "wall_s": round(wall, 3),
                 "interactions_per_s": round(len(self.outcomes) / wall, 2) if wall > 0 else None,
                 "workers": len(self._known), "retries": self.retries, "perception": plan.perception,
+                "worker_ids": sorted({oc.worker for oc in self.outcomes.values()}),
+                "foreign_workers_skipped": sorted(self.foreign),
                 "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight}

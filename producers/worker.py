@@ -2,6 +2,10 @@
 
 A worker announces itself with a liveliness token ``imrisk/@sim/<worker>`` and answers
 queries on ``imrisk/@sim/<worker>/run`` whose payload is one Detection (wire format).
+A worker bound to one mission (``mission_id``; `imrisk mission run` binds the workers it
+starts) first declares ``imrisk/@sim/<worker>/mission/<mission>``, so other missions'
+drivers never pick it, and refuses any other mission's detection with a typed error
+(``wrong_mission``), so a driver that does not look is refused, never served.
 For each it runs the pick-and-place in its own pybullet world — planned from the
 detection's *estimated* pose, executed on the object at the task's true start pose —
 publishes the Outcome and the Trajectory as ``imrisk/<mission>/{outcome,trajectory}/<worker>-<6 hex>``
@@ -25,7 +29,8 @@ import zenoh
 
 from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
 from imrisk.schemas.transport.bus import Bus, incarnation_id
-from imrisk.schemas.errors import ImriskError
+from imrisk.schemas.errors import ImriskError, SchemaError
+from imrisk.schemas.keys import SIM_TOKENS, check_id, sim_run_key, sim_scope_token, sim_token
 
 from .sim import SimResult, Simulator
 from .tasks import task_for
@@ -34,11 +39,11 @@ log = logging.getLogger("imrisk.sim-worker")
 
 __all__ = ["SimWorker", "WORKER_TOKEN", "run_key", "outcome_events"]
 
-WORKER_TOKEN = "imrisk/@sim/*"
+WORKER_TOKEN = SIM_TOKENS
 
 
 def run_key(worker_id: str) -> str:
-    return f"imrisk/@sim/{worker_id}/run"
+    return sim_run_key(worker_id)
 
 
 def outcome_events(det: Detection, res: SimResult, worker: str) -> tuple[Outcome, Trajectory]:
@@ -54,8 +59,10 @@ def outcome_events(det: Detection, res: SimResult, worker: str) -> tuple[Outcome
 
 
 class SimWorker:
-    def __init__(self, bus: Bus, worker_id: str | None = None, simulator_factory=Simulator):
+    def __init__(self, bus: Bus, worker_id: str | None = None, simulator_factory=Simulator,
+                 mission_id: str | None = None):
         self.bus = bus
+        self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.worker_id = worker_id or incarnation_id("sim")
         # Events are published as this incarnation: a restarted worker with the same id
         # starts its seq at 1 again, and an old (source, seq) would read as a duplicate.
@@ -74,6 +81,9 @@ class SimWorker:
     def handle(self, payload: bytes) -> Outcome:
         det = decode_one(payload, expect_kind="detection")
         assert isinstance(det, Detection)
+        if self.mission_id is not None and det.mission_id != self.mission_id:
+            raise SchemaError(f"this worker serves mission {self.mission_id} only", reason="wrong_mission",
+                              field="mission_id", value=det.mission_id)
         sim = self._sim(det)
         res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
         oc, tr = outcome_events(det, res, self.worker_id)
@@ -86,7 +96,9 @@ class SimWorker:
         stop = stop or threading.Event()
         s = self.bus.session
         queryable = self.bus.declare(s.declare_queryable(run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
-        self.bus.declare(s.liveliness().declare_token(f"imrisk/@sim/{self.worker_id}"))
+        if self.mission_id is not None:  # the scope first: a driver never sees this worker unscoped
+            self.bus.declare(s.liveliness().declare_token(sim_scope_token(self.worker_id, self.mission_id)))
+        self.bus.declare(s.liveliness().declare_token(sim_token(self.worker_id)))
         log.info("worker %s ready", self.worker_id)
         while not stop.is_set() and (max_tasks is None or self.done < max_tasks):
             query = queryable.try_recv()

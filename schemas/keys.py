@@ -9,8 +9,9 @@ Layout (see schemas/README.md):
     imrisk/@health/<component>               component health and counters
     imrisk/@cache/<mission>/<kind>/<source>  a publisher's recent payloads (?head, ?from=&to=)
     imrisk/@history/<mission|all>/<server>   liveliness: a history queryable serves that mission
-    imrisk/@sim/<scope>/<worker>             liveliness: a simulation worker (scope: a mission, or ``any``)
-    imrisk/@sim/<scope>/<worker>/run         its task queryable
+    imrisk/@sim/<worker>                     liveliness: a simulation worker
+    imrisk/@sim/<worker>/mission/<mission>   liveliness: it serves only that mission (none: any)
+    imrisk/@sim/<worker>/run                 its task queryable
 
 A mission or source id is one key chunk: 1-64 chars of ``[A-Za-z0-9._-]`` (no ``/``,
 no wildcards ``*``/``$``, no ``#``/``?``, not starting with ``@``).
@@ -29,7 +30,7 @@ _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
     "parse_history_query", "HistoryQuery", "history_pattern", "history_reply_key", "deadletter_key",
-    "sim_token", "sim_run_key", "sim_tokens", "parse_sim_token", "SIM_ANY",
+    "sim_token", "sim_scope_token", "sim_run_key", "parse_sim_token", "SIM_TOKENS", "SIM_SCOPES",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
@@ -211,28 +212,30 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> HistoryQuery:
 
 # ----------------------------------------------------------------------------- simulation workers
 
-SIM_ANY = "any"
+SIM_TOKENS = f"{ROOT}/@sim/*"
+SIM_SCOPES = f"{ROOT}/@sim/*/mission/*"
 
 
-def sim_token(worker: str, mission_id: str | None = None) -> str:
-    """The liveliness token of a simulation worker serving `mission_id` only (None: any mission)."""
-    scope = SIM_ANY if mission_id is None else check_id("mission_id", mission_id)
-    return f"{ROOT}/@sim/{scope}/{check_id('worker', worker)}"
+def sim_token(worker: str) -> str:
+    """The liveliness token of a simulation worker: ``imrisk/@sim/<worker>``."""
+    return f"{ROOT}/@sim/{check_id('worker', worker)}"
 
 
-def sim_run_key(worker: str, mission_id: str | None = None) -> str:
-    """The task queryable of that worker."""
-    return sim_token(worker, mission_id) + "/run"
+def sim_scope_token(worker: str, mission_id: str) -> str:
+    """The token a worker that serves only `mission_id` declares (before its `sim_token`):
+    ``imrisk/@sim/<worker>/mission/<mission>``. A worker without one serves any mission."""
+    return f"{sim_token(worker)}/mission/{check_id('mission_id', mission_id)}"
 
 
-def sim_tokens(mission_id: str) -> tuple[str, ...]:
-    """The token patterns of workers that may run `mission_id`'s tasks: its own and ``any``."""
-    return (f"{ROOT}/@sim/{check_id('mission_id', mission_id)}/*", f"{ROOT}/@sim/{SIM_ANY}/*")
+def sim_run_key(worker: str) -> str:
+    """The worker's task queryable: ``imrisk/@sim/<worker>/run``."""
+    return f"{sim_token(worker)}/run"
 
 
-def parse_sim_token(key: str) -> tuple[str | None, str]:
-    """A worker token → (mission it serves or None for any, worker id)."""
+def parse_sim_token(key: str) -> tuple[str, str | None]:
+    """A worker token → (worker id, the mission it is bound to or None)."""
     parts = str(key).split("/")
-    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "@sim":
-        raise SchemaError("expected imrisk/@sim/<scope>/<worker>", reason="bad_key", field="key_expr", value=key)
-    return (None if parts[2] == SIM_ANY else check_id("mission_id", parts[2])), check_id("worker", parts[3])
+    if parts[:2] != [ROOT, "@sim"] or len(parts) not in (3, 5) or (len(parts) == 5 and parts[3] != "mission"):
+        raise SchemaError("expected imrisk/@sim/<worker>[/mission/<mission>]", reason="bad_key", field="key_expr",
+                          value=key)
+    return check_id("worker", parts[2]), (check_id("mission_id", parts[4]) if len(parts) == 5 else None)

@@ -240,7 +240,7 @@ def test_roles_grant_only_their_own_kinds():
     assert puts("mission") == {"detection"}
     assert puts("sim") == {"outcome", "trajectory"}
     assert puts("predictor") == {"prediction", "metrics", "alert"}
-    assert puts("recorder") == set() and puts("vessel") == set()
+    assert puts("recorder") == {"deadletter"} and puts("vessel") == set()
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] != "declare_queryable"}
     # predictions live, the predictions it missed (from the predictor's cache), history

@@ -46,9 +46,12 @@ from imrisk.schemas.keys import cache_key, check_id, event_key
 
 log = logging.getLogger("imrisk.bus")
 
-__all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK"]
+__all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK",
+           "ADMINSPACE_READ"]
 
 LOOPBACK = "tcp/127.0.0.1:7447"
+ADMINSPACE_READ = {"adminspace": {"enabled": True, "permissions": {"read": True, "write": False}}}
+"""``BusConfig.extra`` that lets a session read its own admin space (its bound locators)."""
 CACHE_BYTES = 64 * 1024 * 1024  # per stream
 CACHE_BUDGET = 256 * 1024 * 1024  # per session, over all its streams (largest cache gives way first)
 
@@ -310,6 +313,19 @@ class Bus:
         except Exception as exc:
             raise BusError(f"zenoh.open failed: {exc}", reason="open_failed", field="config", value=str(config)) from None
         return cls(session, component)
+
+    def locators(self, timeout_s: float = 2.0) -> list[str]:
+        """The endpoints this session listens on, as bound (``tcp/127.0.0.1:0`` → the port
+        the OS chose). Needs the session's admin space readable (`ADMINSPACE_READ` in
+        ``BusConfig.extra``); [] otherwise."""
+        zid = str(self.session.zid())
+        for r in self.session.get(f"@/{zid}/**", timeout=timeout_s):
+            if r.ok is not None and str(r.ok.key_expr).rsplit("/", 1)[-1] in ("router", "peer", "client"):
+                try:
+                    return list(json.loads(r.ok.payload.to_bytes()).get("locators", []))
+                except ValueError:
+                    return []
+        return []
 
     def publisher(self, mission_id: str, kind: str, source: str, first_seq: int = 1) -> EventPublisher:
         """The one publisher of this session for ``imrisk/<mission>/<kind>/<source>``.
