@@ -135,3 +135,38 @@ def test_hold_settings_are_checked():
     for bad in (-1.0, float("nan"), "5"):
         with pytest.raises(ValueError):
             PredictorCore(hold_timeout_s=bad)
+
+
+@pytest.mark.integration
+def test_status_lists_the_held_detections_and_the_alert_reaches_the_bus(endpoint):
+    """Real zenoh: the held Alert is published, and `imrisk status` shows what is held."""
+    import json
+    import subprocess
+    import sys
+
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.schemas.testing import wait_until
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+    from imrisk.schemas.transport.health import HealthPublisher
+
+    seen = []
+    with Bus.open(BusConfig(mode="router", listen=(endpoint,)), component="predictor") as bus, \
+            Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="cam") as cam:
+        svc = PredictorService(bus, mission_id="m-1", hold_alert_s=0.3).start()
+        health = HealthPublisher(bus, "predictor", svc.counters, interval_s=0.2).start()
+        try:
+            cam.subscribe("imrisk/m-1/alert/*", lambda ev, key: seen.append(ev))
+            pub = cam.publisher("m-1", "detection", "perception-1")
+            for d, _ in mission(3):
+                pub.put(d)
+            assert wait_until(lambda: [a for a in seen if a.alert_kind == HELD], 10)
+            (a,) = [a for a in seen if a.alert_kind == HELD]
+            assert a.value == 1.0 and "waiting for the outcome of interaction 1" in a.message
+            r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "status", "--once", "--wait", "1.5",
+                                "--connect", endpoint], capture_output=True, text=True, timeout=60)
+            counters = json.loads(r.stdout)["predictor"]["counters"]
+            assert counters["holding"] == 2
+            assert counters["held.m-1"] == "2 waiting for the outcome of interaction 1"
+        finally:
+            health.close()
+            svc.close(final_metrics=False)

@@ -118,3 +118,22 @@ def test_cli_spawn_headless_says_so_and_writes_the_file(store, tmp_path, monkeyp
                                           "--no-robot", "--interaction", "2"]))
     assert rc == 0 and out.stat().st_size > 0
     assert "no display" in capsys.readouterr().err
+
+
+def test_live_logger_takes_real_operation_outcomes_without_simulation_poses(tmp_path):
+    """A v2 Outcome from an operator has no poses or f_a distance: logged as success and text."""
+    from dataclasses import replace
+    ev = mission_events("m-real", 3, 1)
+    rec = open_recording(f"save:{tmp_path / 'real.rrd'}")
+    lg = RerunLogger(rec, robot=False)
+    for i in range(3):
+        lg.log_detection(ev["detection"][i])
+        lg.log_prediction(ev["prediction"][i])
+        oc = ev["outcome"][i]
+        lg.log_outcome(replace(oc, fa_distance_m=None, end_pose=None, desired_pose=None, true_start_pose=None,
+                               sim_steps=None, reported_by="operator"))
+    lg.flush()
+    rec.disconnect()
+    rows, paths = read(tmp_path / "real.rrd")
+    assert len(timeline(rows["/metrics/outcome_success"], "interaction")) == 3
+    assert "/world/target" not in paths

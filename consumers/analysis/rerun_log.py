@@ -306,19 +306,21 @@ class RerunLogger:
         self._p.append(p)
         self._y.append(bool(out.success))
         end = max(self._clock_s, self._start(i))
-        true = out.true_start_pose.as_array()
         est = self._est.get(i)
         text = _line(i, p, rec, status, bool(out.success), out.failure_mode, out.fa_distance_m)
         # running metrics need the history: compute on the whole sequence, send the last row
         acc, brier, gap = _running(np.array(self._p), np.array(self._y))
-        self._poses("world/target", [i], [end], out.desired_pose.as_array())
-        if est is not None:
-            self._poses("world/place", [i], [end], _planned_place(est[None], true[None], out.desired_pose.as_array()[None]))
+        if out.desired_pose is not None:  # simulation poses; a real (v2) Outcome may have none
+            self._poses("world/target", [i], [end], out.desired_pose.as_array())
+            if est is not None and out.true_start_pose is not None:
+                true = out.true_start_pose.as_array()
+                self._poses("world/place", [i], [end],
+                            _planned_place(est[None], true[None], out.desired_pose.as_array()[None]))
         self._scalars("metrics/outcome_success", [i], [end], [float(out.success)])
         for name, v in (("running_accuracy", acc), ("running_brier", brier), ("calibration_error_last100", gap)):
             if not np.isnan(v[-1]):
                 self._scalars(f"metrics/{name}", [i], [end], [v[-1]])
-        if i not in self._with_traj:
+        if i not in self._with_traj and out.end_pose is not None:
             self._poses("world/object", [i], [end], out.end_pose.as_array())
         self.rec.log("log/interactions", self.rr.TextLog(text, level="INFO" if out.success else "WARN"))
         self._clock_s = max(self._clock_s, end + _GAP_S)
@@ -340,7 +342,8 @@ class RerunLogger:
 def _line(i: int, p: float, rec: str, status: str, success: bool, mode: str, fa_m: float) -> str:
     ps = "—" if np.isnan(p) else f"{p:.2f}"
     out = "success" if success else f"FAILURE ({mode})"
-    return f"interaction {i}: P(success)={ps} [{status}] → {rec}; outcome {out}, f_a={fa_m * 100:.1f} cm"
+    fa = "" if fa_m is None or np.isnan(fa_m) else f", f_a={fa_m * 100:.1f} cm"  # a real operation has none
+    return f"interaction {i}: P(success)={ps} [{status}] → {rec}; outcome {out}{fa}"
 
 
 # ----------------------------------------------------------------------------- bulk replay
