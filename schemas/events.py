@@ -217,7 +217,14 @@ class Metrics(Event):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Alert(Event):
-    """Something an operator should see: "drift" in the prediction error, "ood" detection."""
+    """Something an operator should see.
+
+    ``alert_kind``: "drift" in the prediction error; "ood" detection (``value`` = its
+    ood score); "held" — detections held waiting for an earlier outcome (``value`` = the
+    interaction waited for, ``interaction_id`` = the oldest held); "hold_timeout" — the
+    predictor gave up waiting for the outcomes of interactions ``interaction_id`` …
+    ``value`` (a decision in the log: a replay folds it back).
+    """
 
     KIND: ClassVar[str] = "alert"
 
