@@ -34,13 +34,12 @@ import numpy as np
 from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
 from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
-from imrisk.schemas.keys import SIM_SCOPES, SIM_TOKENS, check_id, parse_sim_token
+from imrisk.schemas.keys import SIM_SCOPES, SIM_TOKENS, check_id, parse_sim_token, sim_run_key
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
 from .tasks import CONFIG_KEY
 from .task import DEFAULT_TASK, TaskSpec
-from .worker import run_key
 
 log = logging.getLogger("imrisk.mission")
 
@@ -192,7 +191,7 @@ class MissionDriver:
 
     def _ask(self, worker: str, payload: bytes) -> Outcome | None:
         try:
-            for r in self.bus.session.get(run_key(worker), payload=payload, timeout=self.task_timeout_s):
+            for r in self.bus.session.get(sim_run_key(worker), payload=payload, timeout=self.task_timeout_s):
                 if r.ok is not None:
                     oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
                     return oc  # type: ignore[return-value]

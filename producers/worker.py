@@ -30,20 +30,14 @@ import zenoh
 from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import ImriskError, SchemaError
-from imrisk.schemas.keys import SIM_TOKENS, check_id, sim_run_key, sim_scope_token, sim_token
+from imrisk.schemas.keys import check_id, sim_run_key, sim_scope_token, sim_token
 
 from .sim import SimResult, Simulator
 from .tasks import task_for
 
 log = logging.getLogger("imrisk.sim-worker")
 
-__all__ = ["SimWorker", "WORKER_TOKEN", "run_key", "outcome_events"]
-
-WORKER_TOKEN = SIM_TOKENS
-
-
-def run_key(worker_id: str) -> str:
-    return sim_run_key(worker_id)
+__all__ = ["SimWorker", "outcome_events"]
 
 
 def outcome_events(det: Detection, res: SimResult, worker: str) -> tuple[Outcome, Trajectory]:
@@ -95,7 +89,7 @@ class SimWorker:
     def serve(self, stop: threading.Event | None = None, max_tasks: int | None = None) -> None:
         stop = stop or threading.Event()
         s = self.bus.session
-        queryable = self.bus.declare(s.declare_queryable(run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
+        queryable = self.bus.declare(s.declare_queryable(sim_run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
         if self.mission_id is not None:  # the scope first: a driver never sees this worker unscoped
             self.bus.declare(s.liveliness().declare_token(sim_scope_token(self.worker_id, self.mission_id)))
         self.bus.declare(s.liveliness().declare_token(sim_token(self.worker_id)))
