@@ -4,6 +4,7 @@ and a replay of the log (with those decisions) reproduces every prediction."""
 from __future__ import annotations
 
 import random
+import time
 
 import pytest
 
@@ -170,3 +171,67 @@ def test_status_lists_the_held_detections_and_the_alert_reaches_the_bus(endpoint
         finally:
             health.close()
             svc.close(final_metrics=False)
+
+
+@pytest.mark.integration
+def test_a_recording_with_hold_decisions_replayed_to_the_bus_gives_the_same_predictions(tmp_path, endpoint):
+    """Live: outcome 3 never comes in time, the predictor gives it up after 1 s and predicts
+    4..6 without it; the outcome of 3 comes late (not learned). Replayed to a fresh bus with
+    `imrisk replay --kinds detection,outcome,alert`, a fresh predictor with no hold timeout
+    of its own folds the logged decision and publishes the same predictions."""
+    import subprocess
+    import sys
+
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.testing import loopback_endpoint, wait_until
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+
+    pairs = mission(8, seed=5)
+    store = tmp_path / "store"
+    alerts = []
+    with Bus.open(BusConfig(mode="router", listen=(endpoint,)), component="recorder") as bus, \
+            Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="ops") as ops:
+        rec = Recorder(bus, store, flush_ms=50).start()
+        svc = PredictorService(bus, mission_id="m-1", hold_timeout_s=1.0, hold_alert_s=None, source="pred-live").start()
+        try:
+            ops.subscribe("imrisk/m-1/alert/*", lambda ev, key: alerts.append(ev))
+            dpub, opub = ops.publisher("m-1", "detection", "perception-1"), ops.publisher("m-1", "outcome", "sim-1")
+            time.sleep(0.3)
+            for det, oc in pairs:
+                dpub.put(det)
+                if det.interaction_id != 3:
+                    opub.put(oc)
+            assert wait_until(lambda: [a for a in alerts if a.alert_kind == HOLD_TIMEOUT], 10)
+            assert wait_until(lambda: rec.stats().get("intake.in.prediction", 0) == 8, 10)
+            time.sleep(0.3)
+            opub.put(pairs[2][1])  # the outcome of 3, too late
+            assert wait_until(lambda: svc.core.counts["late_outcomes"] == 1, 10)
+            rec.flush()
+        finally:
+            svc.close(final_metrics=False)
+            rec.close()
+    from imrisk.storage import connect, query
+    live = {r["interaction_id"]: (r["model_version"], r["p_success"]) for r in
+            query(connect(store), "SELECT * FROM predictions").to_pylist()}
+    assert [(a.interaction_id, a.value) for a in alerts if a.alert_kind == HOLD_TIMEOUT] == [(3, 3.0)]
+    assert live[4][0] == 2 and live[8][0] == 6  # 3 was never learned
+
+    ep2 = loopback_endpoint()
+    with Bus.open(BusConfig(mode="router", listen=(ep2,)), component="replay-target") as bus2:
+        replayed = {}
+        bus2.subscribe("imrisk/m-1/prediction/*", lambda ev, key: replayed.__setitem__(ev.interaction_id, ev)
+                       if ev.source == "pred-fresh" else None)
+        fresh = PredictorService(bus2, mission_id="m-1", source="pred-fresh").start()  # no timeout of its own
+        try:
+            time.sleep(0.3)
+            r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "replay", "--store", str(store), "--mission",
+                                "m-1", "--to-bus", "--speed", "1", "--kinds", "detection,outcome,alert",
+                                "--connect", ep2], capture_output=True, text=True, timeout=120)
+            assert r.returncode == 0, r.stderr[-2000:]
+            assert wait_until(lambda: len(replayed) == 8, 20), fresh.counters()
+            assert fresh.wait_idle(10)
+        finally:
+            fresh.close(final_metrics=False)
+    assert fresh.core.counts["learned"] == 7 and fresh.core.counts["late_outcomes"] == 1
+    assert {i: (p.model_version, p.p_success) for i, p in replayed.items()} == live

@@ -15,6 +15,8 @@ both are learned once (the core is idempotent per interaction), so nothing arriv
 during the catch-up is missed or double-learned.
 
 Holds (prequential): the fold thread ticks the core every ``tick_s`` with the wall clock,
+(it also folds ``hold_timeout`` Alerts of other sources: another predictor's decisions,
+or a recording replayed to the bus with ``--kinds detection,outcome,alert``),
 so a held detection raises a ``held`` Alert after ``hold_alert_s`` and, with
 ``hold_timeout_s``, is predicted with what is learned by then (the ``hold_timeout``
 Alerts record each give-up; the rebuild folds them back, before the outcomes).
@@ -83,6 +85,10 @@ class PredictorService:
         for kind in ("detection", "outcome"):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
                                                        lambda ev, key: self._q.put(ev), recover=self.recover))
+        # hold decisions made by another predictor (or replayed from a recording) are folded
+        # too, so a replay to the bus reproduces the predictions they shaped
+        self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "alert"), self._on_alert,
+                                                   recover=self.recover))
         m = "*" if self.mission_id is None else self.mission_id
         self.bus.declare(self.bus.session.declare_queryable(rank_key(m), self._on_rank))
         if self.history is not None:
@@ -90,6 +96,10 @@ class PredictorService:
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)
         self._thread.start()
         return self
+
+    def _on_alert(self, ev, key: str) -> None:
+        if ev.alert_kind == HOLD_TIMEOUT and ev.source != self.source:
+            self._q.put(ev)
 
     def _rebuild(self) -> None:
         t0 = time.perf_counter()
