@@ -120,8 +120,9 @@ def deadletter_key(mission_id: str, source: str) -> str:
     return event_key(mission_id, "deadletter", source)
 
 
-def rank_key(mission_id: str) -> str:
-    return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+def rank_key(mission_id: str | None) -> str:
+    """The predictor's rank queryable of one mission (None: ``imrisk/*/rank``, every mission)."""
+    return f"{ROOT}/{'*' if mission_id is None else check_id('mission_id', mission_id)}/rank"
 
 
 def sim_token(worker_id: str | None = None) -> str:

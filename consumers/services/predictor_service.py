@@ -89,8 +89,7 @@ class PredictorService:
         # too, so a replay to the bus reproduces the predictions they shaped
         self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "alert"), self._on_alert,
                                                    recover=self.recover))
-        m = "*" if self.mission_id is None else self.mission_id
-        self.bus.declare(self.bus.session.declare_queryable(rank_key(m), self._on_rank))
+        self.bus.declare(self.bus.session.declare_queryable(rank_key(self.mission_id), self._on_rank))
         if self.history is not None:
             self._rebuild()
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)

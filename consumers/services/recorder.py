@@ -272,6 +272,7 @@ class Recorder:
             pub = self.bus.publisher(dl.mission_id, dl.KIND, self.component, first_seq=self._own_seq.get(k, 0) + 1)
             try:
                 (stamped,) = pub.put(dl)
+                self.counters.add("deadletters.published")
             except ImriskError as err:  # cannot happen for a DeadLetter we built; never lose it
                 log.error("dead letter not published: %s", err)
                 self.counters.add("deadletters.unpublished")
@@ -280,7 +281,6 @@ class Recorder:
             self._own_seq[k] = stamped.seq
             self.intake.tracker.offer(stream_of(stamped), stamped.seq)
         self.counters.add("own.deadletter")
-        self.counters.add("deadletters.published")
         if self.writer.add(stamped):
             self._wake.set()
 
