@@ -235,8 +235,3 @@ def test_a_recording_with_hold_decisions_replayed_to_the_bus_gives_the_same_pred
             fresh.close(final_metrics=False)
     assert fresh.core.counts["learned"] == 7 and fresh.core.counts["late_outcomes"] == 1
     assert {i: (p.model_version, p.p_success) for i, p in replayed.items()} == live
-
-
-def test_rank_key_of_every_mission():
-    from imrisk.schemas.keys import rank_key
-    assert rank_key(None) == "imrisk/*/rank" and rank_key("m-1") == "imrisk/m-1/rank"

@@ -200,3 +200,10 @@ def test_v1_outcome_with_a_null_pose_is_still_rejected():
     with pytest.raises(SchemaError) as e:
         decode_one(_ipc(pa.Table.from_pylist([row], schema=v1)))
     assert e.value.reason == "null" and e.value.field == "fa_distance_m"
+
+
+def test_rank_key_of_one_mission_and_of_every_mission():
+    from imrisk.schemas.keys import rank_key
+    assert rank_key(None) == "imrisk/*/rank" and rank_key("m-1") == "imrisk/m-1/rank"
+    with pytest.raises(SchemaError):
+        rank_key("*")
