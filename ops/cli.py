@@ -75,7 +75,7 @@ command("bench", "run the benchmarks and print ratios against their baselines", 
     _lazy("imrisk.ops.cmd_bench"))
 
 
-command("ingest", "ROS 2 bag (PoseWithCovarianceStamped) -> Detections into a mission or the store",
+command("ingest", "ROS 2 bag (PoseWithCovarianceStamped or Odometry) -> Detections into a mission or the store",
         "imrisk.ops.cmd_ingest:run")(_lazy("imrisk.ops.cmd_ingest"))
 command("ros-bridge", "join a ROS 2 graph over rmw_zenoh: poses in, predictions out", "imrisk.ops.cmd_ros_bridge:run")(
     _lazy("imrisk.ops.cmd_ros_bridge"))

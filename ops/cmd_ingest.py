@@ -1,4 +1,4 @@
-"""`imrisk ingest`: a ROS 2 MCAP bag's PoseWithCovarianceStamped topic → a mission.
+"""`imrisk ingest`: a ROS 2 MCAP bag's PoseWithCovarianceStamped or Odometry topic → a mission.
 
     imrisk ingest --bag run.mcap --topic /object_pose --mission m-dive-7 --connect tcp/127.0.0.1:7447
     imrisk ingest --bag run.mcap --topic /object_pose --mission m-dive-7 --store store \
@@ -19,7 +19,9 @@ import time
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag", required=True, metavar="FILE.mcap", help="ROS 2 bag (MCAP, profile ros2, cdr messages)")
-    p.add_argument("--topic", required=True, help="geometry_msgs/msg/PoseWithCovarianceStamped topic, e.g. /object_pose")
+    p.add_argument("--topic", required=True,
+                   help="geometry_msgs/msg/PoseWithCovarianceStamped or nav_msgs/msg/Odometry topic, e.g. /object_pose "
+                        "(header.stamp becomes sensor_t_ns; t_ns is the wall time of the ingest)")
     p.add_argument("--mission", required=True, metavar="ID", help="mission id (a key chunk: [A-Za-z0-9._-]{1,64})")
     p.add_argument("--object", default="brass_pump_flange_v1", help="object key (default brass_pump_flange_v1)")
     p.add_argument("--task", default="pick_place_x20cm_rz90", help="task key (default pick_place_x20cm_rz90)")
