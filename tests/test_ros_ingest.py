@@ -211,3 +211,30 @@ def test_cli_ingest_publishes_over_zenoh(tmp_path):
     kinds = [e.KIND for e in got]
     assert kinds.count("detection") == 5 and kinds.count("outcome") == 5
     assert [e.sigma for e in got if e.KIND == "detection"][0] == tuple(math.sqrt(v) for v in variances(0))
+
+
+def test_an_odometry_bag_becomes_detections(tmp_path):
+    """nav_msgs/msg/Odometry (an EKF's output): header and pose are read, the twist ignored."""
+    path = tmp_path / "ekf.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(ros.ODOMETRY, ros.msgdef(ros.ODOMETRY))
+        for k in range(5):
+            st = 60 * 10**9 + k * 10**8  # sim time
+            var = [1e-4, 4e-4, 0.0, 0.0, 0.0, 9e-4]
+            w.write_message("/odometry/filtered", schema, {
+                "header": {"stamp": {"sec": st // 10**9, "nanosec": st % 10**9}, "frame_id": "odom"},
+                "child_frame_id": "base_link",
+                "pose": {"pose": {"position": {"x": 0.1 * k, "y": 0.0, "z": 0.0},
+                                  "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                         "covariance": [var[i] if i == j else 0.0 for i in range(6) for j in range(6)]},
+                "twist": {"twist": {"linear": {"x": 1.0, "y": 0.0, "z": 0.0},
+                                    "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}, "covariance": [0.0] * 36}},
+                log_time=st, publish_time=st)
+        w.finish()
+    got = ros_ingest.read_bag(path, "/odometry/filtered", mission_id="m-ekf")
+    assert got.report.accepted == 5 and not got.report.rejected
+    assert [d.sensor_t_ns for d in got.detections] == [60 * 10**9 + k * 10**8 for k in range(5)]
+    assert all(d.sigma == pytest.approx((0.01, 0.02, 0.0, 0.0, 0.0, 0.03)) and d.frame_id == "odom"
+               for d in got.detections)
+    assert got.detections[3].estimated_pose.x_m == pytest.approx(0.3)
