@@ -53,6 +53,9 @@ seed  successes  GNB accuracy  FF / FS / SF / SS   failures
 mean  653.7      0.708         paper: 641, 0.671, 127 / 231 / 98 / 543
 ====  =========  ============  ==================  =========================
 
+``imrisk mission run --seed 0`` itself (zenoh, recorder, predictor, 2 worker processes)
+gave the same 636 successes, accuracy 0.685 and Table 1 as the in-process seed 0.
+
 Fidelity: success/failure agreement between v2 and ``v2-fine`` (dt/2 = 1/480 s, the
 same control rate) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
 ``imrisk bench sim``): 391/400 = 97.75 % — short of issue 16's 98.5 %.  All nine
