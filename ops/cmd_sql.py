@@ -5,6 +5,12 @@ prompt reading statements up to ``;`` (``.quit`` or end of input exits; works wi
 stdin). Bad SQL or an unreadable segment: a one-line error on stderr, exit 2 (the prompt
 reports it and goes on; it exits 2 at the end if any statement failed on piped input).
 Views: see storage/README.md.
+
+Read-only by construction (storage/catalog.py): only SELECT / WITH … SELECT / EXPLAIN /
+DESCRIBE / SHOW / SUMMARIZE and read-only PRAGMAs pass DuckDB's own statement parser;
+the connection reads files inside the store only and its configuration is locked; a
+refused statement is ``StoreError(reason="read_only"|"outside_store")``, one line, exit
+2, and nothing of the text has run. ``--out`` may not point into the store.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ FORMATS = ("table", "csv", "json", "parquet")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", required=True, metavar="DIR", help="store directory")
-    parser.add_argument("query", nargs="?", default=None, help="one SQL statement (omit for a prompt)")
+    parser.add_argument("query", nargs="?", default=None, help="read-only SQL: SELECT, WITH ... SELECT, EXPLAIN, DESCRIBE, SHOW, read-only PRAGMA (omit for a prompt)")
     parser.add_argument("--format", choices=FORMATS, default="table", help="output format (parquet needs --out)")
     parser.add_argument("--out", default=None, metavar="FILE", help="write the result here instead of stdout")
     parser.add_argument("--max-rows", type=int, default=200, metavar="N", help="table format: rows shown (default 200)")
@@ -149,12 +155,22 @@ def prompt(con, args: argparse.Namespace, stdin: TextIO | None = None, stdout: T
     return 2 if failed and not tty else 0
 
 
+def _inside(path: str, store: str) -> bool:
+    from pathlib import Path
+
+    p, s = Path(path).resolve(), Path(store).resolve()
+    return p == s or s in p.parents
+
+
 def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.errors import ConfigError
     from imrisk.storage.catalog import connect
 
     if args.format == "parquet" and not args.out:
         raise ConfigError("--format parquet needs --out FILE", reason="bad_option", field="--out", value=None)
+    if args.out and _inside(args.out, args.store):
+        raise ConfigError("must be outside the store (a file there could be read as a segment)", reason="bad_option",
+                          field="--out", value=args.out)
     con = connect(args.store)
     if args.query is None:
         return prompt(con, args)

@@ -33,6 +33,22 @@ Robustness:
 - **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
   file when a segment cannot be read, ``segment_removed`` (see above), ``bad_sql``
   otherwise.
+
+Read-only by construction (what `imrisk sql`, `imrisk report` and `imrisk replay` share):
+
+- **The connection is sandboxed.** Once the views exist, `connect` sets DuckDB's
+  ``allowed_directories`` to the store (resolved, with a trailing ``/``), turns
+  ``enable_external_access`` off, sets no spill directory, and locks the configuration:
+  no file outside the store can be read (``/etc/passwd``, a path with ``..``), no
+  ATTACH/INSTALL/LOAD, and no SET can undo it (measured in shared/FACTS.md). Settings
+  alone still let ``COPY … TO`` write *into* the store and ``CREATE TABLE`` run, so:
+- **Statements are allow-listed.** `query` and `retrying` parse the SQL with DuckDB's own
+  parser (`duckdb.extract_statements`) before running any of it and refuse the whole text
+  unless every statement is a SELECT (which includes ``WITH … SELECT``, ``FROM …``,
+  DESCRIBE, SHOW, SUMMARIZE), an EXPLAIN of one (re-checked, so ``EXPLAIN ANALYZE COPY`` is
+  refused), or a PRAGMA from `READ_ONLY_PRAGMAS`: ``StoreError(reason="read_only",
+  field="sql", value=<the statement>)``. SQL run on the connection bare (not through
+  `query`/`retrying`) is still sandboxed but not allow-listed.
 """
 
 from __future__ import annotations
@@ -50,7 +66,7 @@ from imrisk.schemas.errors import StoreError
 
 from .layout import events_dir, segment_glob
 
-__all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "INTERACTIONS_SQL"]
+__all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "check_read_only", "READ_ONLY_PRAGMAS", "INTERACTIONS_SQL"]
 
 RETRIES = 5  # re-runs of a statement that opened a segment a compaction had just removed
 T = TypeVar("T")
@@ -100,6 +116,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     store = Path(store)
     if not store.is_dir():
         raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    store = store.resolve()
     con = con or duckdb.connect()
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
@@ -116,7 +133,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
             def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
                 con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
                 con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
-            retrying(create, view)
+            _retry(create, view)
         else:
             con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
             con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
@@ -124,18 +141,76 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
     interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
                     .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
-    retrying(lambda: con.execute(interactions), "interactions")
+    _retry(lambda: con.execute(interactions), "interactions")
+    _sandbox(con, store)
     return con
+
+
+def _sandbox(con: duckdb.DuckDBPyConnection, store: Path) -> None:
+    """Files only under the store, nothing external, configuration locked (in this order:
+    after the lock no SET, PRAGMA or RESET can change any of it)."""
+    allowed = (str(store) + "/").replace("'", "''")
+    con.execute(f"SET allowed_directories = ['{allowed}']")
+    con.execute("SET temp_directory = ''")  # no spill directory: it would be another allowed directory
+    con.execute("SET enable_external_access = false")
+    con.execute("SET lock_configuration = true")
+
+
+# PRAGMAs that only read (the ones that set something are parsed as SET and refused anyway)
+READ_ONLY_PRAGMAS = frozenset({"table_info", "show", "show_tables", "show_tables_expanded", "show_databases",
+                               "database_list", "database_size", "version", "platform", "functions", "collations",
+                               "storage_info", "metadata_info", "user_agent"})
+_EXPLAIN = re.compile(r"^\s*EXPLAIN\s+(?:ANALYZE\s+)?(?P<inner>.*)$", re.IGNORECASE | re.DOTALL)
+_PRAGMA = re.compile(r"^\s*PRAGMA\s+(?P<name>[A-Za-z_][A-Za-z0-9_]*)\s*(?:\(.*\))?\s*;?\s*$", re.IGNORECASE | re.DOTALL)
+
+
+def check_read_only(sql: str) -> None:
+    """Refuse `sql` unless every statement in it only reads (see the module docstring).
+    Raises ``StoreError(reason="read_only")`` naming the first statement refused, or
+    ``reason="bad_sql"`` if DuckDB cannot parse it. Nothing is run."""
+    try:
+        statements = duckdb.extract_statements(sql)
+    except duckdb.Error as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise StoreError(first, reason="bad_sql", field="sql", value=sql) from None
+    if not statements:
+        raise StoreError("no statement", reason="bad_sql", field="sql", value=sql)
+    for st in statements:
+        _check_statement(st)
+
+
+def _check_statement(st) -> None:
+    text = st.query.strip()
+    kind = str(st.type).rsplit(".", 1)[-1]
+    if kind == "SELECT":
+        return
+    if kind == "EXPLAIN":
+        m = _EXPLAIN.match(text)
+        if m and m["inner"].strip():
+            try:
+                inner = duckdb.extract_statements(m["inner"])
+            except duckdb.Error:
+                inner = []
+            if len(inner) == 1:
+                return _check_statement(inner[0])
+    if kind == "PRAGMA":
+        m = _PRAGMA.match(text)
+        if m and m["name"].lower() in READ_ONLY_PRAGMAS:
+            return
+    raise StoreError(f"only reading statements are allowed (SELECT, WITH ... SELECT, EXPLAIN, DESCRIBE, SHOW, "
+                     f"read-only PRAGMA); this is {kind}", reason="read_only", field="sql", value=text)
 
 
 _FILE = re.compile(r"""['"]([^'"]+\.parquet)['"]""")
 
 
 def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
-    """Run one SQL statement → Arrow table; DuckDB errors become StoreError.
+    """Run read-only SQL → Arrow table (of its last statement); DuckDB errors become StoreError.
 
-    A segment DuckDB cannot read gives ``StoreError(reason="corrupt_segment",
-    field="segment", value=<path>)``; any other failure ``reason="bad_sql"``."""
+    A statement that could write is refused before anything runs (``reason="read_only"``,
+    `check_read_only`); a file outside the store ``reason="outside_store"``. A segment
+    DuckDB cannot read gives ``StoreError(reason="corrupt_segment", field="segment",
+    value=<path>)``; any other failure ``reason="bad_sql"``."""
     def run() -> pa.Table:
         rel = con.sql(sql)
         if rel is None:  # a statement without a result (SET, CREATE ...)
@@ -145,9 +220,15 @@ def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
 
 
 def retrying(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
-    """`fn()` (DuckDB work over the store's views), run again while it fails only because
-    a segment it listed is gone (a compaction removed it meanwhile); other DuckDB errors
-    become StoreError. Use it for any SQL of your own on a `connect()` connection."""
+    """`fn()` (DuckDB work over the store's views, running `sql`), run again while it
+    fails only because a segment it listed is gone (a compaction removed it meanwhile);
+    other DuckDB errors become StoreError. `sql` is checked by `check_read_only` first.
+    Use it for any SQL of your own on a `connect()` connection."""
+    check_read_only(sql)
+    return _retry(fn, sql, retries)
+
+
+def _retry(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
     for attempt in range(retries + 1):
         try:
             return fn()
@@ -174,6 +255,12 @@ def _store_error(exc: Exception, sql: str) -> StoreError:
     if gone is not None:
         return StoreError(f"segments kept being removed while read (a compaction?); run it again: {first}",
                           reason="segment_removed", field="segment", value=gone)
+    if isinstance(exc, duckdb.PermissionException):
+        return StoreError(f"only files inside the store can be read: {first}", reason="outside_store",
+                          field="sql", value=sql)
+    if "configuration has been locked" in msg:
+        return StoreError(f"the configuration of a store connection is locked: {first}", reason="read_only",
+                          field="sql", value=sql)
     m = _FILE.search(msg)
     io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
     if m and io_like:
