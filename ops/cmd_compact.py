@@ -6,7 +6,8 @@ One compaction pass over a store (all missions, or one): every stream with at le
 existed. Safe beside a running recorder and readers: it waits for the recorder's own
 compaction pass (one store lock), never touches a segment being written, and removes
 merged-away segments only ``--grace-s`` after writing the merged one. Prints the segment
-counts before and after; exit 0, or 2 for a bad store/option.
+counts before and after; exit 0, 1 when a bad segment was found (named, left alone: run
+`imrisk check --store DIR --quarantine`), or 2 for a bad store/option.
 """
 
 from __future__ import annotations
@@ -50,4 +51,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{args.store}: {out['segments_before']} -> {out['segments_after']} segments "
               f"({out['merged']} merged, {out['removed']} removed, {out['rows_rewritten']} rows rewritten)")
-    return 0
+        for path, why in sorted(report.bad.items()):
+            print(f"bad segment left alone: {path}: {why}")
+        if report.bad:
+            print(f"run: imrisk check --store {args.store} --quarantine")
+    return 1 if report.bad else 0

@@ -53,6 +53,7 @@ Read-only by construction (what `imrisk sql`, `imrisk report` and `imrisk replay
 
 from __future__ import annotations
 
+import logging
 import re
 import time
 from pathlib import Path
@@ -64,7 +65,10 @@ import pyarrow as pa
 from imrisk.schemas import EVENT_KINDS, SIGMA_NAMES, arrow_schema
 from imrisk.schemas.errors import StoreError
 
-from .layout import events_dir, segment_glob
+from .check import quick_check
+from .layout import events_dir, parse_segment_name, segment_glob
+
+log = logging.getLogger("imrisk.storage.catalog")
 
 __all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "check_read_only", "READ_ONLY_PRAGMAS", "INTERACTIONS_SQL"]
 
@@ -105,38 +109,77 @@ LEFT JOIN o USING (mission_id, interaction_id)
 """
 
 
-def _has_segments(store: Path, kind: str) -> bool:
+def _stream_glob(mission_dir: Path, source: str) -> str:
+    """Every segment of one stream of a partition (12 digits after the source, so source
+    ``cam-1`` does not match ``cam-1-2``'s segments)."""
+    return str(mission_dir / f"part-{source}-{'[0-9]' * 12}*.parquet")
+
+
+def _sources(store: Path, kind: str, bad: set[Path]) -> list[str]:
+    """What the view of `kind` reads: the kind's glob while no segment of it is bad; else
+    a glob per healthy partition, a glob per healthy stream of a damaged partition, and
+    the good files of a damaged stream (pinned: compaction leaves a damaged stream alone)."""
     d = events_dir(store, kind)
-    return d.is_dir() and any(d.glob("mission=*/part-*.parquet"))
+    files = sorted(d.glob("mission=*/part-*.parquet")) if d.is_dir() else []
+    if not files:
+        return []
+    if not bad.intersection(files):
+        return [segment_glob(store, kind)]
+    out: list[str] = []
+    for md in sorted({f.parent for f in files}):
+        here = [f for f in files if f.parent == md]
+        if not bad.intersection(here):
+            out.append(str(md / "part-*.parquet"))
+            continue
+        streams: dict[str, list[Path]] = {}
+        for f in here:
+            parsed = parse_segment_name(f.name)
+            streams.setdefault(parsed[0] if parsed else "", []).append(f)
+        for source, fs in sorted(streams.items()):
+            if source and not bad.intersection(fs):
+                out.append(_stream_glob(md, source))
+            else:
+                out += [str(f) for f in fs if f not in bad]
+    return out
 
 
 def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
             dedupe: bool = True) -> duckdb.DuckDBPyConnection:
-    """An in-process DuckDB connection with the store's views created."""
+    """An in-process DuckDB connection with the store's views created, sandboxed to the
+    store (read-only, see the module docstring).
+
+    A segment that cannot be read (no Parquet magic at both ends, an impossible footer:
+    `check.quick_check` on every segment, or a footer DuckDB refuses while the views are
+    made) is left out of the views and named in one warning pointing to ``imrisk check``;
+    every other segment, of every mission, stays readable."""
     store = Path(store)
     if not store.is_dir():
         raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
     store = store.resolve()
     con = con or duckdb.connect()
+    skipped: list[Path] = []
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
         empty = pa.Table.from_batches([], schema=arrow_schema(kind))
         con.register(f"_empty_{view}", empty)
-        if _has_segments(store, kind):
-            glob = segment_glob(store, kind).replace("'", "''")
-            raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', hive_partitioning = true, "
-                   f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
-                   f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
-            body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
-                    f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
-
-            def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
-                con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
-                con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
-            _retry(create, view)
-        else:
-            con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
-            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+        d = events_dir(store, kind)
+        bad = {f for f in (d.glob("mission=*/part-*.parquet") if d.is_dir() else []) if quick_check(f)}
+        while True:
+            sources = _sources(store, kind, bad)
+            try:
+                _create_views(con, view, sources, dedupe)
+                break
+            except StoreError as err:  # a footer DuckDB refuses: leave that file out too
+                if err.reason != "corrupt_segment":
+                    raise
+                found = {Path(err.value)} if err.value else _unreadable_footers(d)
+                if not found - bad or not all(f.exists() for f in found):
+                    raise
+                bad |= found
+        skipped += sorted(bad)
+    if skipped:
+        log.warning("%d unreadable segment(s) left out of the views: %s; run `imrisk check --store %s` "
+                    "(--quarantine moves them aside)", len(skipped), ", ".join(map(str, skipped)), store)
     # interactions picks one row per (mission, interaction) per kind itself, so it reads the
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
     interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
@@ -144,6 +187,37 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     _retry(lambda: con.execute(interactions), "interactions")
     _sandbox(con, store)
     return con
+
+
+def _unreadable_footers(d: Path) -> set[Path]:
+    """The segments under `d` whose footer pyarrow cannot read (DuckDB named none)."""
+    import pyarrow.parquet as pq
+
+    out = set()
+    for f in d.glob("mission=*/part-*.parquet"):
+        try:
+            pq.read_metadata(f)
+        except (OSError, pa.ArrowException):
+            out.add(f)
+    return out
+
+
+def _create_views(con: duckdb.DuckDBPyConnection, view: str, sources: list[str], dedupe: bool) -> None:
+    if not sources:
+        con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
+        con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+        return
+    files = ", ".join("'" + src.replace("'", "''") + "'" for src in sources)
+    raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet([{files}], hive_partitioning = true, "
+           f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
+           f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
+    body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
+            f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
+
+    def create():  # union_by_name reads every footer here
+        con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
+        con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+    _retry(create, view)
 
 
 def _sandbox(con: duckdb.DuckDBPyConnection, store: Path) -> None:
@@ -264,5 +338,23 @@ def _store_error(exc: Exception, sql: str) -> StoreError:
     m = _FILE.search(msg)
     io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
     if m and io_like:
-        return StoreError(f"segment cannot be read: {first}", reason="corrupt_segment", field="segment", value=m.group(1))
+        return StoreError(f"segment cannot be read: {first}; run `imrisk check --store` (--quarantine moves it aside)",
+                          reason="corrupt_segment", field="segment", value=m.group(1))
+    if _data_error(exc, msg):  # DuckDB names no file for damaged pages or footers
+        return StoreError(f"a segment cannot be decoded ({first}); `imrisk check --store` names it "
+                          f"(--quarantine moves it aside)", reason="corrupt_segment", field="segment", value=None)
     return StoreError(first, reason="bad_sql", field="sql", value=sql)
+
+
+_SQL_ERRORS = (duckdb.ParserException, duckdb.BinderException, duckdb.CatalogException, duckdb.ConversionException,
+               duckdb.OutOfRangeException, duckdb.NotImplementedException, duckdb.ConstraintException,
+               duckdb.TypeMismatchException, duckdb.InvalidTypeException)
+
+
+def _data_error(exc: Exception, msg: str) -> bool:
+    """A DuckDB failure that comes from file bytes, not from the SQL (thrift, page decoding)."""
+    if isinstance(exc, _SQL_ERRORS):
+        return False
+    low = msg.lower()
+    return (type(exc) is duckdb.Error or isinstance(exc, (duckdb.IOException, duckdb.InternalException))
+            or any(w in low for w in ("tprotocol", "thrift", "parquet", "don't know what type", "invalid data")))

@@ -21,6 +21,11 @@ Guarantees:
 - **Never races the writer.** Only renamed segments are listed, and those are
   immutable; a segment being written is a temp file no listing matches. New seqs go to
   new names, so a merged name never collides with a segment the writer makes.
+- **Never merges a bad segment, never keeps one in silence.** Every segment of the
+  partitions a pass looks at gets `check.quick_check` (magic bytes, footer length); a
+  stream holding one that fails, or one that cannot be read while merging, is left
+  untouched and the file is in `CompactionReport.bad` with its reason (`imrisk compact`
+  prints it and exits 1; `imrisk check --quarantine` moves it aside).
 - **One compactor at a time.** A pass holds `segments.maintenance_lock`, so a recorder's
   background passes and ``imrisk compact`` never merge the same segments twice.
 
@@ -42,6 +47,7 @@ from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import EVENT_KINDS
 
 from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered
+from .check import quick_check
 from .segments import fsync_dir, maintenance_lock, read_segment, remove_covered, write_segment
 
 log = logging.getLogger("imrisk.storage.compaction")
@@ -82,10 +88,12 @@ class CompactionReport:
     merged: list[SegmentRef] = field(default_factory=list)
     removed: list[Path] = field(default_factory=list)
     rows_rewritten: int = 0
+    bad: dict[str, str] = field(default_factory=dict)  # segment path -> why it was left alone
 
     def as_dict(self) -> dict:
         return {"segments_before": self.segments_before, "segments_after": self.segments_after,
-                "merged": len(self.merged), "removed": len(self.removed), "rows_rewritten": self.rows_rewritten}
+                "merged": len(self.merged), "removed": len(self.removed), "rows_rewritten": self.rows_rewritten,
+                "bad": dict(self.bad)}
 
 
 def partitions(store: str | Path, mission_id: str | None = None) -> list[tuple[str, str]]:
@@ -98,7 +106,7 @@ def partitions(store: str | Path, mission_id: str | None = None) -> list[tuple[s
 
 def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None = None,
             max_rows: int = 100_000, min_files: int = 2, compression: str = "zstd", remove_small: bool = True,
-            crash_point: Callable[[str], None] | None = None) -> list[SegmentRef]:
+            crash_point: Callable[[str], None] | None = None, bad: dict[str, str] | None = None) -> list[SegmentRef]:
     """Merge runs of adjacent segments below `max_rows` of each stream of (kind, mission)
     into segments of up to `max_rows` rows (runs of fewer than `min_files` are left).
     Returns the new segments.
@@ -106,7 +114,10 @@ def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None
     The merged segment is written (atomically) before the small ones are removed —
     right away with ``remove_small=True``, else by a later `remove_covered` (what
     `compact_store` does after its grace period). Segments already covered by a merged
-    one are ignored. The caller holds `maintenance_lock` (`compact_store` does)."""
+    one are ignored. A stream with a bad segment (`check.quick_check`, or unreadable while
+    merging) is left alone and the file recorded in `bad` (path -> reason). The caller
+    holds `maintenance_lock` (`compact_store` does)."""
+    bad = {} if bad is None else bad
     if kind not in EVENT_KINDS:
         raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
     refs = [r for r in split_covered(list_segments(store, kind, mission_id)).kept
@@ -116,12 +127,22 @@ def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None
         by_source.setdefault(r.source, []).append(r)
     made: list[SegmentRef] = []
     for src, rs in by_source.items():
+        damaged = {str(r.path): why for r in rs if (why := quick_check(r.path))}
+        if damaged or any(str(r.path) in bad for r in rs):
+            bad.update(damaged)
+            continue
         rs.sort(key=lambda r: r.first_seq)
         group: list[SegmentRef] = []
 
         def close_group():
             if len(group) >= min_files:
-                made.append(_merge(store, kind, mission_id, src, list(group), compression, crash_point, remove_small))
+                try:
+                    made.append(_merge(store, kind, mission_id, src, list(group), compression, crash_point,
+                                       remove_small))
+                except StoreError as err:
+                    if err.reason not in ("corrupt_segment", "bad_segment"):
+                        raise
+                    bad[str(err.value) if err.reason == "corrupt_segment" else str(group[0].path)] = str(err)
             group.clear()
 
         for r in rs:
@@ -137,7 +158,13 @@ def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None
 
 def _merge(store, kind, mission, source, group: list[SegmentRef], compression, crash_point,
            remove_small: bool) -> SegmentRef:
-    table = pa.concat_tables([read_segment(r.path, kind) for r in group])
+    tables = []
+    for r in group:
+        try:
+            tables.append(read_segment(r.path, kind))
+        except StoreError as err:  # name the file (a schema error names a column)
+            raise StoreError(str(err), reason="corrupt_segment", field="segment", value=str(r.path)) from None
+    table = pa.concat_tables(tables)
     first, last = group[0].first_seq, group[-1].last_seq
     if table.num_rows != last - first + 1:
         raise StoreError("segments hold other rows than their names say", reason="bad_segment",
@@ -179,11 +206,13 @@ def compact_store(store: str | Path, policy: CompactionPolicy = CompactionPolicy
     with maintenance_lock(store):
         parts = sorted(set(only)) if only is not None else partitions(store, mission_id)
         for kind, mission in parts:
-            report.segments_before += len(list_segments(store, kind, mission))
+            refs = list_segments(store, kind, mission)
+            report.segments_before += len(refs)
+            report.bad.update({str(r.path): why for r in refs if (why := quick_check(r.path))})
             report.removed += remove_covered(store, kind=kind, mission_id=mission)
             for src in _due_streams(store, kind, mission, policy, need):
                 made = compact(store, kind, mission, source=src, max_rows=policy.max_rows, min_files=2,
-                               remove_small=False, crash_point=crash_point)
+                               remove_small=False, crash_point=crash_point, bad=report.bad)
                 report.merged += made
                 report.rows_rewritten += sum(r.rows for r in made)
         if report.merged:
@@ -194,6 +223,9 @@ def compact_store(store: str | Path, policy: CompactionPolicy = CompactionPolicy
             for kind, mission in sorted({(r.kind, r.mission_id) for r in report.merged}):
                 report.removed += remove_covered(store, kind=kind, mission_id=mission)
         report.segments_after = sum(len(list_segments(store, k, m)) for k, m in parts)
+    if report.bad:
+        log.warning("compaction left %d bad segment(s) alone: %s; run `imrisk check --store %s --quarantine`",
+                    len(report.bad), ", ".join(sorted(report.bad)), store)
     if report.merged:
         log.info("compacted %s: %d -> %d segments (%d merged, %d rows rewritten)", store, report.segments_before,
                  report.segments_after, len(report.merged), report.rows_rewritten)

@@ -24,7 +24,7 @@ from imrisk.schemas.keys import EVENT_KINDS, check_id
 
 __all__ = ["events_dir", "mission_dir", "segment_glob", "segment_name", "parse_segment_name", "SegmentRef",
            "list_segments", "Cover", "split_covered", "temp_path", "recordings_dir", "recording_path", "recording_paths",
-           "next_recording_path", "snapshot_dir"]
+           "next_recording_path", "parse_recording_name", "snapshot_dir"]
 
 _SEGMENT = re.compile(r"^part-(?P<source>[A-Za-z0-9._-]{1,64})-(?P<first>\d{12,})-(?P<last>\d{12,})\.parquet$")
 _RECORDING = re.compile(r"^(?P<mission>[A-Za-z0-9._-]{1,64})(?:\+(?P<n>\d+))?\.mcap$")
@@ -149,6 +149,12 @@ def recordings_dir(store: str | Path) -> Path:
 def recording_path(store: str | Path, mission_id: str) -> Path:
     """The first recording of a mission."""
     return recordings_dir(store) / f"{check_id('mission_id', mission_id)}.mcap"
+
+
+def parse_recording_name(name: str) -> tuple[str, int] | None:
+    """`<mission>.mcap` → (mission, 0), `<mission>+<n>.mcap` → (mission, n); None otherwise."""
+    m = _RECORDING.match(name)
+    return (m["mission"], int(m["n"] or 0)) if m else None
 
 
 def recording_paths(store: str | Path, mission_id: str) -> list[Path]:

@@ -142,16 +142,15 @@ def test_an_older_segment_without_a_newer_nullable_column_stays_queryable(tmp_pa
     assert t.schema.equals(arrow_schema("prediction")) and t["p_success_calibrated"].null_count == 1
 
 
-def test_a_corrupt_segment_is_a_store_error_naming_the_file(tmp_path):
+def test_a_corrupt_segment_is_skipped_by_the_views_and_a_store_error_naming_the_file_when_read(tmp_path):
     w = SegmentWriter(tmp_path)
     for e in _dets([1, 2]):
         w.add(e)
     (ref,) = w.flush()
     bad = ref.path.with_name(segment_name("cam-9", 1, 1))
     bad.write_bytes(b"PAR1" + b"\x00" * 50)
-    with pytest.raises(StoreError) as e:  # at connect (union_by_name reads footers) or at query time
-        query(connect(tmp_path), "SELECT count(*) FROM detections")
-    assert e.value.reason == "corrupt_segment" and e.value.value == str(bad)
+    # the views leave it out (warned, see test_store_check.py); reading it alone names it
+    assert query(connect(tmp_path), "SELECT count(*) AS n FROM detections").to_pylist() == [{"n": 2}]
     with pytest.raises(StoreError) as e:
         read_segment(bad, "detection")
     assert e.value.reason == "corrupt_segment" and str(bad) in str(e.value)
