@@ -132,10 +132,7 @@ def open_store(store: str | Path):
     """A DuckDB connection over `store`'s views. StoreError if there is no store there."""
     from imrisk.storage.catalog import connect
 
-    p = Path(store)
-    if not p.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
-    return connect(p)
+    return connect(Path(store))  # StoreError naming the path if it is not a store directory
 
 
 def _rows(con, sql: str, params: Sequence[Any] = ()) -> list[tuple]:

@@ -170,6 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"imrisk {args.command}: not built yet", file=sys.stderr)
         return 3
     mod, fn = target.split(":")
+    restore = _stop_signals()
     try:
         return int(getattr(importlib.import_module(mod), fn)(args) or 0)
     except ImriskError as err:
@@ -177,6 +178,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except OSError as exc:  # a boundary that did not say it more precisely: still one typed line
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"imrisk {args.command}: [os_error]{where}: {exc.strerror or exc}", file=sys.stderr)
+        logging.getLogger("imrisk").debug("os error", exc_info=True)
+        return 2
+    except Exception as exc:  # a bug: one line for the user, the traceback with -vv
+        print(f"imrisk {args.command}: [internal] {type(exc).__name__}: {exc} (a bug; -vv shows the traceback)",
+              file=sys.stderr)
+        logging.getLogger("imrisk").debug("internal error", exc_info=True)
+        return 1
+    finally:
+        restore()
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _stop_signals() -> Callable[[], None]:
+    """Explicit SIGINT and SIGTERM handlers (both raise KeyboardInterrupt) for every
+    command; a command that needs a gentler stop installs its own over them. Explicit,
+    because a process started with ``&`` from a script inherits SIGINT *ignored*, and
+    Python then installs no handler of its own: Ctrl-C / ``kill -INT`` would do nothing.
+    Returns a function restoring the previous handlers (for in-process callers)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    prev = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore():
+        for s, h in prev.items():
+            signal.signal(s, h)
+    return restore
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.errors import ConfigError, StoreError
     from imrisk.schemas.keys import check_id
     from imrisk.storage.compaction import CompactionPolicy, compact_store
+    from imrisk.storage.layout import list_segments, store_dir
 
     if args.mission is not None:
         check_id("--mission", args.mission)
@@ -41,8 +42,9 @@ def run(args: argparse.Namespace) -> int:
                             ("--grace-s", args.grace_s, 0)):
         if not value >= lo:
             raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
-    if not Path(args.store).is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    store_dir(args.store)
+    if args.mission is not None and not list_segments(args.store, mission_id=args.mission):
+        raise StoreError("no such mission in the store", reason="unknown_mission", field="--mission", value=args.mission)
     policy = CompactionPolicy(every_s=0, min_files=args.min_files, max_rows=args.max_rows, grace_s=args.grace_s)
     report = compact_store(args.store, policy, mission_id=args.mission)
     out = report.as_dict() | {"store": str(args.store), "mission": args.mission}

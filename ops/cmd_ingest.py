@@ -51,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
     if args.wait_s < 0:
         raise ConfigError("must be >= 0", field="--wait-s", value=args.wait_s)
     check_id("--source", args.source)
+    if args.store:
+        from imrisk.storage.layout import store_dir
+        store_dir(args.store, create=True)
 
     got = ros_ingest.read_bag(bag, args.topic, mission_id=args.mission, object_key=args.object,
                               task_key=args.task, config_key=args.config)

@@ -57,6 +57,9 @@ def _check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
+    from imrisk.storage.layout import store_dir
+    if not args.connect:  # the embedded recorder writes there (with --connect the pipeline's does)
+        store_dir(args.store, create=True)
     from imrisk.consumers.predictor_service import PredictorService
     from imrisk.consumers.recorder import Recorder
     from imrisk.producers.mission import MissionDriver, MissionPlan

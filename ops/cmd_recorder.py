@@ -79,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 0", reason="bad_option", field="--flush-ms", value=args.flush_ms)
     if args.mission is not None:
         check_id("--mission", args.mission)
+    from imrisk.storage.layout import store_dir
+    store_dir(args.store, create=True)
     compaction = compaction_policy(args)
     out_lock = threading.Lock()
 

@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 0", reason="bad_option", field="--speed", value=args.speed)
     check_id("--mission", args.mission)
     kinds = parse_kinds(args.kinds)
-    if not Path(args.store).is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    from imrisk.storage.layout import store_dir
+    store_dir(args.store)
     if not recording_paths(args.store, args.mission):
         raise StoreError("no recording for this mission", reason="no_recording", field="--mission", value=args.mission)
     with Bus.open(bus_config(args), component="replay") as bus:

@@ -28,8 +28,8 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.errors import ConfigError
     from imrisk.storage.ros_export import export_mission
 
-    if not Path(args.store).is_dir():
-        raise ConfigError("no such directory", field="--store", value=args.store)
+    from imrisk.storage.layout import store_dir
+    store_dir(args.store)
     if not Path(args.out).parent.is_dir():
         raise ConfigError("its directory does not exist", field="--out", value=args.out)
     s = export_mission(args.store, args.mission, args.out, pose_topic=args.pose_topic,

@@ -1,4 +1,9 @@
-"""`imrisk up [--config ops/configs/up.json]`: router, recorder, predictor, K workers, supervised."""
+"""`imrisk up [--config ops/configs/up.json]`: router, recorder, predictor, K workers, supervised.
+
+Exit codes: 0 after Ctrl-C/SIGTERM; 1 when a component reached its start limit (the
+message names it and its last error line); 2 when the router's port is taken, the store
+is not a directory, or the config is bad (nothing is left running). See ops/supervisor.py.
+"""
 
 from __future__ import annotations
 
@@ -14,9 +19,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from .supervisor import Supervisor, load_up_config
     cfg = load_up_config(args.config, listen=args.listen, store=args.store, workers=args.workers, mission=args.mission)
     sup = Supervisor(cfg).start()
     names = ", ".join(c.name for c in sup.components)
     print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)", flush=True)
-    return sup.run()
+    code = sup.run()
+    if sup.gave_up:
+        print(f"imrisk up: gave up: {sup.gave_up}", file=sys.stderr, flush=True)
+    return code

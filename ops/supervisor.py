@@ -2,38 +2,64 @@
 
 Starts, from one JSON config (`ops/configs/up.json`), a router, the recorder, the
 predictor and K simulation workers, each as its own process running the same command a
-person would run alone (`imrisk router|recorder|predictor|sim-worker ...`). A component
-that exits or is killed is restarted (after ``restart_backoff_s``) and catches up: the
-recorder re-seeds from its store, the predictor rebuilds from the recorder's history,
-a worker rejoins through its liveliness token. Ctrl-C / SIGTERM stops workers, then the
-predictor (final metrics), then the recorder (flushes), then the router.
+person would run alone (`imrisk router|recorder|predictor|sim-worker ...`). Ctrl-C /
+SIGTERM (explicit handlers: a supervisor started with ``&`` from a script inherits SIGINT
+ignored) stops workers, then the predictor (final metrics), then the recorder (flushes),
+then the router.
+
+Before anything starts: the router's TCP port must be free (else ``BusError(reason=
+"port_in_use")``, nothing started: other components would connect to whoever owns it)
+and the store must be a directory that can be created (``StoreError``). Then the router
+starts alone and the others only once it listens (or it exits: the supervisor stops
+with its last error).
+
+Restarts (systemd's ``Restart=`` with ``StartLimitBurst``/``StartLimitIntervalSec`` as
+the model): a component that exits is restarted after ``restart_backoff_s``, doubling
+with each consecutive failure up to ``restart_backoff_max_s`` (a run longer than
+``stable_s`` resets the doubling). It catches up: the recorder re-seeds from its store,
+the predictor rebuilds from the recorder's history, a worker rejoins through its
+liveliness token. A component that exits ``start_limit_burst`` times within
+``start_limit_interval_s`` is not restarted again: the supervisor stops everything and
+`run` returns 1, `gave_up` naming the component and the last line it wrote to stderr.
+Each component's stderr is forwarded to the supervisor's, prefixed ``[name]``.
 
 Config keys: ``listen`` (router endpoint, loopback by default), ``store``, ``workers``,
 ``mission`` (null = all missions: the predictor then rebuilds from every mission's history),
 ``protocol``, ``zenoh_config`` (a json5 file given to every component, e.g. TLS),
-``restart_backoff_s``.
+``restart_backoff_s``, ``restart_backoff_max_s``, ``stable_s``, ``start_limit_burst``,
+``start_limit_interval_s``. An unknown key is a ConfigError naming it and the nearest
+known one.
 """
 
 from __future__ import annotations
 
+import collections
+import difflib
 import json
 import logging
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from imrisk.schemas.errors import ConfigError
+from imrisk.schemas.errors import BusError, ConfigError, StoreError
 from imrisk.schemas.keys import check_id
 
 log = logging.getLogger("imrisk.up")
 
-__all__ = ["UpConfig", "Supervisor", "load_up_config"]
+__all__ = ["UpConfig", "Supervisor", "load_up_config", "unknown_key_error", "check_port_free"]
 
-_KEYS = {"listen", "store", "workers", "mission", "protocol", "zenoh_config", "restart_backoff_s"}
+
+def unknown_key_error(key: str, known, where: str) -> ConfigError:
+    """ConfigError for an unknown config key, naming it and the nearest known key."""
+    near = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.5)
+    hint = f"; did you mean {near[0]!r}?" if near else ""
+    return ConfigError(f"unknown key{hint} (known: {', '.join(sorted(known))})", reason="unknown_key",
+                       field=where, value=key)
 
 
 @dataclass(frozen=True)
@@ -45,6 +71,10 @@ class UpConfig:
     protocol: str = "prequential"
     zenoh_config: str | None = None
     restart_backoff_s: float = 0.5
+    restart_backoff_max_s: float = 30.0
+    stable_s: float = 10.0
+    start_limit_burst: int = 5
+    start_limit_interval_s: float = 60.0
 
     def __post_init__(self):
         if not isinstance(self.workers, int) or not 0 <= self.workers <= 64:
@@ -55,6 +85,18 @@ class UpConfig:
             check_id("mission", self.mission)
         if not isinstance(self.listen, str) or "/" not in self.listen:
             raise ConfigError("an endpoint like tcp/127.0.0.1:7447", field="listen", value=self.listen)
+        if not isinstance(self.store, str) or not self.store:
+            raise ConfigError("a directory path", field="store", value=self.store)
+        for name in ("restart_backoff_s", "restart_backoff_max_s", "stable_s", "start_limit_interval_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 86400:
+                raise ConfigError("must be a number of seconds 0..86400", field=name, value=v)
+        if isinstance(self.start_limit_burst, bool) or not isinstance(self.start_limit_burst, int) \
+                or not 1 <= self.start_limit_burst <= 1000:
+            raise ConfigError("must be a whole number 1..1000", field="start_limit_burst", value=self.start_limit_burst)
+
+
+_KEYS = {f.name for f in fields(UpConfig)}
 
 
 def load_up_config(path: str | None, **overrides) -> UpConfig:
@@ -62,17 +104,65 @@ def load_up_config(path: str | None, **overrides) -> UpConfig:
     if path:
         try:
             raw = json.loads(Path(path).read_text())
-        except FileNotFoundError:
+        except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
             raise ConfigError("no such file", field="--config", value=path) from None
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"not JSON: {exc}", field="--config", value=path) from None
+        except OSError as exc:
+            raise ConfigError(f"cannot be read: {exc.strerror}", field="--config", value=path) from None
         if not isinstance(raw, dict):
             raise ConfigError("must be a JSON object", field="--config", value=type(raw).__name__)
-        unknown = set(raw) - _KEYS
-        if unknown:
-            raise ConfigError(f"unknown key (known: {sorted(_KEYS)})", field="config", value=sorted(unknown)[0])
+        for key in raw:
+            if key not in _KEYS:
+                raise unknown_key_error(key, _KEYS, "config")
     raw.update({k: v for k, v in overrides.items() if v is not None})
     return UpConfig(**raw)
+
+
+def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
+    """``tcp/HOST:PORT`` → (host, port); None for other protocols (not checked)."""
+    proto, _, addr = endpoint.partition("/")
+    if proto != "tcp" or ":" not in addr:
+        return None
+    host, _, port = addr.rpartition(":")
+    host = host.strip("[]")
+    try:
+        return host, int(port.split("#")[0])
+    except ValueError:
+        raise ConfigError("an endpoint like tcp/127.0.0.1:7447", field="listen", value=endpoint) from None
+
+
+def check_port_free(endpoint: str) -> None:
+    """BusError(reason="port_in_use") if the router could not listen on `endpoint`."""
+    hp = _tcp_host_port(endpoint)
+    if hp is None:
+        return
+    host, port = hp
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # like zenoh: TIME_WAIT is no obstacle
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise BusError(f"the router cannot listen there: {exc.strerror} (another router or process owns it?)",
+                           reason="port_in_use", field="listen", value=endpoint) from None
+
+
+def _listening(endpoint: str) -> bool:
+    hp = _tcp_host_port(endpoint)
+    if hp is None:
+        return True
+    try:
+        with socket.create_connection(hp, timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def check_store_dir(store: str) -> None:
+    """StoreError if `store` is not, and cannot be made, a writable directory."""
+    from imrisk.storage.layout import store_dir
+    store_dir(store, create=True, field="store")
 
 
 @dataclass
@@ -82,11 +172,23 @@ class Component:
     proc: subprocess.Popen | None = None
     restarts: int = 0
     started_at: float = 0.0
+    failures: collections.deque = field(default_factory=collections.deque)  # exit times in the window
+    consecutive: int = 0
+    restart_at: float | None = None
+    last_error: str = ""
+    last_exit: int | None = None
+    _reader: threading.Thread | None = None
 
 
 class Supervisor:
-    def __init__(self, cfg: UpConfig, *, python: str = sys.executable):
+    """Starts and restarts the components (see the module docstring). `clock` and
+    `sleep` are injectable for tests of the pure restart arithmetic."""
+
+    def __init__(self, cfg: UpConfig, *, python: str = sys.executable, clock=time.monotonic,
+                 stderr=None):
         self.cfg = cfg
+        self.clock = clock
+        self.stderr = stderr if stderr is not None else sys.stderr
         base = [python, "-m", "imrisk.ops.cli"]
         zc = ["--zenoh-config", cfg.zenoh_config] if cfg.zenoh_config else []
         conn = ["--connect", cfg.listen] + zc
@@ -97,40 +199,111 @@ class Supervisor:
         for k in range(cfg.workers):
             self.components.append(Component(f"sim-worker-{k + 1}", base + ["sim-worker", "--id", f"sim{k + 1}"] + conn))
         self._stop = threading.Event()
+        self._out_lock = threading.Lock()
+        self.gave_up: str | None = None
 
     def _spawn(self, c: Component) -> None:
-        c.proc = subprocess.Popen(c.argv, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
-        c.started_at = time.monotonic()
+        c.proc = subprocess.Popen(c.argv, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, errors="replace")
+        c.started_at = self.clock()
+        c.restart_at = None
+        c._reader = threading.Thread(target=self._forward, args=(c, c.proc), name=f"up-{c.name}-stderr", daemon=True)
+        c._reader.start()
         log.info("started %s (pid %d)", c.name, c.proc.pid)
 
-    def start(self) -> "Supervisor":
-        for c in self.components:
+    def _forward(self, c: Component, proc: subprocess.Popen) -> None:
+        """Copy a component's stderr to ours, prefixed, remembering its last line."""
+        for line in proc.stderr:
+            line = line.rstrip("\n")
+            if line.strip():
+                c.last_error = line.strip()
+            with self._out_lock:
+                try:
+                    self.stderr.write(f"[{c.name}] {line}\n")
+                    self.stderr.flush()
+                except (OSError, ValueError):
+                    pass
+
+    def start(self, router_timeout_s: float = 20.0) -> "Supervisor":
+        """Check the port and the store, start the router, wait until it listens, start
+        the rest. BusError/StoreError (nothing left running) if any of it fails."""
+        check_port_free(self.cfg.listen)
+        check_store_dir(self.cfg.store)
+        router, rest = self.components[0], self.components[1:]
+        self._spawn(router)
+        deadline = time.monotonic() + router_timeout_s
+        while not _listening(self.cfg.listen):
+            if router.proc.poll() is not None or time.monotonic() > deadline:
+                self._reap(router)
+                why = router.last_error or f"exit code {router.proc.returncode}"
+                self.stop()
+                raise BusError(f"the router did not start: {why}", reason="router_failed", field="listen",
+                               value=self.cfg.listen)
+            time.sleep(0.05)
+        for c in rest:
             self._spawn(c)
-            if c.name == "router":
-                time.sleep(0.5)
         return self
 
+    def _reap(self, c: Component) -> None:
+        if c.proc is not None:
+            try:
+                c.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+        if c._reader is not None:
+            c._reader.join(timeout=2)  # its last stderr line is in
+
+    def backoff_s(self, consecutive: int) -> float:
+        """Delay before restart number `consecutive` (1, 2, ...) of a failing streak."""
+        return min(self.cfg.restart_backoff_s * 2 ** max(0, consecutive - 1), self.cfg.restart_backoff_max_s)
+
     def check(self) -> list[str]:
-        """Restart every component that has exited; returns their names."""
+        """One supervision step: note components that exited, restart those whose
+        backoff has passed (returns their names), and give up when one reached the start
+        limit (`gave_up` is set, nothing more is restarted; `run` then stops all)."""
+        if self._stop.is_set() or self.gave_up:
+            return []
+        now = self.clock()
         restarted = []
         for c in self.components:
-            if c.proc is not None and c.proc.poll() is not None and not self._stop.is_set():
-                log.warning("%s exited with %s; restarting", c.name, c.proc.returncode)
-                time.sleep(self.cfg.restart_backoff_s)
+            if c.proc is None:
+                continue
+            if c.restart_at is None and c.proc.poll() is not None:
+                self._reap(c)
+                c.last_exit = c.proc.returncode
+                c.consecutive = 1 if now - c.started_at >= self.cfg.stable_s else c.consecutive + 1
+                c.failures.append(now)
+                while c.failures and now - c.failures[0] > self.cfg.start_limit_interval_s:
+                    c.failures.popleft()
+                if len(c.failures) >= self.cfg.start_limit_burst:
+                    self.gave_up = (f"{c.name} exited {len(c.failures)} times within "
+                                    f"{self.cfg.start_limit_interval_s:g} s (start limit), last with code "
+                                    f"{c.last_exit}: {c.last_error or '(no error output)'}")
+                    log.error("giving up: %s", self.gave_up)
+                    return restarted
+                c.restart_at = now + self.backoff_s(c.consecutive)
+                log.warning("%s exited with %s; restart %d in %.1f s", c.name, c.last_exit, c.consecutive,
+                            c.restart_at - now)
+            if c.restart_at is not None and now >= c.restart_at:
                 c.restarts += 1
                 self._spawn(c)
                 restarted.append(c.name)
         return restarted
 
     def run(self) -> int:
-        signal.signal(signal.SIGTERM, lambda *_: self._stop.set())
+        """Supervise until SIGINT/SIGTERM (0) or a component reaches its start limit (1)."""
+        stop = lambda *_: self._stop.set()  # noqa: E731
+        prev = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            while not self._stop.wait(0.2):
+            while not self._stop.wait(0.1):
                 self.check()
-        except KeyboardInterrupt:
-            pass
-        self.stop()
-        return 0
+                if self.gave_up:
+                    break
+        finally:
+            self.stop()
+            for s, h in prev.items():
+                signal.signal(s, h)
+        return 1 if self.gave_up else 0
 
     def stop(self) -> None:
         self._stop.set()
@@ -144,6 +317,9 @@ class Supervisor:
                 except subprocess.TimeoutExpired:
                     c.proc.kill()
                     c.proc.wait()
+        for c in order:
+            if c._reader is not None:
+                c._reader.join(timeout=2)
 
     def status(self) -> dict:
         return {c.name: {"pid": c.proc.pid if c.proc else None, "alive": bool(c.proc and c.proc.poll() is None),

@@ -66,7 +66,7 @@ from imrisk.schemas import EVENT_KINDS, SIGMA_NAMES, arrow_schema
 from imrisk.schemas.errors import StoreError
 
 from .check import quick_check
-from .layout import events_dir, parse_segment_name, segment_glob
+from .layout import events_dir, parse_segment_name, segment_glob, store_dir
 
 log = logging.getLogger("imrisk.storage.catalog")
 
@@ -153,9 +153,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     made) is left out of the views and named in one warning pointing to ``imrisk check``;
     every other segment, of every mission, stays readable."""
     store = Path(store)
-    if not store.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
-    store = store.resolve()
+    store = store_dir(store, field="store").resolve()
     con = con or duckdb.connect()
     skipped: list[Path] = []
     for kind in EVENT_KINDS:

@@ -51,7 +51,7 @@ from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import EVENT_KINDS
 
 from .layout import (SegmentRef, events_dir, list_segments, parse_recording_name, parse_segment_name, recordings_dir,
-                     split_covered)
+                     split_covered, store_dir)
 from .segments import conform, fsync_dir
 
 __all__ = ["Problem", "CheckReport", "quick_check", "check_segment", "check_recording", "check_store", "quarantine",
@@ -197,8 +197,7 @@ def _stray_segments(store: Path) -> list[Path]:
 def check_store(store: str | Path, *, progress: bool = False) -> CheckReport:
     """Check every segment and recording of `store`."""
     store = Path(store)
-    if not store.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    store = store_dir(store)
     rep = CheckReport()
     refs = list_segments(store)
     cover = split_covered(refs)

@@ -46,7 +46,7 @@ import pyarrow as pa
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import EVENT_KINDS
 
-from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered
+from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered, store_dir
 from .check import quick_check
 from .segments import fsync_dir, maintenance_lock, read_segment, remove_covered, write_segment
 
@@ -201,8 +201,7 @@ def compact_store(store: str | Path, policy: CompactionPolicy = CompactionPolicy
     store = Path(store)
     need = policy.min_files if min_files is None else min_files
     report = CompactionReport()
-    if not store.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    store_dir(store, field="store")
     with maintenance_lock(store):
         parts = sorted(set(only)) if only is not None else partitions(store, mission_id)
         for kind, mission in parts:

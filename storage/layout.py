@@ -20,14 +20,47 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import EVENT_KINDS, check_id
 
-__all__ = ["events_dir", "mission_dir", "segment_glob", "segment_name", "parse_segment_name", "SegmentRef",
+__all__ = ["store_dir", "events_dir", "mission_dir", "segment_glob", "segment_name", "parse_segment_name", "SegmentRef",
            "list_segments", "Cover", "split_covered", "temp_path", "recordings_dir", "recording_path", "recording_paths",
            "next_recording_path", "parse_recording_name", "snapshot_dir"]
 
 _SEGMENT = re.compile(r"^part-(?P<source>[A-Za-z0-9._-]{1,64})-(?P<first>\d{12,})-(?P<last>\d{12,})\.parquet$")
 _RECORDING = re.compile(r"^(?P<mission>[A-Za-z0-9._-]{1,64})(?:\+(?P<n>\d+))?\.mcap$")
+
+
+def store_dir(store: str | Path, *, create: bool = False, field: str = "--store") -> Path:
+    """`store` as a usable store directory, or StoreError naming it: ``no_store`` (absent and
+    not `create`), ``not_a_directory`` (a file, or a path under a file), ``no_access``
+    (no permission to list, or with `create` to write, it) or ``bad_store``."""
+    import os
+
+    p = Path(store)
+    if create:
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise StoreError("is a file, not a directory", reason="not_a_directory", field=field,
+                             value=str(store)) from None
+        except NotADirectoryError:
+            raise StoreError("a parent of it is a file", reason="not_a_directory", field=field, value=str(store)) from None
+        except PermissionError:
+            raise StoreError("cannot be created here (permission denied)", reason="no_access", field=field,
+                             value=str(store)) from None
+        except OSError as exc:
+            raise StoreError(f"cannot be created: {exc.strerror}", reason="bad_store", field=field,
+                             value=str(store)) from None
+    if not p.is_dir():
+        if p.exists():
+            raise StoreError("is a file, not a directory", reason="not_a_directory", field=field, value=str(store))
+        if any(q.exists() and not q.is_dir() for q in p.parents):
+            raise StoreError("a parent of it is a file", reason="not_a_directory", field=field, value=str(store))
+        raise StoreError("no such store directory", reason="no_store", field=field, value=str(store))
+    if not os.access(p, os.R_OK | os.X_OK | (os.W_OK if create else 0)):
+        raise StoreError("permission denied", reason="no_access", field=field, value=str(store))
+    return p
 
 
 def events_dir(store: str | Path, kind: str) -> Path:

@@ -154,7 +154,11 @@ def maintenance_lock(store: str | Path, *, blocking: bool = True):
     """Hold the store's maintenance lock (recover, compaction) across processes; yields
     True when held, False if ``blocking=False`` and another process holds it."""
     path = Path(store) / LOCK_NAME
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise StoreError(f"cannot open the store's lock file: {exc.strerror}", reason="bad_store", field="lock",
+                         value=str(path)) from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))

@@ -73,7 +73,13 @@ def test_supervisor_restarts_a_killed_component(tmp_path):
         old = pred.proc.pid
         pred.proc.send_signal(signal.SIGKILL)
         pred.proc.wait()
-        assert sup.check() == ["predictor"]
+        restarted = []
+        for _ in range(200):  # the restart waits its backoff: poll, bounded
+            restarted += sup.check()
+            if restarted:
+                break
+            time.sleep(0.05)
+        assert restarted == ["predictor"]
         assert pred.proc.pid != old and pred.restarts == 1
         time.sleep(0.5)
         assert all(s["alive"] for s in sup.status().values())

@@ -1,0 +1,129 @@
+"""`imrisk up` gives up instead of looping (issue #13): a taken port or a store that is a
+file stops it before anything starts; a component that keeps failing is restarted with
+exponential backoff until its start limit, then everything stops with its last error;
+SIGINT works even when inherited as ignored (a process started with `&`)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from imrisk.ops.supervisor import Supervisor, UpConfig, check_port_free
+from imrisk.schemas.errors import BusError
+from imrisk.schemas.testing import loopback_endpoint
+
+UP_TIMEOUT_S = 30  # the issue's bound: a wait, not a measured duration
+
+
+def _up(*argv, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "up", "--workers", "0", *argv],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _port(endpoint: str) -> int:
+    return int(endpoint.rsplit(":", 1)[1])
+
+
+def test_up_with_a_busy_port_exits_2_saying_why(tmp_path):
+    endpoint = loopback_endpoint()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", _port(endpoint)))
+        s.listen()
+        p = _up("--listen", endpoint, "--store", str(tmp_path / "store"))
+        out, err = p.communicate(timeout=UP_TIMEOUT_S)
+    assert p.returncode == 2, err
+    assert "[port_in_use]" in err and endpoint in err and "Traceback" not in err
+    assert not (tmp_path / "store").exists()  # nothing was started
+
+
+def test_up_with_a_store_that_is_a_file_exits_2_saying_why(tmp_path):
+    f = tmp_path / "store"
+    f.write_text("not a directory")
+    p = _up("--listen", loopback_endpoint(), "--store", str(f))
+    out, err = p.communicate(timeout=UP_TIMEOUT_S)
+    assert p.returncode == 2 and "[not_a_directory]" in err and str(f) in err and "Traceback" not in err, err
+
+
+def test_a_component_that_keeps_failing_reaches_its_start_limit_and_up_exits_1(tmp_path):
+    store = tmp_path / "store"
+    (store / ".maintenance.lock").mkdir(parents=True)  # the recorder cannot take the store's lock
+    cfg = tmp_path / "up.json"
+    cfg.write_text(json.dumps({"listen": loopback_endpoint(), "store": str(store), "workers": 0, "mission": "m-x",
+                               "restart_backoff_s": 0.1, "start_limit_burst": 3, "start_limit_interval_s": 600}))
+    p = _up("--config", str(cfg))
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 1, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("imrisk up: gave up: recorder exited 3 times within 600 s (start limit)"), last
+    assert "cannot open the store's lock file" in last  # the recorder's own last error line
+    assert err.count("[recorder] imrisk recorder: [bad_store]") == 3 and "Traceback" not in err  # one typed line each
+    check_port_free(cfg and json.loads(cfg.read_text())["listen"])  # the router was stopped too
+
+
+def test_backoff_doubles_up_to_its_cap():
+    sup = Supervisor(UpConfig(restart_backoff_s=0.5, restart_backoff_max_s=3.0, workers=0))
+    assert [sup.backoff_s(n) for n in range(1, 6)] == [0.5, 1.0, 2.0, 3.0, 3.0]
+
+
+def test_start_limit_counts_only_failures_inside_the_window(tmp_path):
+    """Injected clock, real (short-lived) processes."""
+    now = [0.0]
+    sup = Supervisor(UpConfig(workers=0, restart_backoff_s=1.0, start_limit_burst=3, start_limit_interval_s=10),
+                     clock=lambda: now[0], stderr=open("/dev/null", "w"))
+    fail = [sys.executable, "-c", "import sys; sys.exit('boom')"]
+    c = sup.components[1]
+    sup.components = [c]
+    c.argv = fail
+    sup._spawn(c)
+    for step in range(6):  # exits 20 s apart never reach 3 within 10 s
+        c.proc.wait(timeout=30)
+        now[0] += 20
+        assert sup.check() == [] and sup.gave_up is None  # noted; restart due after its backoff
+        now[0] += 1.0
+        assert sup.check() == [c.name]
+    assert c.restarts == 6 and c.consecutive == 1  # each run was longer than stable_s: no doubling
+    for _ in range(3):  # now three quick ones
+        c.proc.wait(timeout=30)
+        now[0] += 0.1
+        sup.check()
+        now[0] += 8.0
+        sup.check()
+    assert sup.gave_up and sup.gave_up.startswith(f"{c.name} exited 3 times") and sup.gave_up.endswith("boom")
+    sup.stop()
+
+
+@pytest.mark.parametrize("command", [["router"], ["up", "--workers", "0"]])
+def test_sigint_stops_a_command_that_inherited_it_ignored(tmp_path, command):
+    """Like `imrisk up &` from a script: SIGINT ignored in the parent is inherited."""
+    endpoint = loopback_endpoint()
+    argv = [sys.executable, "-m", "imrisk.ops.cli", *command, "--listen", endpoint]
+    if command[0] == "up":
+        argv += ["--store", str(tmp_path / "store")]
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        first = p.stdout.readline()  # printed once it is running
+        assert first.startswith(f"imrisk {command[0]}"), (first, p.stderr.read() if p.poll() is not None else "")
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode in (0, 130), p.stderr.read()
+    check_port_free(endpoint)  # the router (its own or the supervised one) is gone
+
+
+def test_port_check_names_the_endpoint():
+    endpoint = loopback_endpoint()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", _port(endpoint)))
+        s.listen()
+        with pytest.raises(BusError) as e:
+            check_port_free(endpoint)
+    assert e.value.reason == "port_in_use" and e.value.value == endpoint
