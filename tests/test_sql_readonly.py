@@ -152,7 +152,7 @@ def test_out_may_not_point_into_the_store(tmp_path, capsys):
 
 
 def test_report_and_replay_use_the_same_read_only_connection(tmp_path):
-    from imrisk.consumers.report import open_store
+    from imrisk.consumers.analysis.report import open_store
 
     store = _store(tmp_path / "store")
     con = open_store(store)
