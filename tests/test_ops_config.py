@@ -149,3 +149,31 @@ def test_router_and_recorder_run_alone_from_the_same_up_config(tmp_path):
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(timeout=20)
+
+
+@pytest.mark.parametrize("content,field,value,nearest", [
+    ('{"defualt": {"consequence_cost": 1, "proceed_below": 0.2, "abort_above": 0.5}}', "policy", "defualt", "default"),
+    ('{"default": {"consequence_cost": 1, "proceed_bellow": 0.2, "abort_above": 0.5}}', "policy[default]",
+     "proceed_bellow", "proceed_below"),
+    ('{"x": {"consequence_cost": 1, "proceed_below": 0.2, "abort_above": 0.5, "abort_abov": 1}}', "policy[x]",
+     "abort_abov", "abort_above"),
+])
+def test_a_policy_typo_is_refused_naming_the_key_and_the_nearest_valid_one(tmp_path, content, field, value, nearest):
+    f = tmp_path / "p.json"
+    f.write_text(content)
+    with pytest.raises(ConfigError) as e:
+        load_policies(str(f))
+    assert (e.value.reason, e.value.field, e.value.value) == ("unknown_key", field, value)
+    assert f"did you mean {nearest!r}" in str(e.value)
+
+
+def test_an_up_config_typo_names_the_key_and_the_nearest_valid_one(tmp_path):
+    f = tmp_path / "up.json"
+    f.write_text(json.dumps({"restart_backof_s": 1}))
+    with pytest.raises(ConfigError) as e:
+        load_up_config(str(f))
+    assert (e.value.reason, e.value.value) == ("unknown_key", "restart_backof_s")
+    assert "did you mean 'restart_backoff_s'" in str(e.value)
+    r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--config", str(f)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "did you mean 'restart_backoff_s'" in r.stderr and r.stderr.count("\n") == 1
