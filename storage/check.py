@@ -159,11 +159,13 @@ def check_segment(ref: SegmentRef) -> list[Problem]:
 
 def check_recording(path: Path) -> list[Problem]:
     """Everything about one MCAP recording; [] when it is sound."""
-    from .mcap_log import salvage_recording
+    from .mcap_log import in_use, salvage_recording
 
     p = str(path)
     if parse_recording_name(path.name) is None:
         return [Problem(p, "bad_name", "not <mission>.mcap or <mission>+<n>.mcap")]
+    if in_use(path):  # a live recorder's part: no footer yet (maybe not even a header on disk), by design
+        return []
     try:
         with open(path, "rb") as f:
             head = f.read(len(_MCAP_MAGIC))
@@ -171,11 +173,14 @@ def check_recording(path: Path) -> list[Problem]:
         return [Problem(p, "unreadable", str(exc))]
     if head != _MCAP_MAGIC:
         return [Problem(p, "no_magic", "no MCAP magic at the start")]
+
     n = 0
     try:
         for _ in salvage_recording(path):
             n += 1
     except StoreError as err:
+        if err.reason == "truncated" and n == 0:
+            return [Problem(p, "empty", "no complete message (a writer killed before its first chunk)")]
         if err.reason == "truncated":
             return [Problem(p, "truncated", f"no footer (a killed writer); {n} messages salvageable")]
         return [Problem(p, "corrupt_recording", f"{err} after {n} messages")]

@@ -3,6 +3,16 @@
 File: ``recordings/<mission>.mcap`` (later recorder incarnations of the same mission
 write ``<mission>+1.mcap``, ``<mission>+2.mcap``, ...; see `layout`). Profile ``imrisk``.
 
+**A restart continues the recording in a new part; no part is empty.** An MCAP file cut
+by a crash has no footer and cannot be appended to, so each recorder incarnation that
+records something writes the next part, and `read_mission` reads the parts in the order
+written: one timeline (log times never go back from one part to the next). No empty
+part is left: a part is created at the first message (`open_next_recording`), a part
+closed without a message is deleted by `close`, and a part a killed writer left without
+one complete message is deleted by the next `open_next_recording` of that mission. A
+part being written holds an flock, so that tidy never touches another live writer's
+part (nor does `imrisk check` report one as empty).
+
 - **Channels**: one per key expression (topic = the key, e.g.
   ``imrisk/m-1/detection/perception-1``), metadata ``{"kind": <kind>}``.
 - **Schemas**: one per kind, name ``imrisk.<kind>.v<version>``, encoding ``arrow``, data =
@@ -28,6 +38,7 @@ then `StoreError(reason="truncated")` at the cut — never an mcap/struct except
 
 from __future__ import annotations
 
+import fcntl
 import os
 import struct
 import threading
@@ -46,7 +57,8 @@ from imrisk.schemas.events import SCHEMA_VERSION
 from imrisk.schemas.keys import EVENT_KINDS
 
 __all__ = ["PROFILE", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "McapLog", "RecordedMessage",
-           "read_recording", "salvage_recording", "read_mission", "kind_of_key"]
+           "read_recording", "salvage_recording", "read_mission", "kind_of_key", "open_next_recording", "in_use",
+           "has_messages"]
 
 PROFILE = "imrisk"
 MESSAGE_ENCODING = "arrow.ipc.stream"
@@ -77,7 +89,8 @@ class McapLog:
     """Appends raw payloads to one MCAP file (created fresh; refuses to overwrite).
 
     Thread-safe. `flush` ends the open chunk and flushes the OS buffer (``fsync=True``
-    also fsyncs); `close` writes the summary and footer.
+    also fsyncs); `close` writes the summary and footer, or deletes the file if no
+    message was written. The file is flock'ed while open (`in_use`).
     """
 
     def __init__(self, path: str | Path, *, chunk_size: int = 256 * 1024, mission_id: str = ""):
@@ -87,6 +100,7 @@ class McapLog:
             self._f = open(self.path, "xb")
         except FileExistsError:
             raise StoreError("recording exists already", reason="exists", field="recording", value=str(self.path)) from None
+        fcntl.flock(self._f.fileno(), fcntl.LOCK_EX)  # "being written" (see in_use); the kernel drops it at death
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="imrisk")
         if mission_id:
@@ -143,6 +157,8 @@ class McapLog:
             self._w.finish()
             self._f.flush()
             os.fsync(self._f.fileno())
+            if self.messages == 0:  # nothing was recorded: leave no empty part behind
+                self.path.unlink(missing_ok=True)
             self._f.close()
 
 
@@ -227,3 +243,41 @@ def read_mission(store: str | Path, mission_id: str, *, on_damage=None) -> Itera
         except StoreError as err:
             if on_damage:
                 on_damage(err)
+
+
+def in_use(path: str | Path) -> bool:
+    """True while an `McapLog` (of any process) has `path` open for writing."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # closing drops the probe's lock
+    return False
+
+
+def has_messages(path: str | Path) -> bool:
+    """True if the recording holds at least one complete message (reads up to the first)."""
+    try:
+        for _ in salvage_recording(path):
+            return True
+    except StoreError:
+        pass
+    return False
+
+
+def open_next_recording(store: str | Path, mission_id: str, **kw) -> McapLog:
+    """The mission's next recording part (`layout.next_recording_path`), after deleting
+    the parts a killed writer left without one complete message (newest first, stopping
+    at the first part that has one; a part being written by a live `McapLog` is left)."""
+    from .layout import next_recording_path, recording_paths
+
+    for part in reversed(recording_paths(store, mission_id)):
+        if in_use(part) or has_messages(part):
+            break
+        part.unlink(missing_ok=True)
+    return McapLog(next_recording_path(store, mission_id), mission_id=mission_id, **kw)

@@ -147,14 +147,15 @@ def _cut_recording(store: Path) -> Path:
     log = McapLog(store / "recordings" / "m-a.mcap", chunk_size=64, mission_id="m-a")
     for i in range(20):
         log.write("imrisk/m-a/outcome/sim-1", b"x" * 100, i + 1)
-    log.flush()  # chunks on disk, no footer: a killed writer
-    log._f.flush()
+    log.flush()  # chunks on disk, no footer: a killed writer (its lock dies with it)
+    log._f.close()
     return log.path
 
 
 def _empty_recording(store: Path) -> Path:
     log = McapLog(store / "recordings" / "m-b.mcap", mission_id="m-b")
-    log.close()
+    log._f.flush()  # killed before its first chunk: a header and nothing else
+    log._f.close()
     return log.path
 
 

@@ -64,8 +64,8 @@ from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
-from imrisk.storage.layout import SegmentRef, next_recording_path
-from imrisk.storage.mcap_log import McapLog
+from imrisk.storage.layout import SegmentRef
+from imrisk.storage.mcap_log import McapLog, open_next_recording
 from imrisk.storage.segments import SegmentWriter, seed_tracker
 
 log = logging.getLogger("imrisk.recorder")
@@ -240,8 +240,8 @@ class Recorder:
             with self._mcap_lock:
                 m = self._mcaps.get(mission)
                 if m is None:
-                    m = self._mcaps[mission] = McapLog(next_recording_path(self.store, mission),
-                                                       chunk_size=self.mcap_chunk_bytes, mission_id=mission)
+                    m = self._mcaps[mission] = open_next_recording(self.store, mission,
+                                                                   chunk_size=self.mcap_chunk_bytes)
         m.write(key, payload, log_time_ns, publish_time_ns)
 
     def _accept(self, ev: Event, key: str) -> None:

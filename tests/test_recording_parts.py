@@ -1,0 +1,74 @@
+"""Recorder restarts continue the mission's recording in a new part and leave no empty
+file (issue #13): a reader sees one timeline across the parts."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import pytest
+
+from imrisk.consumers.services.recorder import Recorder
+from imrisk.schemas import decode
+from imrisk.schemas.testing import example_events, wait_until
+from imrisk.schemas.transport.bus import Bus, BusConfig
+from imrisk.storage import McapLog, read_mission, recording_paths
+from imrisk.storage.check import check_store
+from imrisk.storage.mcap_log import in_use, open_next_recording
+
+pytestmark = pytest.mark.integration  # real zenoh sessions
+
+M = "m-parts"
+
+
+def _incarnation(store, endpoint, first, n):
+    """One recorder run: a fresh publisher (no cache to recover from) sends interactions
+    first..first+n-1 (n may be 0); the recorder stores them and closes cleanly."""
+    ex = example_events(M)["detection"]
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a:
+        with Recorder(a, store, mission_id=M, flush_ms=10, recover=False) as rec:
+            if n:
+                with Bus.open(BusConfig(connect=(endpoint,)), component="cam") as b:
+                    pub = b.publisher(M, "detection", f"cam-{first}")
+
+                    def first_arrived():  # re-sent until the subscription matched (each put is a new seq)
+                        pub.put(replace(ex, interaction_id=first))
+                        return wait_until(lambda: rec.stats().get("received", 0) > 0, 0.2)
+                    assert wait_until(first_arrived, 10)
+                    for i in range(first + 1, first + n):
+                        pub.put(replace(ex, interaction_id=i))
+                    assert wait_until(lambda: rec.stats().get("intake.in.detection", 0) >= n, 10), rec.stats()
+
+
+def test_restarts_continue_the_recording_without_empty_parts_and_read_as_one_timeline(tmp_path, endpoint):
+    store = tmp_path / "store"
+    _incarnation(store, endpoint, 100, 5)
+    _incarnation(store, endpoint, 200, 0)          # a run that records nothing leaves no file
+    assert [p.name for p in recording_paths(store, M)] == [f"{M}.mcap"]
+    # a recorder killed before its first chunk: a header-only part, its lock gone with it
+    crashed = McapLog(store / "recordings" / f"{M}+1.mcap", mission_id=M)
+    crashed._f.flush()
+    crashed._f.close()
+    assert [p.reason for p in check_store(store).problems] == ["empty"]
+    _incarnation(store, endpoint, 300, 5)          # removes the empty part, writes the next one
+    assert [p.name for p in recording_paths(store, M)] == [f"{M}.mcap", f"{M}+1.mcap"]
+    assert check_store(store).ok
+
+    msgs = list(read_mission(store, M))
+    times = [m.log_time_ns for m in msgs]
+    assert times == sorted(times)                   # one timeline across the parts
+    iids = [e.interaction_id for m in msgs for e in decode(m.payload)]
+    assert sorted(set(iids)) == [*range(100, 105), *range(300, 305)]
+    assert iids.index(300) > max(i for i, v in enumerate(iids) if v < 200)  # part 1 after part 0
+
+
+def test_a_part_being_written_is_never_tidied_away(tmp_path):
+    store = tmp_path / "store"
+    live = open_next_recording(store, M)
+    assert in_use(live.path)
+    other = open_next_recording(store, M)           # e.g. a second recorder of the mission
+    assert live.path.exists() and other.path != live.path
+    assert check_store(store).ok                    # live parts are not "empty"
+    live.close()
+    other.close()
+    assert recording_paths(store, M) == []          # both closed without a message: gone
