@@ -20,12 +20,19 @@ from pathlib import Path
 from imrisk.schemas.vocabulary import PROTOCOLS
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("action", choices=["run"], help="run a mission")
+def add_arguments(parent: argparse.ArgumentParser) -> None:
+    actions = parent.add_subparsers(dest="action", metavar="ACTION", required=True)
+    p = actions.add_parser(
+        "run", help="run one mission: detections -> predictions -> simulated outcomes -> store",
+        description="Run one mission on this machine: this process is the router and runs the recorder and the "
+                    "predictor; --workers pybullet workers run as processes (or --connect drives a mission on a "
+                    "running `imrisk up`). Prints a summary; the mission is in --store for `imrisk report`.")
     p.add_argument("--store", default="store", help="store directory (Parquet + MCAP; created if missing; default ./store)")
     p.add_argument("--interactions", type=int, default=1000, help="interactions in the mission (default 1000, the paper's)")
     p.add_argument("--workers", type=int, default=2, help="simulation worker processes to start (default 2; 0 = use workers already on the bus)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the perception sampler (same seed, same mission)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the perception sampler (default 0). The same seed and config give the same mission: "
+                        "pooling two such missions counts it twice (`imrisk report` warns)")
     p.add_argument("--perception", choices=["sampled", "candidates", "perfect"], default="sampled",
                    help="sampled: eq. 8-10 (Dataset 1); candidates: eq. 11 biased candidate sets (Dataset 2); perfect: σ = 0")
     p.add_argument("--candidates-file", default=None, help="real candidate set (.npz, see producers/perception.py) for --perception candidates")

@@ -23,7 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", default=None,
                    help="one mission id (default: all missions; the rebuild then reads every mission's history, "
                         "mission after mission in the order they started)")
-    p.add_argument("--protocol", choices=PROTOCOLS, default="prequential")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="prequential",
+                   help="prequential (default, the paper's): interaction i of a mission is predicted once outcomes "
+                        "1..i-1 are learned, so a rebuild reproduces every prediction; live: predict at once with "
+                        "what is learned, learn outcomes as they arrive")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (consequence cost, thresholds)")
     p.add_argument("--metrics-every", type=int, default=100, help="publish Metrics every N learned outcomes (default 100)")
     p.add_argument("--no-history", action="store_true", help="start empty instead of rebuilding from the recorder's history")

@@ -13,7 +13,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     out.add_argument("--to-bus", action="store_true", help="re-publish the MCAP recording on its original keys")
     out.add_argument("--rrd", metavar="FILE", default=None, help="write a rerun recording of the mission")
     g = p.add_argument_group("--to-bus options")
-    g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale: 2 = twice as fast, 0 = no waiting")
+    g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale (default 1 = as recorded): 2 = twice as fast, 0 = no waiting")
     g.add_argument("--wait-s", type=float, default=1.0, metavar="S", help="wait before the first message so subscribers connect")
     g.add_argument("--kinds", default=None, metavar="K[,K...]",
                    help="replay only these event kinds (default: everything recorded, the old predictions too); "

@@ -57,6 +57,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def identical_note(group: Sequence[str]) -> str:
+    return (f"missions {', '.join(group)} have the same interactions and outcomes (the same seed and config?): "
+            f"the pooled result counts each of them {len(group)} times; report one with --mission")
+
+
 def _jsonable(x: Any) -> Any:
     if hasattr(x, "item"):
         return x.item()
@@ -79,7 +84,9 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
     ms = list(rep.per_mission)
     timings = {"tables": time.perf_counter() - t0}
     figs: dict[str, Path] = {}
-    notes: list[str] = []
+    notes: list[str] = [identical_note(g) for g in rep.identical]
+    for n in notes:
+        print(f"imrisk report: warning: {n}", file=sys.stderr)
     if out is not None and figures:
         from imrisk.consumers.analysis import figures as F
 

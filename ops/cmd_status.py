@@ -1,4 +1,11 @@
-"""`imrisk status`: live health and counters of every component (imrisk/@health/*)."""
+"""`imrisk status`: live health and counters of every component (imrisk/@health/*).
+
+``--once`` collects for ``--wait`` seconds and prints one JSON object
+``{"healthy": bool, "alive": N, "components": {name: {..., "alive": bool}}}``: a
+component is *alive* while its liveliness token ``imrisk/@alive/<name>`` exists; the
+whole is *healthy* when at least one component was seen and every component seen (by
+its health messages or its token) is alive. Exit 0 when healthy, 1 otherwise.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +14,8 @@ import argparse
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from .cli import _bus_args
-    p.add_argument("--once", action="store_true", help="collect for --wait seconds, print JSON, exit")
+    p.add_argument("--once", action="store_true",
+                   help="collect for --wait seconds, print JSON with an overall 'healthy' field, exit 0 if healthy")
     p.add_argument("--wait", type=float, default=2.0, help="seconds to collect (default 2)")
     _bus_args(p)
 
@@ -38,8 +46,20 @@ def run(args: argparse.Namespace) -> int:
         bus.declare(bus.session.declare_subscriber(health_key(), on_health))
         if args.once:
             time.sleep(args.wait)
-            print(json.dumps(latest, indent=2, sort_keys=True))
-            return 0 if latest else 1
+            alive = set()
+            for r in bus.session.liveliness().get("imrisk/@alive/*", timeout=2.0):
+                if r.ok is not None:
+                    alive.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
+            with lock:
+                comps = {name: dict(h) for name, h in latest.items()}
+            for name in alive - set(comps):
+                comps[name] = {"component": name}
+            for name, h in comps.items():
+                h["alive"] = name in alive
+            healthy = bool(comps) and all(h["alive"] for h in comps.values())
+            print(json.dumps({"healthy": healthy, "alive": len(alive & set(comps)), "components": comps},
+                             indent=2, sort_keys=True))
+            return 0 if healthy else 1
         try:
             while True:
                 time.sleep(args.wait)

@@ -242,3 +242,22 @@ def test_cli_json_prints_one_object(store):
     assert set(obj["calibration"][0]) >= {"p_lower", "p_upper", "n", "s", "median_p", "rate", "delta"}
     assert "missions" not in obj
     assert math.isfinite(obj["brier"])
+
+
+def test_two_identical_missions_are_named_and_warned_about_when_pooled(tmp_path, store, capsys):
+    """Same seed and config give the same mission; pooling them counts it twice."""
+    from imrisk.ops.cmd_report import write_report
+
+    s = tmp_path / "dup"
+    write_synthetic(s, "m-1", 200, 3)
+    write_synthetic(s, "m-2", 200, 3)     # the same seed: the same interactions
+    write_synthetic(s, "m-3", 200, 4)
+    rep = build_report(s, discard_first=0)
+    assert rep.identical == [["m-1", "m-2"]]
+    assert rep.to_json_obj()["identical_missions"] == [["m-1", "m-2"]]
+    assert build_report(s, ["m-1", "m-3"], discard_first=0).identical == []
+    assert build_report(store).identical == []  # different seeds are not flagged
+    out = write_report(s, tmp_path / "out", discard_first=0, figures=False)
+    err = capsys.readouterr().err
+    assert "warning: missions m-1, m-2 have the same interactions" in err
+    assert "counts each of them 2 times" in out["markdown"].read_text()

@@ -116,11 +116,14 @@ class Report:
     store: str
     pooled: MissionReport
     per_mission: dict[str, MissionReport] = field(default_factory=dict)
+    identical: list[list[str]] = field(default_factory=list)  # groups of missions with the same data
 
     def to_json_obj(self) -> dict[str, Any]:
-        """The ``--json`` object: the pooled fields; plus ``missions`` {id: fields} when several."""
+        """The ``--json`` object: the pooled fields; plus ``missions`` {id: fields} when several,
+        and ``identical_missions`` (groups the pooled result counts more than once)."""
         obj = self.pooled.to_dict()
         obj["store"] = self.store
+        obj["identical_missions"] = [list(g) for g in self.identical]
         if len(self.per_mission) > 1:
             obj["missions"] = {m: r.to_dict() for m, r in self.per_mission.items()}
         return obj
@@ -242,7 +245,22 @@ def build_report(store: str | Path, missions: Sequence[str] | None = None, disca
     if pooled.interactions == 0:
         raise StoreError("no interaction of these missions has an outcome", reason="empty_store",
                          field="mission", value=ms if len(ms) > 1 else ms[0])
-    return Report(str(store), pooled, per)
+    return Report(str(store), pooled, per, identical_missions(con, ms) if len(ms) > 1 else [])
+
+
+def identical_missions(con, missions: Sequence[str]) -> list[list[str]]:
+    """Groups (of 2 or more) of `missions` whose interactions are the same: the same σ,
+    estimated pose and outcome for every interaction id, in order — what two missions
+    run with the same seed and config give. A pooled report counts such a group's
+    interactions once per mission, as if they were independent; the caller warns."""
+    cols = ", ".join(["interaction_id", *SIGMA_NAMES, "est_x_m", "est_y_m", "est_z_m", "est_qx", "est_qy", "est_qz",
+                      "est_qw", "success", "failure_mode"])
+    sql = (f"SELECT mission_id, md5(string_agg(concat_ws(',', {cols}), ';' ORDER BY interaction_id)) AS h "
+           f"FROM interactions WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL GROUP BY mission_id")
+    by_hash: dict[str, list[str]] = {}
+    for mission, h in _rows(con, sql, [list(missions)]):
+        by_hash.setdefault(h, []).append(mission)
+    return sorted(sorted(g) for g in by_hash.values() if len(g) > 1)
 
 
 # ----------------------------------------------------------------------------- figure data

@@ -1,0 +1,36 @@
+"""What --help says (issue #13's small things)."""
+
+from __future__ import annotations
+
+import pytest
+
+from imrisk.ops.cli import main as cli
+
+
+def _help(capsys, *argv) -> str:
+    with pytest.raises(SystemExit) as e:
+        cli([*argv, "--help"])
+    assert e.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_mission_and_mission_run_help_differ(capsys):
+    top, run = _help(capsys, "mission"), _help(capsys, "mission", "run")
+    assert top != run
+    assert "run" in top and "--seed" not in top
+    assert "--seed" in run and "--interactions" in run
+
+
+def test_the_default_seed_is_shown_with_what_identical_missions_do(capsys):
+    run = _help(capsys, "mission", "run")
+    assert "(default 0)" in run and "counts it twice" in run
+
+
+def test_predictor_protocol_and_replay_speed_are_explained(capsys):
+    assert "prequential (default, the paper's)" in _help(capsys, "predictor")
+    assert "(default 1 = as recorded)" in _help(capsys, "replay")
+
+
+def test_check_and_status_once_help(capsys):
+    assert "--quarantine" in _help(capsys, "check")
+    assert "'healthy'" in _help(capsys, "status")
