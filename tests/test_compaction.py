@@ -65,8 +65,12 @@ def _each_identity_in_one_segment(store) -> dict[str, int]:
 
 
 def test_compaction_while_recording_under_load_never_leaves_a_reader_without_data(tmp_path, endpoint):
+    """Event-based, never timed: the load goes on (in batches of 4 events per stream)
+    until the readers have read at least 20 / 10 times, seen a merged segment beside its
+    small ones, and compaction merged 5 times while recording — however slow the machine
+    — bounded by MAX_PER_SOURCE events per stream."""
     store = tmp_path / "store"
-    per_source = 800
+    min_per_source, max_per_source = 800, 20_000
     policy = CompactionPolicy(every_s=0.25, min_files=4, max_rows=300, grace_s=0.15)
     reads = {"sql": 0, "sql_overlap": 0, "history": 0, "peak_segments": 0}
     errors: list[str] = []
@@ -125,13 +129,21 @@ def test_compaction_while_recording_under_load_never_leaves_a_reader_without_dat
             readers = [threading.Thread(target=sql_reader), threading.Thread(target=history_reader, args=(c,))]
             for t in readers:
                 t.start()
-            for i in range(1, per_source + 1, 4):  # ~1.5 s of load, 4 events per message
+            def enough() -> bool:
+                return (reads["sql"] >= 20 and reads["history"] >= 10 and reads["sql_overlap"] >= 1
+                        and rec.stats().get("compaction.merged", 0) >= 5)
+
+            per_source = 0
+            while per_source < min_per_source or (not enough() and per_source < max_per_source):
+                i = per_source + 1  # 4 events per message, each stream
                 for (k, s), p in pubs.items():
                     first = 2 if (k, s) == ("detection", "cam-1") and i == 1 else i
                     p.put([replace(ex[k], interaction_id=j) for j in range(first, i + 4)])
+                per_source += 4
                 time.sleep(0.008)
-            assert wait_until(lambda: rec.stats().get("stored", 0) == 4 * per_source, 30), rec.stats()
-            time.sleep(3 * (policy.every_s + policy.grace_s))  # passes over the finished stream
+            assert wait_until(lambda: rec.stats().get("stored", 0) == 4 * per_source, 60), rec.stats()
+            passes = rec.stats().get("compaction.passes", 0)  # two more passes over the finished stream
+            assert wait_until(lambda: rec.stats().get("compaction.passes", 0) >= passes + 2, 60), rec.stats()
             stop.set()
             for t in readers:
                 t.join(timeout=30)
@@ -143,7 +155,7 @@ def test_compaction_while_recording_under_load_never_leaves_a_reader_without_dat
     wall = time.monotonic() - t0
 
     assert errors == [], errors[:5]
-    assert reads["sql"] >= 20 and reads["history"] >= 10
+    assert reads["sql"] >= 20 and reads["history"] >= 10, (reads, per_source)
     assert reads["sql_overlap"] >= 1, "the readers ran while merged and small segments were both there"
     assert during.get("compaction.merged", 0) >= 5, "compaction ran while recording, not only at close"
     last = _each_identity_in_one_segment(store)
@@ -155,7 +167,7 @@ def test_compaction_while_recording_under_load_never_leaves_a_reader_without_dat
     final = len(segs)
     for a, b in zip(segs, segs[1:]):  # the close pass left no two neighbours it could merge
         assert a.stream != b.stream or a.rows + b.rows > policy.max_rows, (a.path.name, b.path.name)
-    print(f"events={4 * per_source} segments_written={stats['segments']} peak_on_disk={reads['peak_segments']} "
+    print(f"events={4 * per_source} (per source {per_source}) segments_written={stats['segments']} peak_on_disk={reads['peak_segments']} "
           f"final={final} passes={stats['compaction.passes']} merged={stats['compaction.merged']} "
           f"(while recording {during.get('compaction.merged', 0)}) "
           f"removed={stats['compaction.removed']} rows_rewritten={stats['compaction.rows_rewritten']} "

@@ -15,6 +15,7 @@ import pytest
 
 from imrisk.consumers.core.predictor import PredictorCore
 from imrisk.consumers.services.recorder import Recorder
+from imrisk.schemas.testing import wait_until
 from imrisk.schemas.transport.bus import Bus, BusConfig
 
 from test_predictor_core import mission
@@ -73,6 +74,7 @@ def test_predictor_sigkilled_and_restarted_learns_each_outcome_once(tmp_path, en
             time.sleep(0.02)
         for _, o in pairs[-3:]:
             opub.put(o)
+        assert wait_until(lambda: kills >= 3, 60), kills  # however fast the events went out
         done.set()
         t.join()
         assert proc.stdout.readline().startswith("predictor")  # the last incarnation is up
