@@ -84,7 +84,7 @@ def test_a_truncated_segment_leaves_other_missions_queryable_and_check_names_it(
 
 def test_a_damaged_footer_behind_good_magic_is_left_out_too(tmp_path, caplog):
     store = _store(tmp_path / "s")
-    bad = list_segments(store, "detection", "m-a", )[0].path
+    bad = list_segments(store, "detection", "m-a")[0].path
     data = bytearray(bad.read_bytes())
     (footer_len,) = struct.unpack("<I", data[-8:-4])
     data[-8 - footer_len:-8] = b"\x07" * footer_len

@@ -55,8 +55,8 @@ def test_up_with_a_store_that_is_a_file_exits_2_saying_why(tmp_path):
 def test_a_component_that_keeps_failing_reaches_its_start_limit_and_up_exits_1(tmp_path):
     store = tmp_path / "store"
     (store / ".maintenance.lock").mkdir(parents=True)  # the recorder cannot take the store's lock
-    cfg = tmp_path / "up.json"
-    cfg.write_text(json.dumps({"listen": loopback_endpoint(), "store": str(store), "workers": 0, "mission": "m-x",
+    cfg, endpoint = tmp_path / "up.json", loopback_endpoint()
+    cfg.write_text(json.dumps({"listen": endpoint, "store": str(store), "workers": 0, "mission": "m-x",
                                "restart_backoff_s": 0.1, "start_limit_burst": 3, "start_limit_interval_s": 600}))
     p = _up("--config", str(cfg))
     out, err = p.communicate(timeout=120)
@@ -65,7 +65,7 @@ def test_a_component_that_keeps_failing_reaches_its_start_limit_and_up_exits_1(t
     assert last.startswith("imrisk up: gave up: recorder exited 3 times within 600 s (start limit)"), last
     assert "cannot open the store's lock file" in last  # the recorder's own last error line
     assert err.count("[recorder] imrisk recorder: [bad_store]") == 3 and "Traceback" not in err  # one typed line each
-    check_port_free(cfg and json.loads(cfg.read_text())["listen"])  # the router was stopped too
+    check_port_free(endpoint)  # the router was stopped too
 
 
 def test_backoff_doubles_up_to_its_cap():
