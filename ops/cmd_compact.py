@@ -29,7 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from imrisk.schemas.errors import ConfigError, StoreError
     from imrisk.schemas.keys import check_id

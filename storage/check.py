@@ -46,7 +46,6 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from imrisk.schemas.codec import arrow_schema
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.keys import EVENT_KINDS
 

@@ -3,7 +3,6 @@ file (issue #13): a reader sees one timeline across the parts."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import pytest
