@@ -9,7 +9,6 @@ import json
 import signal
 import socket
 import subprocess
-import threading
 import sys
 
 import pytest
@@ -133,34 +132,23 @@ def test_port_check_names_the_endpoint():
 
 
 def test_status_once_has_an_overall_healthy_field(endpoint):
-    """A component with its liveliness token is alive; one that only sent health (its
-    token gone: dead) makes the whole unhealthy (exit 1)."""
-    from imrisk.schemas.keys import health_key
+    """Healthy while every component heard is alive and each --expect-ed one was heard;
+    one that must run and is silent makes it unhealthy (exit 1)."""
     from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.transport.health import HealthPublisher
 
-    def status():
+    def status(*extra):
         r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "status", "--once", "--wait", "2.5",
-                            "--connect", endpoint], capture_output=True, text=True, timeout=60)
+                            "--connect", endpoint, *extra], capture_output=True, text=True, timeout=60)
         return r.returncode, json.loads(r.stdout)
 
     with Bus.open(BusConfig(mode="router", listen=(endpoint,)), component="router") as bus:
         hp = HealthPublisher(bus, "comp-a", lambda: {"n": 1}, interval_s=0.2).start()
         try:
-            code, out = status()
-            assert code == 0 and out["healthy"] is True and out["components"]["comp-a"]["alive"] is True
-            assert out["components"]["comp-a"]["counters"] == {"n": 1}
-            stop = threading.Event()
-
-            def ghost():  # health messages of a component whose process (and token) is gone
-                while not stop.wait(0.2):
-                    bus.session.put(health_key("comp-b"), json.dumps({"component": "comp-b", "counters": {}}).encode())
-            t = threading.Thread(target=ghost, daemon=True)
-            t.start()
-            code, out = status()
-            stop.set()
-            t.join()
+            code, ok = status("--expect", "comp-a")
+            code_missing, missing = status("--expect", "comp-a", "--expect", "recorder")
         finally:
             hp.close()
-    assert code == 1 and out["healthy"] is False and out["alive"] == 1
-    assert out["components"]["comp-b"]["alive"] is False and out["components"]["comp-a"]["alive"] is True
+    assert code == 0 and ok["healthy"] is True and ok["alive"] == 1 and ok["missing"] == []
+    assert ok["components"]["comp-a"]["alive"] is True and ok["components"]["comp-a"]["counters"] == {"n": 1}
+    assert code_missing == 1 and missing["healthy"] is False and missing["missing"] == ["recorder"]
