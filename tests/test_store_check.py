@@ -63,6 +63,8 @@ def test_a_truncated_segment_leaves_other_missions_queryable_and_check_names_it(
     assert cli(["sql", "--store", str(store), "SELECT count(*) AS n FROM outcomes WHERE mission_id = 'm-b'",
                 "--format", "csv"]) == 0
     assert capsys.readouterr().out == "n\n10\n"
+    from imrisk.consumers.analysis.report import build_report
+    assert build_report(store, ["m-b"], discard_first=0).pooled.interactions == 10  # the report too
 
     assert cli(["check", "--store", str(store)]) == 1
     out = capsys.readouterr().out
