@@ -59,14 +59,8 @@ def run(args: argparse.Namespace) -> int:
         check_id("--source", args.source)
     default_policy, policies = load_policies(args.policy)
     stop = threading.Event()
-    running = False
-
-    def on_stop(*_):  # while starting (waiting for a recorder's history) a stop interrupts the wait
-        stop.set()
-        if not running:
-            raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, on_stop)
-    signal.signal(signal.SIGINT, on_stop)
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
     with Bus.open(bus_config(args, connect=() if args.listen else (LOOPBACK,)), component="predictor") as bus:
         history = None
         if not args.no_history:
@@ -87,7 +81,6 @@ def run(args: argparse.Namespace) -> int:
                                history=history, source=args.source).start()
         health = HealthPublisher(bus, "predictor", svc.counters).start()
         print(f"predictor {svc.source} ready ({svc.core.counts['learned']} outcomes rebuilt)", flush=True)
-        running = True
         stop.wait()
         health.close()
         svc.close(final_metrics=True)

@@ -258,20 +258,36 @@ class Supervisor:
         """Delay before restart number `consecutive` (1, 2, ...) of a failing streak."""
         return min(self.cfg.restart_backoff_s * 2 ** max(0, consecutive - 1), self.cfg.restart_backoff_max_s)
 
+    def _router_up(self) -> bool:
+        router = self.components[0]
+        return router.proc is not None and router.proc.poll() is None and _listening(self.cfg.listen)
+
     def check(self) -> list[str]:
         """One supervision step: note components that exited, restart those whose
         backoff has passed (returns their names), and give up when one reached the start
-        limit (`gave_up` is set, nothing more is restarted; `run` then stops all)."""
+        limit (`gave_up` is set, nothing more is restarted; `run` then stops all).
+
+        The others depend on the router (like systemd's ``Requires=``): while it is down
+        they are not restarted, and an exit of theirs then does not count toward their
+        start limit (they cannot open a session without it)."""
         if self._stop.is_set() or self.gave_up:
             return []
         now = self.clock()
         restarted = []
+        router_up: bool | None = None  # asked at most once per step, only when needed
         for c in self.components:
             if c.proc is None:
                 continue
             if c.restart_at is None and c.proc.poll() is not None:
                 self._reap(c)
                 c.last_exit = c.proc.returncode
+                if c is not self.components[0]:
+                    router_up = self._router_up() if router_up is None else router_up
+                    if not router_up:  # not its own failure: wait for the router, count nothing
+                        c.restart_at = now + self.cfg.restart_backoff_s
+                        log.warning("%s exited with %s while the router is down; restart once it is up",
+                                    c.name, c.last_exit)
+                        continue
                 c.consecutive = 1 if now - c.started_at >= self.cfg.stable_s else c.consecutive + 1
                 c.failures.append(now)
                 while c.failures and now - c.failures[0] > self.cfg.start_limit_interval_s:
@@ -286,6 +302,10 @@ class Supervisor:
                 log.warning("%s exited with %s; restart %d in %.1f s", c.name, c.last_exit, c.consecutive,
                             c.restart_at - now)
             if c.restart_at is not None and now >= c.restart_at:
+                if c is not self.components[0]:
+                    router_up = self._router_up() if router_up is None else router_up
+                    if not router_up:
+                        continue
                 c.restarts += 1
                 self._spawn(c)
                 restarted.append(c.name)

@@ -12,14 +12,38 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import pytest
 
 from imrisk.ops.supervisor import Supervisor, UpConfig
+from imrisk.schemas import StoreError
+from imrisk.schemas.testing import wait_until
 from imrisk.storage import connect, query
 
 pytestmark = pytest.mark.integration  # real zenoh sessions or processes
+
+
+def _components_up(endpoint, names: set[str], timeout_s: float = 120) -> bool:
+    """True once each component in `names` published its health on the bus."""
+    import json
+
+    from imrisk.schemas.keys import health_key
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+
+    seen: set[str] = set()
+    with Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="test") as bus:
+        bus.declare(bus.session.declare_subscriber(
+            health_key(), lambda s: seen.add(str(json.loads(s.payload.to_bytes()).get("component")))))
+        return wait_until(lambda: names <= seen, timeout_s)
+
+
+def _stored(store, mission: str) -> int:
+    try:
+        return query(connect(store), f"SELECT count(*) AS n FROM predictions p JOIN outcomes o "
+                                     f"USING (mission_id, interaction_id) WHERE p.mission_id = '{mission}'"
+                     ).to_pylist()[0]["n"]
+    except StoreError:  # no store yet
+        return 0
 
 
 def _mission(endpoint, mission_id, *args):
@@ -34,10 +58,12 @@ def test_a_model_trained_on_dataset1_flags_dataset2_detections_and_advises_re_ob
     store = tmp_path / "store"
     sup = Supervisor(UpConfig(listen=endpoint, store=str(store), workers=2, mission=None)).start()
     try:
-        time.sleep(2)
+        assert _components_up(endpoint, {"recorder", "predictor", "sim1", "sim2"}), "the pipeline came up"
         _mission(endpoint, "m-d1", "--interactions", "300", "--seed", "11")
         _mission(endpoint, "m-d2", "--interactions", "12", "--seed", "12", "--perception", "candidates")
-        time.sleep(2)
+        # stored: every prediction with its outcome (the recorder flushes every 0.5 s); waited on, not slept
+        assert wait_until(lambda: _stored(store, "m-d1") == 300 and _stored(store, "m-d2") == 12, 120), \
+            (_stored(store, "m-d1"), _stored(store, "m-d2"))
     finally:
         sup.stop()
     con = connect(store)

@@ -135,6 +135,7 @@ def _covered_rows(store: Path) -> tuple[dict[str, int], int]:
 def test_sigkill_mid_write_never_loses_an_acknowledged_event_nor_stores_one_twice(tmp_path, endpoint):
     rng = random.Random(20261213)
     store = tmp_path / "store"
+    store.mkdir()  # a recorder killed before it made the store must not make the first read fail
     pub = subprocess.Popen([sys.executable, "-c", PUBLISHER, endpoint, MISSION], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True)
     outs: list[Path] = []

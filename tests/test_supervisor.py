@@ -99,6 +99,38 @@ def test_start_limit_counts_only_failures_inside_the_window(tmp_path):
     sup.stop()
 
 
+def test_while_the_router_is_down_the_others_wait_and_their_exits_do_not_count():
+    """They cannot open a session without the router (a router restart under load takes
+    seconds): counting those exits would reach the start limit for nothing."""
+    endpoint = loopback_endpoint()
+    now = [0.0]
+    sup = Supervisor(UpConfig(workers=0, listen=endpoint, restart_backoff_s=0.1, start_limit_burst=2),
+                     clock=lambda: now[0], stderr=open("/dev/null", "w"))
+    router, c = sup.components[0], sup.components[1]
+    sup.components = [router, c]
+    router.argv = [sys.executable, "-c", "import time; time.sleep(120)"]  # running, not listening
+    c.argv = [sys.executable, "-c", "import sys; sys.exit('cannot connect')"]
+    sup._spawn(router)
+    sup._spawn(c)
+    try:
+        c.proc.wait(timeout=30)
+        for _ in range(5):
+            now[0] += 1.0
+            assert sup.check() == [] and sup.gave_up is None
+        assert c.restarts == 0 and len(c.failures) == 0
+        router.proc.kill()
+        router.proc.wait()
+        router.argv = [sys.executable, "-c", "import socket, sys, time; s = socket.socket(); "
+                       f"s.bind(('127.0.0.1', {_port(endpoint)})); s.listen(); print('up', flush=True); time.sleep(120)"]
+        router.proc = subprocess.Popen(router.argv, stdout=subprocess.PIPE, text=True)
+        assert router.proc.stdout.readline() == "up\n"
+        router.restart_at = None
+        now[0] += 1.0
+        assert sup.check() == [c.name]  # the router listens: restarted, and now its exits count
+    finally:
+        sup.stop()
+
+
 @pytest.mark.parametrize("command", [["router"], ["up", "--workers", "0"]])
 def test_sigint_stops_a_command_that_inherited_it_ignored(tmp_path, command):
     """Like `imrisk up &` from a script: SIGINT ignored in the parent is inherited."""
