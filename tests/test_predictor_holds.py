@@ -165,7 +165,7 @@ def test_status_lists_the_held_detections_and_the_alert_reaches_the_bus(endpoint
             assert a.value == 1.0 and "waiting for the outcome of interaction 1" in a.message
             r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "status", "--once", "--wait", "1.5",
                                 "--connect", endpoint], capture_output=True, text=True, timeout=60)
-            counters = json.loads(r.stdout)["predictor"]["counters"]
+            counters = json.loads(r.stdout)["components"]["predictor"]["counters"]  # status --once: {"healthy", "components", ...}
             assert counters["holding"] == 2
             assert counters["held.m-1"] == "2 waiting for the outcome of interaction 1"
         finally:
