@@ -33,10 +33,27 @@ Robustness:
 - **Errors.** `query` turns DuckDB errors into `StoreError`: ``corrupt_segment`` naming the
   file when a segment cannot be read, ``segment_removed`` (see above), ``bad_sql``
   otherwise.
+
+Read-only by construction (what `imrisk sql`, `imrisk report` and `imrisk replay` share):
+
+- **The connection is sandboxed.** Once the views exist, `connect` sets DuckDB's
+  ``allowed_directories`` to the store (resolved, with a trailing ``/``), turns
+  ``enable_external_access`` off, sets no spill directory, and locks the configuration:
+  no file outside the store can be read (``/etc/passwd``, a path with ``..``), no
+  ATTACH/INSTALL/LOAD, and no SET can undo it (measured in shared/FACTS.md). Settings
+  alone still let ``COPY … TO`` write *into* the store and ``CREATE TABLE`` run, so:
+- **Statements are allow-listed.** `query` and `retrying` parse the SQL with DuckDB's own
+  parser (`duckdb.extract_statements`) before running any of it and refuse the whole text
+  unless every statement is a SELECT (which includes ``WITH … SELECT``, ``FROM …``,
+  DESCRIBE, SHOW, SUMMARIZE), an EXPLAIN of one (re-checked, so ``EXPLAIN ANALYZE COPY`` is
+  refused), or a PRAGMA from `READ_ONLY_PRAGMAS`: ``StoreError(reason="read_only",
+  field="sql", value=<the statement>)``. SQL run on the connection bare (not through
+  `query`/`retrying`) is still sandboxed but not allow-listed.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 import time
 from pathlib import Path
@@ -48,9 +65,12 @@ import pyarrow as pa
 from imrisk.schemas import EVENT_KINDS, SIGMA_NAMES, arrow_schema
 from imrisk.schemas.errors import StoreError
 
-from .layout import events_dir, segment_glob
+from .check import quick_check
+from .layout import events_dir, parse_segment_name, segment_glob, store_dir
 
-__all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "INTERACTIONS_SQL"]
+log = logging.getLogger("imrisk.storage.catalog")
+
+__all__ = ["VIEW_OF_KIND", "connect", "query", "retrying", "check_read_only", "READ_ONLY_PRAGMAS", "INTERACTIONS_SQL"]
 
 RETRIES = 5  # re-runs of a statement that opened a segment a compaction had just removed
 T = TypeVar("T")
@@ -90,53 +110,180 @@ LEFT JOIN o USING (mission_id, interaction_id)
 """
 
 
-def _has_segments(store: Path, kind: str) -> bool:
+def _stream_glob(mission_dir: Path, source: str) -> str:
+    """Every segment of one stream of a partition (12 digits after the source, so source
+    ``cam-1`` does not match ``cam-1-2``'s segments)."""
+    return str(mission_dir / f"part-{source}-{'[0-9]' * 12}*.parquet")
+
+
+def _sources(store: Path, kind: str, bad: set[Path]) -> list[str]:
+    """What the view of `kind` reads: the kind's glob while no segment of it is bad; else
+    a glob per healthy partition, a glob per healthy stream of a damaged partition, and
+    the good files of a damaged stream (pinned: compaction leaves a damaged stream alone)."""
     d = events_dir(store, kind)
-    return d.is_dir() and any(d.glob("mission=*/part-*.parquet"))
+    files = sorted(d.glob("mission=*/part-*.parquet")) if d.is_dir() else []
+    if not files:
+        return []
+    if not bad.intersection(files):
+        return [segment_glob(store, kind)]
+    out: list[str] = []
+    for md in sorted({f.parent for f in files}):
+        here = [f for f in files if f.parent == md]
+        if not bad.intersection(here):
+            out.append(str(md / "part-*.parquet"))
+            continue
+        streams: dict[str, list[Path]] = {}
+        for f in here:
+            parsed = parse_segment_name(f.name)
+            streams.setdefault(parsed[0] if parsed else "", []).append(f)
+        for source, fs in sorted(streams.items()):
+            if source and not bad.intersection(fs):
+                out.append(_stream_glob(md, source))
+            else:
+                out += [str(f) for f in fs if f not in bad]
+    return out
 
 
 def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
             dedupe: bool = True) -> duckdb.DuckDBPyConnection:
-    """An in-process DuckDB connection with the store's views created."""
+    """An in-process DuckDB connection with the store's views created, sandboxed to the
+    store (read-only, see the module docstring).
+
+    A segment that cannot be read (no Parquet magic at both ends, an impossible footer:
+    `check.quick_check` on every segment, or a footer DuckDB refuses while the views are
+    made) is left out of the views and named in one warning pointing to ``imrisk check``;
+    every other segment, of every mission, stays readable."""
     store = Path(store)
-    if not store.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
+    store = store_dir(store, field="store").resolve()
     con = con or duckdb.connect()
+    skipped: list[Path] = []
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
         empty = pa.Table.from_batches([], schema=arrow_schema(kind))
         con.register(f"_empty_{view}", empty)
-        if _has_segments(store, kind):
-            glob = segment_glob(store, kind).replace("'", "''")
-            raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet('{glob}', hive_partitioning = true, "
-                   f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
-                   f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
-            body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
-                    f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
-
-            def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
-                con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
-                con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
-            retrying(create, view)
-        else:
-            con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
-            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+        d = events_dir(store, kind)
+        bad = {f for f in (d.glob("mission=*/part-*.parquet") if d.is_dir() else []) if quick_check(f)}
+        while True:
+            sources = _sources(store, kind, bad)
+            try:
+                _create_views(con, view, sources, dedupe)
+                break
+            except StoreError as err:  # a footer DuckDB refuses: leave that file out too
+                if err.reason != "corrupt_segment":
+                    raise
+                found = {Path(err.value)} if err.value else _unreadable_footers(d)
+                if not found - bad or not all(f.exists() for f in found):
+                    raise
+                bad |= found
+        skipped += sorted(bad)
+    if skipped:
+        log.warning("%d unreadable segment(s) left out of the views: %s; run `imrisk check --store %s` "
+                    "(--quarantine moves them aside)", len(skipped), ", ".join(map(str, skipped)), store)
     # interactions picks one row per (mission, interaction) per kind itself, so it reads the
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
     interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
                     .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
-    retrying(lambda: con.execute(interactions), "interactions")
+    _retry(lambda: con.execute(interactions), "interactions")
+    _sandbox(con, store)
     return con
+
+
+def _unreadable_footers(d: Path) -> set[Path]:
+    """The segments under `d` whose footer pyarrow cannot read (DuckDB named none)."""
+    import pyarrow.parquet as pq
+
+    out = set()
+    for f in d.glob("mission=*/part-*.parquet"):
+        try:
+            pq.read_metadata(f)
+        except (OSError, pa.ArrowException):
+            out.add(f)
+    return out
+
+
+def _create_views(con: duckdb.DuckDBPyConnection, view: str, sources: list[str], dedupe: bool) -> None:
+    if not sources:
+        con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
+        con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+        return
+    files = ", ".join("'" + src.replace("'", "''") + "'" for src in sources)
+    raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet([{files}], hive_partitioning = true, "
+           f"hive_types = {{'mission': VARCHAR}}, union_by_name = true) "
+           f"UNION ALL BY NAME SELECT * FROM _empty_{view}")
+    body = (f"SELECT * FROM _raw_{view} QUALIFY row_number() OVER "
+            f"(PARTITION BY mission_id, source, seq) = 1") if dedupe else f"SELECT * FROM _raw_{view}"
+
+    def create():  # union_by_name reads every footer here
+        con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
+        con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+    _retry(create, view)
+
+
+def _sandbox(con: duckdb.DuckDBPyConnection, store: Path) -> None:
+    """Files only under the store, nothing external, configuration locked (in this order:
+    after the lock no SET, PRAGMA or RESET can change any of it)."""
+    allowed = (str(store) + "/").replace("'", "''")
+    con.execute(f"SET allowed_directories = ['{allowed}']")
+    con.execute("SET temp_directory = ''")  # no spill directory: it would be another allowed directory
+    con.execute("SET enable_external_access = false")
+    con.execute("SET lock_configuration = true")
+
+
+# PRAGMAs that only read (the ones that set something are parsed as SET and refused anyway)
+READ_ONLY_PRAGMAS = frozenset({"table_info", "show", "show_tables", "show_tables_expanded", "show_databases",
+                               "database_list", "database_size", "version", "platform", "functions", "collations",
+                               "storage_info", "metadata_info", "user_agent"})
+_EXPLAIN = re.compile(r"^\s*EXPLAIN\s+(?:ANALYZE\s+)?(?P<inner>.*)$", re.IGNORECASE | re.DOTALL)
+_PRAGMA = re.compile(r"^\s*PRAGMA\s+(?P<name>[A-Za-z_][A-Za-z0-9_]*)\s*(?:\(.*\))?\s*;?\s*$", re.IGNORECASE | re.DOTALL)
+
+
+def check_read_only(sql: str) -> None:
+    """Refuse `sql` unless every statement in it only reads (see the module docstring).
+    Raises ``StoreError(reason="read_only")`` naming the first statement refused, or
+    ``reason="bad_sql"`` if DuckDB cannot parse it. Nothing is run."""
+    try:
+        statements = duckdb.extract_statements(sql)
+    except duckdb.Error as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise StoreError(first, reason="bad_sql", field="sql", value=sql) from None
+    if not statements:
+        raise StoreError("no statement", reason="bad_sql", field="sql", value=sql)
+    for st in statements:
+        _check_statement(st)
+
+
+def _check_statement(st) -> None:
+    text = st.query.strip()
+    kind = str(st.type).rsplit(".", 1)[-1]
+    if kind == "SELECT":
+        return
+    if kind == "EXPLAIN":
+        m = _EXPLAIN.match(text)
+        if m and m["inner"].strip():
+            try:
+                inner = duckdb.extract_statements(m["inner"])
+            except duckdb.Error:
+                inner = []
+            if len(inner) == 1:
+                return _check_statement(inner[0])
+    if kind == "PRAGMA":
+        m = _PRAGMA.match(text)
+        if m and m["name"].lower() in READ_ONLY_PRAGMAS:
+            return
+    raise StoreError(f"only reading statements are allowed (SELECT, WITH ... SELECT, EXPLAIN, DESCRIBE, SHOW, "
+                     f"read-only PRAGMA); this is {kind}", reason="read_only", field="sql", value=text)
 
 
 _FILE = re.compile(r"""['"]([^'"]+\.parquet)['"]""")
 
 
 def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
-    """Run one SQL statement → Arrow table; DuckDB errors become StoreError.
+    """Run read-only SQL → Arrow table (of its last statement); DuckDB errors become StoreError.
 
-    A segment DuckDB cannot read gives ``StoreError(reason="corrupt_segment",
-    field="segment", value=<path>)``; any other failure ``reason="bad_sql"``."""
+    A statement that could write is refused before anything runs (``reason="read_only"``,
+    `check_read_only`); a file outside the store ``reason="outside_store"``. A segment
+    DuckDB cannot read gives ``StoreError(reason="corrupt_segment", field="segment",
+    value=<path>)``; any other failure ``reason="bad_sql"``."""
     def run() -> pa.Table:
         rel = con.sql(sql)
         if rel is None:  # a statement without a result (SET, CREATE ...)
@@ -146,9 +293,15 @@ def query(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
 
 
 def retrying(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
-    """`fn()` (DuckDB work over the store's views), run again while it fails only because
-    a segment it listed is gone (a compaction removed it meanwhile); other DuckDB errors
-    become StoreError. Use it for any SQL of your own on a `connect()` connection."""
+    """`fn()` (DuckDB work over the store's views, running `sql`), run again while it
+    fails only because a segment it listed is gone (a compaction removed it meanwhile);
+    other DuckDB errors become StoreError. `sql` is checked by `check_read_only` first.
+    Use it for any SQL of your own on a `connect()` connection."""
+    check_read_only(sql)
+    return _retry(fn, sql, retries)
+
+
+def _retry(fn: Callable[[], T], sql: str, retries: int = RETRIES) -> T:
     for attempt in range(retries + 1):
         try:
             return fn()
@@ -175,8 +328,32 @@ def _store_error(exc: Exception, sql: str) -> StoreError:
     if gone is not None:
         return StoreError(f"segments kept being removed while read (a compaction?); run it again: {first}",
                           reason="segment_removed", field="segment", value=gone)
+    if isinstance(exc, duckdb.PermissionException):
+        return StoreError(f"only files inside the store can be read: {first}", reason="outside_store",
+                          field="sql", value=sql)
+    if "configuration has been locked" in msg:
+        return StoreError(f"the configuration of a store connection is locked: {first}", reason="read_only",
+                          field="sql", value=sql)
     m = _FILE.search(msg)
     io_like = isinstance(exc, (duckdb.IOException, duckdb.InvalidInputException)) or "magic bytes" in msg.lower()
     if m and io_like:
-        return StoreError(f"segment cannot be read: {first}", reason="corrupt_segment", field="segment", value=m.group(1))
+        return StoreError(f"segment cannot be read: {first}; run `imrisk check --store` (--quarantine moves it aside)",
+                          reason="corrupt_segment", field="segment", value=m.group(1))
+    if _data_error(exc, msg):  # DuckDB names no file for damaged pages or footers
+        return StoreError(f"a segment cannot be decoded ({first}); `imrisk check --store` names it "
+                          f"(--quarantine moves it aside)", reason="corrupt_segment", field="segment", value=None)
     return StoreError(first, reason="bad_sql", field="sql", value=sql)
+
+
+_SQL_ERRORS = (duckdb.ParserException, duckdb.BinderException, duckdb.CatalogException, duckdb.ConversionException,
+               duckdb.OutOfRangeException, duckdb.NotImplementedException, duckdb.ConstraintException,
+               duckdb.TypeMismatchException, duckdb.InvalidTypeException)
+
+
+def _data_error(exc: Exception, msg: str) -> bool:
+    """A DuckDB failure that comes from file bytes, not from the SQL (thrift, page decoding)."""
+    if isinstance(exc, _SQL_ERRORS):
+        return False
+    low = msg.lower()
+    return (type(exc) is duckdb.Error or isinstance(exc, (duckdb.IOException, duckdb.InternalException))
+            or any(w in low for w in ("tprotocol", "thrift", "parquet", "don't know what type", "invalid data")))

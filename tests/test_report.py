@@ -263,3 +263,22 @@ def test_replication_says_whether_ours_falls_inside(tmp_path):
     assert rep["success rate"]["ours"] == 5 / 8 and rep["success rate"]["inside"] is True
     assert rep["accuracy"]["ours"] == pytest.approx(5 / 7) and rep["accuracy"]["inside"] is False
     assert rep["SS share"]["ours"] == pytest.approx(3 / 7) and rep["SS share"]["paper"] == pytest.approx(543 / 999)
+
+
+def test_two_identical_missions_are_named_and_warned_about_when_pooled(tmp_path, store, capsys):
+    """Same seed and config give the same mission; pooling them counts it twice."""
+    from imrisk.ops.cmd_report import write_report
+
+    s = tmp_path / "dup"
+    write_synthetic(s, "m-1", 200, 3)
+    write_synthetic(s, "m-2", 200, 3)     # the same seed: the same interactions
+    write_synthetic(s, "m-3", 200, 4)
+    rep = build_report(s, discard_first=0)
+    assert rep.identical == [["m-1", "m-2"]]
+    assert rep.to_json_obj()["identical_missions"] == [["m-1", "m-2"]]
+    assert build_report(s, ["m-1", "m-3"], discard_first=0).identical == []
+    assert build_report(store).identical == []  # different seeds are not flagged
+    out = write_report(s, tmp_path / "out", discard_first=0, figures=False)
+    err = capsys.readouterr().err
+    assert "warning: missions m-1, m-2 have the same interactions" in err
+    assert "counts each of them 2 times" in out["markdown"].read_text()
