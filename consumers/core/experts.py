@@ -1,0 +1,429 @@
+"""Experts: online learners of P(success | sigma), each a pure fold over (sigma, outcome).
+
+One small protocol, river's vocabulary (:class:`Learner`): ``learn_one(sigma, success)``,
+``predict_proba_one(sigma) -> {True: p, False: 1 - p} | None``, ``to_state()`` (JSON,
+floats as ``float.hex``: exact) and ``from_state(d)``. Every learner here
+
+* validates first (:func:`~imrisk.consumers.core.model.as_features`): a refused sigma or
+  label raises :class:`~imrisk.consumers.core.model.ModelInputError` and leaves the state
+  unchanged;
+* never mutates its input;
+* is deterministic plain-float arithmetic (no numpy reductions, no randomness), so a
+  replay of the same outcomes in the same order rebuilds it bit for bit, and a state
+  round-trip predicts identically (``tests/test_experts_conformance.py``).
+
+The experts (names are the Prediction's column suffixes, ``p_success_<name>``):
+
+``gnb``
+    The paper's model: :class:`~imrisk.consumers.core.model.RiskModel`, unchanged
+    (river's GaussianNB on sigma, bit for bit).
+``gnb_log``
+    Gaussian naive Bayes on ``log(max(sigma, LOG_FLOOR))`` (:class:`LogGNB`). Real sigma is
+    log-normal-like, so its log is near Gaussian per class, which the GNB assumes.
+``lr``, ``lr_log``
+    Online **Bayesian** logistic regression (:class:`BayesLogit`) on standardised sigma
+    and on standardised log sigma: a full-covariance Gaussian posterior over the seven
+    weights, updated per outcome by the Spiegelhalter & Lauritzen (1990) step (the
+    extended Kalman filter for the logistic likelihood, i.e. one Newton step of an online
+    Laplace approximation), predicting with MacKay's (1992) probit approximation of the
+    posterior predictive ``sigmoid(mu / sqrt(1 + pi v / 8))``. Why not river's
+    ``linear_model.LogisticRegression``: it is plain SGD with one learning rate for all
+    weights; on our simulator's streams it captured 10-23 % of the skill sigma allows over
+    1000 outcomes (issue #14), because the correlated, differently-scaled features need a
+    second-order step. The Kalman step is scale-aware (full covariance), has no learning
+    rate, and the predictive is shrunk towards 1/2 while the posterior is wide, so it is
+    honest from the first outcome.
+``base``
+    The running base rate, Beta(1, 1)-smoothed: ``(successes + 1) / (n + 2)``
+    (:class:`BaseRate`), the "ignore sigma" reference every other expert must beat.
+
+The sigma = 0 floor
+-------------------
+``LOG_FLOOR = 1e-6`` (a micrometre, a microradian): ``log(max(sigma, 1e-6))``. Real ROS
+covariances carry exact zeros for axes that were not estimated; the floor keeps them finite.
+Standardised features are clipped to ``[-Z_CLIP, Z_CLIP]`` (8), so a floored zero among
+centimetre-scale sigma cannot produce an arbitrarily large logit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Protocol, Sequence, runtime_checkable
+
+from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
+
+__all__ = [
+    "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
+    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit",
+]
+
+LOG_FLOOR = 1e-6
+Z_CLIP = 8.0
+_PI_8 = math.pi / 8.0
+_LOG_2PI = math.log(2.0 * math.pi)
+
+#: Expert names in publication order (the Prediction's ``p_success_<name>`` columns).
+EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base")
+
+
+def sigmoid(z: float) -> float:
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    e = math.exp(z)
+    return e / (1.0 + e)
+
+
+def logit(p: float, clip: float = 1e-6) -> float:
+    """``log(p / (1 - p))`` with p clipped to ``[clip, 1 - clip]`` (finite for 0 and 1)."""
+    p = clip if p < clip else (1.0 - clip if p > 1.0 - clip else p)
+    return math.log(p / (1.0 - p))
+
+
+def _log_features(xs: list[float]) -> list[float]:
+    return [math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs]
+
+
+def _h(x: float) -> str:
+    return float(x).hex()
+
+
+def _u(s: str) -> float:
+    return float.fromhex(s)
+
+
+def _check_state(d: Mapping[str, Any], fmt: str) -> None:
+    if not isinstance(d, Mapping) or d.get("format") != fmt:
+        raise ModelInputError(f"not a {fmt} snapshot", reason="unknown_kind", field="format",
+                              value=d.get("format") if isinstance(d, Mapping) else type(d).__name__)
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """The protocol every expert follows (river's names)."""
+
+    def learn_one(self, sigma: Mapping[str, float] | Sequence[float], success: bool) -> None: ...
+
+    def predict_proba_one(self, sigma: Mapping[str, float] | Sequence[float]) -> dict[bool, float] | None: ...
+
+    def to_state(self) -> dict: ...
+
+
+# ----------------------------------------------------------------------------- building blocks
+
+class Standardizer:
+    """Running per-feature mean and standard deviation (Welford), ``z = (x - mean) / sd``.
+
+    ``transform`` uses the statistics of what was added *before* (a sample never
+    standardises itself); ``z = 0`` while a feature has fewer than 2 values or zero
+    spread, and ``|z| <= Z_CLIP``.
+    """
+
+    def __init__(self, d: int) -> None:
+        self.d = d
+        self.n = 0
+        self.mean = [0.0] * d
+        self.m2 = [0.0] * d
+
+    def add(self, x: Sequence[float]) -> None:
+        self.n += 1
+        n = self.n
+        for k in range(self.d):
+            delta = x[k] - self.mean[k]
+            self.mean[k] += delta / n
+            self.m2[k] += delta * (x[k] - self.mean[k])
+
+    def transform(self, x: Sequence[float]) -> list[float]:
+        if self.n < 2:
+            return [0.0] * self.d
+        out = []
+        for k in range(self.d):
+            var = self.m2[k] / (self.n - 1)
+            if not var > 1e-24:
+                out.append(0.0)
+                continue
+            z = (x[k] - self.mean[k]) / math.sqrt(var)
+            out.append(Z_CLIP if z > Z_CLIP else (-Z_CLIP if z < -Z_CLIP else z))
+        return out
+
+    def to_state(self) -> dict:
+        return {"d": self.d, "n": self.n, "mean": [_h(v) for v in self.mean], "m2": [_h(v) for v in self.m2]}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "Standardizer":
+        s = cls(int(d["d"]))
+        s.n = int(d["n"])
+        s.mean = [_u(v) for v in d["mean"]]
+        s.m2 = [_u(v) for v in d["m2"]]
+        if len(s.mean) != s.d or len(s.m2) != s.d:
+            raise ModelInputError("standardizer vectors do not match d", reason="bad_snapshot", field="mean", value=len(s.mean))
+        return s
+
+
+class BayesLogit:
+    """Bayesian logistic regression, one outcome at a time (features already built).
+
+    Posterior ``N(m, S)`` over the weights, prior ``N(prior_mean, diag(prior_var))``.
+    Update (Spiegelhalter & Lauritzen 1990; the extended Kalman filter for the logistic
+    likelihood), with ``p = sigmoid(m . phi)``, ``h = p (1 - p)``, ``u = S phi``::
+
+        S <- S - h u u^T / (1 + h phi^T u)        m <- m + u (y - p) / (1 + h phi^T u)
+
+    Predictive (MacKay 1992): ``sigmoid(m . phi / sqrt(1 + pi phi^T S phi / 8))``.
+    O(d^2) per call in plain Python floats (d = 7 here: ~10-20 us).
+    """
+
+    def __init__(self, d: int, *, prior_mean: Sequence[float] | None = None, prior_var: Sequence[float] | float = 1.0) -> None:
+        self.d = d
+        self.m = [float(v) for v in (prior_mean if prior_mean is not None else [0.0] * d)]
+        pv = [float(prior_var)] * d if isinstance(prior_var, (int, float)) else [float(v) for v in prior_var]
+        if len(self.m) != d or len(pv) != d or not all(v > 0 for v in pv):
+            raise ModelInputError("prior mean and variance need d entries, variances > 0", reason="out_of_range",
+                                  field="prior_var", value=pv)
+        self.S = [[pv[i] if i == j else 0.0 for j in range(d)] for i in range(d)]
+        self.n = 0
+
+    def _moments(self, phi: Sequence[float]) -> tuple[float, float, list[float]]:
+        m, S, d = self.m, self.S, self.d
+        a = 0.0
+        for i in range(d):
+            a += m[i] * phi[i]
+        u = []
+        v = 0.0
+        for i in range(d):
+            row = S[i]
+            s = 0.0
+            for j in range(d):
+                s += row[j] * phi[j]
+            u.append(s)
+            v += phi[i] * s
+        return a, (v if v > 0.0 else 0.0), u
+
+    def predict(self, phi: Sequence[float]) -> float:
+        a, v, _ = self._moments(phi)
+        return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
+
+    def learn(self, phi: Sequence[float], y: bool) -> None:
+        a, v, u = self._moments(phi)
+        p = sigmoid(a)
+        h = p * (1.0 - p)
+        denom = 1.0 + h * v
+        g = ((1.0 if y else 0.0) - p) / denom
+        c = h / denom
+        d = self.d
+        for i in range(d):
+            self.m[i] += u[i] * g
+            row = self.S[i]
+            ci = c * u[i]
+            for j in range(d):
+                row[j] -= ci * u[j]
+        self.n += 1
+
+    def to_state(self) -> dict:
+        return {"d": self.d, "n": self.n, "m": [_h(v) for v in self.m], "S": [[_h(v) for v in r] for r in self.S]}
+
+    @classmethod
+    def from_state(cls, st: Mapping[str, Any]) -> "BayesLogit":
+        b = cls(int(st["d"]))
+        b.n = int(st["n"])
+        b.m = [_u(v) for v in st["m"]]
+        b.S = [[_u(v) for v in r] for r in st["S"]]
+        if len(b.m) != b.d or len(b.S) != b.d or any(len(r) != b.d for r in b.S):
+            raise ModelInputError("posterior shape does not match d", reason="bad_snapshot", field="S", value=len(b.S))
+        return b
+
+
+# ----------------------------------------------------------------------------- experts
+
+class LogisticExpert:
+    """Bayesian logistic regression on standardised sigma (``log_sigma=False``, expert
+    ``lr``) or standardised ``log(max(sigma, LOG_FLOOR))`` (``lr_log``), plus a bias.
+
+    Prior: weights ``N(0, 1)`` per standardised feature, bias ``N(0, 4)``. Defined from
+    the first call (the prior predictive is 1/2).
+    """
+
+    FORMAT = "imrisk.consumers.core.experts.LogisticExpert"
+
+    def __init__(self, *, log_sigma: bool, prior_var: float = 1.0, bias_var: float = 4.0) -> None:
+        self.log_sigma = bool(log_sigma)
+        self.prior_var = float(prior_var)
+        self.bias_var = float(bias_var)
+        self.scaler = Standardizer(6)
+        self.post = BayesLogit(7, prior_var=[prior_var] * 6 + [bias_var])
+
+    def _raw(self, xs: list[float]) -> list[float]:
+        return _log_features(xs) if self.log_sigma else xs
+
+    def _phi(self, raw: list[float]) -> list[float]:
+        return self.scaler.transform(raw) + [1.0]
+
+    def p_one(self, xs: list[float]) -> float:
+        return self.post.predict(self._phi(self._raw(xs)))
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        raw = self._raw(xs)
+        self.post.learn(self._phi(raw), y)
+        self.scaler.add(raw)
+
+    def learn_one(self, sigma, success) -> None:
+        xs = as_features(sigma)
+        self.learn_xs(xs, _check_label(success))
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        p = self.p_one(as_features(sigma))
+        return {True: p, False: 1.0 - p}
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "log_sigma": self.log_sigma, "prior_var": _h(self.prior_var),
+                "bias_var": _h(self.bias_var), "scaler": self.scaler.to_state(), "post": self.post.to_state()}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "LogisticExpert":
+        _check_state(d, cls.FORMAT)
+        e = cls(log_sigma=bool(d["log_sigma"]), prior_var=_u(d["prior_var"]), bias_var=_u(d["bias_var"]))
+        e.scaler = Standardizer.from_state(d["scaler"])
+        e.post = BayesLogit.from_state(d["post"])
+        return e
+
+
+class LogGNB:
+    """Gaussian naive Bayes on ``log(max(sigma, LOG_FLOOR))``.
+
+    Per class: count and Welford mean/M2 per feature; variance ``M2 / (n - 1)`` plus
+    ``var_floor`` (1e-6: a standard deviation of 0.001 e-folds, so an axis that is always
+    the floored 0 is a narrow but proper Gaussian); prior ``(n_c + 1) / (n + 2)``. ``None``
+    until each class has 2 outcomes.
+    """
+
+    FORMAT = "imrisk.consumers.core.experts.LogGNB"
+
+    def __init__(self, *, var_floor: float = 1e-6) -> None:
+        self.var_floor = float(var_floor)
+        self.stats = {True: Standardizer(6), False: Standardizer(6)}
+
+    def p_one(self, xs: list[float]) -> float | None:
+        st_t, st_f = self.stats[True], self.stats[False]
+        if st_t.n < 2 or st_f.n < 2:
+            return None
+        z = _log_features(xs)
+        total = st_t.n + st_f.n
+        jll = []
+        for st in (st_t, st_f):
+            s = math.log((st.n + 1) / (total + 2))
+            for k in range(6):
+                var = st.m2[k] / (st.n - 1) + self.var_floor
+                dlt = z[k] - st.mean[k]
+                s -= 0.5 * (_LOG_2PI + math.log(var) + dlt * dlt / var)
+            jll.append(s)
+        return sigmoid(jll[0] - jll[1])
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        self.stats[y].add(_log_features(xs))
+
+    def learn_one(self, sigma, success) -> None:
+        xs = as_features(sigma)
+        self.learn_xs(xs, _check_label(success))
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        p = self.p_one(as_features(sigma))
+        return None if p is None else {True: p, False: 1.0 - p}
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "var_floor": _h(self.var_floor),
+                "success": self.stats[True].to_state(), "failure": self.stats[False].to_state()}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "LogGNB":
+        _check_state(d, cls.FORMAT)
+        g = cls(var_floor=_u(d["var_floor"]))
+        g.stats = {True: Standardizer.from_state(d["success"]), False: Standardizer.from_state(d["failure"])}
+        return g
+
+
+class BaseRate:
+    """The running success rate, Beta(a, b)-smoothed (default Beta(1, 1)): ``(s + a) / (n + a + b)``.
+
+    Ignores sigma; defined from the first call (1/2 before any outcome)."""
+
+    FORMAT = "imrisk.consumers.core.experts.BaseRate"
+
+    def __init__(self, *, a: float = 1.0, b: float = 1.0) -> None:
+        self.a, self.b = float(a), float(b)
+        self.n = 0
+        self.successes = 0
+
+    def p_one(self, xs: list[float] | None = None) -> float:
+        return (self.successes + self.a) / (self.n + self.a + self.b)
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        self.n += 1
+        self.successes += 1 if y else 0
+
+    def learn_one(self, sigma, success) -> None:
+        xs = as_features(sigma)
+        self.learn_xs(xs, _check_label(success))
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        as_features(sigma)
+        p = self.p_one()
+        return {True: p, False: 1.0 - p}
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "a": _h(self.a), "b": _h(self.b), "n": self.n, "successes": self.successes}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "BaseRate":
+        _check_state(d, cls.FORMAT)
+        r = cls(a=_u(d["a"]), b=_u(d["b"]))
+        r.n, r.successes = int(d["n"]), int(d["successes"])
+        return r
+
+
+class GNBExpert:
+    """The paper's GNB as an expert: a view on a :class:`RiskModel` (which the predictor
+    owns and learns; ``learn_xs`` here learns it too, so use one or the other)."""
+
+    FORMAT = "imrisk.consumers.core.experts.GNBExpert"
+
+    def __init__(self, model: RiskModel | None = None) -> None:
+        self.model = model if model is not None else RiskModel()
+
+    def p_one(self, xs: list[float]) -> float | None:
+        p = self.model.predict_proba_one(xs)
+        return None if p is None else p[True]
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        self.model.learn_one(xs, y)
+
+    def learn_one(self, sigma, success) -> None:
+        self.model.learn_one(sigma, success)
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        return self.model.predict_proba_one(sigma)
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "model": self.model.to_state()}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "GNBExpert":
+        _check_state(d, cls.FORMAT)
+        return cls(RiskModel.from_state(d["model"]))
+
+
+_CLASSES = {c.FORMAT: c for c in (LogisticExpert, LogGNB, BaseRate, GNBExpert)}
+
+
+def expert_from_state(d: Mapping[str, Any]):
+    """Rebuild any expert of this module from its ``to_state``."""
+    cls = _CLASSES.get(d.get("format") if isinstance(d, Mapping) else None)
+    if cls is None:
+        raise ModelInputError("not an expert snapshot", reason="unknown_kind", field="format",
+                              value=d.get("format") if isinstance(d, Mapping) else type(d).__name__)
+    return cls.from_state(d)
+
+
+def make_experts(gnb: RiskModel | None = None) -> dict[str, Any]:
+    """The default experts, in :data:`EXPERT_NAMES` order (``gnb`` wraps the given model)."""
+    return {"gnb": GNBExpert(gnb), "gnb_log": LogGNB(), "lr": LogisticExpert(log_sigma=False),
+            "lr_log": LogisticExpert(log_sigma=True), "base": BaseRate()}
