@@ -158,8 +158,11 @@ def _envelope(source: str, mission_id: str, n: int, t0_ns: int, dt_ns: int, lag_
 
 
 def _table(kind: str, cols: dict[str, pa.Array]) -> pa.Table:
+    # rows are schema version 1 (p_success is the GNB's); the columns added since are null
     schema = arrow_schema(kind)
-    return pa.Table.from_arrays([cols[f.name] for f in schema], schema=schema)
+    n = len(next(iter(cols.values())))
+    return pa.Table.from_arrays([cols[f.name] if f.name in cols or not f.nullable else pa.nulls(n, f.type)
+                                 for f in schema], schema=schema)
 
 
 def _pose_cols(prefix: str, poses: np.ndarray) -> dict[str, pa.Array]:

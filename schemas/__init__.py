@@ -8,7 +8,7 @@ schemas/README.md.
 from .codec import MEDIA_TYPE, SUPPORTED_VERSIONS, arrow_schema, check_covariance, decode, decode_one, encode, from_table, to_table, validate_table
 from .errors import BusError, ConfigError, ImriskError, SchemaError, StoreError
 from .events import (
-    EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Alert, DeadLetter, Detection, Event, Gap,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Alert, DeadLetter, Detection, Event, Gap,
     Metrics, Outcome, Pose, Prediction, Trajectory, now_ns,
 )
 from .keys import EVENT_KINDS, EventKey, all_events, check_id, event_key, health_key, history_key, mission_events, parse_event_key, rank_key

@@ -22,11 +22,11 @@ import pyarrow as pa
 
 from .errors import SchemaError
 from .events import (
-    EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
 )
 
 MEDIA_TYPE = "application/vnd.apache.arrow.stream"
-SUPPORTED_VERSIONS = (1,)
+SUPPORTED_VERSIONS = (1, 2)
 QUAT_TOL = 1e-6
 _ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
@@ -126,17 +126,45 @@ PAYLOAD: dict[str, tuple[Part, ...]] = {
     ),
 }
 
-_PARTS: dict[str, tuple[Part, ...]] = {k: ENVELOPE + v for k, v in PAYLOAD.items()}
+#: Columns added by a schema version, per kind, appended after the version-1 columns in
+#: this order. Every addition is nullable (or has a default), so a payload or segment of
+#: an older version decodes to the same event class with the field's default.
+#: Version 2 (issue #14): the Prediction's experts and their weights; ``p_success`` /
+#: ``p_failure`` became the published (aggregated) probability, ``p_success_gnb`` is the
+#: paper's GNB (what ``p_success`` was in version 1).
+ADDED_IN: dict[int, dict[str, tuple[Part, ...]]] = {
+    2: {
+        "prediction": tuple(_scalar(f"p_success_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+        + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+        + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")),
+    },
+}
+
+
+def _parts_of(kind: str, version: int) -> tuple[Part, ...]:
+    parts = ENVELOPE + PAYLOAD[kind]
+    for v in sorted(ADDED_IN):
+        if v <= version:
+            parts += ADDED_IN[v].get(kind, ())
+    return parts
+
+
+_PARTS: dict[str, tuple[Part, ...]] = {k: _parts_of(k, SCHEMA_VERSION) for k in PAYLOAD}
+_PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {(k, v): _parts_of(k, v) for k in PAYLOAD for v in SUPPORTED_VERSIONS}
 _SCHEMAS: dict[str, pa.Schema] = {}
 
 
 def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
-    """The Arrow schema of `kind` (with its kind/version metadata)."""
+    """The Arrow schema of `kind` at `version` (default: the current one), with its
+    kind/version metadata."""
     key = f"{kind}@{version}"
     if key not in _SCHEMAS:
         if kind not in _PARTS:
             raise SchemaError(f"known kinds: {', '.join(_PARTS)}", reason="unknown_kind", field="imrisk.kind", value=kind)
-        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS[kind] for c in p.cols]
+        if version not in SUPPORTED_VERSIONS:
+            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
+                              field="imrisk.schema_version", value=version)
+        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS_V[(kind, version)] for c in p.cols]
         _SCHEMAS[key] = pa.schema(fields, metadata={"imrisk.kind": kind, "imrisk.schema_version": str(version)})
     return _SCHEMAS[key]
 
@@ -248,17 +276,17 @@ def _check_floats(name: str, arr: np.ndarray, check: str | None) -> None:
             raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=_first_bad(bad, arr))
 
 
-def _plan(kind: str):
-    """Per kind: (name, nullable, check, is_float, is_list) for every column, computed once."""
-    plan = _PLANS.get(kind)
+def _plan(kind: str, version: int = SCHEMA_VERSION):
+    """Per kind and version: (name, nullable, check, is_float, is_list) for every column, computed once."""
+    plan = _PLANS.get((kind, version))
     if plan is None:
-        plan = _PLANS[kind] = tuple(
+        plan = _PLANS[(kind, version)] = tuple(
             (c.name, c.nullable, c.check, c.type == F64, pa.types.is_list(c.type) and c.check != "cov")
-            for p in _PARTS[kind] for c in p.cols)
+            for p in _PARTS_V[(kind, version)] for c in p.cols)
     return plan
 
 
-_PLANS: dict[str, tuple] = {}
+_PLANS: dict[tuple[str, int], tuple] = {}
 
 
 def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
@@ -277,9 +305,10 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
         check_covariance(v)
 
 
-def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None) -> None:
-    """Value checks of the contract on rows (dicts of column → Python value) of `kind`."""
-    plan = _plan(kind)
+def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None,
+                  version: int = SCHEMA_VERSION) -> None:
+    """Value checks of the contract on rows (dicts of column → Python value) of `kind` at `version`."""
+    plan = _plan(kind, version)
     poses = [p for p in _PARTS[kind] if p.shape == "pose"]
     for row in rows:
         for name, nullable, check, is_float, is_list in plan:
@@ -375,7 +404,10 @@ def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
 
 
 def from_table(table: pa.Table, kind: str) -> list[Event]:
-    parts = _PARTS[kind]
+    """Rows → events. A table of an older version (fewer columns) gives the newer fields
+    their defaults."""
+    names = set(table.column_names)
+    parts = tuple(p for p in _PARTS[kind] if all(c.name in names for c in p.cols))
     return [_event(kind, parts, r) for r in table.to_pylist()]
 
 
@@ -412,8 +444,8 @@ def _decode(payload, expect_kind: str | None) -> list[Event]:
         raise SchemaError("payload holds no event", reason="empty", field="payload", value=0)
     names = schema.names  # column by column is ~40 % cheaper than Table.to_pylist here (measured)
     rows = [dict(zip(names, vals)) for b in batches for vals in zip(*[c.to_pylist() for c in b.columns])]
-    validate_rows(rows, kind, table)
-    parts = _PARTS[kind]
+    validate_rows(rows, kind, table, version)
+    parts = _PARTS_V[(kind, version)]
     return [_event(kind, parts, r) for r in rows]
 
 

@@ -25,12 +25,16 @@ import numpy as np
 
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the Prediction's experts and weights (issue #14)
+
+#: The experts behind a Prediction's published probability, in column order
+#: (``p_success_<name>``, ``weight_<name>``); see ``consumers/core/experts.py``.
+EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base")
 
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
 __all__ = [
-    "SCHEMA_VERSION", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
+    "SCHEMA_VERSION", "EXPERT_NAMES", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
     "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
     "EVENT_TYPES", "now_ns",
 ]
@@ -120,6 +124,13 @@ class Prediction(Event):
     probabilities are null, not invented); "one_class" (only one outcome class seen so
     far: river's GNB would answer 1.0 for it; we publish null probabilities instead).
     ``model_version``: outcomes learned into this model before this prediction.
+
+    ``p_success``/``p_failure``: the **published** probability (schema version 2: the
+    online aggregate of the calibrated experts; version 1: the GNB). ``p_success_<e>``:
+    expert ``e``'s raw P(success) (``gnb`` = the paper's GNB, bit-identical to river);
+    ``weight_<e>``: its weight in the aggregate (``aggregation`` names the rule);
+    ``ood_conformal_p``: the conformal p-value of the joint OOD score (null until defined).
+    Version-1 events decode with these fields null.
     """
 
     KIND: ClassVar[str] = "prediction"
@@ -138,6 +149,18 @@ class Prediction(Event):
     recommendation: str = "re-observe"
     reason: str = ""
     protocol: str = "prequential"
+    p_success_gnb: float | None = None
+    p_success_gnb_log: float | None = None
+    p_success_lr: float | None = None
+    p_success_lr_log: float | None = None
+    p_success_base: float | None = None
+    weight_gnb: float | None = None
+    weight_gnb_log: float | None = None
+    weight_lr: float | None = None
+    weight_lr_log: float | None = None
+    weight_base: float | None = None
+    aggregation: str | None = None
+    ood_conformal_p: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -7,6 +7,7 @@ import random
 
 import pyarrow as pa
 
+from imrisk.schemas import SCHEMA_VERSION
 from imrisk.schemas import arrow_schema, encode
 from imrisk.schemas.codec import to_table
 from imrisk.schemas.intake import Intake
@@ -41,7 +42,7 @@ def _bad_value_payload(rng: random.Random, kind: str) -> bytes:
         col = pa.array([rng.choice(["", "a/b", "x*", "with space", "é", "a" * 65])], pa.string())
     else:
         name = "schema_version"
-        col = pa.array([rng.choice([0, 2, 99, 65535])], pa.uint16())
+        col = pa.array([rng.choice([0, SCHEMA_VERSION + 1, 99, 65535])], pa.uint16())
     i = table.schema.get_field_index(name)
     return _ipc(table.set_column(i, table.schema.field(i), col))
 

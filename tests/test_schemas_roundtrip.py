@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from imrisk.schemas import SCHEMA_VERSION
 from imrisk.schemas import (
     Detection, Outcome, Pose, Prediction, SchemaError, Trajectory, arrow_schema, decode, decode_one, encode,
     event_key, parse_event_key,
@@ -97,8 +98,48 @@ def test_example_of_each_kind_roundtrips(kind):
 def test_schema_carries_kind_and_version_metadata():
     s = arrow_schema("detection")
     assert s.metadata[b"imrisk.kind"] == b"detection"
-    assert s.metadata[b"imrisk.schema_version"] == b"1"
+    assert s.metadata[b"imrisk.schema_version"] == str(SCHEMA_VERSION).encode()
     assert s.names[:6] == ["source", "seq", "mission_id", "interaction_id", "t_ns", "schema_version"]
+
+
+def _v1_prediction_payload() -> bytes:
+    """A version-1 Prediction as a version-1 client sends it: the v1 columns only."""
+    import pyarrow as pa
+    schema = arrow_schema("prediction", 1)
+    row = {"source": "pred-1", "seq": 3, "mission_id": "m-old", "interaction_id": 3, "t_ns": 5, "schema_version": 1,
+           "detection_source": "cam", "detection_seq": 3, "model_key": "a/b/c", "model_version": 2, "status": "ok",
+           "p_success": 0.7, "p_failure": 0.3, "p_success_calibrated": None, "ood_score": None, "ood_flag": False,
+           "expected_cost": 3.0, "recommendation": "re-observe", "reason": "r", "protocol": "prequential"}
+    table = pa.Table.from_pylist([row], schema=schema)
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, schema) as w:
+        w.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def test_schema_v2_prediction_adds_nullable_expert_columns_after_v1():
+    v1, v2 = arrow_schema("prediction", 1), arrow_schema("prediction", 2)
+    assert v2.names[:len(v1.names)] == v1.names
+    added = v2.names[len(v1.names):]
+    assert "p_success_gnb" in added and "weight_base" in added and "ood_conformal_p" in added
+    assert all(v2.field(n).nullable for n in added)
+
+
+def test_a_version_1_prediction_still_decodes_with_the_new_fields_null():
+    ev = decode_one(_v1_prediction_payload(), expect_kind="prediction")
+    assert ev.schema_version == 1 and ev.p_success == 0.7
+    assert ev.p_success_gnb is None and ev.weight_gnb is None and ev.aggregation is None
+
+
+def test_a_version_1_schema_with_version_2_columns_is_rejected():
+    import pyarrow as pa
+    bad = arrow_schema("prediction", 2).with_metadata({"imrisk.kind": "prediction", "imrisk.schema_version": "1"})
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, bad) as w:
+        w.write_table(bad.empty_table())
+    with pytest.raises(SchemaError) as e:
+        decode(sink.getvalue().to_pybytes())
+    assert e.value.field == "p_success_gnb"
 
 
 def test_keys_build_and_parse_in_one_place():

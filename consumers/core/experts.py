@@ -52,6 +52,7 @@ from collections.abc import Mapping
 from typing import Any, Protocol, Sequence, runtime_checkable
 
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
+from imrisk.schemas.events import EXPERT_NAMES
 
 __all__ = [
     "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
@@ -63,8 +64,6 @@ Z_CLIP = 8.0
 _PI_8 = math.pi / 8.0
 _LOG_2PI = math.log(2.0 * math.pi)
 
-#: Expert names in publication order (the Prediction's ``p_success_<name>`` columns).
-EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base")
 
 
 def sigmoid(z: float) -> float:

@@ -38,10 +38,10 @@ from typing import Mapping
 from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 
-from imrisk.consumers.core.calibration import OnlinePlatt
+from imrisk.consumers.core.aggregate import Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
 from imrisk.consumers.core.metrics import PrequentialMetrics
-from imrisk.consumers.core.model import Assessment, RiskModel
+from imrisk.consumers.core.model import Assessment, RiskModel, as_features
 from imrisk.consumers.core.quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
@@ -51,15 +51,30 @@ DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_abo
 
 @dataclass
 class ModelState:
-    """Everything learned for one model key."""
+    """Everything learned for one model key.
+
+    ``model`` is the paper's GNB (and the OOD tests); ``ensemble`` holds it as expert
+    ``gnb`` beside the other experts, their calibrators and the aggregator, and learns
+    them all (``consumers/core/aggregate.py``). ``metrics``: of the published
+    probability; ``metrics_gnb``: of the raw GNB (the paper's method);
+    ``metrics_calibrated``: of the GNB after its calibrator.
+    """
 
     model: RiskModel = field(default_factory=RiskModel)
     metrics: PrequentialMetrics = field(default_factory=PrequentialMetrics)
+    metrics_gnb: PrequentialMetrics = field(default_factory=PrequentialMetrics)
     metrics_calibrated: PrequentialMetrics = field(default_factory=PrequentialMetrics)
-    calibrator: OnlinePlatt = field(default_factory=OnlinePlatt)
     drift: DriftMonitor = field(default_factory=DriftMonitor)
     missions: set[str] = field(default_factory=set)
     unpublished: int = 0
+    ensemble: Ensemble | None = None
+    # the view of the last prediction: (mission, interaction, model version, view), reused
+    # by the learning step when nothing was learned in between (same numbers, half the cost)
+    last_view: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if self.ensemble is None:
+            self.ensemble = Ensemble(self.model)
 
 
 @dataclass
@@ -154,10 +169,15 @@ class PredictorCore:
         """The Prediction the current model gives `det`, changing no state."""
         return self._assess(det, protocol)[0]
 
-    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment]:
+    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView]:
         ms = self.models.get(det.model_key) or ModelState()
-        a = ms.model.assess(det.sigma)
-        d = self.policy_for(det).decide(a.p_failure, a.ood_flag)
+        xs = as_features(det.sigma)
+        a = ms.model.assess(xs)
+        v = ms.ensemble.assess_xs(xs)
+        ok = a.status == "ok" and v.p_success is not None
+        p_s = v.p_success if ok else None
+        p_f = (1.0 - p_s) if ok else None
+        d = self.policy_for(det).decide(p_f, a.ood_flag)
         reason = {"untrained": "no outcome learned yet for this model: re-observe or decide without it",
                   "one_class": "only one outcome class learned so far: no discriminating evidence yet"
                   }.get(a.status, d.reason)
@@ -166,20 +186,28 @@ class PredictorCore:
         pred = Prediction(
             mission_id=det.mission_id, interaction_id=det.interaction_id, detection_source=det.source,
             detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status=a.status,
-            p_success=a.p_success, p_failure=a.p_failure,
-            p_success_calibrated=ms.calibrator.calibrate_one(a.p_success),
+            p_success=p_s, p_failure=p_f,
+            p_success_calibrated=v.calibrated["gnb"] if a.status == "ok" else None,
             ood_score=a.ood_score if a.ood_score is None or math.isfinite(a.ood_score) else None,
             ood_flag=bool(a.ood_flag), expected_cost=d.expected_cost, recommendation=d.recommendation,
-            reason=reason, protocol=protocol or self.protocol)
-        return pred, a
+            reason=reason, protocol=protocol or self.protocol,
+            p_success_gnb=a.p_success, p_success_gnb_log=v.raw["gnb_log"], p_success_lr=v.raw["lr"],
+            p_success_lr_log=v.raw["lr_log"], p_success_base=v.raw["base"],
+            weight_gnb=v.weights["gnb"] if ok else None, weight_gnb_log=v.weights["gnb_log"] if ok else None,
+            weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
+            weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation)
+        return pred, a, v
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
         st = self.models[model_key]
         m = st.metrics
         s = m.snapshot()
         n_after = m.n_predicted - 100
+        g = st.metrics_gnb
         extra = {"bins": m.calibration_table() if n_after >= 10 else [], "ece_calibrated": st.metrics_calibrated.ece,
                  "brier_calibrated": st.metrics_calibrated.brier,
+                 "gnb": {"accuracy": g.accuracy, "brier": g.brier, "log_loss": g.log_loss, "ece": g.ece,
+                         "bins": g.calibration_table() if g.n_predicted - 100 >= 10 else []},
                  "precision_success": s["precision_success"], "recall_success": s["recall_success"]}
         return Metrics(mission_id=mission_id, model_key=model_key, n_outcomes=s["n_outcomes"],
                        n_predicted=s["n_predicted"], accuracy=_finite(s["accuracy"]), brier=_finite(s["brier"]),
@@ -225,7 +253,10 @@ class PredictorCore:
         return out
 
     def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
-        pred, a = self._assess(det)
+        pred, a, v = self._assess(det)
+        st = self.models.get(det.model_key)
+        if st is not None:
+            st.last_view = (det.mission_id, det.interaction_id, st.model.version, v)
         ms.predicted[det.interaction_id] = pred
         self.counts["predicted"] += 1
         out: list[Event] = [pred]
@@ -254,14 +285,19 @@ class PredictorCore:
         det = ms.detections[iid]
         st = self.models.setdefault(det.model_key, ModelState())
         pred = ms.predicted.get(iid)
-        p = pred.p_success if pred is not None and pred.model_key == det.model_key else None
+        mine = pred is not None and pred.model_key == det.model_key
+        p = pred.p_success if mine else None
         st.metrics.update(p, oc.success)
-        pc = st.calibrator.calibrate_one(p)
-        st.metrics_calibrated.update(pc, oc.success)
-        if p is not None:
-            st.calibrator.learn_one(p, oc.success)
+        # a version-1 prediction (from history) has p_success = the GNB's
+        p_gnb = (pred.p_success_gnb if pred.schema_version >= 2 else pred.p_success) if mine else None
+        st.metrics_gnb.update(p_gnb, oc.success)
+        st.metrics_calibrated.update(pred.p_success_calibrated if mine else None, oc.success)
         alert = st.drift.update(p, oc.success)
-        st.model.learn_one(det.sigma, oc.success)
+        xs = as_features(det.sigma)
+        lv = st.last_view
+        view = lv[3] if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version) else None
+        st.ensemble.learn_xs(xs, oc.success, view)  # learns the GNB (st.model) too
+        st.last_view = None
         st.unpublished += 1
         self.counts["learned"] += 1
         out: list[Event] = []
