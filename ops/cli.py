@@ -76,6 +76,10 @@ command("up", "start router, recorder, predictor and sim workers as supervised p
 command("report", "the paper's tables and figures for missions in a store", "imrisk.ops.cmd_report:run")(_lazy("imrisk.ops.cmd_report"))
 
 
+command("eval", "score every expert and the published probability on your own (σ, outcome) file, prequentially",
+        "imrisk.ops.cmd_eval:run")(_lazy("imrisk.ops.cmd_eval"))
+
+
 command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", "imrisk.ops.cmd_sql:run")(_lazy("imrisk.ops.cmd_sql"))
 
 

@@ -94,3 +94,40 @@ def reallike_stream(n: int, seed: int = 0, *, correlation: float = 0.5, failure_
     success = rng.random(n) < p
     return RealLikeStream(sigma=sigma, success=success, p_true=p, bias=b, correlation=correlation,
                           failure_rate=failure_rate)
+
+
+def write_csv(path, stream: RealLikeStream, *, with_truth: bool = True) -> None:
+    """The stream as a CSV of the six wire-named σ columns, ``success`` and (optionally) ``p_true``."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+    cols = {n: stream.sigma[:, k] for k, n in enumerate(SIGMA_NAMES)}
+    cols["success"] = stream.success
+    if with_truth:
+        cols["p_true"] = stream.p_true
+    pcsv.write_csv(pa.table(cols), path)
+
+
+def main(argv=None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(prog="python -m imrisk.producers.reallike",
+                                description="write a real-like (σ, success) CSV with its known P(success | σ)")
+    p.add_argument("--rows", type=int, default=3000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--correlation", type=float, default=0.5)
+    p.add_argument("--failure-rate", type=float, default=0.3)
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+    if a.rows < 1:
+        p.error(f"--rows must be >= 1, got {a.rows}")
+    try:
+        s = reallike_stream(a.rows, a.seed, correlation=a.correlation, failure_rate=a.failure_rate)
+    except ValueError as exc:
+        p.error(str(exc))
+    write_csv(a.out, s)
+    print(f"{a.out}: {a.rows} rows, failure rate {1 - s.success.mean():.3f} (population {a.failure_rate}), "
+          f"truth Brier {((s.p_true - s.success) ** 2).mean():.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

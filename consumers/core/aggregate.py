@@ -127,11 +127,11 @@ class Ensemble:
         return self.experts["gnb"].model
 
     # ------------------------------------------------------------------ assess
-    def _view(self, xs: list[float]) -> EnsembleView:
+    def _view(self, xs: list[float], gnb_p: Any = False) -> EnsembleView:
         raw: dict[str, float | None] = {}
         cal: dict[str, float | None] = {}
         for name, e in self.experts.items():
-            p = e.p_one(xs)
+            p = gnb_p if name == "gnb" and gnb_p is not False else e.p_one(xs)
             raw[name] = p
             if p is None:
                 cal[name] = None
@@ -158,8 +158,10 @@ class Ensemble:
             p += w[k] * cal[k]
         return EnsembleView(raw, cal, w, _clip(p))
 
-    def assess_xs(self, xs: list[float]) -> EnsembleView:
-        return self._view(xs)
+    def assess_xs(self, xs: list[float], gnb_p: float | None | bool = False) -> EnsembleView:
+        """The view of validated features; ``gnb_p``: the GNB's P(success) if the caller has
+        it already (``RiskModel.assess(xs).p_success``, the same number), to skip recomputing it."""
+        return self._view(xs, gnb_p)
 
     def assess(self, sigma: Mapping[str, float] | Sequence[float]) -> EnsembleView:
         return self._view(as_features(sigma))

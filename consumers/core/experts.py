@@ -48,6 +48,7 @@ centimetre-scale sigma cannot produce an arbitrarily large logit.
 from __future__ import annotations
 
 import math
+from operator import mul as _mul
 from collections.abc import Mapping
 from typing import Any, Protocol, Sequence, runtime_checkable
 
@@ -181,41 +182,34 @@ class BayesLogit:
                                   field="prior_var", value=pv)
         self.S = [[pv[i] if i == j else 0.0 for j in range(d)] for i in range(d)]
         self.n = 0
+        self._last: tuple | None = None
 
     def _moments(self, phi: Sequence[float]) -> tuple[float, float, list[float]]:
-        m, S, d = self.m, self.S, self.d
-        a = 0.0
-        for i in range(d):
-            a += m[i] * phi[i]
-        u = []
-        v = 0.0
-        for i in range(d):
-            row = S[i]
-            s = 0.0
-            for j in range(d):
-                s += row[j] * phi[j]
-            u.append(s)
-            v += phi[i] * s
+        # sum() over floats is plain left-to-right double addition in CPython 3.11: deterministic
+        a = sum(map(_mul, self.m, phi))
+        u = [sum(map(_mul, row, phi)) for row in self.S]
+        v = sum(map(_mul, phi, u))
         return a, (v if v > 0.0 else 0.0), u
 
     def predict(self, phi: Sequence[float]) -> float:
-        a, v, _ = self._moments(phi)
+        a, v, u = self._moments(phi)
+        self._last = (list(phi), a, v, u)  # a learn on the same phi reuses them (same numbers)
         return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
 
     def learn(self, phi: Sequence[float], y: bool) -> None:
-        a, v, u = self._moments(phi)
+        last = self._last
+        if last is not None and last[0] == list(phi):
+            _, a, v, u = last
+        else:
+            a, v, u = self._moments(phi)
+        self._last = None
         p = sigmoid(a)
         h = p * (1.0 - p)
         denom = 1.0 + h * v
         g = ((1.0 if y else 0.0) - p) / denom
         c = h / denom
-        d = self.d
-        for i in range(d):
-            self.m[i] += u[i] * g
-            row = self.S[i]
-            ci = c * u[i]
-            for j in range(d):
-                row[j] -= ci * u[j]
+        self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
+        self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
         self.n += 1
 
     def to_state(self) -> dict:

@@ -6,6 +6,10 @@ No zenoh, no files: `PredictorCore` takes events and returns the events to publi
 Semantics (docs/architecture.md):
 
 - **One model per (object, task, configuration)** = `Detection.model_key` (paper 5.4).
+- **The published probability** (``p_success``/``p_failure``) is the online aggregate
+  of the model key's calibrated experts (:mod:`imrisk.consumers.core.aggregate`); the
+  paper's GNB is published beside it as ``p_success_gnb``. Decisions, ranks and
+  ``expected_cost`` act on the published probability.
 - **Predict before learn.** An interaction is always predicted before its outcome is
   learned.
 - **prequential** (the paper's protocol): interactions of a mission are learned strictly
@@ -38,7 +42,7 @@ from typing import Mapping
 from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 
-from imrisk.consumers.core.aggregate import Ensemble, EnsembleView
+from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
 from imrisk.consumers.core.metrics import PrequentialMetrics
 from imrisk.consumers.core.model import Assessment, RiskModel, as_features
@@ -46,6 +50,7 @@ from imrisk.consumers.core.quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
 
+_EMPTY: dict[int, "ModelState"] = {}
 DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_above=0.6)
 
 
@@ -93,15 +98,20 @@ class MissionState:
 class PredictorCore:
     """Fold Detections and Outcomes into models; return the events to publish.
 
+    ``aggregation``: how each model key's experts become the published probability
+    (:data:`~imrisk.consumers.core.aggregate.AGGREGATIONS`, default the Bayesian mixture).
     ``policies`` maps a model key or a task key to its `CostPolicy` (model key first);
     anything else gets ``default_policy``. ``metrics_every``: publish a model's Metrics
     after this many newly learned outcomes (and on `flush_metrics`).
     """
 
     def __init__(self, protocol: str = "prequential", *, policies: Mapping[str, CostPolicy] | None = None,
-                 default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100):
+                 default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100, aggregation: str = "mixture"):
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol={protocol!r}: must be one of {PROTOCOLS}")
+        if aggregation not in AGGREGATIONS:
+            raise ValueError(f"aggregation={aggregation!r}: must be one of {AGGREGATIONS}")
+        self.aggregation = aggregation
         self.protocol = protocol
         self.policies = dict(policies or {})
         self.default_policy = default_policy
@@ -129,7 +139,7 @@ class PredictorCore:
             return []
         ms.detections[iid] = det
         self.counts["detections"] += 1
-        self.models.setdefault(det.model_key, ModelState()).missions.add(det.mission_id)
+        self._model_state(det.model_key).missions.add(det.mission_id)
         out: list[Event] = []
         if self.protocol == "live":
             if iid not in ms.predicted:
@@ -161,6 +171,13 @@ class PredictorCore:
         ms = self.missions.setdefault(pred.mission_id, MissionState())
         ms.predicted.setdefault(pred.interaction_id, pred)
 
+    def _model_state(self, key: str) -> ModelState:
+        st = self.models.get(key)
+        if st is None:  # (not setdefault: a ModelState is not free to build)
+            m = RiskModel()
+            st = self.models[key] = ModelState(model=m, ensemble=Ensemble(m, aggregation=self.aggregation))
+        return st
+
     # ------------------------------------------------------------------ queries
     def policy_for(self, det: Detection) -> CostPolicy:
         return self.policies.get(det.model_key) or self.policies.get(det.task_key) or self.default_policy
@@ -170,10 +187,12 @@ class PredictorCore:
         return self._assess(det, protocol)[0]
 
     def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView]:
-        ms = self.models.get(det.model_key) or ModelState()
+        ms = self.models.get(det.model_key)
+        if ms is None:
+            ms = _EMPTY.get(0) or _EMPTY.setdefault(0, ModelState())  # an untrained model: assess changes nothing
         xs = as_features(det.sigma)
         a = ms.model.assess(xs)
-        v = ms.ensemble.assess_xs(xs)
+        v = ms.ensemble.assess_xs(xs, a.p_success)
         ok = a.status == "ok" and v.p_success is not None
         p_s = v.p_success if ok else None
         p_f = (1.0 - p_s) if ok else None
@@ -283,7 +302,7 @@ class PredictorCore:
             self.counts["aborted"] += 1
             return []
         det = ms.detections[iid]
-        st = self.models.setdefault(det.model_key, ModelState())
+        st = self._model_state(det.model_key)
         pred = ms.predicted.get(iid)
         mine = pred is not None and pred.model_key == det.model_key
         p = pred.p_success if mine else None
