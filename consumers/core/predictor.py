@@ -46,6 +46,7 @@ from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
 from imrisk.consumers.core.metrics import PrequentialMetrics
 from imrisk.consumers.core.model import Assessment, RiskModel, as_features
+from imrisk.consumers.core.ood import ConformalPrecision
 from imrisk.consumers.core.quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS"]
@@ -73,6 +74,7 @@ class ModelState:
     missions: set[str] = field(default_factory=set)
     unpublished: int = 0
     ensemble: Ensemble | None = None
+    conformal: ConformalPrecision | None = None
     # the view of the last prediction: (mission, interaction, model version, view), reused
     # by the learning step when nothing was learned in between (same numbers, half the cost)
     last_view: tuple | None = None
@@ -80,6 +82,8 @@ class ModelState:
     def __post_init__(self) -> None:
         if self.ensemble is None:
             self.ensemble = Ensemble(self.model)
+        if self.conformal is None:
+            self.conformal = ConformalPrecision(min_n=self.model.ood_precision_min_n)
 
 
 @dataclass
@@ -191,7 +195,9 @@ class PredictorCore:
         if ms is None:
             ms = _EMPTY.get(0) or _EMPTY.setdefault(0, ModelState())  # an untrained model: assess changes nothing
         xs = as_features(det.sigma)
-        a = ms.model.assess(xs)
+        a = _with_conformal(ms.model.assess(xs), ms.conformal, ms.model, xs)
+        p_conf = a.ood_conformal_p
+        a = a.assessment
         v = ms.ensemble.assess_xs(xs, a.p_success)
         ok = a.status == "ok" and v.p_success is not None
         p_s = v.p_success if ok else None
@@ -214,7 +220,8 @@ class PredictorCore:
             p_success_lr_log=v.raw["lr_log"], p_success_base=v.raw["base"],
             weight_gnb=v.weights["gnb"] if ok else None, weight_gnb_log=v.weights["gnb_log"] if ok else None,
             weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
-            weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation)
+            weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation,
+            ood_conformal_p=p_conf)
         return pred, a, v
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
@@ -315,6 +322,7 @@ class PredictorCore:
         xs = as_features(det.sigma)
         lv = st.last_view
         view = lv[3] if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version) else None
+        st.conformal.learn(st.model.sigma_histogram, xs, oc.success)  # before the histogram holds xs
         st.ensemble.learn_xs(xs, oc.success, view)  # learns the GNB (st.model) too
         st.last_view = None
         st.unpublished += 1
@@ -328,6 +336,39 @@ class PredictorCore:
             out.append(self.metrics_event(det.model_key, det.mission_id))
             st.unpublished = 0
         return out
+
+
+@dataclass(frozen=True, slots=True)
+class _Conformed:
+    assessment: Assessment
+    ood_conformal_p: float | None
+
+
+def _with_conformal(a: Assessment, conf: ConformalPrecision, model: RiskModel, xs: list[float]) -> _Conformed:
+    """The model's assessment with its precision test replaced by the conformal one once
+    that is ready (``consumers/core/ood.py``: no independence of the axes assumed); until
+    then the model's own precision test stands. The evidence test is the model's."""
+    p = conf.p_value(model.sigma_histogram, xs)
+    if not conf.ready:
+        return _Conformed(a, p)
+    fired_ev = "evidence" in a.ood_tests
+    fired_pr = conf.flag(p)
+    if fired_pr == ("precision" in a.ood_tests):
+        if not fired_pr:
+            return _Conformed(a, p)
+    tests: tuple[str, ...] = ()
+    words = []
+    if fired_ev:
+        tests += ("evidence",)
+        words.append(a.ood_reason.split("; precision test:")[0])
+    if fired_pr:
+        tests += ("precision",)
+        words.append(f"precision test (conformal): sigma is below the learned values on every axis at once, beyond "
+                     f"their own joint spread (conformal p={p:.2g} <= {conf.alpha:g}, no independence assumed); "
+                     f"high precision can hide a biased pose (paper 5.4)")
+    flag = bool(tests)
+    return _Conformed(Assessment(a.status, a.model_version, a.p_success, a.p_failure, a.log_evidence, a.ood_score,
+                                 flag, a.ood_evidence_score, a.ood_precision_p, tests, "; ".join(words)), p)
 
 
 def _finite(x) -> float | None:
