@@ -57,7 +57,8 @@ def replay_to_bus(bus, store: str | Path, mission_id: str, *, speed: float = 1.0
     from imrisk.schemas.codec import MEDIA_TYPE
     from imrisk.schemas.errors import StoreError
     from imrisk.schemas.keys import check_id
-    from imrisk.storage.mcap_log import kind_of_key, read_mission
+    from imrisk.schemas.keys import kind_of_key
+    from imrisk.storage.mcap_log import read_mission
 
     check_id("mission_id", mission_id)
     if speed < 0:
@@ -120,16 +121,3 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.2)  # let the last messages leave before the session closes
     print(f"replayed {n} messages of {args.mission}" + (f" ({', '.join(kinds)})" if kinds else ""), file=sys.stderr)
     return 0
-
-
-def main(argv=None) -> int:
-    """``python -m imrisk.ops.cmd_replay_bus``: the `imrisk replay` command itself."""
-    import sys
-
-    from imrisk.ops.cli import main as cli_main
-
-    return cli_main(["replay", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
