@@ -189,6 +189,22 @@ def fold(dets: list, outs: list, aggregation: str = "mixture") -> list:
     return preds
 
 
+def fold_core(missions: list[tuple[str, dict[str, Any]]], aggregation: str = "mixture") -> dict[str, list]:
+    """Several missions, one after another, through one PredictorCore (a model key's later
+    missions start from what its earlier ones learned: a warm start). → predictions per mission."""
+    from imrisk.consumers.core.predictor import PredictorCore
+    from imrisk.schemas import Prediction
+    core = PredictorCore("prequential", metrics_every=10**12, aggregation=aggregation)
+    out: dict[str, list] = {}
+    for mission_id, data in missions:
+        dets, outs = events_of(data, mission_id)
+        preds = out[mission_id] = []
+        for d, o in zip(dets, outs):
+            preds += [e for e in core.on_detection(d) if isinstance(e, Prediction)]
+            core.on_outcome(o)
+    return out
+
+
 def evaluate(data: dict[str, Any], *, mission_id: str = "eval", aggregation: str = "mixture", bootstrap: int = 1000,
              seed: int = 0, store: str | Path | None = None) -> dict[str, Any]:
     from imrisk.consumers.analysis.scores import bootstrap as boot, resample_counts, score

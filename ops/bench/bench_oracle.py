@@ -1,0 +1,190 @@
+"""`imrisk bench oracle`: the σ-only limit on our simulator, and how much of it the
+predictor captures.
+
+In Dataset 1 the true pose is fixed, so σ is all a predictor can know: the Bayes oracle
+``p(σ) = P(success | σ)`` is the limit for every model. This bench
+
+1. draws ``M`` σ by eq. 8 and ``R`` offsets ``~ N(0, σ²)`` each (eq. 9-10,
+   ``producers/perception.py``) and runs every one in the real simulator
+   (``producers/sim.py`` :class:`Simulator`, in-process, whatever its default physics is
+   today), on ``--procs`` processes under ``nice``;
+2. estimates, with ``k`` successes of ``R`` per σ, the oracle Brier
+   ``E[p(1-p)]`` by the unbiased ``k (R-k) / (R (R-1))`` per σ, the constant (base-rate)
+   Brier ``s (1-s)``, both with 95 % bootstrap intervals over σ, and bounds on the
+   oracle accuracy ``E[max(p, 1-p)]``: an upper bound from the plug-in ``max(k, R-k)/R``
+   (biased up) and a lower bound from a split (the first half of the offsets chooses the
+   class, the second half scores it) beside the majority baseline;
+3. writes it all, with every σ and outcome, to ``--out`` (default ``bench-oracle.json``):
+   ``imrisk report --store S --oracle FILE`` prints the skill a mission captured,
+   ``(Brier_const - Brier) / (Brier_const - Brier_oracle)``;
+4. scores the predictor on streams drawn from these pairs (1000 interactions × 3 seeds,
+   interactions 101-1000, the paper's evaluation set): each seed's stream is 1000
+   distinct σ in random order with one of their outcomes; **cold** starts from nothing,
+   **warm** first learns an earlier 1000-interaction campaign on the same model key (other
+   σ of the set). Skill is against this stream's own oracle Brier (the unbiased estimate
+   on its σ) and the population constant Brier. The published probability and the
+   paper's GNB side by side.
+
+``--quick``: M = 300, R = 2 (600 simulations, a few minutes on 2 cores); the streams
+then have 250 interactions; full: M = 2000, R = 2 (4000 simulations, ~10-20 min).
+R = 2 is enough for the unbiased estimate (1 if the two outcomes differ, else 0) and
+gives the most distinct σ per simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+
+def _sim_chunk(args):
+    seed, sigmas, offsets = args
+    os.nice(5)
+    from imrisk.producers.perception import compose, pose_from_xyzrpy
+    from imrisk.producers.sim import Simulator
+    out = []
+    with Simulator() as sim:
+        true = sim.task.start_pose
+        for s_off in offsets:
+            row = []
+            for off in s_off:
+                est = compose(true, pose_from_xyzrpy(off))
+                row.append(bool(sim.run(est, true).success))
+            out.append(row)
+    return out
+
+
+def simulate(M: int, R: int, seed: int = 2024, procs: int = 2) -> dict:
+    from imrisk.schemas.vocabulary import S_EQ8
+    rng = np.random.default_rng(seed)
+    sigma = np.abs(rng.normal(0.0, 1.0, (M, 6))) * np.array(S_EQ8)
+    offsets = rng.normal(0.0, 1.0, (M, R, 6)) * sigma[:, None, :]
+    chunks = np.array_split(np.arange(M), max(1, procs * 8))
+    t0 = time.perf_counter()
+    results: list = [None] * len(chunks)
+    try:
+        from tqdm import tqdm
+        bar = tqdm(total=M * R, desc="oracle sims", unit="sim", file=sys.stderr)
+    except ImportError:  # pragma: no cover
+        bar = None
+    with ProcessPoolExecutor(procs) as ex:
+        futs = {ex.submit(_sim_chunk, (seed, sigma[c], offsets[c])): i for i, c in enumerate(chunks)}
+        for f in futs:
+            results[futs[f]] = f.result()
+            if bar:
+                bar.update(len(chunks[futs[f]]) * R)
+    if bar:
+        bar.close()
+    outcomes = np.array([row for part in results for row in part], dtype=bool)
+    return {"sigma": sigma, "outcomes": outcomes, "seconds": time.perf_counter() - t0}
+
+
+def oracle_figures(outcomes: np.ndarray, B: int = 2000, seed: int = 0) -> dict:
+    M, R = outcomes.shape
+    k = outcomes.sum(axis=1).astype(float)
+    pq = k * (R - k) / (R * (R - 1))  # unbiased p(1-p) per σ
+    s = k.sum() / (M * R)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, M, (B, M))
+    ob = pq[idx].mean(axis=1)
+    sb = k[idx].sum(axis=1) / (M * R)
+    cb = sb * (1 - sb)
+    half = R // 2
+    acc_hi = float(np.mean(np.maximum(k, R - k) / R))
+    if half >= 1 and R - half >= 1:
+        first = outcomes[:, :half].mean(axis=1) >= 0.5
+        acc_lo = float(np.mean(outcomes[:, half:] == first[:, None]))
+    else:  # pragma: no cover
+        acc_lo = None
+    return {"M": M, "R": R, "success": float(s), "constant_brier": float(s * (1 - s)),
+            "constant_brier_ci95": [float(np.percentile(cb, 2.5)), float(np.percentile(cb, 97.5))],
+            "oracle_brier": float(pq.mean()),
+            "oracle_brier_ci95": [float(np.percentile(ob, 2.5)), float(np.percentile(ob, 97.5))],
+            "oracle_accuracy_bounds": [acc_lo, acc_hi], "majority_accuracy": float(max(s, 1 - s))}
+
+
+def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int, seeds=(0, 1, 2),
+                  discard: int = 100) -> list[dict]:
+    """Cold and warm prequential runs of the real PredictorCore on streams from the pairs."""
+    from imrisk.ops.cmd_eval import events_of, fold_core
+    M, R = outcomes.shape
+    pq = outcomes.sum(axis=1) * (R - outcomes.sum(axis=1)) / (R * (R - 1))
+    bc = figures["constant_brier"]
+    rows = []
+    for seed in seeds:
+        rng = np.random.default_rng([seed, 14])
+        perm = rng.permutation(M)
+        warm_idx, idx = perm[:n], perm[n:2 * n]
+        pick = rng.integers(0, R, M)
+        keys = np.array([["pump-part", "pick-place", "panda-sim"]] * n, dtype=object)
+
+        def data(ix):
+            return {"sigma": sigma[ix], "success": outcomes[ix, pick[ix]], "n": len(ix), "keys": keys[:len(ix)]}
+        b_oracle = float(pq[idx[discard:]].mean())
+        for mode in ("cold", "warm"):
+            missions = ([("warmup", data(warm_idx))] if mode == "warm" else []) + [("scored", data(idx))]
+            preds = fold_core(missions)["scored"]
+            y = outcomes[idx, pick[idx]][discard:].astype(float)
+            row = {"seed": seed, "mode": mode, "interactions": n, "oracle_brier": b_oracle, "constant_brier": bc}
+            for name, attr in (("published", "p_success"), ("gnb", "p_success_gnb")):
+                p = np.array([getattr(x, attr) if getattr(x, attr) is not None else 0.5 for x in preds])[discard:]
+                b = float(np.mean((p - y) ** 2))
+                row[f"brier_{name}"] = b
+                row[f"skill_{name}"] = (bc - b) / (bc - b_oracle)
+            rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m imrisk.ops.bench.bench_oracle")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--M", type=int, default=None)
+    p.add_argument("--R", type=int, default=2)
+    p.add_argument("--procs", type=int, default=2)
+    p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--out", default=os.environ.get("IMRISK_ORACLE_OUT", "bench-oracle.json"))
+    p.add_argument("--from", dest="from_file", default=None, help="reuse the simulations of an earlier --out")
+    a = p.parse_args(argv)
+    if a.R < 2:
+        p.error("--R must be >= 2 (the unbiased estimate needs two outcomes per σ)")
+    if a.from_file:
+        d = json.loads(Path(a.from_file).read_text())
+        sim = {"sigma": np.array(d["sigma"]), "outcomes": np.array(d["outcomes"], dtype=bool), "seconds": d["seconds"]}
+    else:
+        M = a.M or (300 if a.quick else 2000)
+        sim = simulate(M, a.R, a.seed, a.procs)
+    fig = oracle_figures(sim["outcomes"])
+    n = min(1000, sim["outcomes"].shape[0] // 2)
+    rows = skill_streams(sim["sigma"], sim["outcomes"], fig, n, discard=min(100, n // 10))
+    out = {**fig, "seconds": sim["seconds"], "sims": int(sim["outcomes"].size), "seed": a.seed,
+           "skill": rows, "sigma": sim["sigma"].tolist(), "outcomes": sim["outcomes"].astype(int).tolist()}
+    Path(a.out).write_text(json.dumps(out))
+    lo, hi = fig["oracle_accuracy_bounds"]
+    print(f"oracle ({fig['M']} σ × {fig['R']} offsets, {out['sims']} simulations in {sim['seconds']:.0f} s): "
+          f"success {fig['success']:.3f}; constant Brier {fig['constant_brier']:.4f} "
+          f"[{fig['constant_brier_ci95'][0]:.4f}, {fig['constant_brier_ci95'][1]:.4f}]; oracle Brier "
+          f"{fig['oracle_brier']:.4f} [{fig['oracle_brier_ci95'][0]:.4f}, {fig['oracle_brier_ci95'][1]:.4f}]; "
+          f"oracle accuracy in [{lo:.3f}, {hi:.3f}] (majority {fig['majority_accuracy']:.3f})")
+    print(f"skill captured over interactions {min(100, n // 10) + 1}-{n} (published | paper's GNB):")
+    for r in rows:
+        print(f"  seed {r['seed']} {r['mode']:<4}: {r['skill_published']:+.3f} | {r['skill_gnb']:+.3f}   "
+              f"(Brier {r['brier_published']:.4f} | {r['brier_gnb']:.4f}; oracle {r['oracle_brier']:.4f})")
+    for mode in ("cold", "warm"):
+        s = [r["skill_published"] for r in rows if r["mode"] == mode]
+        g = [r["skill_gnb"] for r in rows if r["mode"] == mode]
+        print(f"  {mode}: published {min(s):.3f}-{max(s):.3f}, GNB {min(g):.3f}-{max(g):.3f} "
+              f"(ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
