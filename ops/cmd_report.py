@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shuffles", type=int, default=10, metavar="N",
                         help="randomised orders re-learned for Figure 5 (default 10; 0 skips them)")
     parser.add_argument("--no-figures", action="store_true", help="tables only (no PNGs)")
+    parser.add_argument("--oracle", default=None, metavar="FILE",
+                        help="an `imrisk bench oracle` JSON: also print the skill captured, "
+                             "(Brier_const - Brier) / (Brier_const - Brier_oracle), of the published probability and the GNB")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,14 +50,47 @@ def run(args: argparse.Namespace) -> int:
     out = args.out
     if out is None and not args.json:
         out = f"report-{'-'.join(args.mission) if args.mission else 'all'}"
+    oracle = _read_oracle(args.oracle) if args.oracle else None
     result = write_report(args.store, out, args.mission, discard_first=args.discard_first, bins=args.bins,
-                          shuffles=args.shuffles, figures=not args.no_figures and out is not None)
+                          shuffles=args.shuffles, figures=not args.no_figures and out is not None, oracle=oracle)
     if args.json:
         json.dump(result["json"], sys.stdout, indent=None, allow_nan=False, default=_jsonable)
         sys.stdout.write("\n")
     else:
         print(f"wrote {result['markdown']}" + "".join(f"\n      {p}" for p in result["figures"].values()))
+        for line in result.get("skill_lines", []):
+            print(line)
     return 0
+
+
+def _read_oracle(path: str) -> dict[str, Any]:
+    from imrisk.schemas.errors import ConfigError
+    try:
+        d = json.loads(Path(path).read_text())
+        bc, bo = float(d["constant_brier"]), float(d["oracle_brier"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"not an `imrisk bench oracle` file ({type(exc).__name__}: {exc})", reason="bad_option",
+                          field="--oracle", value=path) from None
+    if not (0.0 <= bo < bc <= 0.25):
+        raise ConfigError("needs 0 <= oracle_brier < constant_brier <= 0.25", reason="bad_option", field="--oracle",
+                          value=[bo, bc])
+    return d
+
+
+def skill_lines(rep, oracle: dict[str, Any]) -> list[str]:
+    """The skill captured by the published probability and the GNB, pooled and per mission."""
+    from imrisk.consumers.analysis.report import fmt, skill_captured
+    lines = [f"skill captured against the oracle (constant Brier {oracle['constant_brier']:.4f}, oracle Brier "
+             f"{oracle['oracle_brier']:.4f}; evaluation set after the first {rep.pooled.discard_first} predictions):"]
+    rows = list(rep.per_mission.items())
+    if len(rows) > 1:
+        rows.append(("pooled", rep.pooled))
+    for m, r in rows:
+        g = rep.gnb_pooled if m == "pooled" else rep.gnb_per_mission.get(m)
+        lines.append(f"  {m}: published {fmt(skill_captured(r.brier, oracle))} (Brier {fmt(r.brier, 4)}), "
+                     f"paper's GNB {fmt(skill_captured(g.brier if g else None, oracle))} "
+                     f"(Brier {fmt(g.brier if g else None, 4)})")
+    return lines
 
 
 def _jsonable(x: Any) -> Any:
@@ -65,7 +101,7 @@ def _jsonable(x: Any) -> Any:
 
 def write_report(store: str | Path, out: str | Path | None, missions: Sequence[str] | None = None, *,
                  discard_first: int = 100, bins: int = 10, shuffles: int = 10, figures: bool = True,
-                 shuffle_seed: int = 0) -> dict[str, Any]:
+                 shuffle_seed: int = 0, oracle: dict[str, Any] | None = None) -> dict[str, Any]:
     """Compute the report and (if `out`) write report.md + figures there.
 
     Returns ``{"report": Report, "json": dict, "markdown": Path | None, "figures": {name: Path},
@@ -105,7 +141,9 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
         figs["fig5"] = F.fig5_accuracy(recorded, shuffled, outd / FIGURE_FILES["fig5"], initial=discard_first, note=note)
         if not shuffles:
             notes.append("Figure 5: randomised orders skipped (--shuffles 0)")
-        figs["fig6"] = F.fig6_calibration({m: rep.per_mission[m].calibration for m in ms}, outd / FIGURE_FILES["fig6"],
+        cal6 = {f"{m} published": rep.per_mission[m].calibration for m in ms}
+        cal6.update({f"{m} paper's GNB": rep.gnb_per_mission[m].calibration for m in ms if m in rep.gnb_per_mission})
+        figs["fig6"] = F.fig6_calibration(cal6, outd / FIGURE_FILES["fig6"],
                                           paper=R.PAPER_TABLE2, discard_first=discard_first)
         figs["modes"] = F.fig_failure_modes(sx, sr, success, modes, outd / FIGURE_FILES["modes"], title=f" ({label})")
         timings["figures"] = time.perf_counter() - t1
@@ -114,9 +152,16 @@ def write_report(store: str | Path, out: str | Path | None, missions: Sequence[s
         outd = Path(out)
         outd.mkdir(parents=True, exist_ok=True)
         md_path = outd / "report.md"
-        md_path.write_text(render_markdown(rep, {k: p.name for k, p in figs.items()}, notes))
+        md_path.write_text(render_markdown(rep, {k: p.name for k, p in figs.items()}, notes, oracle))
     timings["total"] = time.perf_counter() - t0
-    return {"report": rep, "json": rep.to_json_obj(), "markdown": md_path, "figures": figs, "timings_s": timings}
+    js = rep.to_json_obj()
+    sk = skill_lines(rep, oracle) if oracle else []
+    if oracle:
+        from imrisk.consumers.analysis.report import skill_captured
+        js["skill_captured"] = {"published": skill_captured(rep.pooled.brier, oracle),
+                                "gnb": skill_captured(rep.gnb_pooled.brier if rep.gnb_pooled else None, oracle),
+                                "constant_brier": oracle["constant_brier"], "oracle_brier": oracle["oracle_brier"]}
+    return {"report": rep, "json": js, "markdown": md_path, "figures": figs, "timings_s": timings, "skill_lines": sk}
 
 
 # ----------------------------------------------------------------------------- markdown
@@ -146,26 +191,48 @@ def _table1(r, title: str) -> list[str]:
     ]
 
 
-def _table2(r, title: str) -> list[str]:
+def _bin_cells(cal, i) -> str:
+    if i >= len(cal):
+        return "— | — | — | — | — | —"
+    b = cal[i]
+    lo = "[" if i == 0 else "("
+    lo_v = b.p_lower if i == 0 else cal[i - 1].p_upper
+    return f"{lo}{lo_v:.2f}, {b.p_upper:.2f}] | {b.n} | {b.s} | {b.median_p:.2f} | {b.rate:.2f} | {b.delta:+.2f}"
+
+
+def _table2(r, title: str, g=None) -> list[str]:
+    """Table 2 for the paper's GNB (``g``, the paper's method) beside the published probability (``r``)."""
     from imrisk.consumers.analysis.report import PAPER_TABLE2, fmt
 
     lines = [
         f"### Table 2 — probability prediction after the initial learning phase ({title})", "",
         f"First {r.discard_first} usable predictions discarded; the remaining {r.evaluated} sorted by P̂ and cut into "
         f"{r.bins} equal-count bins (sizes differ by at most one). M(P̂) = median P̂ of the bin, R = s/n (eq. 12), "
-        "Δ = M(P̂) − R.", "",
-        "| bin | P̂(i∈S\\|σ) | n | s | M(P̂) | R | Δ | paper Δ |", "|---:|---|---:|---:|---:|---:|---:|---:|",
+        "Δ = M(P̂) − R. "
+        + ("Left: the paper's GNB (`p_success_gnb`); right: the published probability (`p_success`, the "
+           "calibrated experts' aggregate), each binned by its own P̂." if g is not None else ""), "",
     ]
-    for i, b in enumerate(r.calibration):
-        lo = "[" if i == 0 else "("
-        lo_v = b.p_lower if i == 0 else r.calibration[i - 1].p_upper
+    if g is not None:
+        lines += ["| bin | GNB P̂(i∈S\\|σ) | n | s | M(P̂) | R | Δ | published P̂ | n | s | M(P̂) | R | Δ | paper Δ |",
+                  "|---:|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
+    else:
+        lines += ["| bin | P̂(i∈S\\|σ) | n | s | M(P̂) | R | Δ | paper Δ |", "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    nb = max(len(r.calibration), len(g.calibration) if g is not None else 0)
+    for i in range(nb):
         pd = f"{PAPER_TABLE2[i][6]:+.2f}" if r.bins == 10 and i < len(PAPER_TABLE2) else "—"
-        lines.append(f"| {b.bin} | {lo}{lo_v:.2f}, {b.p_upper:.2f}] | {b.n} | {b.s} | {b.median_p:.2f} | {b.rate:.2f} | "
-                     f"{b.delta:+.2f} | {pd} |")
-    lines += ["", "| score (same evaluation set) | ours |", "|---|---:|",
-              f"| Brier score mean (P̂ − y)² | {fmt(r.brier, 4)} |",
-              f"| log loss mean −[y ln P̂ + (1−y) ln(1−P̂)] | {fmt(r.log_loss, 4)} |",
-              f"| ECE Σ_b (n_b/N)·\\|mean P̂_b − R_b\\| ({r.bins} equal-count bins) | {fmt(r.ece, 4)} |", ""]
+        mid = f"{_bin_cells(g.calibration, i)} | " if g is not None else ""
+        lines.append(f"| {i + 1} | {mid}{_bin_cells(r.calibration, i)} | {pd} |")
+    if g is not None:
+        lines += ["", "| score (same evaluation set) | paper's GNB | published |", "|---|---:|---:|",
+                  f"| Brier score mean (P̂ − y)² | {fmt(g.brier, 4)} | {fmt(r.brier, 4)} |",
+                  f"| log loss mean −[y ln P̂ + (1−y) ln(1−P̂)] | {fmt(g.log_loss, 4)} | {fmt(r.log_loss, 4)} |",
+                  f"| ECE Σ_b (n_b/N)·\\|mean P̂_b − R_b\\| ({r.bins} equal-count bins) | {fmt(g.ece, 4)} | {fmt(r.ece, 4)} |",
+                  f"| accuracy (P̂ ≥ 0.5) | {fmt(g.accuracy)} | {fmt(r.accuracy)} |", ""]
+    else:
+        lines += ["", "| score (same evaluation set) | ours |", "|---|---:|",
+                  f"| Brier score mean (P̂ − y)² | {fmt(r.brier, 4)} |",
+                  f"| log loss mean −[y ln P̂ + (1−y) ln(1−P̂)] | {fmt(r.log_loss, 4)} |",
+                  f"| ECE Σ_b (n_b/N)·\\|mean P̂_b − R_b\\| ({r.bins} equal-count bins) | {fmt(r.ece, 4)} |", ""]
     return lines
 
 
@@ -203,7 +270,7 @@ def _compare(rep) -> list[str]:
     return lines + [""]
 
 
-def render_markdown(rep, figure_files: dict[str, str], notes: Sequence[str] = ()) -> str:
+def render_markdown(rep, figure_files: dict[str, str], notes: Sequence[str] = (), oracle: dict | None = None) -> str:
     ms = list(rep.per_mission)
     lines = ["# imrisk post-mission report", "",
              f"Store `{rep.store}`; mission{'s' if len(ms) > 1 else ''}: {', '.join(f'`{m}`' for m in ms)}. "
@@ -211,11 +278,13 @@ def render_markdown(rep, figure_files: dict[str, str], notes: Sequence[str] = ()
              "of spatial uncertainty for risk-based robotic decision-making* (Dataset 1).", ""]
     if len(ms) > 1:
         lines += _compare(rep)
-        lines += _table1(rep.pooled, "pooled") + _table2(rep.pooled, "pooled") + _modes(rep.pooled, "pooled")
+        lines += _table1(rep.pooled, "pooled") + _table2(rep.pooled, "pooled", rep.gnb_pooled) + _modes(rep.pooled, "pooled")
     for m in ms:
         lines += ([f"## Mission `{m}`", ""] if len(ms) > 1 else [])
         r = rep.per_mission[m]
-        lines += _table1(r, m) + _table2(r, m) + _modes(r, m)
+        lines += _table1(r, m) + _table2(r, m, rep.gnb_per_mission.get(m)) + _modes(r, m)
+    if oracle:
+        lines += ["## Skill captured against the σ-only oracle", "", "```"] + skill_lines(rep, oracle) + ["```", ""]
     if figure_files:
         caps = {"fig4": "Fig. 4 — outcomes vs summed translational and rotational uncertainty",
                 "fig5": "Fig. 5 — running prequential accuracy, recorded and randomised orders",

@@ -49,7 +49,7 @@ __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_ACCURACY", "PAPER_PRECISION", "PAPER_RECALL",
     "CalibrationBin", "MissionReport", "Report", "open_store", "list_missions", "resolve_missions",
     "compute", "build_report", "running_accuracy", "features_and_outcomes", "shuffled_accuracy_curves",
-    "sigma_sums",
+    "sigma_sums", "PROBABILITIES", "skill_captured",
 ]
 
 PAPER_TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
@@ -116,11 +116,17 @@ class Report:
     store: str
     pooled: MissionReport
     per_mission: dict[str, MissionReport] = field(default_factory=dict)
+    #: the same, for the paper's GNB (``p_success_gnb``) beside the published probability
+    gnb_pooled: MissionReport | None = None
+    gnb_per_mission: dict[str, MissionReport] = field(default_factory=dict)
 
     def to_json_obj(self) -> dict[str, Any]:
-        """The ``--json`` object: the pooled fields; plus ``missions`` {id: fields} when several."""
+        """The ``--json`` object: the pooled fields (published probability); ``gnb``: the
+        pooled fields of the paper's GNB; plus ``missions`` {id: fields} when several."""
         obj = self.pooled.to_dict()
         obj["store"] = self.store
+        if self.gnb_pooled is not None:
+            obj["gnb"] = self.gnb_pooled.to_dict()
         if len(self.per_mission) > 1:
             obj["missions"] = {m: r.to_dict() for m, r in self.per_mission.items()}
         return obj
@@ -179,6 +185,10 @@ _BASE_SELECT = """
   FROM interactions
   WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
 """
+#: Which probability a report is about: the published one (``p_success``, schema v2: the
+#: experts' aggregate) or the paper's GNB (``p_success_gnb``; for version-1 rows the
+#: store's view falls back to ``p_success``, which was the GNB then).
+PROBABILITIES = {"published": "p_success", "gnb": "p_success_gnb"}
 _BASE = "WITH base AS (SELECT * FROM _report_base)\n"
 
 _EVAL = _BASE + """
@@ -196,19 +206,24 @@ def _ratio(a: int, b: int) -> float | None:
     return a / b if b else None
 
 
-def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 10) -> MissionReport:
-    """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several)."""
+def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 10,
+            probability: str = "published") -> MissionReport:
+    """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several),
+    for the ``probability`` of :data:`PROBABILITIES` ("published" or "gnb")."""
     _check_params(discard_first, bins)
+    if probability not in PROBABILITIES:
+        raise ConfigError(f"one of {sorted(PROBABILITIES)}", reason="bad_argument", field="probability", value=probability)
     ms = list(missions)
     # the interactions view (three de-duplicating windows and two joins) is evaluated once:
     # its few columns for these missions are the input of every query below
-    con.register("_report_base", retrying(lambda: con.sql(_BASE_SELECT, params=[ms]).to_arrow_table(), _BASE_SELECT))
+    sel = _BASE_SELECT.replace("interaction_id, p_success,", f"interaction_id, {PROBABILITIES[probability]} AS p_success,")
+    con.register("_report_base", retrying(lambda: con.sql(sel, params=[ms]).to_arrow_table(), sel))
     n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base")[0]
     cm = _rows(con, _BASE + """
         SELECT count_if(NOT success AND p_success < 0.5), count_if(NOT success AND p_success >= 0.5),
                count_if(success AND p_success < 0.5), count_if(success AND p_success >= 0.5)
         FROM base WHERE p_success IS NOT NULL""")[0]
-    ff, fs, sf, ss = (int(x) for x in cm)
+    ff, fs, sf, ss = (int(x or 0) for x in cm)
     n_pred = ff + fs + sf + ss
     rows = _rows(con, _EVAL + """
         SELECT b, min(p), max(p), count(*), sum(y), median(p), avg(p) FROM ev GROUP BY b ORDER BY b""",
@@ -245,7 +260,21 @@ def build_report(store: str | Path, missions: Sequence[str] | None = None, disca
     if pooled.interactions == 0:
         raise StoreError("no interaction of these missions has an outcome", reason="empty_store",
                          field="mission", value=ms if len(ms) > 1 else ms[0])
-    return Report(str(store), pooled, per)
+    gper = {m: compute(con, [m], discard_first, bins, "gnb") for m in ms}
+    gpooled = gper[ms[0]] if len(ms) == 1 else compute(con, ms, discard_first, bins, "gnb")
+    if gpooled.predicted == 0:  # no GNB column anywhere (e.g. hand-made predictions): nothing to show
+        return Report(str(store), pooled, per)
+    return Report(str(store), pooled, per, gpooled, {m: g for m, g in gper.items() if g.predicted})
+
+
+def skill_captured(brier: float | None, oracle: dict[str, Any]) -> float | None:
+    """``(Brier_const - Brier) / (Brier_const - Brier_oracle)`` with the constant and oracle
+    Brier of an ``imrisk bench oracle`` file: the share of the skill σ allows (1 = the
+    σ-only limit, 0 = no better than ignoring σ)."""
+    if brier is None:
+        return None
+    bc, bo = float(oracle["constant_brier"]), float(oracle["oracle_brier"])
+    return (bc - brier) / (bc - bo) if bc > bo else None
 
 
 # ----------------------------------------------------------------------------- figure data
