@@ -244,20 +244,30 @@ class LogisticExpert:
         self.bias_var = float(bias_var)
         self.scaler = Standardizer(6)
         self.post = BayesLogit(7, prior_var=[prior_var] * 6 + [bias_var])
+        self._last: tuple | None = None
 
     def _raw(self, xs: list[float]) -> list[float]:
         return _log_features(xs) if self.log_sigma else xs
 
-    def _phi(self, raw: list[float]) -> list[float]:
-        return self.scaler.transform(raw) + [1.0]
+    def _features(self, xs: list[float]) -> tuple[list[float], list[float]]:
+        # (raw, phi); the last answer is reused while the scaler has not moved (same numbers)
+        key = (self.scaler.n, tuple(xs))
+        last = self._last
+        if last is not None and last[0] == key:
+            return last[1], last[2]
+        raw = self._raw(xs)
+        phi = self.scaler.transform(raw) + [1.0]
+        self._last = (key, raw, phi)
+        return raw, phi
 
     def p_one(self, xs: list[float]) -> float:
-        return self.post.predict(self._phi(self._raw(xs)))
+        return self.post.predict(self._features(xs)[1])
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
-        raw = self._raw(xs)
-        self.post.learn(self._phi(raw), y)
+        raw, phi = self._features(xs)
+        self.post.learn(phi, y)
         self.scaler.add(raw)
+        self._last = None
 
     def learn_one(self, sigma, success) -> None:
         xs = as_features(sigma)

@@ -107,6 +107,7 @@ class ConformalPrecision:
         self.n_ref = 0
         self.n_withheld = 0
         self.counts = [0] * N_BINS
+        self._last: tuple | None = None
 
     @property
     def ready(self) -> bool:
@@ -114,7 +115,15 @@ class ConformalPrecision:
         return (self.n_ref + 1) * self.alpha >= 1.0
 
     def statistic(self, hist: SigmaHistogram, xs) -> float | None:
-        return hist.max_cdf(xs) if hist.n >= self.min_n else None
+        if hist.n < self.min_n:
+            return None
+        key = (hist.n, tuple(xs))
+        last = self._last
+        if last is not None and last[0] is hist and last[1] == key:  # same sigma, same histogram: same number
+            return last[2]
+        m = hist.max_cdf(xs)
+        self._last = (hist, key, m)
+        return m
 
     def p_value(self, hist: SigmaHistogram, xs) -> float | None:
         """The conformal p-value of validated ``xs`` against ``hist``; None without references."""
