@@ -10,7 +10,7 @@ import pyarrow as pa
 import pytest
 from mcap.reader import make_reader
 
-from imrisk.schemas import StoreError, arrow_schema, decode, encode
+from imrisk.schemas import SCHEMA_VERSION, StoreError, arrow_schema, decode, encode
 from imrisk.schemas.testing import example_events
 from imrisk.storage import McapLog, read_recording, salvage_recording
 from imrisk.storage.mcap_log import MESSAGE_ENCODING, SCHEMA_ENCODING
@@ -49,7 +49,7 @@ def test_recording_reads_back_with_the_mcap_reader_bytes_exact(tmp_path):
     assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
     by_topic = {g[0]: g for g in got}
     topic, _, _, _, enc, schema = by_topic["imrisk/m-1/detection/src-1"]
-    assert enc == MESSAGE_ENCODING and schema.encoding == SCHEMA_ENCODING and schema.name == "imrisk.detection.v1"
+    assert enc == MESSAGE_ENCODING and schema.encoding == SCHEMA_ENCODING and schema.name == f"imrisk.detection.v{SCHEMA_VERSION}"
     assert pa.ipc.read_schema(pa.py_buffer(schema.data)).equals(arrow_schema("detection"))
     assert by_topic["imrisk/m-1/nonsense/bad-1"][5] is None  # no schema for a raw payload
     assert decode(by_topic[topic][1])[0].KIND == "detection"
