@@ -1,0 +1,50 @@
+"""The oracle bench's estimators, on outcomes with a known P(success | σ) (no simulator)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from imrisk.ops.bench.bench_oracle import main, oracle_figures, skill_streams
+from imrisk.schemas.vocabulary import S_EQ8
+
+
+def _known(M=4000, R=2, seed=0):
+    rng = np.random.default_rng(seed)
+    sigma = np.abs(rng.normal(size=(M, 6))) * np.array(S_EQ8)
+    p = 1.0 / (1.0 + np.exp(-(3.0 - 0.8 * (sigma / np.array(S_EQ8)).sum(axis=1))))
+    return sigma, p, rng.random((M, R)) < p[:, None]
+
+
+def test_the_oracle_brier_is_unbiased_and_its_interval_covers_the_truth():
+    sigma, p, outcomes = _known()
+    f = oracle_figures(outcomes)
+    truth = float(np.mean(p * (1 - p)))
+    lo, hi = f["oracle_brier_ci95"]
+    assert lo <= truth <= hi, (lo, truth, hi)
+    s = float(np.mean(p))
+    assert abs(f["success"] - s) < 4 * np.sqrt(s * (1 - s) / outcomes.size)
+    acc_lo, acc_hi = f["oracle_accuracy_bounds"]
+    assert acc_lo <= float(np.mean(np.maximum(p, 1 - p))) <= acc_hi
+
+
+def test_skill_is_one_for_the_truth_and_the_streams_run_cold_and_warm():
+    sigma, p, outcomes = _known(M=1200)
+    f = oracle_figures(outcomes)
+    rows = skill_streams(sigma, outcomes, f, n=300, seeds=(0,), discard=30)
+    assert {r["mode"] for r in rows} == {"cold", "warm"}
+    for r in rows:
+        bc, bo = r["constant_brier"], r["oracle_brier"]
+        assert r["skill_published"] == (bc - r["brier_published"]) / (bc - bo)
+        assert r["skill_published"] > r["skill_gnb"] - 0.5  # defined numbers, published not far behind
+
+
+def test_main_reuses_simulations_from_a_file(tmp_path):
+    sigma, _, outcomes = _known(M=400)
+    src = tmp_path / "sims.json"
+    src.write_text(json.dumps({"sigma": sigma.tolist(), "outcomes": outcomes.astype(int).tolist(), "seconds": 1.0}))
+    out = tmp_path / "oracle.json"
+    assert main(["--from", str(src), "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["M"] == 400 and d["R"] == 2 and len(d["skill"]) == 6 and 0 < d["oracle_brier"] < d["constant_brier"]
