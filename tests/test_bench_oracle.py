@@ -37,6 +37,7 @@ def test_skill_is_one_for_the_truth_and_the_streams_run_cold_and_warm():
     for r in rows:
         bc, bo = r["constant_brier"], r["oracle_brier"]
         assert r["skill_published"] == (bc - r["brier_published"]) / (bc - bo)
+        assert r["skill_published_stream"] == (bc - r["brier_published"]) / (bc - r["stream_oracle_brier"])
         assert r["skill_published"] > r["skill_gnb"] - 0.5  # defined numbers, published not far behind
 
 

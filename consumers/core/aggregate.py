@@ -8,7 +8,9 @@ one online calibrator per expert and one aggregator. For each sigma:
    ``sigmoid(a logit(p) + b)`` with a Gaussian posterior over ``(a, b)`` from the prior
    ``a ~ N(1, 1), b ~ N(0, 1)`` — the identity — updated by the same Kalman step as the
    logistic experts, so it corrects an over-confident GNB within tens of outcomes rather
-   than the thousands an SGD Platt needs); ``base`` is not calibrated (it is a rate);
+   than the thousands an SGD Platt needs) — for the two GNBs (over-confident) and
+   ``lr_log``; ``base`` (a rate) and ``lr`` are aggregated as they are (measured, see
+   ``_UNCALIBRATED``);
 3. the aggregator combines the calibrated values into the published probability.
 
 Aggregators (``aggregation=``)
@@ -52,7 +54,12 @@ __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
 
 AGGREGATIONS = ("mixture", "fixed_share", "stack")
 P_CLIP = 1e-6  # calibrated and published probabilities stay in [P_CLIP, 1 - P_CLIP]
-_UNCALIBRATED = ("base",)
+# Not recalibrated: the base rate (a rate) and the Bayesian logistic regression on sigma.
+# Chosen by measurement: on the simulator's oracle streams a Platt layer on `lr` cost
+# 0.05-0.07 of the skill captured (cold, 3 seeds; ops/bench/bench_oracle.py); leaving
+# `lr_log` uncalibrated as well raised the real-like streams' worst ECE from 0.025 to
+# 0.037 (target 0.03; ops/bench/bench_experts.py), so `lr_log` keeps its calibrator.
+_UNCALIBRATED = ("base", "lr")
 
 
 def _clip(p: float) -> float:

@@ -21,8 +21,9 @@ In Dataset 1 the true pose is fixed, so σ is all a predictor can know: the Baye
    interactions 101-1000, the paper's evaluation set): each seed's stream is 1000
    distinct σ in random order with one of their outcomes; **cold** starts from nothing,
    **warm** first learns an earlier 1000-interaction campaign on the same model key (other
-   σ of the set). Skill is against this stream's own oracle Brier (the unbiased estimate
-   on its σ) and the population constant Brier. The published probability and the
+   σ of the set). Skill is against the bench oracle (the Brier figures of step 2, as
+   ``imrisk report --oracle`` computes it), with the range its 95 % interval allows, and
+   against the unbiased oracle estimate on the stream's own σ (noisier with R = 2). The published probability and the
    paper's GNB side by side.
 
 ``--quick``: M = 300, R = 2 (600 simulations, a few minutes on 2 cores); the streams
@@ -128,17 +129,22 @@ def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int
 
         def data(ix):
             return {"sigma": sigma[ix], "success": outcomes[ix, pick[ix]], "n": len(ix), "keys": keys[:len(ix)]}
-        b_oracle = float(pq[idx[discard:]].mean())
+        b_stream = float(pq[idx[discard:]].mean())
+        b_oracle = figures["oracle_brier"]
         for mode in ("cold", "warm"):
             missions = ([("warmup", data(warm_idx))] if mode == "warm" else []) + [("scored", data(idx))]
             preds = fold_core(missions)["scored"]
             y = outcomes[idx, pick[idx]][discard:].astype(float)
-            row = {"seed": seed, "mode": mode, "interactions": n, "oracle_brier": b_oracle, "constant_brier": bc}
+            row = {"seed": seed, "mode": mode, "interactions": n, "oracle_brier": b_oracle, "constant_brier": bc,
+                   "stream_oracle_brier": b_stream}
+            lo, hi = figures["oracle_brier_ci95"]
             for name, attr in (("published", "p_success"), ("gnb", "p_success_gnb")):
                 p = np.array([getattr(x, attr) if getattr(x, attr) is not None else 0.5 for x in preds])[discard:]
                 b = float(np.mean((p - y) ** 2))
                 row[f"brier_{name}"] = b
                 row[f"skill_{name}"] = (bc - b) / (bc - b_oracle)
+                row[f"skill_{name}_ci95"] = [(bc - b) / (bc - lo), (bc - b) / (bc - hi) if bc > hi else None]
+                row[f"skill_{name}_stream"] = (bc - b) / (bc - b_stream)
             rows.append(row)
     return rows
 
@@ -174,14 +180,20 @@ def main(argv=None) -> int:
           f"{fig['oracle_brier']:.4f} [{fig['oracle_brier_ci95'][0]:.4f}, {fig['oracle_brier_ci95'][1]:.4f}]; "
           f"oracle accuracy in [{lo:.3f}, {hi:.3f}] (majority {fig['majority_accuracy']:.3f})")
     print(f"skill captured over interactions {min(100, n // 10) + 1}-{n} (published | paper's GNB):")
+    print("  (skill against the bench oracle, as `imrisk report --oracle` computes it; in brackets the range over the "
+          "oracle Brier's 95 % interval; 'stream': against the unbiased oracle estimate on the stream's own σ)")
     for r in rows:
-        print(f"  seed {r['seed']} {r['mode']:<4}: {r['skill_published']:+.3f} | {r['skill_gnb']:+.3f}   "
-              f"(Brier {r['brier_published']:.4f} | {r['brier_gnb']:.4f}; oracle {r['oracle_brier']:.4f})")
+        ci = r["skill_published_ci95"]
+        print(f"  seed {r['seed']} {r['mode']:<4}: {r['skill_published']:+.3f} [{ci[0]:+.2f}, "
+              f"{'–' if ci[1] is None else format(ci[1], '+.2f')}] | {r['skill_gnb']:+.3f}   "
+              f"stream {r['skill_published_stream']:+.3f} | {r['skill_gnb_stream']:+.3f}   "
+              f"(Brier {r['brier_published']:.4f} | {r['brier_gnb']:.4f})")
     for mode in ("cold", "warm"):
         s = [r["skill_published"] for r in rows if r["mode"] == mode]
         g = [r["skill_gnb"] for r in rows if r["mode"] == mode]
-        print(f"  {mode}: published {min(s):.3f}-{max(s):.3f}, GNB {min(g):.3f}-{max(g):.3f} "
-              f"(ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
+        ss = [r["skill_published_stream"] for r in rows if r["mode"] == mode]
+        print(f"  {mode}: published {min(s):.3f}-{max(s):.3f} (stream {min(ss):.3f}-{max(ss):.3f}), "
+              f"GNB {min(g):.3f}-{max(g):.3f} (ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
     print(f"wrote {a.out}")
     return 0
 
