@@ -285,12 +285,13 @@ def _custom_interactions(store, select: str):
 
 
 def test_whatever_probability_columns_the_prediction_has(store, tmp_path):
-    con = _custom_interactions(store, "*, p_success * 0.9 AS p_success_published, p_success AS p_success_expert_a")
+    con = _custom_interactions(store, "*, p_success * 0.9 AS p_success_extra, p_success AS p_success_expert_a")
     record_mission(store, "m1", tmp_path / "more.rrd", con=con)
     rows, paths = read(tmp_path / "more.rrd")
     assert {"/metrics/p_success/gnb", "/metrics/p_success/calibrated", "/metrics/p_success/published",
-            "/metrics/p_success/expert_a"} <= paths
-    con = _custom_interactions(store, "* EXCLUDE (p_success, p_success_calibrated)")
+            "/metrics/p_success/extra", "/metrics/p_success/expert_a"} <= paths
+    con = _custom_interactions(store, "* EXCLUDE (p_success, p_success_calibrated, p_success_gnb, p_success_gnb_log, "
+                                      "p_success_lr, p_success_lr_log, p_success_base)")
     st = record_mission(store, "m1", tmp_path / "none.rrd", con=con)  # no probability at all: still a recording
     rows, paths = read(tmp_path / "none.rrd")
     assert st.interactions == N and not any(p.startswith("/metrics/p_success/gnb") for p in paths)

@@ -31,13 +31,14 @@ interaction runs, green on success, red on failure):
     metrics/sigma_mm/{x,y,z}        σ translation per interaction (mm)
     metrics/sigma_mrad/{roll,pitch,yaw}  σ rotation per interaction (mrad)
     metrics/p_success/<name>        one line per probability column of the prediction
-                                    (``p_success`` → ``gnb``, ``p_success_calibrated`` →
-                                    ``calibrated``, ``p_success_published`` → ``published``,
-                                    any other ``p_success_<x>`` → ``<x>``; absent ones are
+                                    (``p_success``, the published probability → ``published``,
+                                    ``p_success_gnb``, the paper's GNB → ``gnb``,
+                                    ``p_success_calibrated`` → ``calibrated``, any other
+                                    ``p_success_<x>`` (the experts) → ``<x>``; absent ones are
                                     simply not drawn)
     metrics/p_success/outcome_success, …/outcome_failure   outcome markers at 1 and 0
-    metrics/running/{accuracy,brier,calibration_error_last100}  per interaction, of the
-                                    GNB's ``p_success`` (NaN-free rows only)
+    metrics/running/{accuracy,brier,calibration_error_last100}  per interaction, of
+                                    ``p_success`` (NaN-free rows only)
     interaction/current             markdown: σ, P(failure), recommendation, outcome,
                                     failure mode, f_a distance of the interaction
     log/interactions                one text line per interaction
@@ -108,7 +109,8 @@ PART_SHAPES_M = {"housing_center": [-0.016983, 0.0, -0.001306], "housing_length"
 
 def probability_series(column: str) -> tuple[str, str]:
     """(entity leaf, legend label) of a prediction's probability column ``p_success[_x]``."""
-    leaf = "gnb" if column == "p_success" else column.removeprefix("p_success_")
+    # schema v2: ``p_success`` is the published probability, ``p_success_gnb`` the paper's GNB
+    leaf = "published" if column == "p_success" else column.removeprefix("p_success_")
     return leaf, _P_LABELS.get(leaf, leaf)
 
 
