@@ -117,10 +117,14 @@ def eval_10k():
         f = os.path.join(d, "r.csv")
         write_csv(f, reallike_stream(10_000, 0))
         t0 = time.perf_counter()
+        c0 = os.times()
         r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "eval", "--data", f, "--json"], capture_output=True, text=True)
         dt = time.perf_counter() - t0
+        c1 = os.times()
+        user = (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
         assert r.returncode == 0, r.stderr
-        print(f"  imrisk eval on 10 000 rows (process start to exit): {dt:.2f} s (budget 5 s: {dt / 5:.2f} of it)")
+        print(f"  imrisk eval on 10 000 rows (process start to exit): {dt:.2f} s = {dt / 5:.2f} x the 5 s budget; "
+              f"the eval process used {user:.2f} s of CPU meanwhile (machine load shows as the gap)")
 
 
 def main(argv=None) -> int:
