@@ -97,8 +97,9 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
 
 
-def rank_key(mission_id: str) -> str:
-    return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+def rank_key(mission_id: str | None) -> str:
+    """The rank queryable of a mission (None: ``imrisk/*/rank``, a predictor of every mission)."""
+    return f"{ROOT}/{'*' if mission_id is None else check_id('mission_id', mission_id)}/rank"
 
 
 def sim_token(worker_id: str | None = None) -> str:

@@ -70,8 +70,7 @@ class PredictorService:
         for kind in ("detection", "outcome"):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
                                                        lambda ev, key: self._q.put(ev), recover=self.recover))
-        m = "*" if self.mission_id is None else self.mission_id
-        self.bus.declare(self.bus.session.declare_queryable(rank_key(m), self._on_rank))
+        self.bus.declare(self.bus.session.declare_queryable(rank_key(self.mission_id), self._on_rank))
         if self.history is not None:
             self._rebuild()
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)
