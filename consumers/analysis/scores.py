@@ -65,13 +65,10 @@ def _weighted(p: np.ndarray, y: np.ndarray, w: np.ndarray, bins: int = 10) -> di
     # ECE over equal-weight bins of the sorted predictions
     mid = np.cumsum(w, axis=1) - 0.5 * w
     b = np.minimum((mid * bins / W[:, None]).astype(int), bins - 1)
-    ece = np.empty(len(w))
-    for i in range(len(w)):
-        nb = np.bincount(b[i], weights=w[i], minlength=bins)
-        sp = np.bincount(b[i], weights=w[i] * p, minlength=bins)
-        sy = np.bincount(b[i], weights=w[i] * yf, minlength=bins)
-        ece[i] = np.abs(sp - sy).sum() / W[i]
-    out["ece"] = ece
+    flat = (b + bins * np.arange(len(w))[:, None]).ravel()  # one bincount for every resample's bins
+    sp = np.bincount(flat, weights=(w * p).ravel(), minlength=bins * len(w)).reshape(len(w), bins)
+    sy = np.bincount(flat, weights=(w * yf).ravel(), minlength=bins * len(w)).reshape(len(w), bins)
+    out["ece"] = np.abs(sp - sy).sum(axis=1) / W
     return out
 
 
