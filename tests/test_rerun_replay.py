@@ -378,3 +378,24 @@ def test_cli_screenshots_without_a_vulkan_device_is_a_typed_error_and_keeps_the_
                                          "--screenshots", str(tmp_path / "shots")]))
     assert e.value.reason == "no_vulkan" and e.value.field == "vulkan"
     assert out.stat().st_size > 0 and blueprint_views(out)  # the recording itself is written and whole
+
+
+def test_live_logger_takes_real_operation_outcomes_without_simulation_poses(tmp_path):
+    """A v2 Outcome from an operator has no poses or f_a distance: logged as success and text."""
+    from dataclasses import replace
+    ev = mission_events("m-real", 3, 1)
+    rec = open_recording(f"save:{tmp_path / 'real.rrd'}")
+    lg = RerunLogger(rec)
+    for i in range(3):
+        lg.log_detection(ev["detection"][i])
+        lg.log_prediction(ev["prediction"][i])
+        oc = ev["outcome"][i]
+        lg.log_outcome(replace(oc, fa_distance_m=None, end_pose=None, desired_pose=None, true_start_pose=None,
+                               sim_steps=None, reported_by="operator"))
+    lg.flush()
+    rec.disconnect()
+    rows, paths = read(tmp_path / "real.rrd")
+    assert sorted(timeline(rows["/log/interactions"], "interaction")) == [1, 2, 3]
+    assert sum(len(timeline(rows[p], "interaction")) for p in ("/metrics/p_success/outcome_success",
+                                                                "/metrics/p_success/outcome_failure") if rows.get(p)) == 3
+    assert "/world/target" not in paths

@@ -55,12 +55,15 @@ def write_bag(path: Path, n: int, bad: dict[int, list[float]] | None = None, out
 
 def test_bag_messages_become_detections_with_sqrt_diagonal_sigma(tmp_path):
     bag = write_bag(tmp_path / "run.mcap", 30)
+    before = time.time_ns()
     got = ros_ingest.read_bag(bag, "/object_pose", mission_id="m-bag")
+    after = time.time_ns()
     assert got.report.messages == 30 and got.report.accepted == 30 and not got.report.rejected
     assert [d.interaction_id for d in got.detections] == list(range(1, 31))
     for k, d in enumerate(got.detections):
         assert d.sigma == tuple(math.sqrt(v) for v in variances(k))
-        assert d.t_ns == T0 + k * 10**8  # the header stamp, not the log time
+        assert d.sensor_t_ns == T0 + k * 10**8  # the header stamp, not the log time
+        assert before <= d.t_ns <= after  # t_ns: the wall time of the ingest (publication)
         assert d.frame_id == "rov_base" and d.perception == "ros2:/object_pose"
         assert d.model_key == "brass_pump_flange_v1/pick_place_x20cm_rz90/panda-pybullet-v1"
     assert sum(d.sigma[2] == 0.0 for d in got.detections) == 10
@@ -208,3 +211,30 @@ def test_cli_ingest_publishes_over_zenoh(tmp_path):
     kinds = [e.KIND for e in got]
     assert kinds.count("detection") == 5 and kinds.count("outcome") == 5
     assert [e.sigma for e in got if e.KIND == "detection"][0] == tuple(math.sqrt(v) for v in variances(0))
+
+
+def test_an_odometry_bag_becomes_detections(tmp_path):
+    """nav_msgs/msg/Odometry (an EKF's output): header and pose are read, the twist ignored."""
+    path = tmp_path / "ekf.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(ros.ODOMETRY, ros.msgdef(ros.ODOMETRY))
+        for k in range(5):
+            st = 60 * 10**9 + k * 10**8  # sim time
+            var = [1e-4, 4e-4, 0.0, 0.0, 0.0, 9e-4]
+            w.write_message("/odometry/filtered", schema, {
+                "header": {"stamp": {"sec": st // 10**9, "nanosec": st % 10**9}, "frame_id": "odom"},
+                "child_frame_id": "base_link",
+                "pose": {"pose": {"position": {"x": 0.1 * k, "y": 0.0, "z": 0.0},
+                                  "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                         "covariance": [var[i] if i == j else 0.0 for i in range(6) for j in range(6)]},
+                "twist": {"twist": {"linear": {"x": 1.0, "y": 0.0, "z": 0.0},
+                                    "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}, "covariance": [0.0] * 36}},
+                log_time=st, publish_time=st)
+        w.finish()
+    got = ros_ingest.read_bag(path, "/odometry/filtered", mission_id="m-ekf")
+    assert got.report.accepted == 5 and not got.report.rejected
+    assert [d.sensor_t_ns for d in got.detections] == [60 * 10**9 + k * 10**8 for k in range(5)]
+    assert all(d.sigma == pytest.approx((0.01, 0.02, 0.0, 0.0, 0.0, 0.03)) and d.frame_id == "odom"
+               for d in got.detections)
+    assert got.detections[3].estimated_pose.x_m == pytest.approx(0.3)

@@ -513,30 +513,34 @@ class RerunLogger:
         self._p.append(p)
         self._y.append(bool(out.success))
         end = max(self._clock_s, self._start(i))
-        true = out.true_start_pose.as_array()
-        desired = out.desired_pose.as_array()
+        # a real (schema v2) Outcome may carry no poses and no f_a distance: those parts are skipped
+        fa_m = float("nan") if out.fa_distance_m is None else float(out.fa_distance_m)
+        desired = None if out.desired_pose is None else out.desired_pose.as_array()
         est = self._est.get(i)
-        if self._desired is None:  # the first goal: its shapes, and its pose back to this interaction's start
+        if desired is not None and self._desired is None:  # the first goal: its shapes, and its pose back to this interaction's start
             self._declare_goal()
             start = self._start(i)
             self._poses("world/target", [i], [start], desired)
             self._paint([i], [start], [None], [_verdict(None, threshold_m=self.threshold_m)], desired[None, :3])
-        self._desired = desired
-        text = _line(i, p, rec, status, bool(out.success), out.failure_mode, out.fa_distance_m)
+        if desired is not None:
+            self._desired = desired
+        text = _line(i, p, rec, status, bool(out.success), out.failure_mode, fa_m)
         # running metrics need the history: compute on the whole sequence, send the last row
         acc, brier, gap = _running(np.array(self._p), np.array(self._y))
-        self._poses("world/target", [i], [end], desired)
-        if est is not None:
-            self._poses("world/place", [i], [end], _planned_place(est[None], true[None], desired[None]))
         s = bool(out.success)
-        self._paint([i], [end], [s], [_verdict(s, out.failure_mode, float(out.fa_distance_m))], desired[None, :3])
+        if desired is not None:
+            self._poses("world/target", [i], [end], desired)
+            if est is not None and out.true_start_pose is not None:
+                true = out.true_start_pose.as_array()
+                self._poses("world/place", [i], [end], _planned_place(est[None], true[None], desired[None]))
+            self._paint([i], [end], [s], [_verdict(s, out.failure_mode, fa_m)], desired[None, :3])
         self._scalars(f"metrics/p_success/outcome_{'success' if s else 'failure'}", [i], [end], [float(s)])
         for name, v in (("accuracy", acc), ("brier", brier), ("calibration_error_last100", gap)):
             if not np.isnan(v[-1]):
                 self._scalars(f"metrics/running/{name}", [i], [end], [v[-1]])
-        if i not in self._with_traj:
+        if i not in self._with_traj and out.end_pose is not None:
             self._poses("world/object", [i], [end], out.end_pose.as_array())
-        self._document_now(i, end, (s, out.failure_mode, float(out.fa_distance_m)))
+        self._document_now(i, end, (s, out.failure_mode, fa_m))
         self.rec.send_columns("log/interactions", indexes=self._idx([i], [end]), columns=self.rr.TextLog.columns(
             text=[text], level=["INFO" if out.success else "WARN"]))  # on both timelines, like the bulk replay
         self._clock_s = max(self._clock_s, end + _GAP_S)
@@ -558,7 +562,8 @@ class RerunLogger:
 def _line(i: int, p: float, rec: str, status: str, success: bool, mode: str, fa_m: float) -> str:
     ps = "—" if np.isnan(p) else f"{p:.2f}"
     out = "success" if success else f"FAILURE ({mode})"
-    return f"interaction {i}: P(success)={ps} [{status}] → {rec}; outcome {out}, f_a={fa_m * 100:.1f} cm"
+    fa = "" if fa_m is None or np.isnan(fa_m) else f", f_a={fa_m * 100:.1f} cm"  # a real operation has none
+    return f"interaction {i}: P(success)={ps} [{status}] → {rec}; outcome {out}{fa}"
 
 
 def _current_md(i: int, sigma: np.ndarray | None, probs: Mapping[str, float], rec: str, status: str,
