@@ -26,7 +26,7 @@ from .events import (
 )
 
 MEDIA_TYPE = "application/vnd.apache.arrow.stream"
-SUPPORTED_VERSIONS = (1,)
+SUPPORTED_VERSIONS = (1, 2)
 QUAT_TOL = 1e-6
 _ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
@@ -48,6 +48,7 @@ class Col:
     type: pa.DataType
     nullable: bool = False
     check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov"
+    since: int = 1  # the schema version that added the column (nullable if > 1)
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,8 @@ class Part:
     shape: str = "scalar"  # "scalar" | "pose" | "sigma" | "tuple"
 
 
-def _scalar(attr, typ, nullable=False, check=None) -> Part:
-    return Part(attr, (Col(attr, typ, nullable, check),))
+def _scalar(attr, typ, nullable=False, check=None, since=1) -> Part:
+    return Part(attr, (Col(attr, typ, nullable, check, since),))
 
 
 def _pose(attr, prefix) -> Part:
@@ -119,6 +120,7 @@ PAYLOAD: dict[str, tuple[Part, ...]] = {
     "deadletter": (
         _scalar("key_expr", STR), _scalar("reason", STR), _scalar("field_name", STR),
         _scalar("value", STR), _scalar("message", STR), _scalar("payload", BIN),
+        _scalar("payload_bytes", U64, True, since=2), _scalar("payload_sha256", STR, True, since=2),
     ),
     "gap": (
         _scalar("observed_source", STR), _scalar("observed_kind", STR),
@@ -136,7 +138,11 @@ def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
     if key not in _SCHEMAS:
         if kind not in _PARTS:
             raise SchemaError(f"known kinds: {', '.join(_PARTS)}", reason="unknown_kind", field="imrisk.kind", value=kind)
-        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS[kind] for c in p.cols]
+        if version not in SUPPORTED_VERSIONS:
+            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
+                              field="imrisk.schema_version", value=version)
+        fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _PARTS[kind] for c in p.cols
+                  if c.since <= version]
         _SCHEMAS[key] = pa.schema(fields, metadata={"imrisk.kind": kind, "imrisk.schema_version": str(version)})
     return _SCHEMAS[key]
 
@@ -248,17 +254,17 @@ def _check_floats(name: str, arr: np.ndarray, check: str | None) -> None:
             raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=_first_bad(bad, arr))
 
 
-def _plan(kind: str):
-    """Per kind: (name, nullable, check, is_float, is_list) for every column, computed once."""
-    plan = _PLANS.get(kind)
+def _plan(kind: str, version: int = SCHEMA_VERSION):
+    """Per kind and version: (name, nullable, check, is_float, is_list) for every column, computed once."""
+    plan = _PLANS.get((kind, version))
     if plan is None:
-        plan = _PLANS[kind] = tuple(
+        plan = _PLANS[(kind, version)] = tuple(
             (c.name, c.nullable, c.check, c.type == F64, pa.types.is_list(c.type) and c.check != "cov")
-            for p in _PARTS[kind] for c in p.cols)
+            for p in _PARTS[kind] for c in p.cols if c.since <= version)
     return plan
 
 
-_PLANS: dict[str, tuple] = {}
+_PLANS: dict[tuple[str, int], tuple] = {}
 
 
 def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
@@ -277,9 +283,11 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
         check_covariance(v)
 
 
-def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None) -> None:
-    """Value checks of the contract on rows (dicts of column → Python value) of `kind`."""
-    plan = _plan(kind)
+def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None,
+                  version: int = SCHEMA_VERSION) -> None:
+    """Value checks of the contract on rows (dicts of column → Python value) of `kind`
+    as of schema `version` (the columns it has)."""
+    plan = _plan(kind, version)
     poses = [p for p in _PARTS[kind] if p.shape == "pose"]
     for row in rows:
         for name, nullable, check, is_float, is_list in plan:
@@ -362,6 +370,8 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
 def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
     kw: dict[str, Any] = {}
     for p in parts:
+        if p.cols[0].name not in row:  # a column newer than the payload's version: the field's default
+            continue
         if p.shape == "scalar":
             kw[p.attr] = row[p.attr]
         elif p.shape == "pose":
@@ -412,7 +422,7 @@ def _decode(payload, expect_kind: str | None) -> list[Event]:
         raise SchemaError("payload holds no event", reason="empty", field="payload", value=0)
     names = schema.names  # column by column is ~40 % cheaper than Table.to_pylist here (measured)
     rows = [dict(zip(names, vals)) for b in batches for vals in zip(*[c.to_pylist() for c in b.columns])]
-    validate_rows(rows, kind, table)
+    validate_rows(rows, kind, table, version)
     parts = _PARTS[kind]
     return [_event(kind, parts, r) for r in rows]
 

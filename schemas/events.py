@@ -25,7 +25,7 @@ import numpy as np
 
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: DeadLetter keeps a bounded payload prefix + its length and hash (v1 stays readable)
 
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
@@ -212,7 +212,13 @@ class Alert(Event):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DeadLetter(Event):
-    """A payload a component rejected, kept whole with why (never learned from)."""
+    """A payload a component rejected, and why (never learned from).
+
+    ``payload``: the first bytes of the payload as received (at most
+    `intake.DEAD_LETTER_PREFIX_BYTES`: an outsider's payload is never kept whole);
+    ``payload_bytes`` its full length and ``payload_sha256`` the hex SHA-256 of all of it
+    (schema v2; a v1 DeadLetter kept the whole payload and reads these as None).
+    """
 
     KIND: ClassVar[str] = "deadletter"
 
@@ -222,6 +228,8 @@ class DeadLetter(Event):
     value: str
     message: str
     payload: bytes
+    payload_bytes: int | None = None
+    payload_sha256: str | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

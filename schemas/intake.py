@@ -8,20 +8,24 @@ from recordings, so both apply exactly the same rules.
 
 from __future__ import annotations
 
+import bisect
 import collections
+import hashlib
 import logging
 import queue
 import threading
+import time
 from typing import Callable, Iterable
 
 from .codec import decode
 from .errors import SchemaError
-from .events import DeadLetter, Event, Gap
+from .events import Alert, DeadLetter, Detection, Event, Gap
 from .keys import check_id, parse_event_key
 
 log = logging.getLogger("imrisk.intake")
 
-__all__ = ["SeqTracker", "Counters", "Intake", "stream_of", "stream_of_key"]
+__all__ = ["SeqTracker", "SeqRanges", "Counters", "Intake", "Admission", "stream_of", "stream_of_key",
+           "MAX_SEQ_JUMP", "MAX_MISSING_RANGES", "DEAD_LETTER_PREFIX_BYTES", "dead_letter"]
 
 
 def stream_of(ev: Event) -> str:
@@ -38,42 +42,162 @@ def stream_of_key(key) -> str:
     return f"{key.mission_id}/{key.kind}/{key.source}"
 
 
+#: The largest forward step of a stream's seq that is taken as a gap (default). An honest
+#: gap is what a publisher sent while a subscriber was away: 2**24 seqs is 4.6 hours of a
+#: 1 kHz stream. A bigger step is a `seq_jump`: rejected, the stream's bookkeeping untouched.
+MAX_SEQ_JUMP = 2**24
+#: Missing-seq ranges remembered per stream (a range is two ints whatever its length).
+MAX_MISSING_RANGES = 4096
+#: Payload bytes a DeadLetter keeps (with the full length and SHA-256 of the payload).
+DEAD_LETTER_PREFIX_BYTES = 256
+
+
+class SeqRanges:
+    """A set of ints kept as sorted, disjoint, inclusive ranges ``[(lo, hi), ...]``.
+
+    Memory is per range, not per int: the range ``[1, 2**62)`` costs what ``[4, 4]`` does.
+    At most ``max_ranges`` ranges are kept; adding more forgets the lowest ones (the oldest
+    gaps of a stream) and returns how many ints were forgotten.
+    """
+
+    __slots__ = ("_lo", "_hi", "max_ranges")
+
+    def __init__(self, ranges: Iterable[tuple[int, int]] = (), max_ranges: int = MAX_MISSING_RANGES):
+        self._lo: list[int] = []
+        self._hi: list[int] = []
+        self.max_ranges = max_ranges
+        for lo, hi in ranges:
+            self.add(lo, hi)
+
+    def add(self, lo: int, hi: int) -> int:
+        """Add ``lo..hi`` (inclusive); → ints forgotten to stay within ``max_ranges``."""
+        if hi < lo:
+            return 0
+        i = bisect.bisect_left(self._hi, lo - 1)  # first range that may touch or follow lo
+        j = i
+        while j < len(self._lo) and self._lo[j] <= hi + 1:
+            lo, hi = min(lo, self._lo[j]), max(hi, self._hi[j])
+            j += 1
+        self._lo[i:j] = [lo]
+        self._hi[i:j] = [hi]
+        forgotten = 0
+        while len(self._lo) > self.max_ranges:
+            forgotten += self._hi.pop(0) - self._lo.pop(0) + 1
+        return forgotten
+
+    def discard(self, x: int) -> bool:
+        """Remove one int; True if it was in the set."""
+        i = bisect.bisect_left(self._hi, x)
+        if i == len(self._lo) or self._lo[i] > x:
+            return False
+        lo, hi = self._lo[i], self._hi[i]
+        parts = [(a, b) for a, b in ((lo, x - 1), (x + 1, hi)) if a <= b]
+        self._lo[i:i + 1] = [a for a, _ in parts]
+        self._hi[i:i + 1] = [b for _, b in parts]
+        return True
+
+    def __contains__(self, x: int) -> bool:
+        i = bisect.bisect_left(self._hi, x)
+        return i < len(self._lo) and self._lo[i] <= x
+
+    def __len__(self) -> int:
+        """Number of ranges (not of ints: see `count`)."""
+        return len(self._lo)
+
+    def __bool__(self) -> bool:
+        return bool(self._lo)
+
+    def __iter__(self):
+        return iter(zip(self._lo, self._hi))
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, SeqRanges):
+            return self._lo == other._lo and self._hi == other._hi
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        return f"SeqRanges({list(self)!r})"
+
+    @property
+    def count(self) -> int:
+        """How many ints the ranges hold."""
+        return sum(b - a + 1 for a, b in self)
+
+    def clip(self, first: int, last: int) -> list[tuple[int, int]]:
+        """The ranges intersected with ``first..last``."""
+        return [(max(a, first), min(b, last)) for a, b in self if b >= first and a <= last]
+
+    def count_below(self, first: int) -> int:
+        return sum(min(b, first - 1) - a + 1 for a, b in self if a < first)
+
+
 class SeqTracker:
     """Per-stream identity bookkeeping: accept each ``(stream, seq)`` once, report gaps.
 
     ``expect_first`` is the seq a new source is expected to start at (1); a first event
-    with a higher seq reports the missing prefix as a gap. Missing seqs are remembered
-    (up to ``max_missing`` per source) so a late or replayed copy fills its gap once.
+    with a higher seq reports the missing prefix as a gap. Missing seqs are remembered as
+    ranges (`SeqRanges`, up to ``max_missing_ranges`` per stream) so a late or replayed
+    copy fills its gap once.
+
+    A seq more than ``max_jump`` ahead of what a stream has reached (`MAX_SEQ_JUMP`) is a
+    ``seq_jump``: rejected, and nothing about the stream changes, so one forged seq (2**62)
+    can neither make later real events look like duplicates nor record a gap of 10**18.
+    A stream never seen whose first seq is beyond ``max_jump`` is joined there (a
+    subscriber that starts late on a long-running stream); its prefix is not tracked.
     """
 
-    def __init__(self, expect_first: int = 1, max_missing: int = 100_000):
+    def __init__(self, expect_first: int = 1, max_missing_ranges: int = MAX_MISSING_RANGES,
+                 max_jump: int = MAX_SEQ_JUMP):
+        if max_jump < 1:
+            raise SchemaError("must be >= 1", reason="bad_option", field="max_jump", value=max_jump)
         self.expect_first = expect_first
-        self.max_missing = max_missing
+        self.max_missing_ranges = max_missing_ranges
+        self.max_jump = max_jump
         self.next_seq: dict[str, int] = {}
-        self.missing: dict[str, set[int]] = collections.defaultdict(set)
+        self.missing: dict[str, SeqRanges] = {}
+        self.forgotten = 0  # missing seqs no longer tracked (ranges over the cap)
 
-    def seed(self, stream: str, last_seq: int, missing: Iterable[int] = ()) -> None:
-        """Resume from stored history: everything ≤ last_seq except `missing` was seen."""
+    def _miss(self, stream: str) -> SeqRanges:
+        m = self.missing.get(stream)
+        if m is None:
+            m = self.missing[stream] = SeqRanges(max_ranges=self.max_missing_ranges)
+        return m
+
+    def seed(self, stream: str, last_seq: int, missing: Iterable = ()) -> None:
+        """Resume from stored history: everything ≤ last_seq except `missing` was seen.
+
+        `missing` holds ``(lo, hi)`` ranges (or single ints, the older form)."""
         self.next_seq[stream] = max(self.next_seq.get(stream, 0), last_seq + 1)
-        self.missing[stream].update(missing)
+        m = self._miss(stream)
+        for r in missing:
+            lo, hi = (r, r) if isinstance(r, int) else r
+            self.forgotten += m.add(lo, hi)
 
-    def offer(self, source: str, seq: int) -> tuple[bool, tuple[int, int] | None]:
-        """→ (accept, gap) where gap = (expected, received) if seq jumped ahead."""
+    def offer(self, source: str, seq: int) -> tuple[bool, tuple[int, int] | None, str]:
+        """→ (accept, gap, verdict): gap = (expected, received) if seq jumped ahead within
+        ``max_jump``; verdict is "new", "gap", "fill", "duplicate" or "seq_jump"."""
+        seen = source in self.next_seq
         nxt = self.next_seq.get(source, self.expect_first)
         if seq == nxt:
             self.next_seq[source] = seq + 1
-            return True, None
+            return True, None, "new"
         if seq > nxt:
-            miss = self.missing[source]
-            if len(miss) + (seq - nxt) <= self.max_missing:
-                miss.update(range(nxt, seq))
+            if seq - nxt > self.max_jump:
+                if seen:
+                    return False, None, "seq_jump"
+                self.next_seq[source] = seq + 1  # joined a long-running stream late
+                return True, None, "new"
+            self.forgotten += self._miss(source).add(nxt, seq - 1)
             self.next_seq[source] = seq + 1
-            return True, (nxt, seq)
+            return True, (nxt, seq), "gap"
         miss = self.missing.get(source)
-        if miss and seq in miss:
-            miss.discard(seq)
-            return True, None
-        return False, None
+        if miss and miss.discard(seq):
+            return True, None, "fill"
+        return False, None, "duplicate"
+
+    def horizon(self, stream: str) -> int:
+        """The highest seq of `stream` that would not be a `seq_jump` now."""
+        return self.next_seq.get(stream, self.expect_first) - 1 + self.max_jump
 
 
 class Counters:
@@ -96,30 +220,176 @@ class Counters:
             return self._c.get(name, 0)
 
 
+def dead_letter(payload: bytes, key: str, err: SchemaError, component: str) -> DeadLetter:
+    """The bounded record of a rejected payload: its first `DEAD_LETTER_PREFIX_BYTES`
+    bytes, its length and its SHA-256, with why (never the whole payload)."""
+    parts = str(key).split("/")
+    mission = parts[1] if len(parts) > 1 else "unknown"
+    try:
+        check_id("mission_id", mission)
+    except SchemaError:
+        mission = "unknown"
+    data = bytes(payload)
+    return DeadLetter(mission_id=mission, source=component, key_expr=str(key)[:1024], reason=err.reason,
+                      field_name=str(err.field), value=repr(err.value)[:256], message=str(err)[:1024],
+                      payload=data[:DEAD_LETTER_PREFIX_BYTES], payload_bytes=len(data),
+                      payload_sha256=hashlib.sha256(data).hexdigest())
+
+
+class _Bucket:
+    __slots__ = ("tokens", "t")
+
+    def __init__(self, tokens: float, t: float):
+        self.tokens, self.t = tokens, t
+
+
+class Admission:
+    """Per-source budgets at the door, before anything is decoded (Kafka's
+    ``message.max.bytes`` and quotas, in spirit).
+
+    - ``max_payload_bytes``: a bigger payload is dropped unread (reason ``too_large``);
+    - ``bytes_per_s`` / ``burst_bytes``: a token bucket per key source; a payload over it
+      is dropped unread (``over_rate``) and counted, not dead-lettered: the seq
+      bookkeeping is untouched, so a real event dropped here is fetched again from its
+      publisher's cache by `recovery` once the source is within budget;
+    - ``dead_letters_per_s`` / ``dead_letter_burst``: how many DeadLetters one source may
+      cause; beyond that rejects are only counted (``dead_letters_suppressed``).
+
+    At most ``max_sources`` buckets are kept (the least recently used is forgotten).
+    """
+
+    def __init__(self, *, max_payload_bytes: int = 4 * 1024 * 1024, bytes_per_s: float = 64 * 1024 * 1024,
+                 burst_bytes: float = 128 * 1024 * 1024, dead_letters_per_s: float = 20.0,
+                 dead_letter_burst: float = 200.0, max_sources: int = 10_000,
+                 clock: Callable[[], float] = time.monotonic):
+        for name, v in (("max_payload_bytes", max_payload_bytes), ("bytes_per_s", bytes_per_s),
+                        ("burst_bytes", burst_bytes), ("dead_letters_per_s", dead_letters_per_s),
+                        ("dead_letter_burst", dead_letter_burst), ("max_sources", max_sources)):
+            if not v > 0:
+                raise SchemaError("must be > 0", reason="bad_option", field=name, value=v)
+        self.max_payload_bytes = max_payload_bytes
+        self.bytes_per_s, self.burst_bytes = bytes_per_s, burst_bytes
+        self.dead_letters_per_s, self.dead_letter_burst = dead_letters_per_s, dead_letter_burst
+        self.max_sources, self.clock = max_sources, clock
+        self._bytes: collections.OrderedDict[str, _Bucket] = collections.OrderedDict()
+        self._dls: collections.OrderedDict[str, _Bucket] = collections.OrderedDict()
+        self._lock = threading.Lock()
+
+    def _take(self, table, source: str, n: float, rate: float, burst: float) -> bool:
+        now = self.clock()
+        b = table.get(source)
+        if b is None:
+            b = table[source] = _Bucket(burst, now)
+            while len(table) > self.max_sources:
+                table.popitem(last=False)
+        else:
+            table.move_to_end(source)
+            b.tokens = min(burst, b.tokens + (now - b.t) * rate)
+            b.t = now
+        if b.tokens >= n:
+            b.tokens -= n
+            return True
+        return False
+
+    def admit(self, source: str, nbytes: int) -> str | None:
+        """None if a payload of `nbytes` from `source` may be read, else the reason it may not."""
+        if nbytes > self.max_payload_bytes:
+            return "too_large"
+        with self._lock:
+            return None if self._take(self._bytes, source, nbytes, self.bytes_per_s, self.burst_bytes) else "over_rate"
+
+    def may_dead_letter(self, source: str) -> bool:
+        with self._lock:
+            return self._take(self._dls, source, 1, self.dead_letters_per_s, self.dead_letter_burst)
+
+
+class _Lru(collections.OrderedDict):
+    """A dict that forgets its least recently set keys beyond ``limit``."""
+
+    def __init__(self, limit: int):
+        super().__init__()
+        self.limit = limit
+
+    def put(self, k, v) -> None:
+        self[k] = v
+        self.move_to_end(k)
+        while len(self) > self.limit:
+            self.popitem(last=False)
+
+
 class Intake:
-    """Decode → validate → match key → dedupe → deliver; rejects become DeadLetters.
+    """Admit → decode → validate → match key → dedupe → deliver; rejects become DeadLetters.
 
     ``handler(event, key_expr)`` receives accepted events (default: ``self.queue``).
-    ``on_reject(DeadLetter)`` / ``on_gap(Gap)`` are optional. Counters: ``in.<kind>``,
-    ``rejects``, ``rejects.<reason>``, ``duplicates``, ``gaps``, ``missing``.
+    ``on_reject(DeadLetter)`` / ``on_gap(Gap)`` / ``on_alert(Alert)`` are optional.
+    Counters: ``in.<kind>``, ``rejects``, ``rejects.<reason>``, ``dropped.<reason>``,
+    ``duplicates``, ``gaps``, ``missing``, ``conflicts``, ``dead_letters_suppressed``.
+
+    Integrity rules, beyond the contract's value checks:
+
+    - **Admission** (`Admission`): payload size and per-source byte rate are checked
+      before decoding.
+    - **Seq window** (`SeqTracker`): a seq more than ``max_jump`` ahead of its stream is a
+      ``seq_jump`` DeadLetter plus an Alert; the stream's bookkeeping is untouched.
+    - **Conflicting duplicate**: the same (stream, seq) again with a different event (any
+      field) is a ``conflict`` DeadLetter plus an Alert, never a silent drop. It is seen
+      for the last ``conflict_window`` accepted events of this intake (digests in memory);
+      older or pre-restart copies count as plain duplicates. A third-party client that
+      restarts must therefore never reuse a (source, seq) for a different event: take a
+      new source per run (`bus.incarnation_id`), or continue from the last seq the store
+      holds (history).
+    - **One detection per interaction**: a Detection for a (mission, interaction) that
+      already has one from another source is a ``conflict`` (its seq counts as seen), for
+      the last ``claims_window`` interactions.
+    - DeadLetters keep a bounded payload prefix (`dead_letter`); the in-memory list
+      ``dead_letters`` holds at most ``keep_dead_letters`` of them and
+      ``keep_dead_letter_bytes`` bytes of prefixes.
     """
 
     def __init__(self, handler: Callable[[Event, str], None] | None = None, *, component: str = "imrisk",
                  on_reject: Callable[[DeadLetter], None] | None = None, on_gap: Callable[[Gap], None] | None = None,
-                 tracker: SeqTracker | None = None, dedupe: bool = True, keep_dead_letters: int = 1000):
+                 on_alert: Callable[[Alert], None] | None = None,
+                 tracker: SeqTracker | None = None, dedupe: bool = True, keep_dead_letters: int = 1000,
+                 keep_dead_letter_bytes: int = 1024 * 1024, admission: Admission | None = None,
+                 conflict_window: int = 65_536, claims_window: int = 100_000, alert_every_s: float = 10.0,
+                 keep_gaps: int = 1000):
         self.component = component
         self.queue: queue.Queue = queue.Queue()
         self.handler = handler or (lambda ev, key: self.queue.put((ev, key)))
-        self.on_reject, self.on_gap = on_reject, on_gap
+        self.on_reject, self.on_gap, self.on_alert = on_reject, on_gap, on_alert
         self.tracker = tracker or SeqTracker()
         self.dedupe = dedupe
+        self.admission = admission or Admission()
         self.counters = Counters()
         self.dead_letters: collections.deque[DeadLetter] = collections.deque(maxlen=keep_dead_letters)
-        self.gaps: list[Gap] = []
+        self.keep_dead_letter_bytes = keep_dead_letter_bytes
+        self._dl_bytes = 0
+        self.gaps: collections.deque[Gap] = collections.deque(maxlen=keep_gaps)
+        self.alerts: collections.deque[Alert] = collections.deque(maxlen=100)
+        self._digests = _Lru(conflict_window)  # (stream, seq) -> hash of the accepted event
+        self._claims = _Lru(claims_window)  # (mission, interaction) -> detection source
+        self._alerted = _Lru(10_000)  # (reason, stream) -> monotonic time of the last alert
+        self.alert_every_s = alert_every_s
         self._lock = threading.Lock()
 
     def feed(self, payload: bytes, key: str) -> list[Event]:
         """Process one payload as if it arrived on `key`; returns the accepted events."""
+        return self.ingest(payload, key)[0]
+
+    def ingest(self, payload: bytes, key: str) -> tuple[list[Event], bool]:
+        """As `feed`, → (accepted events, whether the payload was rejected or dropped
+        whole or in part) so a recorder can keep only the prefix of what was rejected."""
+        parts = str(key).split("/")
+        ksrc = parts[3] if len(parts) == 4 else "?"
+        verdict = self.admission.admit(ksrc, len(payload))
+        if verdict is not None:
+            self.counters.add("dropped")
+            self.counters.add(f"dropped.{verdict}")
+            if verdict == "too_large":
+                self._reject(payload, key, SchemaError(
+                    f"payload of {len(payload)} bytes is over the limit of {self.admission.max_payload_bytes}",
+                    reason="too_large", field="payload", value=len(payload)))
+            return [], True
         try:
             k = parse_event_key(key)
             events = decode(payload, expect_kind=k.kind)
@@ -129,68 +399,118 @@ class Intake:
                                       reason="key_mismatch", field="source", value=e.source)
         except SchemaError as err:
             self._reject(payload, key, err)
-            return []
+            return [], True
         accepted: list[Event] = []
+        problems: list[tuple[Event, SchemaError]] = []
+        gaps: list[Gap] = []
         with self._lock:
             for e in events:
-                ok, gap = self.tracker.offer(stream_of(e), e.seq) if self.dedupe else (True, None)
+                if not self.dedupe:
+                    accepted.append(e)
+                    continue
+                stream = stream_of(e)
+                ok, gap, verdict = self.tracker.offer(stream, e.seq)
+                if verdict == "seq_jump":
+                    problems.append((e, SchemaError(
+                        f"seq jumps more than {self.tracker.max_jump} ahead of the stream (next {self.tracker.next_seq.get(stream)})",
+                        reason="seq_jump", field="seq", value=e.seq)))
+                    continue
                 if gap is not None:
                     g = Gap(mission_id=e.mission_id, source=self.component, observed_source=e.source,
                             observed_kind=e.KIND, expected_seq=gap[0], received_seq=gap[1])
+                    gaps.append(g)
                     self.gaps.append(g)
                     self.counters.add("gaps")
                     self.counters.add("missing", gap[1] - gap[0])
-                    if self.on_gap:
-                        self.on_gap(g)
-                if ok:
-                    accepted.append(e)
-                else:
-                    self.counters.add("duplicates")
+                digest = hash(e)
+                if not ok:
+                    before = self._digests.get((stream, e.seq))
+                    if before is not None and before != digest:
+                        problems.append((e, SchemaError(
+                            "the same (source, seq) again with a different event", reason="conflict", field="seq",
+                            value=e.seq)))
+                    else:
+                        self.counters.add("duplicates")
+                    continue
+                self._digests.put((stream, e.seq), digest)
+                if isinstance(e, Detection):
+                    claim = (e.mission_id, e.interaction_id)
+                    owner = self._claims.get(claim)
+                    if owner is not None and owner != e.source:
+                        problems.append((e, SchemaError(
+                            f"interaction {e.interaction_id} already has a detection from {owner}",
+                            reason="conflict", field="source", value=e.source)))
+                        continue
+                    self._claims.put(claim, e.source)
+                accepted.append(e)
+        for g in gaps:
+            if self.on_gap:
+                self.on_gap(g)
+        for e, err in problems:
+            if err.reason == "conflict":
+                self.counters.add("conflicts")
+            self._reject(payload, key, err)
+            self._alert(e.mission_id, stream_of(e), err)
         for e in accepted:
             self.counters.add(f"in.{e.KIND}")
             self.handler(e, key)
-        return accepted
+        return accepted, bool(problems)
 
     def wanted(self, stream: str, first: int, last: int) -> tuple[list[tuple[int, int]], int]:
         """What of ``first..last`` (a publisher's cache of `stream`) this intake has not accepted.
 
         → (ranges ``[(lo, hi), ...]`` to fetch, count of seqs still missing below ``first``
         that no cache holds any more). A stream never seen counts from ``expect_first``.
+        Nothing beyond the stream's seq window (`SeqTracker.horizon`) is ever wanted: a
+        cache claiming seq 2**62 is asked for nothing there.
         """
         with self._lock:
             nxt = self.tracker.next_seq.get(stream, self.tracker.expect_first)
-            miss = self.tracker.missing.get(stream) or set()
-            seqs = sorted(s for s in miss if first <= s <= last)
-            evicted = sum(1 for s in miss if s < first)
-        ranges: list[tuple[int, int]] = []
-        for s in seqs:
-            if ranges and s == ranges[-1][1] + 1:
-                ranges[-1] = (ranges[-1][0], s)
-            else:
-                ranges.append((s, s))
-        lo = max(nxt, first)
-        if lo <= last:
+            horizon = self.tracker.horizon(stream)
+            miss = self.tracker.missing.get(stream) or SeqRanges()
+            ranges = miss.clip(first, min(last, horizon))
+            evicted = miss.count_below(first)
+        lo, hi = max(nxt, first), min(last, horizon)
+        if lo <= hi:
             if ranges and ranges[-1][1] + 1 >= lo:
-                ranges[-1] = (ranges[-1][0], last)
+                ranges[-1] = (ranges[-1][0], hi)
             else:
-                ranges.append((lo, last))
-        if nxt < first:  # never seen nxt..first-1 and no cache has them
+                ranges.append((lo, hi))
+        if nxt < first <= horizon:  # never seen nxt..first-1 and no cache has them
             evicted += first - nxt
         return ranges, evicted
+
+    def _alert(self, mission_id: str, stream: str, err: SchemaError) -> None:
+        now = time.monotonic()
+        with self._lock:
+            last = self._alerted.get((err.reason, stream))
+            if last is not None and now - last < self.alert_every_s:
+                self.counters.add("alerts_suppressed")
+                return
+            self._alerted.put((err.reason, stream), now)
+        a = Alert(mission_id=mission_id, source=self.component, model_key="", alert_kind=err.reason,
+                  message=f"{stream}: {err}"[:1024], value=float(err.value) if isinstance(err.value, int) else None)
+        self.alerts.append(a)
+        self.counters.add(f"alerts.{err.reason}")
+        log.warning("integrity alert on %s: %s", stream, err)
+        if self.on_alert:
+            self.on_alert(a)
 
     def _reject(self, payload: bytes, key: str, err: SchemaError) -> None:
         self.counters.add(f"rejects.{err.reason}")
         self.counters.add("rejects")
-        parts = key.split("/")
-        mission = parts[1] if len(parts) > 1 else "unknown"
-        try:
-            check_id("mission_id", mission)
-        except SchemaError:
-            mission = "unknown"
-        dl = DeadLetter(mission_id=mission, source=self.component, key_expr=key[:1024], reason=err.reason,
-                        field_name=str(err.field), value=repr(err.value)[:256], message=str(err)[:1024],
-                        payload=bytes(payload))
-        self.dead_letters.append(dl)
+        parts = str(key).split("/")
+        if not self.admission.may_dead_letter(parts[3] if len(parts) == 4 else "?"):
+            self.counters.add("dead_letters_suppressed")
+            return
+        dl = dead_letter(payload, key, err, self.component)
+        with self._lock:
+            if len(self.dead_letters) == self.dead_letters.maxlen:
+                self._dl_bytes -= len(self.dead_letters[0].payload)
+            self.dead_letters.append(dl)
+            self._dl_bytes += len(dl.payload)
+            while self._dl_bytes > self.keep_dead_letter_bytes and self.dead_letters:
+                self._dl_bytes -= len(self.dead_letters.popleft().payload)
         log.info("rejected payload on %s: %s", key, err)
         if self.on_reject:
             self.on_reject(dl)

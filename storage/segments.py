@@ -43,14 +43,14 @@ import pyarrow.parquet as pq
 from imrisk.schemas.codec import arrow_schema, to_table
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import Event
-from imrisk.schemas.intake import SeqTracker
+from imrisk.schemas.intake import MAX_SEQ_JUMP, SeqTracker
 
 from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered, temp_path
 
 log = logging.getLogger("imrisk.storage.segments")
 
 __all__ = ["SegmentWriter", "write_segment", "read_segment", "conform", "recover", "Recovery", "remove_covered",
-           "maintenance_lock", "stored_streams", "StreamCoverage", "seed_tracker", "fsync_dir"]
+           "maintenance_lock", "stored_streams", "StreamCoverage", "seed_tracker", "check_store", "fsync_dir"]
 
 LOCK_NAME = ".maintenance.lock"
 
@@ -220,41 +220,84 @@ def recover(store: str | Path) -> Recovery:
 
 @dataclass(frozen=True)
 class StreamCoverage:
-    """What the store holds of one stream: every seq ≤ last_seq except `missing`."""
+    """What the store holds of one stream: every seq ≤ last_seq except the `missing`
+    ranges ``((lo, hi), ...)``, inclusive.
+
+    ``poisoned``: stored seq ranges beyond the stream's seq window (more than
+    `intake.MAX_SEQ_JUMP` past what precedes them, e.g. a forged seq 2**62 stored before
+    the window existed). They are not part of the stream's bookkeeping: ``last_seq`` and
+    ``missing`` describe the stream below them, so a recorder seeded from this store
+    keeps accepting the real stream and never tracks a gap of 10**18 seqs.
+    """
 
     stream: str
     last_seq: int
-    missing: frozenset[int]
+    missing: tuple[tuple[int, int], ...]
     count: int
+    poisoned: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def missing_count(self) -> int:
+        return sum(b - a + 1 for a, b in self.missing)
 
 
-def stored_streams(store: str | Path, mission_id: str | None = None) -> dict[str, StreamCoverage]:
-    """Per stream (``mission/kind/source``): highest stored seq and the seqs below it
-    that are not stored, from segment names alone (no file is opened)."""
+def stored_streams(store: str | Path, mission_id: str | None = None,
+                   max_jump: int = MAX_SEQ_JUMP) -> dict[str, StreamCoverage]:
+    """Per stream (``mission/kind/source``): highest stored seq and the seq ranges below
+    it that are not stored, from segment names alone (no file is opened). Memory is per
+    segment, never per missing seq."""
     ranges: dict[str, list[tuple[int, int]]] = {}
     for ref in list_segments(store, mission_id=mission_id):
         ranges.setdefault(ref.stream, []).append((ref.first_seq, ref.last_seq))
     out = {}
     for stream, rs in ranges.items():
         rs.sort()
-        missing: set[int] = set()
+        missing: list[tuple[int, int]] = []
+        poisoned: list[tuple[int, int]] = []
         nxt, count = 1, 0
         for a, b in rs:
+            if poisoned or a - nxt > max_jump:
+                poisoned.append((a, b))
+                continue
             if a > nxt:
-                missing.update(range(nxt, a))
+                missing.append((nxt, a - 1))
             count += max(0, b + 1 - max(a, nxt))
             nxt = max(nxt, b + 1)
-        out[stream] = StreamCoverage(stream, nxt - 1, frozenset(missing), count)
+        out[stream] = StreamCoverage(stream, nxt - 1, tuple(missing), count, tuple(poisoned))
     return out
 
 
 def seed_tracker(tracker: SeqTracker, store: str | Path, mission_id: str | None = None) -> dict[str, StreamCoverage]:
     """Seed an Intake's SeqTracker with what is stored, so a re-delivered or replayed
-    event already in the store is dropped as a duplicate and a missing one is accepted."""
-    cov = stored_streams(store, mission_id)
+    event already in the store is dropped as a duplicate and a missing one is accepted.
+    Poisoned ranges (see `StreamCoverage`) are left out and logged."""
+    cov = stored_streams(store, mission_id, tracker.max_jump)
     for c in cov.values():
-        tracker.seed(c.stream, c.last_seq, c.missing)
+        if c.last_seq >= 1 or c.missing:
+            tracker.seed(c.stream, c.last_seq, c.missing)
+        if c.poisoned:
+            log.warning("stream %s holds seqs beyond its seq window (%s): left out of its bookkeeping",
+                        c.stream, ", ".join(f"{a}..{b}" for a, b in c.poisoned[:3]))
     return cov
+
+
+def check_store(store: str | Path, mission_id: str | None = None, max_jump: int = MAX_SEQ_JUMP) -> dict:
+    """What `imrisk check` reports: per stream its coverage, and the problems found.
+
+    → ``{"streams": n, "events": n, "missing": n, "problems": [{"stream", "problem",
+    "ranges"}...]}`` with problem ``gap`` (seqs missing below the last one) or
+    ``poisoned`` (seqs stored beyond the stream's seq window). From names only."""
+    cov = stored_streams(store, mission_id, max_jump)
+    problems = []
+    for c in sorted(cov.values(), key=lambda c: c.stream):
+        if c.poisoned:
+            problems.append({"stream": c.stream, "problem": "poisoned", "ranges": [list(r) for r in c.poisoned[:10]],
+                             "segments": len(c.poisoned)})
+        if c.missing:
+            problems.append({"stream": c.stream, "problem": "gap", "ranges": [list(r) for r in c.missing[:10]],
+                             "missing": c.missing_count})
+    return {"streams": len(cov), "events": sum(c.count for c in cov.values()),
+            "missing": sum(c.missing_count for c in cov.values()), "problems": problems}
 
 
 # ----------------------------------------------------------------------------- writer

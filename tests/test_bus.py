@@ -26,8 +26,9 @@ PUBLISHER = textwrap.dedent("""
     for kind, ev in example_events().items():
         pubs[kind].put(ev)
     d = pubs["detection"]
-    d.put(example_events()["detection"])           # seq 2
-    d.next_seq = 2; d.put(example_events()["detection"])   # duplicate of 2
+    again = example_events()["detection"]
+    d.put(again)                                   # seq 2
+    d.next_seq = 2; d.put(again)                   # duplicate of 2 (the same event again)
     d.next_seq = 6; d.put(example_events()["detection"])   # skips 3..5
     time.sleep(0.5)
     bus.close()

@@ -128,7 +128,8 @@ def test_compaction_while_recording_under_load_never_leaves_a_reader_without_dat
             for i in range(1, per_source + 1, 4):  # ~1.5 s of load, 4 events per message
                 for (k, s), p in pubs.items():
                     first = 2 if (k, s) == ("detection", "cam-1") and i == 1 else i
-                    p.put([replace(ex[k], interaction_id=j) for j in range(first, i + 4)])
+                    off = SOURCES.index(s) * per_source  # one detection per interaction (others: conflicts)
+                    p.put([replace(ex[k], interaction_id=off + j) for j in range(first, i + 4)])
                 time.sleep(0.008)
             assert wait_until(lambda: rec.stats().get("stored", 0) == 4 * per_source, 30), rec.stats()
             time.sleep(3 * (policy.every_s + policy.grace_s))  # passes over the finished stream

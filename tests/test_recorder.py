@@ -28,10 +28,10 @@ def _wait(pred, timeout=10.0):
     return wait_until(pred, timeout)
 
 
-def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome")):
+def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome"), first_id=1):
     ex = example_events(mission)
     pubs = {k: bus.publisher(mission, k, source) for k in kinds}
-    for i in range(1, n + 1):
+    for i in range(first_id, first_id + n):
         for k in kinds:
             pubs[k].put(replace(ex[k], interaction_id=i))
     return pubs

@@ -9,7 +9,7 @@ import pyarrow as pa
 
 from imrisk.schemas import arrow_schema, encode
 from imrisk.schemas.codec import to_table
-from imrisk.schemas.intake import Intake
+from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, Admission, Intake
 from imrisk.schemas.testing import example_events
 
 N_PER_KIND = 300  # x 8 kinds x 5 mutation families ≈ 12,000 payloads
@@ -41,7 +41,7 @@ def _bad_value_payload(rng: random.Random, kind: str) -> bytes:
         col = pa.array([rng.choice(["", "a/b", "x*", "with space", "é", "a" * 65])], pa.string())
     else:
         name = "schema_version"
-        col = pa.array([rng.choice([0, 2, 99, 65535])], pa.uint16())
+        col = pa.array([rng.choice([0, 3, 99, 65535])], pa.uint16())
     i = table.schema.get_field_index(name)
     return _ipc(table.set_column(i, table.schema.field(i), col))
 
@@ -85,7 +85,7 @@ def _flipped(rng: random.Random, good: bytes) -> bytes:
 
 def test_fuzzed_payloads_are_rejected_with_typed_errors_and_counted():
     rng = random.Random(20261213)
-    intake = Intake(component="fuzz")
+    intake = Intake(component="fuzz", admission=Admission(dead_letter_burst=1e9))  # every reject kept
     accepted = []
     intake.handler = lambda ev, key: accepted.append(ev)
     fed = 0
@@ -129,9 +129,11 @@ def test_fuzzed_payloads_are_rejected_with_typed_errors_and_counted():
     assert c["rejects"] >= must_reject
     assert c["rejects"] < fed  # flips that stay valid (rare) are delivered, not rejected
     assert len(intake.dead_letters) == min(1000, c["rejects"])
-    # dead letters keep the payload whole and say why
+    # dead letters keep a bounded prefix of the payload, its length and hash, and say why
     dl = intake.dead_letters[-1]
     assert dl.reason and dl.message and isinstance(dl.payload, bytes)
+    assert len(dl.payload) <= DEAD_LETTER_PREFIX_BYTES and dl.payload_bytes >= len(dl.payload)
+    assert len(dl.payload_sha256) == 64
 
 
 def test_each_rejection_names_field_and_value():

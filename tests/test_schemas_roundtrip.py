@@ -97,7 +97,7 @@ def test_example_of_each_kind_roundtrips(kind):
 def test_schema_carries_kind_and_version_metadata():
     s = arrow_schema("detection")
     assert s.metadata[b"imrisk.kind"] == b"detection"
-    assert s.metadata[b"imrisk.schema_version"] == b"1"
+    assert s.metadata[b"imrisk.schema_version"] == b"2"
     assert s.names[:6] == ["source", "seq", "mission_id", "interaction_id", "t_ns", "schema_version"]
 
 
@@ -126,3 +126,22 @@ def test_encode_refuses_invalid_values_naming_the_field():
     with pytest.raises(SchemaError) as e:
         encode(replace(d, sigma=(math.nan, 0, 0, 0, 0, 0)))
     assert e.value.reason == "non_finite" and e.value.field == "sigma_x_m"
+
+
+def test_a_version_1_deadletter_still_decodes_with_its_whole_payload():
+    """v2 DeadLetters keep a payload prefix plus length and hash; a v1 one (whole payload,
+    no such columns) stays readable: the new fields read as None."""
+    import pyarrow as pa
+    from imrisk.schemas.codec import to_table
+    dl = example_events()["deadletter"]
+    v1 = arrow_schema("deadletter", 1)
+    assert "payload_bytes" not in v1.names and "payload_bytes" in arrow_schema("deadletter").names
+    t = to_table([dl]).select(v1.names).cast(v1)
+    t = t.set_column(t.schema.get_field_index("schema_version"), v1.field("schema_version"),
+                     pa.array([1], pa.uint16()))
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, v1) as w:
+        w.write_table(t)
+    got = decode_one(sink.getvalue().to_pybytes(), expect_kind="deadletter")
+    assert got.schema_version == 1 and got.payload == dl.payload
+    assert got.payload_bytes is None and got.payload_sha256 is None

@@ -65,7 +65,7 @@ def test_a_buffer_with_a_filled_gap_is_split_into_contiguous_named_runs(tmp_path
     refs = w.flush()
     assert sorted((r.first_seq, r.last_seq) for r in refs) == [(1, 3), (5, 6)]
     cov = stored_streams(tmp_path)["m-1/detection/cam-1"]
-    assert cov.last_seq == 6 and cov.missing == {4} and cov.count == 5
+    assert cov.last_seq == 6 and cov.missing == ((4, 4),) and cov.count == 5
 
 
 @pytest.mark.parametrize("stage", ["before_fsync", "before_rename"])

@@ -6,11 +6,14 @@
 1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
    accepted events are buffered per (kind, mission, source) and written as Parquet
    segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
-2. appends the raw bytes, as received (duplicates and rejects too), to the mission's
-   MCAP recording (`mcap_log`), log time = receive time;
-3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
-   under their own kinds with ``source`` = the bus component (seq continued from the
-   store across restarts).
+2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
+   recording (`mcap_log`), log time = receive time; of a rejected payload only its
+   first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
+   length and SHA-256), so a flood of big rejects costs the recording next to nothing;
+3. rejected payloads become `DeadLetter` events, seq gaps `Gap` events and integrity
+   violations (``seq_jump``, ``conflict``) `Alert` events too, stored under their own
+   kinds with ``source`` = the bus component (seq continued from the store across
+   restarts).
 
 Guarantees:
 
@@ -59,8 +62,8 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.errors import ImriskError, SchemaError
-from imrisk.schemas.events import DeadLetter, Event, Gap
-from imrisk.schemas.intake import Counters, Intake, SeqTracker
+from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
+from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
@@ -95,8 +98,10 @@ class Recorder:
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
-                 compaction: CompactionPolicy | None = None):
+                 compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
+                 admission: Admission | None = None):
         self.bus, self.store = bus, Path(store)
+        self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
@@ -134,15 +139,17 @@ class Recorder:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
         self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
-        tracker = SeqTracker()
+        tracker = SeqTracker(max_jump=self.max_seq_jump)
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():
             mission, kind, source = c.stream.split("/")
-            if source == self.component and kind in ("deadletter", "gap"):
+            if source == self.component and kind in ("deadletter", "gap", "alert"):
                 self._own_seq[(mission, kind)] = c.last_seq
+            if c.poisoned:
+                self.counters.add("poisoned_streams")
         self.counters.add("seeded_streams", len(coverage))
         self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
-                             on_gap=self._on_gap, tracker=tracker)
+                             on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
         if self.compaction is not None and self.compaction.every_s > 0:
@@ -224,9 +231,13 @@ class Recorder:
         """One payload received live or recovered: into the Intake and the raw recording."""
         self.counters.add("received")
         t_recv = time.time_ns()
-        accepted = self.intake.feed(payload, key)
+        accepted, rejected = self.intake.ingest(payload, key)
         if self.mcap_enabled:
-            self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
+            t_pub = accepted[0].t_ns if accepted else None
+            if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:
+                payload = payload[:DEAD_LETTER_PREFIX_BYTES]  # the DeadLetter holds its length and hash
+                self.counters.add("mcap.truncated_rejects")
+            self._record_raw(key, payload, t_recv, t_pub if t_pub is not None else _publish_time(payload))
         return accepted
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
@@ -263,6 +274,9 @@ class Recorder:
 
     def _on_gap(self, gap: Gap) -> None:
         self._own(gap)
+
+    def _on_alert(self, alert: Alert) -> None:
+        self._own(alert)
 
     # ------------------------------------------------------------------ flush
     def _stored(self, refs: list[SegmentRef]) -> None:
