@@ -83,6 +83,10 @@ command("compact", "merge a store's small Parquet segments (safe beside a runnin
         "imrisk.ops.cmd_compact:run")(_lazy("imrisk.ops.cmd_compact"))
 
 
+command("check", "check a store's seq coverage: gaps, and seqs stored beyond a stream's seq window",
+        "imrisk.ops.cmd_check:run")(_lazy("imrisk.ops.cmd_check"))
+
+
 command("replay", "replay a recorded mission to the bus or into a rerun .rrd", "imrisk.ops.cmd_replay:run")(_lazy("imrisk.ops.cmd_replay"))
 
 

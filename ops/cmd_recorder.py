@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mcap-chunk-kib", type=int, default=256, metavar="KIB", help="MCAP chunk size (bounds the raw-log loss on a kill)")
     parser.add_argument("--no-history", action="store_true", help="do not serve imrisk/<mission>/history/<kind>")
     parser.add_argument("--print-acks", action="store_true", help="print a JSON line per durable segment")
+    g = parser.add_argument_group("integrity (what an outsider controls is bounded)")
+    g.add_argument("--max-seq-jump", type=int, default=None, metavar="N",
+                   help="a stream's seq may move at most N ahead; beyond: a seq_jump DeadLetter + Alert (default 2**24)")
+    g.add_argument("--max-payload-bytes", type=int, default=None, metavar="N",
+                   help="payloads over N bytes are dropped unread and counted (default 4 MiB)")
     g = parser.add_argument_group("compaction (small segments merged while recording and at exit)")
     g.add_argument("--compact-every-s", type=float, default=30.0, metavar="S",
                    help="seconds between background passes (default 30; 0 = only at exit)")
@@ -80,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
     if args.mission is not None:
         check_id("--mission", args.mission)
     compaction = compaction_policy(args)
+    from imrisk.schemas.intake import MAX_SEQ_JUMP, Admission
+    for flag, value in (("--max-seq-jump", args.max_seq_jump), ("--max-payload-bytes", args.max_payload_bytes)):
+        if value is not None and value < 1:
+            raise ConfigError("must be >= 1", reason="bad_option", field=flag, value=value)
+    admission = Admission(max_payload_bytes=args.max_payload_bytes) if args.max_payload_bytes else None
     out_lock = threading.Lock()
 
     def emit(obj) -> None:
@@ -99,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
             rec = Recorder(bus, args.store, mission_id=args.mission, flush_events=args.flush_events,
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
-                           compaction=compaction)
+                           compaction=compaction, max_seq_jump=args.max_seq_jump or MAX_SEQ_JUMP,
+                           admission=admission)
             rec.start()
             from imrisk.schemas.transport.health import HealthPublisher
             health = HealthPublisher(bus, "recorder", rec.stats).start()

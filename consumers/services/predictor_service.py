@@ -69,7 +69,8 @@ class PredictorService:
     def start(self) -> "PredictorService":
         for kind in ("detection", "outcome"):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
-                                                       lambda ev, key: self._q.put(ev), recover=self.recover))
+                                                       lambda ev, key: self._q.put(ev), recover=self.recover,
+                                                       on_alert=self._integrity_alert))
         m = "*" if self.mission_id is None else self.mission_id
         self.bus.declare(self.bus.session.declare_queryable(f"{ROOT}/{m}/rank", self._on_rank))
         if self.history is not None:
@@ -130,6 +131,13 @@ class PredictorService:
                 log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
             self.last_event_ns = time.time_ns()
             self.lag_ms = max(0.0, (self.last_event_ns - ev.t_ns) / 1e6)
+
+    def _integrity_alert(self, alert) -> None:
+        """An input stream broke its integrity (``seq_jump``, ``conflict``): say so on the bus."""
+        try:
+            self._publish([alert])
+        except Exception:  # never kill zenoh's thread
+            log.exception("cannot publish %s alert", alert.alert_kind)
 
     def _publish(self, events: list[Event]) -> None:
         for ev in events:
