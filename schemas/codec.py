@@ -400,7 +400,14 @@ def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str
                           field="payload", value=None) from None
 
 
+_CONTINUATION = b"\xff\xff\xff\xff"  # every Arrow IPC stream message since format 0.15 starts with it
+
+
 def _decode(payload, expect_kind: str | None) -> list[Event]:
+    if not isinstance(payload, pa.Buffer) and bytes(payload[:4]) != _CONTINUATION:
+        # cheap refusal of junk (a flood of it must cost microseconds, not Arrow's parse)
+        raise SchemaError("not an Arrow IPC stream (no continuation marker)", reason="not_arrow", field="payload",
+                          value=bytes(payload[:16]))
     try:
         reader = pa.ipc.open_stream(pa.py_buffer(payload) if not isinstance(payload, pa.Buffer) else payload)
         schema = reader.schema

@@ -229,11 +229,10 @@ def dead_letter(payload: bytes, key: str, err: SchemaError, component: str) -> D
         check_id("mission_id", mission)
     except SchemaError:
         mission = "unknown"
-    data = bytes(payload)
     return DeadLetter(mission_id=mission, source=component, key_expr=str(key)[:1024], reason=err.reason,
                       field_name=str(err.field), value=repr(err.value)[:256], message=str(err)[:1024],
-                      payload=data[:DEAD_LETTER_PREFIX_BYTES], payload_bytes=len(data),
-                      payload_sha256=hashlib.sha256(data).hexdigest())
+                      payload=bytes(payload[:DEAD_LETTER_PREFIX_BYTES]), payload_bytes=len(payload),
+                      payload_sha256=hashlib.sha256(payload).hexdigest())
 
 
 class _Bucket:
@@ -258,9 +257,9 @@ class Admission:
     At most ``max_sources`` buckets are kept (the least recently used is forgotten).
     """
 
-    def __init__(self, *, max_payload_bytes: int = 4 * 1024 * 1024, bytes_per_s: float = 64 * 1024 * 1024,
-                 burst_bytes: float = 128 * 1024 * 1024, dead_letters_per_s: float = 20.0,
-                 dead_letter_burst: float = 200.0, max_sources: int = 10_000,
+    def __init__(self, *, max_payload_bytes: int = 4 * 1024 * 1024, bytes_per_s: float = 8 * 1024 * 1024,
+                 burst_bytes: float = 32 * 1024 * 1024, dead_letters_per_s: float = 10.0,
+                 dead_letter_burst: float = 50.0, max_sources: int = 10_000,
                  clock: Callable[[], float] = time.monotonic):
         for name, v in (("max_payload_bytes", max_payload_bytes), ("bytes_per_s", bytes_per_s),
                         ("burst_bytes", burst_bytes), ("dead_letters_per_s", dead_letters_per_s),
@@ -376,15 +375,28 @@ class Intake:
         """Process one payload as if it arrived on `key`; returns the accepted events."""
         return self.ingest(payload, key)[0]
 
-    def ingest(self, payload: bytes, key: str) -> tuple[list[Event], bool]:
-        """As `feed`, → (accepted events, whether the payload was rejected or dropped
-        whole or in part) so a recorder can keep only the prefix of what was rejected."""
+    def admit(self, key: str, nbytes: int) -> str | None:
+        """The door alone (`Admission`), for a receive callback to call with the payload's
+        length before copying it: None = admitted (then `ingest(..., admitted=True)`),
+        else the reason, counted under ``dropped.<reason>``. An ``over_rate`` payload
+        needs nothing more; a ``too_large`` one should still be passed to `ingest` (it
+        dead-letters its prefix)."""
         parts = str(key).split("/")
-        ksrc = parts[3] if len(parts) == 4 else "?"
-        verdict = self.admission.admit(ksrc, len(payload))
+        verdict = self.admission.admit(parts[3] if len(parts) == 4 else "?", nbytes)
         if verdict is not None:
             self.counters.add("dropped")
             self.counters.add(f"dropped.{verdict}")
+        return verdict
+
+    def ingest(self, payload: bytes, key: str, *, admitted: bool = False) -> tuple[list[Event], bool]:
+        """As `feed`, → (accepted events, whether the payload was rejected or dropped
+        whole or in part) so a recorder can keep only the prefix of what was rejected.
+        ``admitted``: `admit` already let it in."""
+        if admitted:  # counted by `admit` already
+            verdict = "too_large" if len(payload) > self.admission.max_payload_bytes else None
+        else:
+            verdict = self.admit(key, len(payload))
+        if verdict is not None:
             if verdict == "too_large":
                 self._reject(payload, key, SchemaError(
                     f"payload of {len(payload)} bytes is over the limit of {self.admission.max_payload_bytes}",

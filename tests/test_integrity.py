@@ -159,7 +159,8 @@ def test_dead_letters_per_source_are_rate_limited_and_the_rest_only_counted():
 
 
 def test_the_in_memory_dead_letter_list_is_bounded_in_bytes():
-    it, _ = _intake(admission=Admission(dead_letter_burst=1e9), keep_dead_letter_bytes=10 * DEAD_LETTER_PREFIX_BYTES)
+    it, _ = _intake(admission=Admission(dead_letter_burst=1e9, burst_bytes=1e12),
+                    keep_dead_letter_bytes=10 * DEAD_LETTER_PREFIX_BYTES)
     for i in range(100):
         it.feed(bytes([i]) * (1024 * 1024), KEY)
     assert sum(len(d.payload) for d in it.dead_letters) <= 10 * DEAD_LETTER_PREFIX_BYTES

@@ -49,7 +49,7 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
     with Recorder(a, tmp_path, flush_events=10_000, flush_ms=60_000) as rec:
         time.sleep(0.5)
         _publish(b, 25)
-        _publish(b, 5, source="cam-0")
+        _publish(b, 5, source="cam-0", first_id=100)  # one detection per interaction
         assert _wait(lambda: rec.writer.pending() == 60)
         assert list_segments(tmp_path) == []  # nothing written yet: history must flush first
         got = fetch_history(b, "m-1", "detection", timeout_s=5)

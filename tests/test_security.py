@@ -17,6 +17,7 @@ import re
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -160,7 +161,8 @@ def test_identities_without_the_right_cannot_publish_detections_or_outcomes(depl
         ves.publisher(M, "detection", "vessel-1").put(ev["detection"])
         ves.publisher(M, "outcome", "vessel-1").put(ev["outcome"])
         pred.publisher(M, "outcome", "pred-1").put(ev["outcome"])
-        pred.publisher(M, "detection", "pred-1").put(ev["detection"])
+        pred.publisher(M, "detection", "pred-1").put(replace(ev["detection"], interaction_id=99))  # (its own
+        # subscribers see it in-session: another interaction, or perc-1's would be a conflict there)
         perc.publisher(M, "outcome", "perc-1").put(ev["outcome"])
         sim.publisher(M, "detection", "sim-1").put(ev["detection"])
         sim.publisher(M, "prediction", "sim-1").put(ev["prediction"])

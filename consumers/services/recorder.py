@@ -125,6 +125,7 @@ class Recorder:
         self._dirty: set[tuple[str, str]] = set()  # (kind, mission) partitions written to
         self._dirty_lock = threading.Lock()
         self._sub = None
+        self._drain = None
         self._started = self._closed = False
         # samples zenoh still delivers after undeclare (measured: hundreds under load) must
         # not be accepted after the final flush: close stops accepting, then waits for the
@@ -157,7 +158,9 @@ class Recorder:
             self._compactor.start()
         if self.serve_history:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
-        self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
+        from imrisk.schemas.transport.bus import receive
+        sub, self._drain = receive(self.bus.session, mission_events(self.mission_id), self._on_sample, name="recorder")
+        self._sub = self.bus.declare(sub)
         if self.recover:
             from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
@@ -176,6 +179,8 @@ class Recorder:
                     (thing.close if hasattr(thing, "close") else thing.undeclare)()
             except Exception:
                 pass
+        if self._drain is not None:
+            self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
         with self._gate:
             self._accepting = False
             if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
@@ -222,16 +227,20 @@ class Recorder:
     def _record_sample(self, sample) -> None:
         key = str(sample.key_expr)
         try:
-            self._ingest(sample.payload.to_bytes(), key)
+            if self.intake.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy, counted
+                return
+            self._ingest(sample.payload.to_bytes(), key, admitted=True)
         except Exception:  # never kill zenoh's thread
             log.exception("recording %s failed", key)
             self.counters.add("errors")
 
-    def _ingest(self, payload: bytes, key: str) -> list[Event]:
+    def _ingest(self, payload: bytes, key: str, admitted: bool = False) -> list[Event]:
         """One payload received live or recovered: into the Intake and the raw recording."""
         self.counters.add("received")
         t_recv = time.time_ns()
-        accepted, rejected = self.intake.ingest(payload, key)
+        if not admitted and self.intake.admit(key, len(payload)) == "over_rate":
+            return []
+        accepted, rejected = self.intake.ingest(payload, key, admitted=True)
         if self.mcap_enabled:
             t_pub = accepted[0].t_ns if accepted else None
             if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:

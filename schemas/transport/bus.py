@@ -21,8 +21,10 @@ Guarantees and limits:
   head of each stream and fetches whatever its seq bookkeeping says it has not seen.
   So an event published while a subscriber was down, or lost while a router
   restarted, still arrives exactly once, as long as its publisher is alive and has it.
-- Handlers run on zenoh's threads; `EventSubscriber` can also feed a `queue.Queue` so a
-  consumer folds events on one thread. `close()` undeclares everything (no hang at exit).
+- Handlers run on one receive thread per subscriber, fed by a bounded channel
+  (`receive`): a slow handler makes zenoh wait instead of buffering samples without
+  bound. `EventSubscriber` can also feed a `queue.Queue` so a consumer folds events on
+  one thread. `close()` undeclares everything (no hang at exit).
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ from imrisk.schemas.keys import cache_key, check_id, event_key
 
 log = logging.getLogger("imrisk.bus")
 
-__all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK"]
+__all__ = ["BusConfig", "Bus", "EventPublisher", "EventSubscriber", "SeqTracker", "Counters", "incarnation_id", "LOOPBACK",
+           "receive", "RECEIVE_QUEUE"]
 
 LOOPBACK = "tcp/127.0.0.1:7447"
 CACHE_BYTES = 64 * 1024 * 1024  # per stream
@@ -267,7 +270,7 @@ class EventSubscriber(Intake):
                  recover: bool = False, recover_interval_s: float = 1.0, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr = bus, key_expr
-        self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
+        self._sub, self._drain = receive(bus.session, key_expr, self._on_sample, name=f"sub {key_expr}")
         self.recovery = None
         if recover:
             from imrisk.schemas.transport.recovery import Recovery
@@ -276,7 +279,9 @@ class EventSubscriber(Intake):
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         try:
-            self.feed(sample.payload.to_bytes(), key)
+            if self.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy
+                return
+            self.ingest(sample.payload.to_bytes(), key, admitted=True)
         except Exception:  # a handler bug must not kill zenoh's thread silently
             log.exception("handler failed for %s", key)
             self.counters.add("handler_errors")
@@ -288,6 +293,39 @@ class EventSubscriber(Intake):
             self._sub.undeclare()
         except Exception:
             pass
+        self._drain.join(timeout=10)
+
+
+#: Samples a subscriber's channel holds before zenoh's receive path waits for it.
+RECEIVE_QUEUE = 32
+
+
+def receive(session: zenoh.Session, key_expr: str, on_sample: Callable[[zenoh.Sample], None], *,
+            capacity: int = RECEIVE_QUEUE, name: str = "receive"):
+    """Declare a subscriber whose samples go through a bounded FIFO channel to one thread
+    of ours calling ``on_sample`` → (subscriber, thread). The thread ends once the
+    subscriber is undeclared and its channel drained.
+
+    Why not a Python callback on zenoh's thread: measured (1.10, a router session, two
+    subscribers, three busy Python threads, 800 × 1 MiB puts) a callback waiting for the
+    GIL let zenoh buffer about 280 MiB of samples; this channel holds at most
+    ``capacity`` samples (+30 MiB) and, when full, makes zenoh wait, so a BLOCK publisher
+    slows down (nothing is lost) and a DROP publisher's excess is dropped at its end.
+    """
+    sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+
+    def drain() -> None:
+        try:
+            for sample in sub:
+                try:
+                    on_sample(sample)
+                except Exception:  # one bad sample must not end the subscription
+                    log.exception("%s: handling a sample failed", name)
+        except Exception:  # the session closed under us
+            log.debug("%s: channel closed", name, exc_info=True)
+    t = threading.Thread(target=drain, name=name[:15], daemon=True)
+    t.start()
+    return sub, t
 
 
 class Bus:
