@@ -38,11 +38,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from imrisk.schemas.transport.bus import BusConfig
+from imrisk.producers.worker import WORKER_TOKEN, run_key
 from imrisk.schemas.errors import BusError
+from imrisk.schemas.keys import (cache_key, health_key, history_key, history_token, mission_events, rank_key,
+                                 source_pattern)
+from imrisk.schemas.transport.bus import BusConfig
 
 __all__ = [
-    "ROLES", "Grant", "Identity", "RouterSpec", "TOPOLOGIES", "acl_config", "router_config", "client_config",
+    "ROLES", "Grant", "Identity", "grants_for", "default_identities", "RouterSpec", "TOPOLOGIES", "acl_config", "router_config", "client_config",
     "client_dict", "write_json5", "write_dictionary", "render_topology", "render_secure", "main",
 ]
 
@@ -53,24 +56,37 @@ ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declar
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
 
 
-def _kinds(*kinds: str) -> tuple[str, ...]:
-    return tuple(f"imrisk/*/{k}/*" for k in kinds)
+ME = "{me}"  # stands for each user name of an identity in the role templates below
 
 
-HEALTH = ("imrisk/@health/*",)
+def _own(me: str) -> tuple[str, str]:
+    """The source chunks an identity with user name `me` may publish under: ``me`` and
+    ``me-<anything>`` (its incarnations, `bus.incarnation_id`)."""
+    return (me, f"{me}-$*")
 
 
-def _caches(*kinds: str) -> tuple[str, ...]:
-    """A publisher's cache of its recent payloads (schemas.recovery): served by whoever publishes the kind."""
-    return tuple(f"imrisk/@cache/*/{k}/*" for k in kinds)
+def _events(*kinds: str, source: str = "*") -> tuple[str, ...]:
+    return tuple(source_pattern(k, source) for k in kinds)
 
 
-HISTORY_TOKEN = ("imrisk/@history/*/*",)
-SIM_RUN = ("imrisk/@sim/*/run",)
-SIM_TOKEN = ("imrisk/@sim/*",)
-HISTORY = ("imrisk/*/history/*",)
-RANK = ("imrisk/*/rank",)
-ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")  # `**` does not match `@` chunks
+def _caches(*kinds: str, source: str = "*") -> tuple[str, ...]:
+    """A publisher's cache of its recent payloads (transport.recovery)."""
+    return tuple(cache_key(k) for k in _events(*kinds, source=source))
+
+
+def _histories(*kinds: str) -> tuple[str, ...]:
+    return tuple(history_key(None, k) for k in kinds)
+
+
+HEALTH = (health_key(None),)
+ALIVE = ("imrisk/@alive/*",)
+HISTORY_TOKEN = (history_token(None, "x").rsplit("/", 2)[0] + "/*/*",)  # imrisk/@history/*/*
+SIM_TOKEN = (WORKER_TOKEN,)
+RANK = (rank_key(None),)
+ALL_EVENTS = (mission_events(None, None),)
+ALL_CACHES = (cache_key(mission_events(None, None)),)
+ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**",
+          "imrisk/@alive/**")  # `**` does not match `@` chunks
 
 
 @dataclass(frozen=True)
@@ -78,7 +94,8 @@ class Grant:
     """Allow `messages` on `key_exprs` in `flow` (as seen by the router enforcing it).
 
     ingress = what the identity sends into the router (its puts, its declarations, its
-    queries, its replies); egress = what the router forwards to it.
+    queries, its replies); egress = what the router forwards to it. ``{me}`` in a key
+    expression is replaced by each user name of the identity (`grants_for`).
     """
 
     messages: tuple[str, ...]
@@ -95,6 +112,17 @@ def _publish(*keys: str) -> list[Grant]:
     return [Grant(("put",), "ingress", keys), Grant(("declare_subscriber",), "egress", ROUTED)]
 
 
+def _publish_own(*kinds: str) -> list[Grant]:
+    """Put `kinds` only under the identity's own sources, and serve their caches: the
+    queryable and its replies are pinned to its own cache keys; the queries it is
+    forwarded may be wide (``imrisk/@cache/*/*/*?head`` of a recorder): a query carries no
+    data, and ACL checks a forwarded query's key by inclusion in the grant."""
+    own = tuple(k for src in _own(ME) for k in _events(*kinds, source=src))
+    own_caches = tuple(cache_key(k) for k in own)
+    return _publish(*own) + [Grant(("declare_queryable", "reply"), "ingress", own_caches),
+                             Grant(("query",), "egress", ALL_CACHES)]
+
+
 def _subscribe(*keys: str) -> list[Grant]:
     return [Grant(("declare_subscriber",), "ingress", keys), Grant(("put",), "egress", keys)]
 
@@ -104,58 +132,110 @@ def _serve(*keys: str) -> list[Grant]:
             Grant(("reply",), "ingress", keys)]
 
 
-def _ask(*keys: str) -> list[Grant]:
-    # as for publishers: a querier learns where queryables are from declare_queryable
-    return [Grant(("query",), "ingress", keys), Grant(("reply",), "egress", keys),
+def _ask(*keys: str, replies: tuple[str, ...] = ()) -> list[Grant]:
+    # as for publishers: a querier learns where queryables are from declare_queryable.
+    # `replies`: reply keys other than the query's (history answers on the event keys)
+    return [Grant(("query",), "ingress", keys), Grant(("reply",), "egress", keys + replies),
             Grant(("declare_queryable",), "egress", ROUTED)]
 
 
-# role -> what it may do. Everything not granted is denied (default_permission "deny").
-# Every publisher also serves its cache of what it sent (`_caches` of its kinds), and every
-# subscriber may ask the caches of what it may read: recovery never widens who sees what.
+def _read(*kinds: str) -> list[Grant]:
+    """Subscribe to `kinds` and fetch what was missed from the publishers' caches."""
+    return _subscribe(*_events(*kinds)) + _ask(*_caches(*kinds))
+
+
+def _history(*kinds: str) -> list[Grant]:
+    """Ask the recorder's history of `kinds`; its replies come on the event keys."""
+    return _ask(*_histories(*kinds), replies=_events(*kinds)) + [
+        Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", HISTORY_TOKEN),
+        Grant(("liveliness_token", "reply"), "egress", HISTORY_TOKEN)]
+
+
+def _health() -> list[Grant]:
+    return _publish(*HEALTH) + [Grant(("liveliness_token",), "ingress", ALIVE)]
+
+
+# role -> what it may do (templates: {me} = each of the identity's user names). Everything
+# not granted is denied (default_permission "deny"). Every publisher serves the cache of
+# what it sent, under its own sources only; every reader may ask the caches of what it may
+# read: recovery never widens who sees what.
 ROLES: dict[str, list[Grant]] = {
-    # perception producers: Detections and their health, nothing else
-    "perception": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH),
-    # simulation / evaluation workers: Outcomes + Trajectories, answer tasks, announce liveliness
-    "sim": _publish(*_kinds("outcome", "trajectory")) + _serve(*_caches("outcome", "trajectory")) + _publish(*HEALTH)
-           + _serve(*SIM_RUN) + [Grant(("liveliness_token",), "ingress", SIM_TOKEN)],
-    # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks, catches up
-    "predictor": _subscribe(*_kinds("detection", "outcome")) + _ask(*_caches("detection", "outcome"))
-                 + _publish(*_kinds("prediction", "metrics", "alert")) + _serve(*_caches("prediction", "metrics", "alert"))
-                 + _publish(*HEALTH) + _serve(*RANK) + _ask(*HISTORY)
-                 + [Grant(("liveliness_query",), "ingress", HISTORY_TOKEN),
-                    Grant(("liveliness_token", "reply"), "egress", HISTORY_TOKEN)],
-    # the recorder: reads every event, serves history
-    "recorder": _subscribe("imrisk/*/*/*") + _ask("imrisk/@cache/*/*/*") + _publish(*HEALTH) + _serve(*HISTORY)
-                + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
-    # the mission driver: publishes detections, hands tasks to workers, follows predictions
-    "mission": _publish(*_kinds("detection")) + _serve(*_caches("detection")) + _publish(*HEALTH) + _ask(*SIM_RUN)
-               + _subscribe(*_kinds("prediction")) + _ask(*_caches("prediction"))
+    # perception producers: Detections under their own sources, and their health
+    "perception": _publish_own("detection") + _health(),
+    # a simulation / evaluation worker: its own Outcome + Trajectory streams, its own task
+    # queryable and liveliness token
+    "sim": _publish_own("outcome", "trajectory") + _health()
+           + _serve(*(run_key(w) for w in _own(ME)))
+           + [Grant(("liveliness_token",), "ingress", tuple(WORKER_TOKEN.replace("*", w) for w in _own(ME)))],
+    # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
+    # rebuilds from history
+    "predictor": _read("detection", "outcome") + _publish_own("prediction", "metrics", "alert") + _health()
+                 + _serve(*RANK) + _history("prediction", "detection", "outcome"),
+    # the recorder: reads every event (live and from every cache), serves history (its
+    # replies are on the event keys)
+    "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health()
+                + [Grant(("declare_queryable",), "ingress", (history_key(None),)),
+                   Grant(("query",), "egress", (history_key(None),)),
+                   Grant(("reply",), "ingress", (history_key(None),) + ALL_EVENTS),
+                   Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
+    # the mission driver: publishes detections (its own sources), hands tasks to workers,
+    # follows predictions and metrics, finds workers, reads history (`--resume`)
+    "mission": _publish_own("detection") + _health() + _ask(run_key("*"))
+               + _read("prediction", "metrics", "outcome")
+               + _history("detection", "outcome", "prediction")
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),
                   Grant(("liveliness_token", "reply"), "egress", SIM_TOKEN)],
-    # vessel systems: subscribe to predictions and query history, and nothing else
-    "vessel": _subscribe(*_kinds("prediction")) + _ask(*_caches("prediction")) + _ask(*HISTORY),
+    # vessel systems and operators: predictions (live, missed, history), alerts, metrics
+    # and health; nothing else
+    "vessel": _read("prediction", "alert", "metrics") + _history("prediction") + _subscribe(*HEALTH),
     # router-to-router links: everything under imrisk/ both ways (each router enforces its own edge)
     "routers": [Grant(ALL_MESSAGES, "ingress", ROUTED), Grant(ALL_MESSAGES, "egress", ROUTED)],
 }
 
 
+def grants_for(role: str, username: str) -> list[Grant]:
+    """The role's grants for one user name (``{me}`` replaced)."""
+    return [Grant(g.messages, g.flow, tuple(k.replace(ME, username) for k in g.key_exprs)) for g in ROLES[role]]
+
+
 @dataclass(frozen=True)
 class Identity:
-    """Who a role is: usrpwd user names and (with mTLS) certificate common names."""
+    """Who a role is: usrpwd user names; with mTLS each user must also present a
+    certificate whose common name is that same name (`acl_config`).
+
+    A user name is the prefix of every source it may publish under (``name`` and
+    ``name-*``): give each perception host and each sim worker its own name (``sim1``,
+    ``sim2``) and no name may be another's prefix followed by ``-``.
+    ``sources``: more source chunks it may publish under (zenoh patterns), e.g. the
+    mission driver's default ``perception-1``.
+    """
 
     role: str
     usernames: tuple[str, ...]
+    sources: tuple[str, ...] = ()
 
 
-def default_identities(routers: Iterable[str] = ()) -> list[Identity]:
-    ids = [Identity(r, (r,)) for r in ROLES if r != "routers"]
-    ids[[i.role for i in ids].index("sim")] = Identity("sim", ("sim", "evaluation"))
+def default_identities(routers: Iterable[str] = (), users: Sequence[str] | None = None) -> list[Identity]:
+    """One identity per role (user name = role), sim workers ``sim`` and ``evaluation``
+    (and every ``sim<N>`` in `users`), the mission driver also as ``perception-1``."""
+    users = list(users or [])
+    ids = []
+    for r in ROLES:
+        if r == "routers":
+            continue
+        names = (r,) + tuple(u for u in users if r == "sim" and u.startswith("sim") and u[3:].isdigit())
+        if r == "sim":
+            names += ("evaluation",)
+        ids.append(Identity(r, names, ("perception-1",) if r == "mission" else ()))
     return ids + [Identity("routers", tuple(routers))] if routers else ids
 
 
-def acl_config(identities: Sequence[Identity], router_names: Sequence[str] = ()) -> dict:
-    """The `access_control` section: default deny, one allow rule per (role, grant)."""
+def acl_config(identities: Sequence[Identity], router_names: Sequence[str] = (), *, mtls: bool = True) -> dict:
+    """The `access_control` section: default deny; per identity and user name its role's
+    rules with ``{me}`` = that name, for the subject "that user name *and* (with
+    ``mtls``) a certificate of that common name". zenoh matches a subject only when every
+    attribute it lists matches, so a valid certificate of one identity with another's
+    user and password matches no subject: that session is denied everything."""
     rules, subjects, policies = [], [], []
     by_role = {i.role: i for i in identities}
     if router_names:
@@ -163,20 +243,39 @@ def acl_config(identities: Sequence[Identity], router_names: Sequence[str] = ())
     for role, ident in by_role.items():
         if role not in ROLES:
             raise BusError(f"roles are {', '.join(ROLES)}", reason="bad_config", field="role", value=role)
-        if not ident.usernames:
-            continue
-        ids = []
-        for n, g in enumerate(ROLES[role]):
-            rid = f"{role}-{n}"
-            rules.append({"id": rid, "messages": list(g.messages), "flows": [g.flow],
-                          "permission": "allow", "key_exprs": list(g.key_exprs)})
-            ids.append(rid)
-        subjects.append({"id": role, "usernames": list(ident.usernames)})
-        subj = [role]
-        if role == "routers":  # the connecting side knows the listener only by its certificate
+        if role == "routers":
+            if not ident.usernames:
+                continue
+            ids = []
+            for n, g in enumerate(ROLES[role]):
+                rules.append({"id": f"routers-{n}", "messages": list(g.messages), "flows": [g.flow],
+                              "permission": "allow", "key_exprs": list(g.key_exprs)})
+                ids.append(f"routers-{n}")
+            # the listening side knows a dialling router by its usrpwd name, the dialling
+            # side knows the listener by its certificate
+            subjects.append({"id": "routers", "usernames": list(ident.usernames)})
             subjects.append({"id": "routers-by-cert", "cert_common_names": list(ident.usernames)})
-            subj.append("routers-by-cert")
-        policies.append({"id": role, "rules": ids, "subjects": subj})
+            policies.append({"id": "routers", "rules": ids, "subjects": ["routers", "routers-by-cert"]})
+            continue
+        for user in ident.usernames:
+            ids = []
+            grants = grants_for(role, user)
+            own_puts = [k for g in ROLES[role] if "put" in g.messages and g.flow == "ingress"
+                        for k in g.key_exprs if k.endswith("/" + ME)]
+            extra = tuple(k[: -len(ME)] + src for src in ident.sources for k in own_puts)
+            if extra:
+                grants += _publish(*extra) + [Grant(("declare_queryable", "reply"), "ingress",
+                                                    tuple(cache_key(k) for k in extra))]
+            for n, g in enumerate(grants):
+                rid = f"{role}-{user}-{n}"
+                rules.append({"id": rid, "messages": list(g.messages), "flows": [g.flow],
+                              "permission": "allow", "key_exprs": list(g.key_exprs)})
+                ids.append(rid)
+            subj = {"id": f"{role}-{user}", "usernames": [user]}
+            if mtls:
+                subj["cert_common_names"] = [user]
+            subjects.append(subj)
+            policies.append({"id": f"{role}-{user}", "rules": ids, "subjects": [subj["id"]]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -221,7 +320,7 @@ def router_config(name: str, *, listen: Sequence[str], connect: Sequence[str] = 
             usrpwd |= {"user": name, "password": password}
         cfg.setdefault("transport", {})["auth"] = {"usrpwd": usrpwd}
     if identities is not None:
-        cfg["access_control"] = acl_config(identities, router_names)
+        cfg["access_control"] = acl_config(identities, router_names, mtls=mtls and certs is not None)
     return cfg
 
 
@@ -328,8 +427,8 @@ def render_topology(topology: str, out: Path | str, *, ports: Mapping[str, int] 
             r.name, listen=[ep[r.name]], connect=[ep[d] for d in r.dials],
             certs=sec.get("certs"), dictionary_file=sec.get("dictionary"),
             password=(sec.get("passwords") or {}).get(r.name) if sec else None,
-            identities=default_identities() if sec else None, router_names=names if sec else (),
-            mtls=sec.get("mtls", True))
+            identities=default_identities(users=list(sec.get("client_users") or ())) if sec else None,
+            router_names=names if sec else (), mtls=sec.get("mtls", True))
         dials = f", dials {', '.join(r.dials)}" if r.dials else ""
         files[r.name] = write_json5(out / f"{r.name}.json5", cfg, f"zenoh router {r.name!r} on {ep[r.name]}{dials}.\n"
                                     f"Start: imrisk router --zenoh-config {r.name}.json5 --listen {ep[r.name]}")

@@ -27,7 +27,7 @@ _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 __all__ = [
     "parse_history_query",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
-    "mission_events", "all_events", "history_key", "rank_key", "health_key", "CACHE_ROOT", "cache_key",
+    "mission_events", "all_events", "history_key", "rank_key", "source_pattern", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
 ]
 
@@ -85,8 +85,17 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
 
 
-def rank_key(mission_id: str) -> str:
-    return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+def rank_key(mission_id: str | None) -> str:
+    """``imrisk/<mission>/rank`` (None: ``imrisk/*/rank``, every mission's)."""
+    return f"{ROOT}/{'*' if mission_id is None else check_id('mission_id', mission_id)}/rank"
+
+
+def source_pattern(kind: str | None, source: str = "*", mission_id: str | None = None) -> str:
+    """``imrisk/<mission|*>/<kind|*>/<source>`` where `source` may be a zenoh pattern
+    chunk (``*``, ``perception-$*``): the key space of one identity's streams (ACL)."""
+    if "/" in source or "**" in source or not source:
+        raise SchemaError("one key chunk (may hold * or $*)", reason="bad_key", field="source", value=source)
+    return mission_events(mission_id, kind)[:-1] + source
 
 
 def health_key(component: str | None = None) -> str:

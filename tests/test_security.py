@@ -160,37 +160,37 @@ def test_identities_without_the_right_cannot_publish_detections_or_outcomes(depl
         # forbidden: sent first, and each publisher gets no error (zenoh does not tell it)
         ves.publisher(M, "detection", "vessel-1").put(ev["detection"])
         ves.publisher(M, "outcome", "vessel-1").put(ev["outcome"])
-        pred.publisher(M, "outcome", "pred-1").put(ev["outcome"])
-        pred.publisher(M, "detection", "pred-1").put(replace(ev["detection"], interaction_id=99))  # (its own
+        pred.publisher(M, "outcome", "predictor-1").put(ev["outcome"])
+        pred.publisher(M, "detection", "predictor-1").put(replace(ev["detection"], interaction_id=99))  # (its own
         # subscribers see it in-session: another interaction, or perc-1's would be a conflict there)
-        perc.publisher(M, "outcome", "perc-1").put(ev["outcome"])
+        perc.publisher(M, "outcome", "perception-1").put(ev["outcome"])
         sim.publisher(M, "detection", "sim-1").put(ev["detection"])
         sim.publisher(M, "prediction", "sim-1").put(ev["prediction"])
         # allowed, after them on the same router
-        perc.publisher(M, "detection", "perc-1").put(ev["detection"])
+        perc.publisher(M, "detection", "perception-1").put(ev["detection"])
         sim.publisher(M, "outcome", "sim-1").put(ev["outcome"])
         sim.publisher(M, "trajectory", "sim-1").put(ev["trajectory"])
-        pred.publisher(M, "prediction", "pred-1").put(ev["prediction"])
+        pred.publisher(M, "prediction", "predictor-1").put(ev["prediction"])
         assert _wait(lambda: len(seen) >= 4 and len(pred_in) >= 2), (seen, pred_in)
         time.sleep(0.5)
     # (its own puts reach its own subscribers inside its session, router or not)
-    assert sorted(k for k in pred_in if not k.endswith("/pred-1")) == [f"imrisk/{M}/detection/perc-1",
+    assert sorted(k for k in pred_in if not k.endswith("/predictor-1")) == [f"imrisk/{M}/detection/perception-1",
                                                                        f"imrisk/{M}/outcome/sim-1"]
     decisions = [x for x in _acl_decisions(d["log"]) if f"/{M}/" in x[2]]
-    assert sorted(seen) == sorted([f"imrisk/{M}/detection/perc-1", f"imrisk/{M}/outcome/sim-1",
-                                   f"imrisk/{M}/trajectory/sim-1", f"imrisk/{M}/prediction/pred-1"])
+    assert sorted(seen) == sorted([f"imrisk/{M}/detection/perception-1", f"imrisk/{M}/outcome/sim-1",
+                                   f"imrisk/{M}/trajectory/sim-1", f"imrisk/{M}/prediction/predictor-1"])
     # the refused puts did reach the router and were dropped there
     vessel = {x for x in decisions if x[0] == zid["vessel"]}
     assert sorted(x for x in decisions if x[0] != zid["vessel"]) == sorted([
-        (zid["predictor"], "unauthorized", f"imrisk/{M}/outcome/pred-1"),
-        (zid["predictor"], "unauthorized", f"imrisk/{M}/detection/pred-1"),
-        (zid["perception"], "unauthorized", f"imrisk/{M}/outcome/perc-1"),
+        (zid["predictor"], "unauthorized", f"imrisk/{M}/outcome/predictor-1"),
+        (zid["predictor"], "unauthorized", f"imrisk/{M}/detection/predictor-1"),
+        (zid["perception"], "unauthorized", f"imrisk/{M}/outcome/perception-1"),
         (zid["sim"], "unauthorized", f"imrisk/{M}/detection/sim-1"),
         (zid["sim"], "unauthorized", f"imrisk/{M}/prediction/sim-1"),
-        (zid["perception"], "authorized", f"imrisk/{M}/detection/perc-1"),
+        (zid["perception"], "authorized", f"imrisk/{M}/detection/perception-1"),
         (zid["sim"], "authorized", f"imrisk/{M}/outcome/sim-1"),
         (zid["sim"], "authorized", f"imrisk/{M}/trajectory/sim-1"),
-        (zid["predictor"], "authorized", f"imrisk/{M}/prediction/pred-1"),
+        (zid["predictor"], "authorized", f"imrisk/{M}/prediction/predictor-1"),
     ])
     # the vessel's puts are refused at the router too, or (timing-dependent) never leave its
     # session at all: the router announces no subscriber to an identity without the right,
@@ -212,8 +212,8 @@ def test_a_vessel_identity_reads_predictions_and_history_and_nothing_else(deploy
         ves_wide.subscribe("imrisk/**", lambda ev, key: wide.append(key))  # not allowed: registered nowhere
         time.sleep(SETTLE_S)
         ev = example_events(M)
-        perc.publisher(M, "detection", "perc-1").put(ev["detection"])
-        pred.publisher(M, "prediction", "pred-1").put(ev["prediction"])
+        perc.publisher(M, "detection", "perception-1").put(ev["detection"])
+        pred.publisher(M, "prediction", "predictor-1").put(ev["prediction"])
         assert _wait(lambda: len(narrow) == 1)
         hist = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/history/prediction", timeout=3.0) if r.ok]
         rank = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/rank", timeout=1.5) if r.ok]
@@ -227,7 +227,7 @@ def test_a_vessel_identity_reads_predictions_and_history_and_nothing_else(deploy
         ves_wide.publisher(M, "detection", "vessel-1").put(ev["detection"])
         time.sleep(0.5)
         replies = (hist, rank)
-    assert narrow == [f"imrisk/{M}/prediction/pred-1"]
+    assert narrow == [f"imrisk/{M}/prediction/predictor-1"]
     assert replies == ([b"history"], [])
     assert wide_seen == []
     assert got_by_pred == []
@@ -244,13 +244,26 @@ def test_roles_grant_only_their_own_kinds():
     assert puts("predictor") == {"prediction", "metrics", "alert"}
     assert puts("recorder") == set() and puts("vessel") == set()
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
-    data = {x for x in vessel if x[0] != "declare_queryable"}
-    # predictions live, the predictions it missed (from the predictor's cache), history
-    assert data == {("declare_subscriber", "ingress", "imrisk/*/prediction/*"), ("put", "egress", "imrisk/*/prediction/*"),
-                    ("query", "ingress", "imrisk/@cache/*/prediction/*"), ("reply", "egress", "imrisk/@cache/*/prediction/*"),
-                    ("query", "ingress", "imrisk/*/history/*"), ("reply", "egress", "imrisk/*/history/*")}
+    data = {x for x in vessel if x[0] in ("declare_subscriber", "put", "query", "reply") and x[1] != "egress"
+            or x[0] in ("put", "reply") and x[1] == "egress"}
+    # predictions, alerts and metrics live and missed (from the publishers' caches); the
+    # history of predictions (replies on the prediction keys); health
+    kinds = ("prediction", "alert", "metrics")
+    assert data == ({("declare_subscriber", "ingress", f"imrisk/*/{k}/*") for k in kinds + ()}
+                    | {("put", "egress", f"imrisk/*/{k}/*") for k in kinds}
+                    | {("query", "ingress", f"imrisk/@cache/*/{k}/*") for k in kinds}
+                    | {("reply", "egress", f"imrisk/@cache/*/{k}/*") for k in kinds}
+                    | {("query", "ingress", "imrisk/*/history/prediction"),
+                       ("reply", "egress", "imrisk/*/history/prediction"), ("reply", "egress", "imrisk/*/prediction/*"),
+                       ("declare_subscriber", "ingress", "imrisk/@health/*"), ("put", "egress", "imrisk/@health/*"),
+                       ("reply", "egress", "imrisk/@history/*/*")})
     # besides, it is told where queryables are (key expressions only, egress)
     assert {x for x in vessel if x[0] == "declare_queryable"} == {("declare_queryable", "egress", k) for k in ROUTED}
+    # every identity puts events only under its own sources ({me}, {me}-*)
+    for role in set(ROLES) - {"routers"}:
+        for g in ROLES[role]:
+            if g.flow == "ingress" and "put" in g.messages:
+                assert all(k.split("/")[3] in ("{me}", "{me}-$*") for k in g.key_exprs if k.startswith("imrisk/*/")), role
     # every cache a role may serve is of a kind it may put
     for role in set(ROLES) - {"routers"}:
         served = {k.split("/")[3] for g in ROLES[role] if "declare_queryable" in g.messages and g.flow == "ingress"
@@ -306,11 +319,11 @@ def test_recovery_from_caches_works_under_the_acl_and_never_widens_it(deployment
     ev = example_events(M)
     with _as(d, "sim") as sim, _as(d, "perception") as perc, _as(d, "predictor") as pred_bus:
         oc_pub = sim.publisher(M, "outcome", "sim-rc")
-        det_pub = perc.publisher(M, "detection", "perc-rc")
+        det_pub = perc.publisher(M, "detection", "perception-rc")
         for i in range(1, 6):  # nobody subscribed yet: zenoh delivers these to no one
             oc_pub.put(replace(ev["outcome"], interaction_id=i))
             det_pub.put(replace(ev["detection"], interaction_id=i))
-        pred_pub = pred_bus.publisher(M, "prediction", "pred-rc")
+        pred_pub = pred_bus.publisher(M, "prediction", "predictor-rc")
         for i in range(1, 4):
             pred_pub.put(replace(ev["prediction"], interaction_id=i))
         got_oc, got_pred, got_det = [], [], []
@@ -326,3 +339,72 @@ def test_recovery_from_caches_works_under_the_acl_and_never_widens_it(deployment
     assert sorted(got_oc) == [1, 2, 3, 4, 5]
     assert sorted(got_pred) == [1, 2, 3]
     assert got_det == []  # no right to detections: neither live nor from the cache
+
+
+def test_each_identity_publishes_only_under_its_own_sources(deployment):
+    """What binds a source to an identity: the ACL lets user U put events only under the
+    sources ``U`` and ``U-*`` (ops/README.md). A perception identity cannot forge another
+    camera's detections, a worker cannot publish as the predictor."""
+    d = deployment
+    seen = []
+    ev = example_events(M)
+    with _as(d, "recorder") as rec, _as(d, "perception") as perc, _as(d, "sim") as sim:
+        rec.subscribe(f"imrisk/{M}/*/*", lambda e, key: seen.append(key))
+        time.sleep(SETTLE_S)
+        perc.publisher(M, "detection", "cam-2").put(replace(ev["detection"], interaction_id=201))
+        sim.publisher(M, "outcome", "predictor-x").put(replace(ev["outcome"], interaction_id=201))
+        sim.publisher(M, "outcome", "perception-1").put(replace(ev["outcome"], interaction_id=202))
+        perc.publisher(M, "detection", "perception-7").put(replace(ev["detection"], interaction_id=203))
+        sim.publisher(M, "outcome", "sim-x").put(replace(ev["outcome"], interaction_id=203))
+        assert _wait(lambda: len(seen) >= 2)
+        time.sleep(0.5)
+    assert sorted(seen) == [f"imrisk/{M}/detection/perception-7", f"imrisk/{M}/outcome/sim-x"]
+
+
+def test_a_certificate_of_one_identity_with_another_users_password_gets_nothing(deployment):
+    """A valid vessel certificate presented with the predictor's user and password: the
+    session opens (TLS and usrpwd each pass) but no ACL subject matches "user predictor
+    with certificate CN predictor", so the router drops everything it sends and forwards
+    nothing to it."""
+    d = deployment
+    seen, stolen = [], []
+    ev = example_events(M)
+    with _as(d, "vessel") as ves, _as(d, "perception") as perc, \
+         _as(d, "predictor", cert="vessel") as fake, _as(d, "predictor") as real:
+        ves.subscribe(f"imrisk/{M}/prediction/*", lambda e, key: seen.append(key))
+        fake.subscribe(f"imrisk/{M}/detection/*", lambda e, key: stolen.append(key))
+        time.sleep(SETTLE_S)
+        fake.publisher(M, "prediction", "predictor-fake").put(replace(ev["prediction"], interaction_id=301))
+        perc.publisher(M, "detection", "perception-9").put(replace(ev["detection"], interaction_id=301))
+        real.publisher(M, "prediction", "predictor-real").put(replace(ev["prediction"], interaction_id=301))
+        assert _wait(lambda: seen)
+        time.sleep(0.5)
+    assert seen == [f"imrisk/{M}/prediction/predictor-real"]
+    assert stolen == []
+
+
+def test_history_recovery_and_metrics_flow_under_the_acl(deployment, tmp_path):
+    """The guarantees recovery needs, under the locked-down router: a real Recorder (the
+    recorder identity) fetches from a perception identity's cache what it missed while it
+    was down, serves it as history to the predictor identity (replies on the event keys),
+    and the mission identity reads the predictor's Metrics."""
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.transport.history import fetch_history
+
+    d = deployment
+    ev = example_events(M)
+    metrics = []
+    with _as(d, "perception") as perc, _as(d, "predictor") as pred, _as(d, "mission") as mission, \
+         _as(d, "recorder") as rec_bus:
+        pub = perc.publisher(M, "detection", "perception-h")
+        for i in range(401, 406):  # no recorder yet: only the publisher's cache holds them
+            pub.put(replace(ev["detection"], interaction_id=i))
+        mission.subscribe(f"imrisk/{M}/metrics/*", lambda e, key: metrics.append(e.model_key))
+        with Recorder(rec_bus, tmp_path / "store", mission_id=M, recover_interval_s=0.3, flush_ms=20) as rec:
+            assert _wait(lambda: rec.stats().get("stored", 0) >= 5, 15), rec.stats()
+            got = fetch_history(pred, M, "detection", timeout_s=5)
+            time.sleep(SETTLE_S)
+            pred.publisher(M, "metrics", "predictor-h").put(ev["metrics"])
+            assert _wait(lambda: metrics)
+    assert sorted(e.interaction_id for e in got if e.source == "perception-h") == list(range(401, 406))
+    assert metrics == [ev["metrics"].model_key]
