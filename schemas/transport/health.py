@@ -33,8 +33,20 @@ class HealthPublisher:
         self._token = None
 
     def snapshot(self) -> dict:
-        return {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
-                "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters()}
+        """Counters plus the session's links: ``routers`` and ``peers`` it is connected to,
+        and ``errors`` (e.g. ``no_link``: connected to no router and no peer — a refused
+        login or a cut link: zenoh itself reports neither to the application)."""
+        out = {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
+               "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters(), "errors": []}
+        try:
+            info = self.bus.session.info
+            out["routers"] = len(list(info.routers_zid()))
+            out["peers"] = len(list(info.peers_zid()))
+            if out["routers"] == 0 and out["peers"] == 0:
+                out["errors"].append("no_link")
+        except Exception:  # a closing session
+            pass
+        return out
 
     def start(self) -> "HealthPublisher":
         self._token = self.bus.session.liveliness().declare_token(alive_key(self.component))
