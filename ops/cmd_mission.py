@@ -41,6 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "also given to the workers this command starts")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
     p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
+    p.add_argument("--resume", default=None, metavar="MISSION",
+                   help="continue MISSION after any outage: read what the store/history holds and run only what has "
+                        "no outcome (same --interactions/--seed/--perception as the first run)")
+    p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
+                   help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
+                        "only makes it wait, with its status on the progress bar and in the log)")
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -53,6 +59,10 @@ def _check(args: argparse.Namespace) -> None:
     if args.zenoh_config and not args.connect:
         raise ConfigError("only with --connect (the embedded mission is its own router)", field="--zenoh-config",
                           value=args.zenoh_config)
+    if args.resume is not None and args.mission_id is not None and args.mission_id != args.resume:
+        raise ConfigError("--resume names the mission already", field="--mission-id", value=args.mission_id)
+    if not args.deadline_s > 0:
+        raise ConfigError("must be > 0", field="--deadline-s", value=args.deadline_s)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
@@ -67,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .policy import load_policies
 
-    mission_id = args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    mission_id = args.resume or args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
     in_flight = args.in_flight if args.in_flight is not None else max(1, args.workers)
     plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
                        in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file)
@@ -79,15 +89,20 @@ def run(args: argparse.Namespace) -> int:
         return _run_connected(args, plan)
     with Bus.open(BusConfig(mode="router", listen=(args.listen,)), component="mission") as bus:
         recorder = Recorder(bus, store, compaction=CompactionPolicy()).start()  # compacted as it records
+        history = None
+        if args.resume:  # the predictor rebuilds from what this store holds, as `imrisk predictor` does
+            from imrisk.schemas.transport.history import fetch_history
+            history = lambda kind: fetch_history(bus, mission_id, kind, timeout_s=10.0)  # noqa: E731
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
-                                     default_policy=default_policy).start()
+                                     default_policy=default_policy, history=history).start()
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
             procs += _spawn_workers(args.workers, args.listen, mission_id)
-            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
+                                   resume=bool(args.resume), deadline_s=args.deadline_s)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             predictor.wait_idle(60)
@@ -141,7 +156,8 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
     try:
         with Bus.open(cfg, component="mission") as bus:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
-            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
+                                   resume=bool(args.resume), deadline_s=args.deadline_s)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             end = time.monotonic() + 15

@@ -16,6 +16,19 @@ Protocols (what the predictor's answer means for the task):
 
 A worker that dies or times out is dropped and the task is sent to another; the list of
 workers is refreshed from their liveliness tokens, so a restarted worker rejoins.
+
+**Partitions.** While no worker answers (a cut link, every worker restarting) a task
+waits and retries; the mission fails (``task_failed``) only once a task has had no
+outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
+(``waiting: no worker answered for 42 s``), shown on the progress bar and logged every
+10 s.
+
+**Resume** (``resume=True``, ``imrisk mission run --resume``): the driver first reads
+the mission's stored detections and outcomes (the recorder's history), then runs only
+what has no outcome: a stored detection is handed to a worker again as it is stored (not
+re-published), an interaction with no detection gets one, published under the plan's
+source with seqs after the last one stored. So any outage, the driver's own death
+included, ends with every interaction once.
 """
 
 from __future__ import annotations
@@ -31,7 +44,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from imrisk.schemas import Detection, Outcome, Pose, decode_one, mission_events
+from imrisk.schemas import Detection, Outcome, Pose, decode_one, encode, mission_events
 from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import check_id
@@ -103,13 +116,19 @@ class MissionDriver:
     """Runs one mission's interactions across the workers on the bus."""
 
     def __init__(self, bus: Bus, plan: MissionPlan, *, progress: bool = True, task_timeout_s: float = 60.0,
-                 prediction_timeout_s: float = 30.0, max_attempts: int = 20,
-                 on_outcome: Callable[[Outcome], None] | None = None):
+                 prediction_timeout_s: float = 30.0, deadline_s: float = 600.0, resume: bool = False,
+                 history_timeout_s: float = 10.0, on_outcome: Callable[[Outcome], None] | None = None):
+        if not deadline_s > 0:
+            raise ConfigError("must be > 0", field="deadline_s", value=deadline_s)
         self.bus, self.plan = bus, plan
         self.progress = progress
         self.task_timeout_s = task_timeout_s
         self.prediction_timeout_s = prediction_timeout_s
-        self.max_attempts = max_attempts
+        self.deadline_s = deadline_s
+        self.resume, self.history_timeout_s = resume, history_timeout_s
+        self.status = "starting"
+        self._bar = None
+        self.resumed: dict[str, int] = {}
         self.on_outcome = on_outcome
         self.outcomes: dict[int, Outcome] = {}
         self.retries = 0
@@ -149,9 +168,21 @@ class MissionDriver:
             if not self._predicted[det.interaction_id].wait(self.prediction_timeout_s):
                 log.warning("no prediction for interaction %d within %.0fs; running anyway",
                             det.interaction_id, self.prediction_timeout_s)
-        for attempt in range(self.max_attempts):
+        t0 = last_note = time.monotonic()
+        while True:
+            waited = time.monotonic() - t0
+            if waited >= self.deadline_s:
+                raise BusError(f"no worker completed the task within the deadline of {self.deadline_s:.0f}s "
+                               f"(resume with: imrisk mission run --resume {self.plan.mission_id})",
+                               reason="task_failed", field="interaction_id", value=det.interaction_id)
+            if waited >= 5 and time.monotonic() - last_note >= 10:
+                self.status = f"waiting: no worker answered for {waited:.0f} s (deadline {self.deadline_s:.0f} s)"
+                log.warning("interaction %d: %s", det.interaction_id, self.status)
+                if self._bar is not None:
+                    self._bar.set_postfix_str(self.status)
+                last_note = time.monotonic()
             try:
-                w = self._slots.get(timeout=5.0)
+                w = self._slots.get(timeout=min(5.0, max(0.1, self.deadline_s - waited)))
             except queue.Empty:
                 self._refresh_slots()
                 continue
@@ -160,6 +191,7 @@ class MissionDriver:
             oc = self._ask(w, payload)
             if oc is not None:
                 self._slots.put(w)
+                self.status = "running"
                 return oc
             with self._lock:
                 self.retries += 1
@@ -167,8 +199,7 @@ class MissionDriver:
                 self._known.discard(w)
             log.warning("worker %s gave no outcome for interaction %d; retrying elsewhere", w, det.interaction_id)
             self._refresh_slots()
-        raise BusError("no worker completed the task", reason="task_failed", field="interaction_id",
-                       value=det.interaction_id)
+            time.sleep(0.2)  # a partition: do not spin on workers whose tokens have not expired yet
 
     def _ask(self, worker: str, payload: bytes) -> Outcome | None:
         try:
@@ -196,6 +227,7 @@ class MissionDriver:
         if self.progress:
             from tqdm import tqdm
             bar = tqdm(total=plan.interactions, unit="int", desc=plan.mission_id, smoothing=0.05)
+        self._bar = bar
         gate = threading.Semaphore(plan.in_flight)
         successes = 0
         modes: collections.Counter[str] = collections.Counter()
@@ -220,21 +252,64 @@ class MissionDriver:
                 bar.update(1)
                 bar.set_postfix(success=f"{successes / n:.0%}", refresh=False)
 
+        stored_dets, done_ids = self._stored() if self.resume else ({}, set())
+        for o in self.outcomes.values():
+            successes += o.success
+            modes[o.failure_mode] += 1
+        if self.resume:
+            pub.next_seq = self._last_seq + 1  # the store's last seq of this stream: never one reused
+            if bar is not None:
+                bar.update(len(done_ids))
+        self.status = "running"
         with ThreadPoolExecutor(max_workers=plan.in_flight, thread_name_prefix="task") as pool:
             for det in plan_detections(plan):
+                if det.interaction_id in done_ids:
+                    continue
                 gate.acquire()
                 if errors:
                     break
-                (det,), payload = pub.put_payload(det)
+                if det.interaction_id in stored_dets:  # stored already: hand it over as stored, not again
+                    det = stored_dets[det.interaction_id]
+                    payload = encode(det)
+                else:
+                    (det,), payload = pub.put_payload(det)
                 fut = pool.submit(self._execute, det, payload)
                 fut.add_done_callback(lambda f, d=det: done(f, d))
         if bar is not None:
             bar.close()
         if errors:
+            self.status = "failed"
             raise errors[0]
+        self.status = "done"
         wall = time.perf_counter() - t0
         return {"mission_id": plan.mission_id, "interactions": len(self.outcomes), "successes": successes,
                 "failure_modes": dict(sorted(modes.items())), "wall_s": round(wall, 3),
                 "interactions_per_s": round(len(self.outcomes) / wall, 2) if wall > 0 else None,
                 "workers": len(self._known), "retries": self.retries, "perception": plan.perception,
-                "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight}
+                "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight,
+                **({"resumed": dict(self.resumed)} if self.resume else {})}
+
+    def _stored(self) -> tuple[dict[int, Detection], set[int]]:
+        """What the store holds of this mission (from history): its detections by
+        interaction (the first stored), and the interactions that have an outcome."""
+        from imrisk.schemas.transport.history import fetch_history, wait_for_history_server
+        plan = self.plan
+        wait_for_history_server(self.bus, plan.mission_id, self.history_timeout_s)
+        dets: dict[int, Detection] = {}
+        history = fetch_history(self.bus, plan.mission_id, "detection", timeout_s=self.history_timeout_s)
+        self._last_seq = max((d.seq for d in history if d.source == plan.source), default=0)
+        for d in sorted(history, key=lambda d: (d.t_ns, d.source, d.seq)):
+            if 1 <= d.interaction_id <= plan.interactions:
+                dets.setdefault(d.interaction_id, d)
+        stored_ocs: dict[int, Outcome] = {}
+        for o in sorted(fetch_history(self.bus, plan.mission_id, "outcome", timeout_s=self.history_timeout_s),
+                        key=lambda o: (o.t_ns, o.source, o.seq)):
+            if 1 <= o.interaction_id <= plan.interactions:
+                stored_ocs.setdefault(o.interaction_id, o)
+        done = set(stored_ocs)
+        with self._lock:  # the summary covers the whole mission
+            self.outcomes.update(stored_ocs)
+        self.resumed = {"outcomes_stored": len(done), "detections_stored": len(dets),
+                        "tasks_rerun": len(set(dets) - done), "detections_new": plan.interactions - len(set(dets) | done)}
+        log.info("resuming %s: %s", plan.mission_id, self.resumed)
+        return dets, done

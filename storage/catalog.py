@@ -7,6 +7,11 @@ Views (one per kind, plus the join):
   schemas/README.md (the hive column ``mission`` is dropped; use ``mission_id``).
 - ``interactions``: one row per (mission_id, interaction_id) that has a detection: σ,
   estimated pose, the first prediction published for it, and its outcome (if any).
+- **Re-run tasks** (re-sent after a partition, a worker's death, ``mission run
+  --resume``): with ``dedupe=True`` ``outcomes`` and ``trajectories`` keep one row per
+  (mission_id, interaction_id), the first (by ``t_ns``, then source and seq: the one the
+  predictor learned when they arrived in that order); ``outcome_reruns`` and
+  ``trajectory_reruns`` hold the others with ``rerun`` = 1, 2, …
 
 A kind with no segment yet gives an empty view with the right columns. The connection
 is in-process; the views read the files at query time (new segments show up without
@@ -103,6 +108,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     con = con or duckdb.connect()
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
+        name = f"_all_{view}" if dedupe and kind in RERUN_VIEWS else view  # every event once
         empty = pa.Table.from_batches([], schema=arrow_schema(kind))
         con.register(f"_empty_{view}", empty)
         if _has_segments(store, kind):
@@ -115,17 +121,34 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
 
             def create(raw=raw, body=body, view=view):  # union_by_name reads every footer here
                 con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
-                con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+                con.execute(f"CREATE OR REPLACE VIEW {name} AS {body}")
             retrying(create, view)
         else:
             con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
-            con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+            con.execute(f"CREATE OR REPLACE VIEW {name} AS SELECT * FROM _empty_{view}")
+        if dedupe and kind in RERUN_VIEWS:  # one row per (mission, interaction); re-runs kept apart
+            _split_reruns(con, view, RERUN_VIEWS[kind])
     # interactions picks one row per (mission, interaction) per kind itself, so it reads the
     # raw views: a duplicate (compaction race) can never be counted twice there, at no cost.
     interactions = (INTERACTIONS_SQL.replace("FROM detections", "FROM _raw_detections")
                     .replace("FROM predictions", "FROM _raw_predictions").replace("FROM outcomes", "FROM _raw_outcomes"))
     retrying(lambda: con.execute(interactions), "interactions")
     return con
+
+
+#: Kinds a re-run task adds rows to (a task re-sent after a partition or a worker's death
+#: is simulated again): the view keeps the first row per (mission, interaction) and the
+#: view named here keeps the others.
+RERUN_VIEWS = {"outcome": "outcome_reruns", "trajectory": "trajectory_reruns"}
+_FIRST = "PARTITION BY mission_id, interaction_id ORDER BY t_ns, source, seq"
+
+
+def _split_reruns(con, view: str, reruns: str) -> None:
+    """`view` over ``_all_<view>`` (every event once): the first row per interaction."""
+    con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _all_{view} "
+                f"QUALIFY row_number() OVER ({_FIRST}) = 1")
+    con.execute(f"CREATE OR REPLACE VIEW {reruns} AS SELECT *, row_number() OVER ({_FIRST}) - 1 AS rerun "
+                f"FROM _all_{view} QUALIFY rerun >= 1")
 
 
 _FILE = re.compile(r"""['"]([^'"]+\.parquet)['"]""")

@@ -165,3 +165,22 @@ def test_bad_sql_is_a_store_error_not_a_duckdb_traceback(tmp_path):
     with pytest.raises(StoreError) as e:
         connect(tmp_path / "nope")
     assert e.value.reason == "no_store"
+
+
+def test_a_rerun_task_is_one_outcome_row_and_the_rerun_stays_queryable(tmp_path):
+    """Re-run tasks (after a partition or --resume) add outcome rows: `outcomes` keeps the
+    first per (mission, interaction), `outcome_reruns` the others."""
+    from imrisk.schemas.testing import example_events
+    oc = example_events("m-1")["outcome"]
+    w = SegmentWriter(tmp_path)
+    for s in (1, 2, 3):
+        w.add(replace(oc, source="sim1-aaaaaa", seq=s, interaction_id=s, t_ns=1000 + s))
+    w.add(replace(oc, source="sim2-bbbbbb", seq=1, interaction_id=2, t_ns=5000, success=False))
+    w.flush()
+    con = connect(tmp_path)
+    rows = query(con, "SELECT interaction_id, source, success FROM outcomes ORDER BY 1").to_pylist()
+    assert [(r["interaction_id"], r["source"]) for r in rows] == [(1, "sim1-aaaaaa"), (2, "sim1-aaaaaa"), (3, "sim1-aaaaaa")]
+    assert query(con, "SELECT interaction_id, source, rerun FROM outcome_reruns").to_pylist() == [
+        {"interaction_id": 2, "source": "sim2-bbbbbb", "rerun": 1}]
+    raw = query(connect(tmp_path, dedupe=False), "SELECT count(*) AS n FROM outcomes").to_pylist()
+    assert raw == [{"n": 4}]  # every stored event, for stream checks
