@@ -188,7 +188,7 @@ class MissionDriver:
                 continue
             if w in self._dead:
                 continue
-            oc = self._ask(w, payload)
+            oc = self._ask(w, payload, timeout_s=min(self.task_timeout_s, max(1.0, self.deadline_s - waited)))
             if oc is not None:
                 self._slots.put(w)
                 self.status = "running"
@@ -201,9 +201,9 @@ class MissionDriver:
             self._refresh_slots()
             time.sleep(0.2)  # a partition: do not spin on workers whose tokens have not expired yet
 
-    def _ask(self, worker: str, payload: bytes) -> Outcome | None:
+    def _ask(self, worker: str, payload: bytes, timeout_s: float | None = None) -> Outcome | None:
         try:
-            for r in self.bus.session.get(run_key(worker), payload=payload, timeout=self.task_timeout_s):
+            for r in self.bus.session.get(run_key(worker), payload=payload, timeout=timeout_s or self.task_timeout_s):
                 if r.ok is not None:
                     oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
                     return oc  # type: ignore[return-value]
