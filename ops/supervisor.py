@@ -11,7 +11,9 @@ predictor (final metrics), then the recorder (flushes), then the router.
 Config keys: ``listen`` (router endpoint, loopback by default), ``store``, ``workers``,
 ``mission`` (null = all missions: the predictor then rebuilds from every mission's history),
 ``protocol``, ``zenoh_config`` (a json5 file given to every component, e.g. TLS),
-``restart_backoff_s``.
+``zenoh_configs`` (per component, overriding it: ``{"router": ..., "recorder": ...,
+"predictor": ..., "sim-worker-1": ...}`` or ``"sim-worker"`` for every worker — the
+locked-down bus, where each component is its own identity), ``restart_backoff_s``.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ log = logging.getLogger("imrisk.up")
 
 __all__ = ["UpConfig", "Supervisor", "load_up_config"]
 
-_KEYS = {"listen", "store", "workers", "mission", "protocol", "zenoh_config", "restart_backoff_s"}
+_KEYS = {"listen", "store", "workers", "mission", "protocol", "zenoh_config", "zenoh_configs", "restart_backoff_s"}
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,14 @@ class UpConfig:
     protocol: str = "prequential"
     zenoh_config: str | None = None
     restart_backoff_s: float = 0.5
+    zenoh_configs: dict | None = None
+
+    def config_for(self, component: str) -> str | None:
+        """The zenoh config file of one component (``sim-worker-2`` falls back to
+        ``sim-worker``, then to ``zenoh_config``)."""
+        per = self.zenoh_configs or {}
+        return per.get(component) or (per.get("sim-worker") if component.startswith("sim-worker") else None) \
+            or self.zenoh_config
 
     def __post_init__(self):
         if not isinstance(self.workers, int) or not 0 <= self.workers <= 64:
@@ -56,6 +66,10 @@ class UpConfig:
             check_id("mission", self.mission)
         if not isinstance(self.listen, str) or "/" not in self.listen:
             raise ConfigError("an endpoint like tcp/127.0.0.1:7447", field="listen", value=self.listen)
+        if self.zenoh_configs is not None and not (isinstance(self.zenoh_configs, dict) and all(
+                isinstance(k, str) and isinstance(v, str) for k, v in self.zenoh_configs.items())):
+            raise ConfigError("a mapping of component name to a zenoh config file", field="zenoh_configs",
+                              value=self.zenoh_configs)
 
 
 def load_up_config(path: str | None, **overrides) -> UpConfig:
@@ -89,14 +103,20 @@ class Supervisor:
     def __init__(self, cfg: UpConfig, *, python: str = sys.executable):
         self.cfg = cfg
         base = [python, "-m", "imrisk.ops.cli"]
-        zc = ["--zenoh-config", cfg.zenoh_config] if cfg.zenoh_config else []
-        conn = ["--connect", cfg.listen] + zc
+        def zc(name):
+            f = cfg.config_for(name)
+            return ["--zenoh-config", f] if f else []
+
+        def conn(name):
+            return ["--connect", cfg.listen] + zc(name)
         mission = ["--mission", cfg.mission] if cfg.mission else []
-        self.components = [Component("router", base + ["router", "--listen", cfg.listen] + zc)]
-        self.components.append(Component("recorder", base + ["recorder", "--store", cfg.store] + mission + conn))
-        self.components.append(Component("predictor", base + ["predictor", "--protocol", cfg.protocol] + mission + conn))
+        self.components = [Component("router", base + ["router", "--listen", cfg.listen] + zc("router"))]
+        self.components.append(Component("recorder", base + ["recorder", "--store", cfg.store] + mission + conn("recorder")))
+        self.components.append(Component("predictor", base + ["predictor", "--protocol", cfg.protocol] + mission
+                                         + conn("predictor")))
         for k in range(cfg.workers):
-            self.components.append(Component(f"sim-worker-{k + 1}", base + ["sim-worker", "--id", f"sim{k + 1}"] + conn))
+            name = f"sim-worker-{k + 1}"
+            self.components.append(Component(name, base + ["sim-worker", "--id", f"sim{k + 1}"] + conn(name)))
         self._stop = threading.Event()
 
     def _spawn(self, c: Component) -> None:

@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -52,10 +53,12 @@ def _predictions(store, mission):
     return out
 
 
-def _heads(endpoint):
+def _heads(endpoint, zenoh_config=None):
     """(kind, source) → last seq each living publisher of the mission says it sent."""
     from imrisk.schemas.transport.bus import Bus, BusConfig
-    with Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="probe") as bus:
+    cfg = BusConfig(mode=None, connect=(endpoint,), config_file=zenoh_config) if zenoh_config else \
+        BusConfig(mode="client", connect=(endpoint,))
+    with Bus.open(cfg, component="probe") as bus:
         out = {}
         for r in bus.session.get(f"imrisk/@cache/{M}/*/*?head", timeout=5):
             if r.ok is not None:
@@ -73,8 +76,37 @@ def _final_metrics(store, mission):
 
 @pytest.mark.slow
 def test_kill_minus_nine_everything_once_or_twice_and_nothing_is_lost_or_learned_twice(tmp_path, endpoint):
+    _kill_everything(tmp_path, endpoint, endpoint)
+
+
+@pytest.mark.slow
+def test_the_same_faults_on_the_locked_down_bus_give_the_same_exactly_once_result(tmp_path, endpoint):
+    """TLS + mTLS + usrpwd + the default-deny ACL (ops/make_certs.sh, render_secure), each
+    component its own identity: recovery from caches, history and metrics must all flow."""
+    import os
+
+    from imrisk.ops.security import render_secure
+    from imrisk.schemas.testing import free_port
+    users = ("perception", "sim", "sim1", "sim2", "predictor", "recorder", "mission", "vessel")
+    pki = tmp_path / "pki"
+    subprocess.run(["bash", str(Path(__file__).resolve().parents[1] / "ops" / "make_certs.sh"), str(pki)], check=True,
+                   capture_output=True, timeout=120,
+                   env={"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "ROUTERS": "router", "IDENTITIES": " ".join(users)})
+    port = free_port()
+    files = render_secure(tmp_path / "deploy", pki, "one-machine", ports={"router": port}, users=users)
+    configs = {"router": str(files["router"]), "recorder": str(files["client-recorder"]),
+               "predictor": str(files["client-predictor"]), "sim-worker-1": str(files["client-sim1"]),
+               "sim-worker-2": str(files["client-sim2"]), "mission": str(files["client-mission"]),
+               "probe": str(files["client-recorder"])}
+    _kill_everything(tmp_path, f"tls/127.0.0.1:{port}", endpoint, configs)
+
+
+def _kill_everything(tmp_path, endpoint, ref_endpoint, configs=None):
+    configs = configs or {}
     rng = random.Random(20261213)
-    cfg = UpConfig(listen=endpoint, store=str(tmp_path / "store"), workers=2, mission=M, restart_backoff_s=0.3)
+    cfg = UpConfig(listen=endpoint, store=str(tmp_path / "store"), workers=2, mission=M, restart_backoff_s=0.3,
+                   zenoh_configs={k: v for k, v in configs.items() if k in ("router", "recorder", "predictor",
+                                                                             "sim-worker-1", "sim-worker-2")} or None)
     sup = Supervisor(cfg).start()
     stop = threading.Event()
 
@@ -83,8 +115,9 @@ def test_kill_minus_nine_everything_once_or_twice_and_nothing_is_lost_or_learned
             sup.check()
     guard = threading.Thread(target=supervise, daemon=True)
     guard.start()
+    zc = ["--zenoh-config", configs["mission"]] if "mission" in configs else []
     mission = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--connect", endpoint,
-                                "--workers", "0", "--mission-id", M, "--interactions", str(N), "--seed", str(SEED),
+                                *zc, "--workers", "0", "--mission-id", M, "--interactions", str(N), "--seed", str(SEED),
                                 "--in-flight", "2", "--json", "--no-progress"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     faults = ["predictor", "recorder", "sim-worker-1", "router", "predictor", "recorder", "sim-worker-2"]
@@ -102,7 +135,7 @@ def test_kill_minus_nine_everything_once_or_twice_and_nothing_is_lost_or_learned
         out, err = mission.communicate(timeout=900)
         assert mission.returncode == 0, err[-3000:]
         time.sleep(3)  # the last recovery sweeps and metrics
-        heads = _heads(endpoint)
+        heads = _heads(endpoint, configs.get("probe"))
     finally:
         if mission.poll() is None:
             mission.kill()
@@ -117,7 +150,7 @@ def test_kill_minus_nine_everything_once_or_twice_and_nothing_is_lost_or_learned
     # ---- the undisturbed run of the same mission
     ref_store = tmp_path / "ref"
     ref = _mission(["--store", str(ref_store), "--mission-id", "m-ref", "--workers", "2",
-                    "--listen", endpoint])
+                    "--listen", ref_endpoint])
     assert ref.returncode == 0, ref.stderr[-3000:]
 
     store = tmp_path / "store"
