@@ -38,10 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from imrisk.producers.worker import WORKER_TOKEN, run_key
 from imrisk.schemas.errors import BusError
 from imrisk.schemas.keys import (cache_key, health_key, history_key, history_token, mission_events, rank_key,
-                                 source_pattern)
+                                 sim_run_key, sim_token, source_pattern)
 from imrisk.schemas.transport.bus import BusConfig
 
 __all__ = [
@@ -79,14 +78,18 @@ def _histories(*kinds: str) -> tuple[str, ...]:
 
 
 HEALTH = (health_key(None),)
-ALIVE = ("imrisk/@alive/*",)
 HISTORY_TOKEN = (history_token(None, "x").rsplit("/", 2)[0] + "/*/*",)  # imrisk/@history/*/*
-SIM_TOKEN = (WORKER_TOKEN,)
+SIM_TOKEN = (sim_token(),)
+
+
+def _sim(worker: str) -> str:
+    """A worker's token key for a worker id that may be a template or pattern chunk."""
+    return sim_token().replace("*", worker)
 RANK = (rank_key(None),)
 ALL_EVENTS = (mission_events(None, None),)
 ALL_CACHES = (cache_key(mission_events(None, None)),)
-ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**",
-          "imrisk/@alive/**")  # `**` does not match `@` chunks
+ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")
+# (`**` does not match `@` chunks)
 
 
 @dataclass(frozen=True)
@@ -152,7 +155,7 @@ def _history(*kinds: str) -> list[Grant]:
 
 
 def _health() -> list[Grant]:
-    return _publish(*HEALTH) + [Grant(("liveliness_token",), "ingress", ALIVE)]
+    return _publish(*HEALTH)
 
 
 # role -> what it may do (templates: {me} = each of the identity's user names). Everything
@@ -165,8 +168,8 @@ ROLES: dict[str, list[Grant]] = {
     # a simulation / evaluation worker: its own Outcome + Trajectory streams, its own task
     # queryable and liveliness token
     "sim": _publish_own("outcome", "trajectory") + _health()
-           + _serve(*(run_key(w) for w in _own(ME)))
-           + [Grant(("liveliness_token",), "ingress", tuple(WORKER_TOKEN.replace("*", w) for w in _own(ME)))],
+           + _serve(*(_sim(w) + sim_run_key()[len(sim_token()):] for w in _own(ME)))
+           + [Grant(("liveliness_token",), "ingress", tuple(_sim(w) for w in _own(ME)))],
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
     # rebuilds from history
     "predictor": _read("detection", "outcome") + _publish_own("prediction", "metrics", "alert") + _health()
@@ -180,7 +183,7 @@ ROLES: dict[str, list[Grant]] = {
                    Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
     # the mission driver: publishes detections (its own sources), hands tasks to workers,
     # follows predictions and metrics, finds workers, reads history (`--resume`)
-    "mission": _publish_own("detection") + _health() + _ask(run_key("*"))
+    "mission": _publish_own("detection") + _health() + _ask(sim_run_key())
                + _read("prediction", "metrics", "outcome")
                + _history("detection", "outcome", "prediction")
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),

@@ -20,7 +20,7 @@ from typing import Callable, Iterable
 from .codec import decode
 from .errors import SchemaError
 from .events import Alert, DeadLetter, Detection, Event, Gap
-from .keys import check_id, parse_event_key
+from .keys import mission_of_key, parse_event_key
 
 log = logging.getLogger("imrisk.intake")
 
@@ -223,13 +223,7 @@ class Counters:
 def dead_letter(payload: bytes, key: str, err: SchemaError, component: str) -> DeadLetter:
     """The bounded record of a rejected payload: its first `DEAD_LETTER_PREFIX_BYTES`
     bytes, its length and its SHA-256, with why (never the whole payload)."""
-    parts = str(key).split("/")
-    mission = parts[1] if len(parts) > 1 else "unknown"
-    try:
-        check_id("mission_id", mission)
-    except SchemaError:
-        mission = "unknown"
-    return DeadLetter(mission_id=mission, source=component, key_expr=str(key)[:1024], reason=err.reason,
+    return DeadLetter(mission_id=mission_of_key(key), source=component, key_expr=str(key)[:1024], reason=err.reason,
                       field_name=str(err.field), value=repr(err.value)[:256], message=str(err)[:1024],
                       payload=bytes(payload[:DEAD_LETTER_PREFIX_BYTES]), payload_bytes=len(payload),
                       payload_sha256=hashlib.sha256(payload).hexdigest())
