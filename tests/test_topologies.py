@@ -143,8 +143,10 @@ def test_locked_down_sim_farm_across_five_routers(tmp_path, certs, mtls):
         answers = [r.ok.payload.to_bytes() for r in mission.session.get("imrisk/@sim/sim-a1/run", timeout=5.0) if r.ok]
         assert len(answers) == 1 and answers[0].startswith(b"done ")
         assert _wait(lambda: f"imrisk/{M}/outcome/sim-a1" in recorded)
-        hist = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/history/outcome", timeout=5.0) if r.ok]
+        hist = [r.ok.payload.to_bytes() for r in ves.session.get(f"imrisk/{M}/history/prediction", timeout=5.0) if r.ok]
         assert hist == [b"hist"]
+        # a vessel reads the history of predictions only (ops/README.md)
+        assert [r for r in ves.session.get(f"imrisk/{M}/history/outcome", timeout=1.5) if r.ok] == []
         # the vessel, two routers from the recorder, still may not ask the worker anything
         assert [r for r in ves.session.get("imrisk/@sim/sim-a1/run", timeout=1.5) if r.ok] == []
         assert vessel_preds == []  # nobody published a prediction
