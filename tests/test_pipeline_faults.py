@@ -124,7 +124,11 @@ def _kill_everything(tmp_path, endpoint, ref_endpoint, configs=None):
     rng.shuffle(faults)
     done_faults = []
     try:
-        time.sleep(8)  # workers joined, the mission under way
+        from imrisk.storage.segments import stored_streams
+        end = time.monotonic() + 180  # the mission under way: outcomes are being stored
+        while time.monotonic() < end and mission.poll() is None and sum(
+                c.count for c in stored_streams(cfg.store, M).values() if "/outcome/" in c.stream) < 100:
+            time.sleep(0.5)
         for name in faults:
             if mission.poll() is not None:
                 break
