@@ -39,8 +39,8 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from imrisk.schemas.errors import BusError
-from imrisk.schemas.keys import (cache_key, health_key, history_key, history_token, mission_events, rank_key,
-                                 sim_run_key, sim_token, source_pattern)
+from imrisk.schemas.keys import (cache_key, health_key, history_key, history_pattern, history_token, mission_events,
+                                 rank_key, sim_run_key, sim_token, source_pattern)
 from imrisk.schemas.transport.bus import BusConfig
 
 __all__ = [
@@ -74,17 +74,22 @@ def _caches(*kinds: str, source: str = "*") -> tuple[str, ...]:
 
 
 def _histories(*kinds: str) -> tuple[str, ...]:
-    return tuple(history_key(None, k) for k in kinds)
+    """History queries of `kinds` and their replies: ``imrisk/*/history/<kind>`` and
+    ``…/<kind>/**`` (replies on ``…/<kind>/<source>/<first seq>``)."""
+    return tuple(x for k in kinds for x in (history_key(None, k), history_key(None, k) + "/**"))
 
 
 HEALTH = (health_key(None),)
 HISTORY_TOKEN = (history_token(None, "x").rsplit("/", 2)[0] + "/*/*",)  # imrisk/@history/*/*
-SIM_TOKEN = (sim_token(),)
+SIM_TOKEN = (sim_token(), sim_token() + "/mission/*")  # a worker, and the mission it is bound to
 
 
 def _sim(worker: str) -> str:
     """A worker's token key for a worker id that may be a template or pattern chunk."""
     return sim_token().replace("*", worker)
+
+
+HISTORY_SERVED = (history_pattern(None),)  # imrisk/*/history/**: queries and their replies
 RANK = (rank_key(None),)
 ALL_EVENTS = (mission_events(None, None),)
 ALL_CACHES = (cache_key(mission_events(None, None)),)
@@ -148,8 +153,8 @@ def _read(*kinds: str) -> list[Grant]:
 
 
 def _history(*kinds: str) -> list[Grant]:
-    """Ask the recorder's history of `kinds`; its replies come on the event keys."""
-    return _ask(*_histories(*kinds), replies=_events(*kinds)) + [
+    """Ask the recorder's history of `kinds` (replies come under the query's key)."""
+    return _ask(*_histories(*kinds)) + [
         Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", HISTORY_TOKEN),
         Grant(("liveliness_token", "reply"), "egress", HISTORY_TOKEN)]
 
@@ -164,23 +169,22 @@ def _health() -> list[Grant]:
 # read: recovery never widens who sees what.
 ROLES: dict[str, list[Grant]] = {
     # perception producers: Detections under their own sources, and their health
-    "perception": _publish_own("detection") + _health(),
+    "perception": _publish_own("detection") + _health()
+                  + _subscribe(*_events("deadletter")),  # it sees its own rejections
     # a simulation / evaluation worker: its own Outcome + Trajectory streams, its own task
     # queryable and liveliness token
     "sim": _publish_own("outcome", "trajectory") + _health()
            + _serve(*(_sim(w) + sim_run_key()[len(sim_token()):] for w in _own(ME)))
-           + [Grant(("liveliness_token",), "ingress", tuple(_sim(w) for w in _own(ME)))],
+           + [Grant(("liveliness_token",), "ingress",
+                    tuple(k for w in _own(ME) for k in (_sim(w), _sim(w) + "/mission/*")))],  # bound to a mission
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
     # rebuilds from history
     "predictor": _read("detection", "outcome") + _publish_own("prediction", "metrics", "alert") + _health()
                  + _serve(*RANK) + _history("prediction", "detection", "outcome"),
-    # the recorder: reads every event (live and from every cache), serves history (its
-    # replies are on the event keys)
-    "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health()
-                + [Grant(("declare_queryable",), "ingress", (history_key(None),)),
-                   Grant(("query",), "egress", (history_key(None),)),
-                   Grant(("reply",), "ingress", (history_key(None),) + ALL_EVENTS),
-                   Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
+    # the recorder: reads every event (live and from every cache), serves history (replies
+    # under imrisk/<m>/history/<kind>/<source>/<first seq>), publishes what it rejects
+    "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health() + _serve(*HISTORY_SERVED)
+                + _publish_own("deadletter") + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
     # the mission driver: publishes detections (its own sources), hands tasks to workers,
     # follows predictions and metrics, finds workers, reads history (`--resume`)
     "mission": _publish_own("detection") + _health() + _ask(sim_run_key())

@@ -237,19 +237,21 @@ def test_roles_grant_only_their_own_kinds():
     assert puts("mission") == {"detection"}
     assert puts("sim") == {"outcome", "trajectory"}
     assert puts("predictor") == {"prediction", "metrics", "alert"}
-    assert puts("recorder") == set() and puts("vessel") == set()
+    assert puts("recorder") == {"deadletter"} and puts("vessel") == set()
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] in ("declare_subscriber", "put", "query", "reply") and x[1] != "egress"
             or x[0] in ("put", "reply") and x[1] == "egress"}
     # predictions, alerts and metrics live and missed (from the publishers' caches); the
-    # history of predictions (replies on the prediction keys); health
+    # history of predictions (replies under the query's key); health
     kinds = ("prediction", "alert", "metrics")
     assert data == ({("declare_subscriber", "ingress", f"imrisk/*/{k}/*") for k in kinds + ()}
                     | {("put", "egress", f"imrisk/*/{k}/*") for k in kinds}
                     | {("query", "ingress", f"imrisk/@cache/*/{k}/*") for k in kinds}
                     | {("reply", "egress", f"imrisk/@cache/*/{k}/*") for k in kinds}
                     | {("query", "ingress", "imrisk/*/history/prediction"),
-                       ("reply", "egress", "imrisk/*/history/prediction"), ("reply", "egress", "imrisk/*/prediction/*"),
+                       ("query", "ingress", "imrisk/*/history/prediction/**"),
+                       ("reply", "egress", "imrisk/*/history/prediction"),
+                       ("reply", "egress", "imrisk/*/history/prediction/**"),
                        ("declare_subscriber", "ingress", "imrisk/@health/*"), ("put", "egress", "imrisk/@health/*"),
                        ("reply", "egress", "imrisk/@history/*/*")})
     # besides, it is told where queryables are (key expressions only, egress)
