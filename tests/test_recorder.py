@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from imrisk.schemas.testing import wait_until
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -80,7 +81,7 @@ def test_a_plain_get_on_history_returns_json_lines_and_logs_no_error(tmp_path, b
     with Recorder(a, tmp_path, flush_ms=50) as rec:
         time.sleep(0.5)
         _publish(b, 12)
-        _publish(b, 3, source="cam-0")
+        _publish(b, 3, source="cam-0", first_id=100)  # one detection per interaction
         assert _wait(lambda: rec.intake.counters["in.detection"] == 15)
         for selector, sources in (("imrisk/m-1/history/detection", ["cam-0"] * 3 + ["cam-1"] * 12),
                                   ("imrisk/m-1/history/detection/**", ["cam-0"] * 3 + ["cam-1"] * 12),
@@ -219,7 +220,9 @@ def test_dead_letters_are_published_on_the_contract_key_once_each(tmp_path, endp
     assert [e.seq for _, e in got] == [1, 2, 3, 4]
     for (_, dl), (name, (payload, reason, field)) in zip(got, mistakes.items()):
         assert (dl.reason, dl.field_name, dl.key_expr) == (reason, field, "imrisk/m-1/detection/vessel-1"), name
-        assert dl.payload == payload
+        # a bounded prefix of the payload, with its length and hash (#18)
+        assert dl.payload == payload[:256] and dl.payload_bytes == len(payload)
+        assert dl.payload_sha256 == hashlib.sha256(payload).hexdigest()
     assert got[1][1].value == "'int64'"  # the value at fault, as text
     con = connect(tmp_path)
     rows = query(con, "SELECT seq, reason FROM deadletters ORDER BY seq").to_pylist()
