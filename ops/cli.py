@@ -72,7 +72,7 @@ command("compact", "merge a store's small Parquet segments (safe beside a runnin
         "imrisk.ops.cmd_compact:run")(_lazy("imrisk.ops.cmd_compact"))
 
 
-command("check", "verify every segment and recording of a store; --quarantine moves bad files aside",
+command("check", "verify a store: every segment and recording, and each stream's seq coverage (gaps, forged seqs); --quarantine moves bad files aside",
         "imrisk.ops.cmd_check:run")(_lazy("imrisk.ops.cmd_check"))
 
 

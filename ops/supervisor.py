@@ -26,9 +26,11 @@ Each component's stderr is forwarded to the supervisor's, prefixed ``[name]``.
 Config keys: ``listen`` (router endpoint, loopback by default), ``store``, ``workers``,
 ``mission`` (null = all missions: the predictor then rebuilds from every mission's history),
 ``protocol``, ``zenoh_config`` (a json5 file given to every component, e.g. TLS),
-``restart_backoff_s``, ``restart_backoff_max_s``, ``stable_s``, ``start_limit_burst``,
-``start_limit_interval_s``. An unknown key is a ConfigError naming it and the nearest
-known one.
+``zenoh_configs`` (per component, overriding it: ``{"router": ..., "recorder": ...,
+"predictor": ..., "sim-worker-1": ...}`` or ``"sim-worker"`` for every worker — the
+locked-down bus, where each component is its own identity), ``restart_backoff_s``,
+``restart_backoff_max_s``, ``stable_s``, ``start_limit_burst``, ``start_limit_interval_s``.
+An unknown key is a ConfigError naming it and the nearest known one.
 """
 
 from __future__ import annotations
@@ -76,6 +78,14 @@ class UpConfig:
     stable_s: float = 10.0
     start_limit_burst: int = 5
     start_limit_interval_s: float = 60.0
+    zenoh_configs: dict | None = None
+
+    def config_for(self, component: str) -> str | None:
+        """The zenoh config file of one component (``sim-worker-2`` falls back to
+        ``sim-worker``, then to ``zenoh_config``)."""
+        per = self.zenoh_configs or {}
+        return per.get(component) or (per.get("sim-worker") if component.startswith("sim-worker") else None) \
+            or self.zenoh_config
 
     def __post_init__(self):
         if not isinstance(self.workers, int) or not 0 <= self.workers <= 64:
@@ -95,6 +105,10 @@ class UpConfig:
         if isinstance(self.start_limit_burst, bool) or not isinstance(self.start_limit_burst, int) \
                 or not 1 <= self.start_limit_burst <= 1000:
             raise ConfigError("must be a whole number 1..1000", field="start_limit_burst", value=self.start_limit_burst)
+        if self.zenoh_configs is not None and not (isinstance(self.zenoh_configs, dict) and all(
+                isinstance(k, str) and isinstance(v, str) for k, v in self.zenoh_configs.items())):
+            raise ConfigError("a mapping of component name to a zenoh config file", field="zenoh_configs",
+                              value=self.zenoh_configs)
 
 
 _KEYS = {f.name for f in fields(UpConfig)}
@@ -191,14 +205,20 @@ class Supervisor:
         self.clock = clock
         self.stderr = stderr if stderr is not None else sys.stderr
         base = [python, "-m", "imrisk.ops.cli"]
-        zc = ["--zenoh-config", cfg.zenoh_config] if cfg.zenoh_config else []
-        conn = ["--connect", cfg.listen] + zc
+        def zc(name):
+            f = cfg.config_for(name)
+            return ["--zenoh-config", f] if f else []
+
+        def conn(name):
+            return ["--connect", cfg.listen] + zc(name)
         mission = ["--mission", cfg.mission] if cfg.mission else []
-        self.components = [Component("router", base + ["router", "--listen", cfg.listen] + zc)]
-        self.components.append(Component("recorder", base + ["recorder", "--store", cfg.store] + mission + conn))
-        self.components.append(Component("predictor", base + ["predictor", "--protocol", cfg.protocol] + mission + conn))
+        self.components = [Component("router", base + ["router", "--listen", cfg.listen] + zc("router"))]
+        self.components.append(Component("recorder", base + ["recorder", "--store", cfg.store] + mission + conn("recorder")))
+        self.components.append(Component("predictor", base + ["predictor", "--protocol", cfg.protocol] + mission
+                                         + conn("predictor")))
         for k in range(cfg.workers):
-            self.components.append(Component(f"sim-worker-{k + 1}", base + ["sim-worker", "--id", f"sim{k + 1}"] + conn))
+            name = f"sim-worker-{k + 1}"
+            self.components.append(Component(name, base + ["sim-worker", "--id", f"sim{k + 1}"] + conn(name)))
         self._stop = threading.Event()
         self._out_lock = threading.Lock()
         self.gave_up: str | None = None

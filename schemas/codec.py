@@ -140,6 +140,10 @@ PAYLOAD_V2["outcome"] = (
     _scalar("sim_steps", U32, True), _scalar("worker", STR),
     _scalar("reported_by", STR, True), _scalar("note", STR, True),
 )
+# a DeadLetter keeps a bounded prefix of the payload (intake.DEAD_LETTER_PREFIX_BYTES) and
+# says how long the payload was and its SHA-256
+PAYLOAD_V2["deadletter"] = PAYLOAD["deadletter"] + (_scalar("payload_bytes", U64, True),
+                                                    _scalar("payload_sha256", STR, True))
 
 # Version 2 (issue #14): the Prediction's experts and their weights; ``p_success`` /
 # ``p_failure`` became the published (aggregated) probability, ``p_success_gnb`` is the
@@ -405,6 +409,8 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
 def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
     kw: dict[str, Any] = {}
     for p in parts:
+        if p.cols[0].name not in row:  # a column newer than the payload's version: the field's default
+            continue
         if p.shape == "scalar":
             kw[p.attr] = row[p.attr]
         elif p.shape == "pose":
@@ -437,7 +443,14 @@ def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str
                           field="payload", value=None) from None
 
 
+_CONTINUATION = b"\xff\xff\xff\xff"  # every Arrow IPC stream message since format 0.15 starts with it
+
+
 def _decode(payload, expect_kind: str | None) -> list[Event]:
+    if not isinstance(payload, pa.Buffer) and bytes(payload[:4]) != _CONTINUATION:
+        # cheap refusal of junk (a flood of it must cost microseconds, not Arrow's parse)
+        raise SchemaError("not an Arrow IPC stream (no continuation marker)", reason="not_arrow", field="payload",
+                          value=bytes(payload[:16]))
     try:
         reader = pa.ipc.open_stream(pa.py_buffer(payload) if not isinstance(payload, pa.Buffer) else payload)
         schema = reader.schema

@@ -31,8 +31,9 @@ SCHEMA_VERSION = 2
 """Version 2 (additive over 1): Outcome's simulation fields are nullable and it gains
 ``reported_by`` and ``note``; Detection gains ``sensor_t_ns``; Prediction gains the
 experts' probabilities and weights, ``aggregation`` and ``ood_conformal_p``, and its
-``p_success``/``p_failure`` are the published aggregate (issue #14). Version-1 payloads
-and segments still decode (the new fields are null)."""
+``p_success``/``p_failure`` are the published aggregate (issue #14); DeadLetter keeps a
+bounded payload prefix plus the payload's length and SHA-256. Version-1 payloads and
+segments still decode (the new fields are null)."""
 
 #: The experts behind a Prediction's published probability, in column order
 #: (``p_success_<name>``, ``weight_<name>``); see ``consumers/core/experts.py``.
@@ -261,7 +262,13 @@ class Alert(Event):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DeadLetter(Event):
-    """A payload a component rejected, kept whole with why (never learned from)."""
+    """A payload a component rejected, and why (never learned from).
+
+    ``payload``: the first bytes of the payload as received (at most
+    `intake.DEAD_LETTER_PREFIX_BYTES`: an outsider's payload is never kept whole);
+    ``payload_bytes`` its full length and ``payload_sha256`` the hex SHA-256 of all of it
+    (schema v2; a v1 DeadLetter kept the whole payload and reads these as None).
+    """
 
     KIND: ClassVar[str] = "deadletter"
 
@@ -271,6 +278,8 @@ class DeadLetter(Event):
     value: str
     message: str
     payload: bytes
+    payload_bytes: int | None = None
+    payload_sha256: str | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -32,7 +32,7 @@ __all__ = [
     "parse_history_query", "HistoryQuery", "history_pattern", "history_reply_key", "deadletter_key",
     "sim_scope_token", "parse_sim_token", "SIM_TOKENS", "SIM_SCOPES", "key_matches", "kind_of_key", "mission_of_key",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
-    "mission_events", "history_key", "rank_key", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
+    "mission_events", "history_key", "rank_key", "source_pattern", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
     "event_key_of_cache", "history_token", "history_tokens",
 ]
 
@@ -123,6 +123,14 @@ def deadletter_key(mission_id: str, source: str) -> str:
 def rank_key(mission_id: str | None) -> str:
     """The predictor's rank queryable of one mission (None: ``imrisk/*/rank``, every mission)."""
     return f"{ROOT}/{'*' if mission_id is None else check_id('mission_id', mission_id)}/rank"
+
+
+def source_pattern(kind: str | None, source: str = "*", mission_id: str | None = None) -> str:
+    """``imrisk/<mission|*>/<kind|*>/<source>`` where `source` may be a zenoh pattern
+    chunk (``*``, ``perception-$*``): the key space of one identity's streams (ACL)."""
+    if "/" in source or "**" in source or not source:
+        raise SchemaError("one key chunk (may hold * or $*)", reason="bad_key", field="source", value=source)
+    return mission_events(mission_id, kind)[:-1] + source
 
 
 def sim_token(worker_id: str | None = None) -> str:

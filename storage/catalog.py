@@ -7,6 +7,11 @@ Views (one per kind, plus the join):
   schemas/README.md (the hive column ``mission`` is dropped; use ``mission_id``).
 - ``interactions``: one row per (mission_id, interaction_id) that has a detection: σ,
   estimated pose, the first prediction published for it, and its outcome (if any).
+- **Re-run tasks** (re-sent after a partition, a worker's death, ``mission run
+  --resume``): with ``dedupe=True`` ``outcomes`` and ``trajectories`` keep one row per
+  (mission_id, interaction_id), the first (by ``t_ns``, then source and seq: the one the
+  predictor learned when they arrived in that order); ``outcome_reruns`` and
+  ``trajectory_reruns`` hold the others with ``rerun`` = 1, 2, …
 
 A kind with no segment yet gives an empty view with the right columns. The connection
 is in-process; the views read the files at query time (new segments show up without
@@ -163,6 +168,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
     skipped: list[Path] = []
     for kind in EVENT_KINDS:
         view = VIEW_OF_KIND[kind]
+        name = f"_all_{view}" if dedupe and kind in RERUN_VIEWS else view  # every event once
         empty = pa.Table.from_batches([], schema=arrow_schema(kind))
         con.register(f"_empty_{view}", empty)
         d = events_dir(store, kind)
@@ -170,7 +176,7 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
         while True:
             sources = _sources(store, kind, bad)
             try:
-                _create_views(con, view, sources, dedupe)
+                _create_views(con, view, sources, dedupe, name)
                 break
             except StoreError as err:  # a footer DuckDB refuses: leave that file out too
                 if err.reason != "corrupt_segment":
@@ -179,6 +185,8 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
                 if not found - bad or not all(f.exists() for f in found):
                     raise
                 bad |= found
+        if dedupe and kind in RERUN_VIEWS:  # one row per (mission, interaction); re-runs kept apart
+            _split_reruns(con, view, RERUN_VIEWS[kind])
         skipped += sorted(bad)
     if skipped:
         log.warning("%d unreadable segment(s) left out of the views: %s; run `imrisk check --store %s` "
@@ -205,10 +213,12 @@ def _unreadable_footers(d: Path) -> set[Path]:
     return out
 
 
-def _create_views(con: duckdb.DuckDBPyConnection, view: str, sources: list[str], dedupe: bool) -> None:
+def _create_views(con: duckdb.DuckDBPyConnection, view: str, sources: list[str], dedupe: bool, name: str) -> None:
+    """``_raw_<view>`` over the segment files, and `name` (the view, or ``_all_<view>``
+    that `_split_reruns` builds on) with every event once when `dedupe`."""
     if not sources:
         con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS SELECT * FROM _empty_{view}")
-        con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _empty_{view}")
+        con.execute(f"CREATE OR REPLACE VIEW {name} AS SELECT * FROM _empty_{view}")
         return
     files = ", ".join("'" + src.replace("'", "''") + "'" for src in sources)
     raw = (f"SELECT * EXCLUDE (mission) FROM read_parquet([{files}], hive_partitioning = true, "
@@ -219,7 +229,7 @@ def _create_views(con: duckdb.DuckDBPyConnection, view: str, sources: list[str],
 
     def create():  # union_by_name reads every footer here
         con.execute(f"CREATE OR REPLACE VIEW _raw_{view} AS {raw}")
-        con.execute(f"CREATE OR REPLACE VIEW {view} AS {body}")
+        con.execute(f"CREATE OR REPLACE VIEW {name} AS {body}")
     _retry(create, view)
 
 
@@ -276,6 +286,21 @@ def _check_statement(st) -> None:
             return
     raise StoreError(f"only reading statements are allowed (SELECT, WITH ... SELECT, EXPLAIN, DESCRIBE, SHOW, "
                      f"read-only PRAGMA); this is {kind}", reason="read_only", field="sql", value=text)
+
+
+#: Kinds a re-run task adds rows to (a task re-sent after a partition or a worker's death
+#: is simulated again): the view keeps the first row per (mission, interaction) and the
+#: view named here keeps the others.
+RERUN_VIEWS = {"outcome": "outcome_reruns", "trajectory": "trajectory_reruns"}
+_FIRST = "PARTITION BY mission_id, interaction_id ORDER BY t_ns, source, seq"
+
+
+def _split_reruns(con, view: str, reruns: str) -> None:
+    """`view` over ``_all_<view>`` (every event once): the first row per interaction."""
+    con.execute(f"CREATE OR REPLACE VIEW {view} AS SELECT * FROM _all_{view} "
+                f"QUALIFY row_number() OVER ({_FIRST}) = 1")
+    con.execute(f"CREATE OR REPLACE VIEW {reruns} AS SELECT *, row_number() OVER ({_FIRST}) - 1 AS rerun "
+                f"FROM _all_{view} QUALIFY rerun >= 1")
 
 
 _FILE = re.compile(r"""['"]([^'"]+\.parquet)['"]""")

@@ -138,7 +138,8 @@ def test_compaction_while_recording_under_load_never_leaves_a_reader_without_dat
                 i = per_source + 1  # 4 events per message, each stream
                 for (k, s), p in pubs.items():
                     first = 2 if (k, s) == ("detection", "cam-1") and i == 1 else i
-                    p.put([replace(ex[k], interaction_id=j) for j in range(first, i + 4)])
+                    off = SOURCES.index(s) * max_per_source  # one detection per interaction (others: conflicts)
+                    p.put([replace(ex[k], interaction_id=off + j) for j in range(first, i + 4)])
                 per_source += 4
                 time.sleep(0.008)
             assert wait_until(lambda: rec.stats().get("stored", 0) == 4 * per_source, 60), rec.stats()

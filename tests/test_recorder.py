@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from imrisk.schemas.testing import wait_until
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -28,10 +29,10 @@ def _wait(pred, timeout=10.0):
     return wait_until(pred, timeout)
 
 
-def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome")):
+def _publish(bus, n, mission="m-1", source="cam-1", kinds=("detection", "outcome"), first_id=1):
     ex = example_events(mission)
     pubs = {k: bus.publisher(mission, k, source) for k in kinds}
-    for i in range(1, n + 1):
+    for i in range(first_id, first_id + n):
         for k in kinds:
             pubs[k].put(replace(ex[k], interaction_id=i))
     return pubs
@@ -49,7 +50,7 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
     with Recorder(a, tmp_path, flush_events=10_000, flush_ms=60_000) as rec:
         time.sleep(0.5)
         _publish(b, 25)
-        _publish(b, 5, source="cam-0")
+        _publish(b, 5, source="cam-0", first_id=100)  # one detection per interaction
         assert _wait(lambda: rec.writer.pending() == 60)
         assert list_segments(tmp_path) == []  # nothing written yet: history must flush first
         got = fetch_history(b, "m-1", "detection", timeout_s=5)
@@ -80,7 +81,7 @@ def test_a_plain_get_on_history_returns_json_lines_and_logs_no_error(tmp_path, b
     with Recorder(a, tmp_path, flush_ms=50) as rec:
         time.sleep(0.5)
         _publish(b, 12)
-        _publish(b, 3, source="cam-0")
+        _publish(b, 3, source="cam-0", first_id=100)  # one detection per interaction
         assert _wait(lambda: rec.intake.counters["in.detection"] == 15)
         for selector, sources in (("imrisk/m-1/history/detection", ["cam-0"] * 3 + ["cam-1"] * 12),
                                   ("imrisk/m-1/history/detection/**", ["cam-0"] * 3 + ["cam-1"] * 12),
@@ -219,7 +220,9 @@ def test_dead_letters_are_published_on_the_contract_key_once_each(tmp_path, endp
     assert [e.seq for _, e in got] == [1, 2, 3, 4]
     for (_, dl), (name, (payload, reason, field)) in zip(got, mistakes.items()):
         assert (dl.reason, dl.field_name, dl.key_expr) == (reason, field, "imrisk/m-1/detection/vessel-1"), name
-        assert dl.payload == payload
+        # a bounded prefix of the payload, with its length and hash (#18)
+        assert dl.payload == payload[:256] and dl.payload_bytes == len(payload)
+        assert dl.payload_sha256 == hashlib.sha256(payload).hexdigest()
     assert got[1][1].value == "'int64'"  # the value at fault, as text
     con = connect(tmp_path)
     rows = query(con, "SELECT seq, reason FROM deadletters ORDER BY seq").to_pylist()
