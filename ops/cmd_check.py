@@ -40,20 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
-    from pathlib import Path
-
-    from imrisk.schemas.errors import ConfigError, StoreError
+    from imrisk.schemas.errors import ConfigError
     from imrisk.schemas.intake import MAX_SEQ_JUMP
     from imrisk.schemas.keys import check_id
     from imrisk.storage.check import check_store, quarantine
+    from imrisk.storage.layout import store_dir
     from imrisk.storage.segments import seq_coverage
 
     if args.mission is not None:
         check_id("--mission", args.mission)
     if args.max_seq_jump is not None and args.max_seq_jump < 1:
         raise ConfigError("must be >= 1", reason="bad_option", field="--max-seq-jump", value=args.max_seq_jump)
-    if not Path(args.store).is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    store_dir(args.store)  # a typed error for a missing store, a file, a path under a file
     report = check_store(args.store, progress=not (args.no_progress or args.json) and sys.stderr.isatty())
     moved = quarantine(args.store, report.problems) if args.quarantine and report.problems else []
     cov = seq_coverage(args.store, args.mission, args.max_seq_jump or MAX_SEQ_JUMP)

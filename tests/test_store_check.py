@@ -75,7 +75,7 @@ def test_a_truncated_segment_leaves_other_missions_queryable_and_check_names_it(
     assert not bad.exists() and moved.exists()
     reason = json.loads(moved.with_name(moved.name + ".reason.json").read_text())
     assert reason["problems"][0]["reason"] == "no_magic"
-    assert set(range(1, 6)) <= stored_streams(store)["m-a/outcome/sim-1"].missing  # a recorder takes them again
+    assert not any(stored_streams(store)["m-a/outcome/sim-1"].holds(s) for s in range(1, 6))  # a recorder takes them again
     assert cli(["check", "--store", str(store)]) == 0
     capsys.readouterr()
     caplog.clear()
