@@ -1,0 +1,98 @@
+"""Codec: µs per payload to decode and validate, one at a time vs columnar, beside bare pyarrow.
+
+For Detection, Outcome and Prediction payloads (one event each, as the bus carries them):
+
+- ``bare_read``: `pa.ipc.open_stream(...).read_all()` — Arrow reading the bytes, no checks;
+- ``codec``: `codec.decode` per payload (events out, every check);
+- ``columnar``: `columnar.decode_many` over the same payloads (every check, same verdicts;
+  Arrow rows out), micro-batches of ``--batch`` payloads;
+- ``columnar_events``: the same, plus the events built from the rows (what a consumer of
+  Python objects pays).
+
+Best of ``--repeats`` interleaved rounds; ratios are to ``codec`` of the same round.
+
+    python -m imrisk.ops.bench.bench_codec [--n 2000] [--batch 128] [--quick] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_codec", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="payloads per kind (default 2000)")
+    ap.add_argument("--batch", type=int, default=128, help="payloads per decode_many call (default 128)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="--n 600 --repeats 3")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.n, args.repeats = 600, 3
+
+    import pyarrow as pa
+
+    from imrisk.schemas import decode, encode
+    from imrisk.schemas.columnar import decode_many
+    from imrisk.schemas.testing import example_events
+    from imrisk.schemas.vocabulary import S_EQ8
+
+    ex = example_events("m-codec")
+    rng = np.random.default_rng(0)
+    res: dict = {"n": args.n, "batch": args.batch, "repeats": args.repeats}
+    for kind in ("detection", "outcome", "prediction"):
+        if kind == "detection":
+            sig = np.abs(rng.normal(0, 1, (args.n, 6))) * np.array(S_EQ8)
+            evs = [replace(ex[kind], seq=i + 1, sigma=tuple(float(x) for x in sig[i])) for i in range(args.n)]
+        else:
+            evs = [replace(ex[kind], seq=i + 1) for i in range(args.n)]
+        ps = [encode(e) for e in evs]
+        kinds = [kind] * len(ps)
+        chunks = [(ps[i:i + args.batch], kinds[i:i + args.batch]) for i in range(0, len(ps), args.batch)]
+        # same answers first
+        got = []
+        for c, k in chunks:
+            d = decode_many(c, k)
+            got += [e for i in range(len(c)) for e in d.events(i)]
+        assert got == [e for p in ps for e in decode(p)], "columnar and codec disagree"
+
+        def bare():
+            for p in ps:
+                pa.ipc.open_stream(p).read_all()
+
+        def one():
+            for p in ps:
+                decode(p, kind)
+
+        def many():
+            for c, k in chunks:
+                decode_many(c, k)
+
+        def many_events():
+            for c, k in chunks:
+                d = decode_many(c, k)
+                for i in range(len(c)):
+                    d.events(i)
+        best = {name: float("inf") for name in ("bare_read", "codec", "columnar", "columnar_events")}
+        for _ in range(args.repeats):
+            for name, fn in (("bare_read", bare), ("codec", one), ("columnar", many), ("columnar_events", many_events)):
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        us = {k: round(1e6 * v / args.n, 2) for k, v in best.items()}
+        res[kind] = {"payload_bytes": len(ps[0]), "us_per_payload": us,
+                     "speedup_vs_codec": {k: round(best["codec"] / v, 2) for k, v in best.items()}}
+        if not args.json:
+            print(f"{kind:10s} {len(ps[0])} B  µs/payload {us}  speed-up vs codec {res[kind]['speedup_vs_codec']}")
+    if args.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

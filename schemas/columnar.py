@@ -1,0 +1,311 @@
+"""Columnar decode: many payloads read one by one, validated once as a table, only the rejects split out.
+
+`decode_many(payloads, expect_kinds)` gives every payload exactly the verdict
+`codec.decode` gives it alone — the same rows accepted; for a reject the same
+`SchemaError` (reason, field, value, message) — for a fraction of the cost:
+
+1. **Read** each payload on its own (an Arrow IPC stream is a sequence of messages).
+   A payload whose schema message is byte-identical to the contract's (what `encode`
+   writes) skips the schema parse and comparison; any other is read by `codec`. Every
+   record batch passes ``validate(full=True)`` before any value is looked at.
+2. **Check** the batches of one kind together: they are concatenated (``chunk_rows`` rows
+   at most: Arrow's concatenation grows faster than linearly in the number of pieces)
+   and each value rule of the contract runs once per column (numpy / `pyarrow.compute`):
+   nulls in required columns, finite floats, σ ≥ 0, probabilities in [0, 1], ids that
+   are key chunks, unit quaternions, covariances (finite, diagonal ≥ 0, symmetric),
+   supported ``schema_version``, trajectory lists (no nulls, finite, equal lengths).
+3. **Split** out only the payloads with a flagged row: each is decoded again by
+   `codec.decode`, which raises the error the one-at-a-time path raises. The columnar
+   rules are at least as strict as the row rules (a regex without Python's
+   newline-before-end allowance, for one); where they are stricter, `codec.decode` has
+   the last word and the payload is accepted. So strength and reasons are `codec`'s by
+   construction; `tests/test_columnar.py` checks the verdicts equal on the fuzz corpus.
+
+No zenoh, no files: pure, like the rest of the contract.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from . import codec
+from .codec import QUAT_TOL, SUPPORTED_VERSIONS, arrow_schema, decode
+from .errors import SchemaError
+from .events import Event
+
+__all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "CHUNK_ROWS"]
+
+CHUNK_ROWS = 256
+_ID_RE2 = r"^[A-Za-z0-9._-]{1,64}$"  # RE2: "$" is the end of text (Python's re also allows a final "\n")
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """One payload's fate: accepted as ``rows`` rows of ``kind`` starting at ``offset`` in
+    ``Decoded.tables[kind]``, or rejected with ``error`` (rows 0)."""
+
+    kind: str | None
+    offset: int
+    rows: int
+    error: SchemaError | None = None
+
+
+@dataclass
+class Decoded:
+    """What `decode_many` made of a list of payloads (in their order)."""
+
+    tables: dict[str, pa.Table] = field(default_factory=dict)
+    verdicts: list[Verdict] = field(default_factory=list)
+    fallbacks: int = 0  # payloads `codec.decode` looked at again (flagged or not in the contract's bytes)
+
+    def events(self, i: int) -> list[Event]:
+        """Payload i's accepted rows as events (what `codec.decode` would have returned)."""
+        v = self.verdicts[i]
+        if v.error is not None or not v.rows:
+            return []
+        return codec.from_table(self.tables[v.kind].slice(v.offset, v.rows), v.kind)
+
+
+# ----------------------------------------------------------------------------- read
+
+_PREFIX: dict[bytes, tuple[str, int, pa.Schema]] = {}
+_PREFIX_LENS: set[int] = set()
+
+
+def _prefixes() -> dict[bytes, tuple[str, int, pa.Schema]]:
+    """The schema message `encode` writes for each (kind, supported version), as bytes."""
+    if not _PREFIX:
+        for kind in codec.PAYLOAD:
+            for v in SUPPORTED_VERSIONS:
+                schema = arrow_schema(kind, v)
+                sink = pa.BufferOutputStream()
+                pa.ipc.new_stream(sink, schema).close()
+                raw = sink.getvalue().to_pybytes()[:-8]  # minus the end-of-stream marker
+                _PREFIX[raw] = (kind, v, schema)
+        _PREFIX_LENS.update(len(p) for p in _PREFIX)
+    return _PREFIX
+
+
+def _read_fast(payload) -> tuple[str, int, list[pa.RecordBatch]] | None:
+    """(kind, version, validated batches) if the payload starts with a contract schema
+    message and reads cleanly; None to let `codec` decide (anything unusual)."""
+    prefixes = _prefixes()
+    buf = payload if isinstance(payload, (bytes, bytearray)) else bytes(payload)
+    # an IPC stream opens with 0xFFFFFFFF and the schema message's length
+    if len(buf) < 8 or buf[:4] != b"\xff\xff\xff\xff":
+        return None
+    n = 8 + int.from_bytes(buf[4:8], "little")
+    hit = prefixes.get(bytes(buf[:n])) if n in _PREFIX_LENS else None
+    if hit is None:
+        return None
+    kind, version, schema = hit
+    try:
+        reader = pa.BufferReader(pa.py_buffer(buf))
+        reader.seek(n)
+        batches = []
+        while True:
+            msg = pa.ipc.read_message(reader)
+            if msg.type != "record batch":
+                return None
+            b = pa.ipc.read_record_batch(msg, schema)
+            b.validate(full=True)
+            batches.append(b)
+    except EOFError:  # read_message at the end-of-stream marker or the end of the buffer
+        pass
+    except Exception:
+        return None
+    if reader.tell() != len(buf) or not batches or sum(b.num_rows for b in batches) == 0:
+        return None  # trailing bytes, or an empty stream: codec says what it is
+    return kind, version, batches
+
+
+# ----------------------------------------------------------------------------- check
+
+def _np(col: pa.Array) -> np.ndarray:
+    return col.to_numpy(zero_copy_only=False)
+
+
+def _valid(col: pa.Array) -> np.ndarray:
+    if col.null_count == 0:
+        return np.ones(len(col), dtype=bool)
+    return _np(col.is_valid())
+
+
+def _leaf_rows(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
+    """For a (nested) list column: (row index, bad) per leaf value, where bad = null at
+    any level below the row, or not finite."""
+    n = len(col)
+    rows = np.arange(n)
+    bad_nested: list[np.ndarray] = []
+    arr = col
+    while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
+        if pa.types.is_fixed_size_list(arr.type):
+            size = arr.type.list_size
+            child = arr.values.slice(arr.offset * size, len(arr) * size)
+            rows = np.repeat(rows, size)
+        else:
+            parents = _np(pc.list_parent_indices(arr))
+            child = arr.flatten()
+            rows = rows[parents] if len(parents) else np.zeros(0, dtype=np.int64)
+        if len(child) and child.null_count:
+            bad_nested.append(rows[~_valid(child)])
+        arr = child
+    vals = _np(arr).astype(np.float64, copy=False) if len(arr) else np.zeros(0)
+    bad = ~np.isfinite(vals)
+    out = np.zeros(n, dtype=bool)
+    if bad.any():
+        out[rows[bad]] = True
+    for r in bad_nested:
+        out[r] = True
+    return out, rows
+
+
+def flag_rows(batch: pa.RecordBatch, kind: str) -> np.ndarray:
+    """Rows of `batch` (contract schema of `kind`) that any value rule of the contract
+    could reject (bool per row). Never misses a row `codec` rejects; may flag more."""
+    n = batch.num_rows
+    bad = np.zeros(n, dtype=bool)
+    cols = {name: batch.column(i) for i, name in enumerate(batch.schema.names)}
+    for name, nullable, check, is_float, is_list in codec._plan(kind):
+        col = cols[name]
+        valid = _valid(col)
+        if not nullable and col.null_count:
+            bad |= ~valid
+        if is_float:
+            x = _np(col).astype(np.float64, copy=False)
+            with np.errstate(invalid="ignore"):
+                b = ~np.isfinite(x)
+                if check in ("sigma", "nonneg"):
+                    b |= x < 0
+                elif check == "prob":
+                    b |= (x < 0) | (x > 1)
+            bad |= b & valid
+        elif check == "id":
+            ok = pc.match_substring_regex(col, _ID_RE2).fill_null(False)
+            bad |= ~_np(ok) & valid
+        elif check == "cov":
+            bad |= _flag_cov(col) & valid
+        elif is_list or pa.types.is_list(col.type):
+            b, _ = _leaf_rows(col)
+            bad |= b
+    sv = _np(cols["schema_version"].fill_null(0)).astype(np.int64)
+    bad |= ~np.isin(sv, SUPPORTED_VERSIONS)
+    for part in codec._PARTS[kind]:
+        if part.shape == "pose":
+            qx, qy, qz, qw = (_np(cols[c.name].fill_null(np.nan)).astype(np.float64) for c in part.cols[3:])
+            with np.errstate(invalid="ignore"):
+                norm = np.sqrt(((qx * qx + qy * qy) + qz * qz) + qw * qw)  # the order of codec's sum()
+                bad |= ~(np.abs(norm - 1.0) <= QUAT_TOL)
+    if kind == "trajectory":
+        lens = [_np(pc.list_value_length(cols[c]).fill_null(-1)) for c in ("t_s", "q_rad", "object_pose")]
+        bad |= (lens[0] != lens[1]) | (lens[1] != lens[2])
+    return bad
+
+
+def _flag_cov(col: pa.Array) -> np.ndarray:
+    n = len(col)
+    size = col.type.list_size
+    vals = col.values.slice(col.offset * size, n * size)
+    c = _np(vals).astype(np.float64, copy=False).reshape(n, 6, 6) if size == 36 else None
+    if c is None:
+        return np.ones(n, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(c).all(axis=(1, 2))
+        if vals.null_count:
+            bad |= ~_valid(vals).reshape(n, 36).all(axis=1)
+        bad |= (np.diagonal(c, axis1=1, axis2=2) < 0).any(axis=1)
+        asym = np.abs(c - c.transpose(0, 2, 1))
+        tol = 1e-9 * np.maximum(1.0, np.abs(c).max(axis=(1, 2)))
+        bad |= ~(asym <= tol[:, None, None]).all(axis=(1, 2))
+    return bad
+
+
+# ----------------------------------------------------------------------------- decode_many
+
+def _exact(payload, expect_kind: str | None) -> tuple[str | None, list[pa.RecordBatch], SchemaError | None]:
+    """The one-at-a-time verdict, as (kind, contract batches, error)."""
+    try:
+        events = decode(payload, expect_kind)
+    except SchemaError as err:
+        return None, [], err
+    kind = events[0].KIND
+    return kind, codec.to_table(events).to_batches(), None
+
+
+def decode_many(payloads: Sequence, expect_kinds: Sequence[str | None] | None = None, *,
+                chunk_rows: int = CHUNK_ROWS) -> Decoded:
+    """Decode and validate many payloads; see the module docstring for the guarantee.
+
+    ``expect_kinds[i]`` is the kind payload i must hold (its key's), or None for any.
+    Accepted rows come out per kind in ``tables`` (the contract schema of the current
+    version, payload order); ``verdicts[i]`` says where payload i's rows are, or why it
+    was rejected."""
+    out = Decoded()
+    expect = list(expect_kinds) if expect_kinds is not None else [None] * len(payloads)
+    if len(expect) != len(payloads):
+        raise ValueError("one expected kind per payload")
+    # per payload: (kind, batches) read; rejects and oddities decided by codec at once
+    pending: dict[str, list[tuple[int, list[pa.RecordBatch]]]] = {}
+    final: dict[int, Verdict] = {}
+    exact_batches: dict[int, list[pa.RecordBatch]] = {}
+    for i, (p, ek) in enumerate(zip(payloads, expect)):
+        fast = _read_fast(p)
+        if fast is not None and (ek is None or fast[0] == ek) and fast[1] == codec.SCHEMA_VERSION:
+            pending.setdefault(fast[0], []).append((i, fast[2]))
+            continue
+        out.fallbacks += 1
+        kind, batches, err = _exact(p, ek)
+        if err is not None:
+            final[i] = Verdict(None, 0, 0, err)
+        else:
+            pending.setdefault(kind, []).append((i, batches))
+            exact_batches[i] = batches
+    # check each kind's rows together, in chunks; payloads with a flagged row go to codec
+    accepted_chunks: dict[str, list[pa.RecordBatch]] = {}
+    offsets: dict[str, int] = {}
+    for kind, items in pending.items():
+        chunk: list[tuple[int, list[pa.RecordBatch]]] = []
+        rows = 0
+
+        def flush_chunk():
+            nonlocal chunk, rows
+            if not chunk:
+                return
+            flat = [b for _, bs in chunk for b in bs]  # all read with (or built to) the contract schema
+            big = pa.concat_batches(flat) if len(flat) > 1 else flat[0]
+            flags = flag_rows(big, kind)
+            keep = np.ones(big.num_rows, dtype=bool)
+            r = 0
+            for i, bs in chunk:
+                k = sum(b.num_rows for b in bs)
+                if flags[r:r + k].any() and i not in exact_batches:
+                    out.fallbacks += 1
+                    _, _, err = _exact(payloads[i], expect[i])
+                    if err is not None:
+                        final[i] = Verdict(None, 0, 0, err)
+                        keep[r:r + k] = False
+                        r += k
+                        continue
+                off = offsets.get(kind, 0)
+                final[i] = Verdict(kind, off, k)
+                offsets[kind] = off + k
+                r += k
+            accepted_chunks.setdefault(kind, []).append(big if keep.all() else big.filter(pa.array(keep)))
+            chunk, rows = [], 0
+
+        for i, bs in items:
+            chunk.append((i, bs))
+            rows += sum(b.num_rows for b in bs)
+            if rows >= chunk_rows:
+                flush_chunk()
+        flush_chunk()
+    # verdict order = payload order; tables hold accepted rows in that order per kind
+    for kind, chunks in accepted_chunks.items():
+        out.tables[kind] = pa.Table.from_batches([c for c in chunks if c.num_rows], schema=arrow_schema(kind))
+    out.verdicts = [final[i] for i in range(len(payloads))]
+    return out
