@@ -37,7 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from imrisk.schemas.codec import arrow_schema, to_table
@@ -259,33 +261,50 @@ def seed_tracker(tracker: SeqTracker, store: str | Path, mission_id: str | None 
 
 # ----------------------------------------------------------------------------- writer
 
-def _runs(events: Sequence[Event]) -> list[list[Event]]:
-    """Sorted by seq, split where the seq is not contiguous (a late arrival filling a gap)."""
-    evs = sorted(events, key=lambda e: e.seq)
-    runs: list[list[Event]] = []
-    for e in evs:
-        if runs and e.seq == runs[-1][-1].seq + 1:
-            runs[-1].append(e)
-        elif runs and e.seq == runs[-1][-1].seq:
-            raise StoreError("the same seq twice in one buffer", reason="duplicate", field="seq", value=e.seq)
-        else:
-            runs.append([e])
-    return runs
+def _runs(table: pa.Table) -> list[tuple[str, str, int, int, pa.Table]]:
+    """Rows of one kind → (mission, source, first_seq, last_seq, rows) per contiguous run,
+    sorted by stream then seq (a late arrival that filled a gap splits a run)."""
+    if table.num_rows == 0:
+        return []
+    order = pc.sort_indices(table, sort_keys=[("mission_id", "ascending"), ("source", "ascending"), ("seq", "ascending")])
+    t = table.take(order)
+    seq = t.column("seq").to_numpy().astype(np.int64)
+    key = pc.binary_join_element_wise(t.column("mission_id"), t.column("source"), "\x00")
+    codes = pc.dictionary_encode(key).combine_chunks().indices.to_numpy()
+    same_stream = codes[1:] == codes[:-1]
+    dup = same_stream & (seq[1:] == seq[:-1])
+    if dup.any():
+        i = int(np.argmax(dup)) + 1
+        raise StoreError("the same seq twice in one buffer", reason="duplicate", field="seq", value=int(seq[i]))
+    cut = np.flatnonzero(~(same_stream & (seq[1:] == seq[:-1] + 1))) + 1
+    bounds = [0, *cut.tolist(), t.num_rows]
+    missions, sources = t.column("mission_id"), t.column("source")
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        out.append((missions[a].as_py(), sources[a].as_py(), int(seq[a]), int(seq[b - 1]), t.slice(a, b - a)))
+    return out
 
 
 @dataclass
-class _Buffer:
-    events: list[Event]
+class _Stream:
+    n: int
     since: float
 
 
 class SegmentWriter:
     """Buffers accepted events per (kind, mission, source) and writes segments.
 
-    A buffer is written when it holds `flush_events` events or its oldest event is
-    `flush_ms` old, whichever comes first — when the owner calls `flush(due_only=True)`
-    (the recorder's flusher thread does, every few ms) — or on `flush()`. Thread-safe:
-    `add` may be called from any thread; writes are serialised.
+    Events come one at a time (`add`) or as Arrow rows of the contract schema
+    (`add_table`, any mix of streams of one kind: no Python object per row). A stream's
+    rows are written when it holds `flush_events` of them or its oldest is `flush_ms`
+    old, whichever comes first — when the owner calls `flush(due_only=True)` (the
+    recorder's flusher thread does, every few ms) — or on `flush()`. With
+    ``write_threads`` > 1 the segments of one flush are written by that many threads at
+    once, so their fsyncs share the file system's journal commits (measured on ext4 here:
+    300 small segments 6.3 → 0.4 ms each with 4 threads) — for many streams; with few,
+    faster flushes only mean more, smaller segments. Each segment is still fsynced,
+    renamed and its directory fsynced before it counts.
+    Thread-safe: `add`/`add_table` may be called from any thread; flushes are serialised.
 
     The caller must not add the same (stream, seq) twice (the recorder's Intake dedupes);
     a duplicate within one buffer raises StoreError.
@@ -293,84 +312,182 @@ class SegmentWriter:
 
     def __init__(self, store: str | Path, *, flush_events: int = 1000, flush_ms: float = 500.0,
                  compression: str = "zstd", clock: Callable[[], float] = time.monotonic,
-                 crash_point: Callable[[str], None] | None = None):
+                 crash_point: Callable[[str], None] | None = None, write_threads: int = 1):
         if flush_events < 1:
             raise StoreError("must be >= 1", reason="bad_option", field="flush_events", value=flush_events)
         if flush_ms < 0:
             raise StoreError("must be >= 0", reason="bad_option", field="flush_ms", value=flush_ms)
+        if write_threads < 1:
+            raise StoreError("must be >= 1", reason="bad_option", field="write_threads", value=write_threads)
         self.store = Path(store)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.compression, self.clock, self.crash_point = compression, clock, crash_point
-        self._bufs: dict[tuple[str, str, str], _Buffer] = {}
+        self.write_threads = write_threads
+        self._events: dict[str, list[Event]] = {}  # kind → events added one by one
+        self._tables: dict[str, list[pa.Table]] = {}  # kind → Arrow rows (any streams)
+        self._streams: dict[tuple[str, str, str], _Stream] = {}
         self._buf_lock = threading.Lock()
         self._write_lock = threading.Lock()
+        self._pool = None
         self.segments_written = 0
         self.events_written = 0
         self.recovery = recover(self.store)
 
+    def _count(self, kind: str, mission: str, source: str, n: int) -> bool:
+        key = (kind, mission, source)
+        st = self._streams.get(key)
+        if st is None:
+            st = self._streams[key] = _Stream(0, self.clock())
+        st.n += n
+        return st.n >= self.flush_events
+
     def add(self, event: Event) -> bool:
-        """Buffer one event; True if its buffer is now full (flush it soon)."""
-        key = (event.KIND, event.mission_id, event.source)
+        """Buffer one event; True if its stream's buffer is now full (flush it soon)."""
         with self._buf_lock:
-            b = self._bufs.get(key)
-            if b is None:
-                b = self._bufs[key] = _Buffer([], self.clock())
-            b.events.append(event)
-            return len(b.events) >= self.flush_events
+            self._events.setdefault(event.KIND, []).append(event)
+            return self._count(event.KIND, event.mission_id, event.source, 1)
+
+    def add_table(self, kind: str, table: pa.Table | pa.RecordBatch) -> bool:
+        """Buffer Arrow rows of `kind` (its contract schema, any streams); True if a
+        stream's buffer is now full."""
+        if isinstance(table, pa.RecordBatch):
+            table = pa.Table.from_batches([table])
+        if table.num_rows == 0:
+            return False
+        missions, sources = table.column("mission_id").to_pylist(), table.column("source").to_pylist()
+        per: dict[tuple[str, str], int] = {}
+        for k in zip(missions, sources):
+            per[k] = per.get(k, 0) + 1
+        full = False
+        with self._buf_lock:
+            self._tables.setdefault(kind, []).append(table)
+            for (m, s), n in per.items():
+                full |= self._count(kind, m, s, n)
+        return full
 
     def pending(self) -> int:
         with self._buf_lock:
-            return sum(len(b.events) for b in self._bufs.values())
+            return sum(st.n for st in self._streams.values())
 
     def due(self) -> bool:
         now = self.clock()
         with self._buf_lock:
-            return any(self._is_due(b, now) for b in self._bufs.values())
+            return any(self._is_due(st, now) for st in self._streams.values())
 
-    def _is_due(self, b: _Buffer, now: float) -> bool:
-        return len(b.events) >= self.flush_events or (now - b.since) * 1000.0 >= self.flush_ms
+    def _is_due(self, st: _Stream, now: float) -> bool:
+        return st.n >= self.flush_events or (now - st.since) * 1000.0 >= self.flush_ms
 
     def buffered(self, kind: str, mission_id: str) -> list[Event]:
         """Events of (kind, mission) not yet durable (a copy)."""
+        from imrisk.schemas.codec import from_table
         with self._buf_lock:
-            return [e for (k, m, _), b in self._bufs.items() if k == kind and m == mission_id for e in b.events]
+            evs = [e for e in self._events.get(kind, ()) if e.mission_id == mission_id]
+            tabs = list(self._tables.get(kind, ()))
+        for t in tabs:
+            t = t.filter(pc.equal(t.column("mission_id"), mission_id))
+            evs += from_table(t, kind)
+        return evs
+
+    def _take(self, kinds_streams: dict[str, set[tuple[str, str]]], everything: set[str]) -> dict[str, pa.Table]:
+        """Remove the rows of the chosen streams from the buffers → one table per kind."""
+        out: dict[str, pa.Table] = {}
+        for kind, streams in kinds_streams.items():
+            evs = self._events.pop(kind, [])
+            tabs = self._tables.pop(kind, [])
+            if kind not in everything:  # keep the events of streams not chosen
+                keep = [e for e in evs if (e.mission_id, e.source) not in streams]
+                evs = [e for e in evs if (e.mission_id, e.source) in streams]
+                if keep:
+                    self._events[kind] = keep
+            parts = ([to_table(evs)] if evs else []) + tabs
+            if not parts:
+                continue
+            t = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
+            if kind not in everything and tabs:
+                key = pc.binary_join_element_wise(t.column("mission_id"), t.column("source"), "\x00")
+                mask = pc.is_in(key, value_set=pa.array([f"{m}\x00{s}" for m, s in streams], pa.string()))
+                rest = t.filter(pc.invert(mask))
+                t = t.filter(mask)
+                if rest.num_rows:
+                    self._tables[kind] = [rest]
+            if t.num_rows:
+                out[kind] = t
+            for m, s in streams:
+                self._streams.pop((kind, m, s), None)
+        return out
+
+    def _put_back(self, kind: str, table: pa.Table) -> None:
+        with self._buf_lock:
+            self._tables.setdefault(kind, []).insert(0, table)
+            per: dict[tuple[str, str], int] = {}
+            for k in zip(table.column("mission_id").to_pylist(), table.column("source").to_pylist()):
+                per[k] = per.get(k, 0) + 1
+            for (m, s), n in per.items():
+                self._count(kind, m, s, n)
 
     def flush(self, *, due_only: bool = False, kind: str | None = None, mission_id: str | None = None) -> list[SegmentRef]:
-        """Write buffered events (all, or only full/aged buffers, or one kind/mission)
-        and return the segments that are now durable. On a write error the events stay
-        buffered and StoreError is raised."""
+        """Write buffered events (all, or only full/aged streams, or one kind/mission)
+        and return the segments that are now durable. On a write error the rows not
+        written stay buffered and StoreError is raised."""
         with self._write_lock:
             now = self.clock()
             with self._buf_lock:
-                keys = [k for k, b in self._bufs.items()
-                        if (not due_only or self._is_due(b, now))
-                        and (kind is None or k[0] == kind) and (mission_id is None or k[1] == mission_id)]
-                taken = {k: self._bufs.pop(k) for k in keys}
-            done: list[SegmentRef] = []
-            try:
-                for (k, m, s), b in taken.items():
-                    for run in _runs(b.events):
-                        done.append(self._write_run(k, m, s, run))
-                        b.events = [e for e in b.events if e.seq > run[-1].seq]
-            except BaseException:
-                with self._buf_lock:  # put back what is not durable yet
-                    for key, b in taken.items():
-                        if b.events:
-                            cur = self._bufs.get(key)
-                            if cur is None:
-                                self._bufs[key] = b
-                            else:
-                                cur.events[:0] = b.events
-                raise
+                chosen: dict[str, set[tuple[str, str]]] = {}
+                for (k, m, s), st in self._streams.items():
+                    if (not due_only or self._is_due(st, now)) and (kind is None or k == kind) \
+                            and (mission_id is None or m == mission_id):
+                        chosen.setdefault(k, set()).add((m, s))
+                everything = {k for k, ss in chosen.items()
+                              if len(ss) == sum(1 for (kk, _, _) in self._streams if kk == k)}
+                taken = self._take(chosen, everything)
+            runs = []
+            for k, t in taken.items():
+                try:
+                    runs += [(k, *r) for r in _runs(t)]
+                except StoreError:
+                    self._put_back(k, t)
+                    raise
+            if not runs:
+                return []
+            if len(runs) == 1 or self.write_threads == 1:
+                results = []
+                for r in runs:
+                    try:
+                        results.append(self._write_run(*r))
+                    except BaseException as exc:
+                        results.append(exc)
+            else:
+                if self._pool is None:
+                    from concurrent.futures import ThreadPoolExecutor
+                    self._pool = ThreadPoolExecutor(self.write_threads, thread_name_prefix="segment-write")
+                futs = [self._pool.submit(self._write_run, *r) for r in runs]
+                results = []
+                for f in futs:
+                    try:
+                        results.append(f.result())
+                    except BaseException as exc:
+                        results.append(exc)
+            done = [r for r in results if isinstance(r, SegmentRef)]
+            failed = [(run, r) for run, r in zip(runs, results) if not isinstance(r, SegmentRef)]
+            self.segments_written += len(done)
+            self.events_written += sum(r.rows for r in done)
+            if failed:
+                for run, _ in failed:  # not durable: buffered again
+                    self._put_back(run[0], run[5])
+                raise failed[0][1]
             return done
 
-    def _write_run(self, kind: str, mission: str, source: str, run: list[Event]) -> SegmentRef:
-        first, last = run[0].seq, run[-1].seq
+    def _write_run(self, kind: str, mission: str, source: str, first: int, last: int, rows: pa.Table) -> SegmentRef:
         path = mission_dir(self.store, kind, mission) / segment_name(source, first, last)
         if path.exists():
             raise StoreError("segment exists already (were these seqs stored twice?)", reason="duplicate",
                              field="segment", value=str(path))
-        write_segment(path, to_table(run), compression=self.compression, crash_point=self.crash_point)
-        self.segments_written += 1
-        self.events_written += len(run)
+        write_segment(path, rows.replace_schema_metadata(arrow_schema(kind).metadata), compression=self.compression,
+                      crash_point=self.crash_point)
         return SegmentRef(kind, mission, source, first, last, path)
+
+    def close(self) -> None:
+        """Stop the write threads (buffered rows stay buffered; flush first)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
