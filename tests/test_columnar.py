@@ -148,3 +148,48 @@ def test_an_id_python_accepts_but_re2_does_not_is_decided_by_codec():
     d = decode_many([p], ["detection"])
     assert d.fallbacks == 1
     assert d.events(0) == decode(p)
+
+
+def _strip(ev):
+    return replace(ev, t_ns=0)
+
+
+def test_feed_many_moves_an_intake_exactly_as_feed_one_by_one():
+    from imrisk.schemas.batch_intake import feed_many
+    from imrisk.schemas.intake import Intake
+
+    rng = random.Random(11)
+    ex = example_events("m-test")
+    items = []
+    for kind in ("detection", "outcome", "prediction"):
+        for s in [1, 2, 2, 5, 3, 4, 4, 9, 6, 1]:  # duplicates, a gap, late fills
+            items.append((encode(replace(ex[kind], source="example-1", seq=s)), f"imrisk/m-test/{kind}/example-1"))
+    d = ex["detection"]
+    items.append((encode([replace(d, seq=s) for s in (10, 11, 12)]), "imrisk/m-test/detection/example-1"))
+    items.append((encode(replace(d, seq=13)), "imrisk/m-test/detection/someone-else"))  # key mismatch
+    items.append((encode(replace(d, seq=13)), "not/a/key"))
+    items.append((encode(replace(d, seq=13)), "imrisk/m-test/outcome/example-1"))  # misrouted kind
+    items += [(p, f"imrisk/m-test/{k}/example-1") for p, k in _corpus(5, 4)]
+    rng.shuffle(items)
+
+    one = Intake(component="rec")
+    got_one = []
+    one.handler = lambda ev, key: got_one.append((ev, key))
+    for p, k in items:
+        one.feed(p, k)
+    many = Intake(component="rec")
+    many.handler = lambda ev, key: pytest.fail("feed_many does not call the handler")
+    got_many = []
+    i = 0
+    while i < len(items):
+        n = rng.choice([1, 5, 40])
+        fed = feed_many(many, items[i:i + n])
+        got_many += list(fed.events())
+        assert sum(fed.accepted) == sum(t.num_rows for t in fed.tables.values())
+        i += n
+    assert got_many == got_one
+    assert many.counters.snapshot() == one.counters.snapshot()
+    assert [_strip(g) for g in many.gaps] == [_strip(g) for g in one.gaps]
+    assert [_strip(x) for x in many.dead_letters] == [_strip(x) for x in one.dead_letters]
+    assert many.tracker.next_seq == one.tracker.next_seq and dict(many.tracker.missing) == dict(one.tracker.missing)
+    assert one.counters["duplicates"] > 5 and one.counters["gaps"] > 2 and one.counters["rejects.key_mismatch"] >= 1
