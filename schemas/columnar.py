@@ -16,10 +16,10 @@
    supported ``schema_version``, trajectory lists (no nulls, finite, equal lengths).
 3. **Split** out only the payloads with a flagged row: each is decoded again by
    `codec.decode`, which raises the error the one-at-a-time path raises. The columnar
-   rules are at least as strict as the row rules (a regex without Python's
-   newline-before-end allowance, for one); where they are stricter, `codec.decode` has
-   the last word and the payload is accepted. So strength and reasons are `codec`'s by
-   construction; `tests/test_columnar.py` checks the verdicts equal on the fuzz corpus.
+   rules are at least as strict as the row rules; where they are stricter, `codec.decode` has
+   the last word and the payload is accepted. Ids are checked with codec's own regex,
+   once per distinct value. So strength and reasons are `codec`'s by construction;
+   `tests/test_columnar.py` checks the verdicts equal on the fuzz corpus.
 
 No zenoh, no files: pure, like the rest of the contract.
 """
@@ -41,7 +41,6 @@ from .events import Event
 __all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "CHUNK_ROWS"]
 
 CHUNK_ROWS = 256
-_ID_RE2 = r"^[A-Za-z0-9._-]{1,64}$"  # RE2: "$" is the end of text (Python's re also allows a final "\n")
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,46 +164,88 @@ def _leaf_rows(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
     return out, rows
 
 
+_CHECKS: dict[str, dict] = {}
+
+
+def _checks(kind: str) -> dict:
+    """Per kind, the columns each rule looks at (computed once)."""
+    c = _CHECKS.get(kind)
+    if c is None:
+        plan = codec._plan(kind)
+        c = _CHECKS[kind] = {
+            "required": [name for name, nullable, *_ in plan if not nullable],
+            "floats": {chk: [name for name, _, ch, is_float, _ in plan if is_float and ch == chk]
+                       for chk in (None, "sigma", "nonneg", "prob")},
+            "ids": [name for name, _, ch, *_ in plan if ch == "id"],
+            "cov": [name for name, _, ch, *_ in plan if ch == "cov"],
+            "lists": [name for name, _, ch, is_float, is_list in plan if is_list],
+            "quats": [[col.name for col in p.cols[3:]] for p in codec._PARTS[kind] if p.shape == "pose"],
+        }
+    return c
+
+
 def flag_rows(batch: pa.RecordBatch, kind: str) -> np.ndarray:
     """Rows of `batch` (contract schema of `kind`) that any value rule of the contract
     could reject (bool per row). Never misses a row `codec` rejects; may flag more."""
     n = batch.num_rows
     bad = np.zeros(n, dtype=bool)
-    cols = {name: batch.column(i) for i, name in enumerate(batch.schema.names)}
-    for name, nullable, check, is_float, is_list in codec._plan(kind):
-        col = cols[name]
-        valid = _valid(col)
-        if not nullable and col.null_count:
-            bad |= ~valid
-        if is_float:
-            x = _np(col).astype(np.float64, copy=False)
-            with np.errstate(invalid="ignore"):
+    ch = _checks(kind)
+    col = batch.column
+    with np.errstate(invalid="ignore"):
+        for name in ch["required"]:
+            c = col(name)
+            if c.null_count:
+                bad |= ~_valid(c)
+        for chk, names in ch["floats"].items():
+            for name in names:
+                c = col(name)
+                x = _np(c)  # NaN where null
                 b = ~np.isfinite(x)
-                if check in ("sigma", "nonneg"):
+                if chk in ("sigma", "nonneg"):
                     b |= x < 0
-                elif check == "prob":
+                elif chk == "prob":
                     b |= (x < 0) | (x > 1)
-            bad |= b & valid
-        elif check == "id":
-            ok = pc.match_substring_regex(col, _ID_RE2).fill_null(False)
-            bad |= ~_np(ok) & valid
-        elif check == "cov":
-            bad |= _flag_cov(col) & valid
-        elif is_list or pa.types.is_list(col.type):
-            b, _ = _leaf_rows(col)
-            bad |= b
-    sv = _np(cols["schema_version"].fill_null(0)).astype(np.int64)
-    bad |= ~np.isin(sv, SUPPORTED_VERSIONS)
-    for part in codec._PARTS[kind]:
-        if part.shape == "pose":
-            qx, qy, qz, qw = (_np(cols[c.name].fill_null(np.nan)).astype(np.float64) for c in part.cols[3:])
-            with np.errstate(invalid="ignore"):
-                norm = np.sqrt(((qx * qx + qy * qy) + qz * qz) + qw * qw)  # the order of codec's sum()
-                bad |= ~(np.abs(norm - 1.0) <= QUAT_TOL)
-    if kind == "trajectory":
-        lens = [_np(pc.list_value_length(cols[c]).fill_null(-1)) for c in ("t_s", "q_rad", "object_pose")]
-        bad |= (lens[0] != lens[1]) | (lens[1] != lens[2])
+                if c.null_count:
+                    b &= _valid(c)
+                bad |= b
+        for name in ch["ids"]:
+            c = col(name)
+            b = _flag_ids(c)
+            bad |= (b & _valid(c)) if c.null_count else b
+        for name in ch["cov"]:
+            c = col(name)
+            b = _flag_cov(c)
+            bad |= (b & _valid(c)) if c.null_count else b
+        for name in ch["lists"]:
+            bad |= _leaf_rows(col(name))[0]
+        sv = _np(col("schema_version"))  # float with NaN where null (then flagged)
+        ok = np.zeros(n, dtype=bool)
+        for v in SUPPORTED_VERSIONS:
+            ok |= sv == v
+        bad |= ~ok
+        for names in ch["quats"]:
+            qx, qy, qz, qw = (_np(col(name)).astype(np.float64, copy=False) for name in names)
+            norm = np.sqrt(((qx * qx + qy * qy) + qz * qz) + qw * qw)  # the order of codec's sum()
+            bad |= ~(np.abs(norm - 1.0) <= QUAT_TOL)
+        if kind == "trajectory":
+            lens = [_np(pc.list_value_length(col(c)).fill_null(-1)) for c in ("t_s", "q_rad", "object_pose")]
+            bad |= (lens[0] != lens[1]) | (lens[1] != lens[2])
     return bad
+
+
+_GOOD_IDS: set[str] = set()  # ids already checked by codec's rule (bounded)
+
+
+def _flag_ids(col: pa.Array) -> np.ndarray:
+    """Rows whose id fails codec's own rule (`codec._ID`), checked once per distinct value."""
+    uniq = pc.unique(col).to_pylist()
+    bad = [v for v in uniq if v is not None and v not in _GOOD_IDS and not codec._ID.match(v)]
+    for v in uniq:
+        if v is not None and v not in bad and len(_GOOD_IDS) < 100_000:
+            _GOOD_IDS.add(v)
+    if not bad:
+        return np.zeros(len(col), dtype=bool)
+    return _np(pc.is_in(col, value_set=pa.array(bad, col.type)).fill_null(False))
 
 
 def _flag_cov(col: pa.Array) -> np.ndarray:

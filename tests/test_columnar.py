@@ -141,13 +141,16 @@ def test_each_row_rule_is_flagged_columnar_and_named_by_codec(mutate, reason):
     assert d.verdicts[0].error is not None and d.verdicts[0].error.reason == reason
 
 
-def test_an_id_python_accepts_but_re2_does_not_is_decided_by_codec():
-    # Python's "$" matches before a final newline; the columnar regex does not: codec decides
+def test_ids_follow_codecs_own_rule_even_where_it_is_surprising():
+    # Python's "$" matches before a final newline, so codec accepts "pump\n": so does columnar
     d0 = replace(example_events("m-col")["detection"], object_key="pump\n")
     p = encode(d0)
     d = decode_many([p], ["detection"])
-    assert d.fallbacks == 1
     assert d.events(0) == decode(p)
+    t = to_table([d0])
+    i = t.schema.get_field_index("object_key")
+    bad = _ipc(t.set_column(i, t.schema.field(i), pa.array(["pu mp"])))
+    assert decode_many([bad], ["detection"]).verdicts[0].error.reason == "bad_key"
 
 
 def _strip(ev):
