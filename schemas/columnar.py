@@ -36,9 +36,9 @@ import pyarrow.compute as pc
 from . import codec
 from .codec import QUAT_TOL, SUPPORTED_VERSIONS, arrow_schema, decode
 from .errors import SchemaError
-from .events import Event
+from .events import SCHEMA_VERSION, Event
 
-__all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "CHUNK_ROWS"]
+__all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "encode", "CHUNK_ROWS"]
 
 CHUNK_ROWS = 256
 
@@ -350,3 +350,35 @@ def decode_many(payloads: Sequence, expect_kinds: Sequence[str | None] | None = 
         out.tables[kind] = pa.Table.from_batches([c for c in chunks if c.num_rows], schema=arrow_schema(kind))
     out.verdicts = [final[i] for i in range(len(payloads))]
     return out
+
+
+# ----------------------------------------------------------------------------- encode
+
+_EOS = b"\xff\xff\xff\xff\x00\x00\x00\x00"
+_ENCODED_PREFIX: dict[str, bytes] = {}
+ROW_CHECK_BELOW = 32  # rows: below this codec's row checks are cheaper than a columnar pass
+
+
+def encode(events) -> bytes:
+    """Events (one kind) → the same bytes `codec.encode` writes, or the same SchemaError.
+
+    The schema message is written once per kind (cached bytes) and each payload is that
+    plus ``RecordBatch.serialize()`` plus the end-of-stream marker. Values are checked by
+    codec's row rules below `ROW_CHECK_BELOW` rows, by `flag_rows` above (a flagged
+    payload goes to `codec.encode`, which raises the exact error)."""
+    evs = [events] if isinstance(events, Event) else list(events)
+    kind, rows = codec._rows(evs)
+    table = codec._table(kind, rows)
+    batches = table.to_batches()
+    if len(batches) != 1:
+        return codec.encode(evs)
+    b = batches[0]
+    if len(rows) < ROW_CHECK_BELOW:
+        codec.validate_rows(rows, kind, table)
+    elif flag_rows(b, kind).any():
+        return codec.encode(evs)
+    prefix = _ENCODED_PREFIX.get(kind)
+    if prefix is None:
+        prefix = _ENCODED_PREFIX[kind] = next(p for p, (k, v, _) in _prefixes().items()
+                                              if k == kind and v == SCHEMA_VERSION)
+    return prefix + b.serialize().to_pybytes() + _EOS

@@ -196,3 +196,24 @@ def test_feed_many_moves_an_intake_exactly_as_feed_one_by_one():
     assert [_strip(x) for x in many.dead_letters] == [_strip(x) for x in one.dead_letters]
     assert many.tracker.next_seq == one.tracker.next_seq and dict(many.tracker.missing) == dict(one.tracker.missing)
     assert one.counters["duplicates"] > 5 and one.counters["gaps"] > 2 and one.counters["rejects.key_mismatch"] >= 1
+
+
+@pytest.mark.parametrize("rows", [1, 3, 40])
+def test_columnar_encode_writes_codecs_bytes(rows):
+    from imrisk.schemas import columnar
+    for kind, ev in example_events("m-enc").items():
+        evs = [replace(ev, seq=s) for s in range(1, rows + 1)]
+        assert columnar.encode(evs) == encode(evs), kind
+
+
+@pytest.mark.parametrize("rows", [1, 40])
+def test_columnar_encode_refuses_what_codec_refuses_with_the_same_error(rows):
+    from imrisk.schemas import columnar
+    d = example_events("m-enc")["detection"]
+    evs = [replace(d, seq=s) for s in range(1, rows + 1)]
+    evs[-1] = replace(evs[-1], sigma=(0.1, -1.0, 0, 0, 0, 0))
+    with pytest.raises(SchemaError) as want:
+        encode(evs)
+    with pytest.raises(SchemaError) as got:
+        columnar.encode(evs)
+    assert str(got.value) == str(want.value) and got.value.reason == "negative_sigma"
