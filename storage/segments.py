@@ -303,11 +303,12 @@ class SegmentWriter:
     rows are written when it holds `flush_events` of them or its oldest is `flush_ms`
     old, whichever comes first — when the owner calls `flush(due_only=True)` (the
     recorder's flusher thread does, every few ms) — or on `flush()`. With
-    ``write_threads`` > 1 the segments of one flush are written by that many threads at
-    once, so their fsyncs share the file system's journal commits (measured on ext4 here:
-    300 small segments 6.3 → 0.4 ms each with 4 threads) — for many streams; with few,
-    faster flushes only mean more, smaller segments. Each segment is still fsynced,
-    renamed and its directory fsynced before it counts.
+    ``write_threads`` > 1, a flush of at least ``parallel_from`` segments (many streams
+    due at once, as in a farm) writes them from that many threads, so their fsyncs share
+    the file system's journal commits (measured on ext4 here: 300 small segments 6.3 →
+    0.4 ms each with 4 threads); a flush of fewer is written by one thread (with few
+    streams, quicker flushes would only mean more and smaller segments). Each segment is
+    still fsynced, renamed and its directory fsynced before it counts.
     Thread-safe: `add`/`add_table` may be called from any thread; flushes are serialised.
 
     The caller must not add the same (stream, seq) twice (the recorder's Intake dedupes);
@@ -316,7 +317,8 @@ class SegmentWriter:
 
     def __init__(self, store: str | Path, *, flush_events: int = 1000, flush_ms: float = 500.0,
                  compression: str = "zstd", clock: Callable[[], float] = time.monotonic,
-                 crash_point: Callable[[str], None] | None = None, write_threads: int = 1):
+                 crash_point: Callable[[str], None] | None = None, write_threads: int = 1,
+                 parallel_from: int = 16):
         if flush_events < 1:
             raise StoreError("must be >= 1", reason="bad_option", field="flush_events", value=flush_events)
         if flush_ms < 0:
@@ -326,7 +328,7 @@ class SegmentWriter:
         self.store = Path(store)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.compression, self.clock, self.crash_point = compression, clock, crash_point
-        self.write_threads = write_threads
+        self.write_threads, self.parallel_from = write_threads, parallel_from
         self._events: dict[str, list[Event]] = {}  # kind → events added one by one
         self._tables: dict[str, list[pa.Table]] = {}  # kind → Arrow rows (any streams)
         self._streams: dict[tuple[str, str, str], _Stream] = {}
@@ -453,7 +455,7 @@ class SegmentWriter:
                     raise
             if not runs:
                 return []
-            if len(runs) == 1 or self.write_threads == 1:
+            if len(runs) < max(2, self.parallel_from) or self.write_threads == 1:
                 results = []
                 for r in runs:
                     try:

@@ -78,7 +78,7 @@ PUBLISHER = textwrap.dedent("""
 
 def _recorder(store: Path, endpoint: str, out: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "imrisk.ops.cmd_recorder", "--store", str(store), "--connect", endpoint,
+        [sys.executable, "-m", "imrisk.ops.cli", "recorder", "--store", str(store), "--connect", endpoint,
          "--flush-events", "17", "--flush-ms", "40", "--mcap-chunk-kib", "8", "--print-acks",
          "--compact-every-s", "0.2", "--compact-min-files", "3", "--compact-grace-s", "0.3"],
         stdout=open(out, "w"), stderr=subprocess.DEVNULL)

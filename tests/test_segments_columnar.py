@@ -69,7 +69,7 @@ def test_a_crash_mid_write_keeps_the_unwritten_rows_buffered(tmp_path, threads):
         calls.append(at)
         if at == "before_rename" and len(calls) == 2:  # the first segment's rename
             raise Crash(at)
-    w = SegmentWriter(tmp_path, crash_point=crash, write_threads=threads)
+    w = SegmentWriter(tmp_path, crash_point=crash, write_threads=threads, parallel_from=1)
     w.add_table("detection", to_table(_dets([1, 2])))
     with pytest.raises(Crash):
         w.flush()
@@ -83,7 +83,7 @@ def test_parallel_writes_give_the_same_segments_as_one_thread(tmp_path):
     rows = to_table([e for s in range(12) for e in _dets(range(1, 6), source=f"cam-{s}")])
     names = []
     for threads in (1, 4):
-        w = SegmentWriter(tmp_path / str(threads), write_threads=threads)
+        w = SegmentWriter(tmp_path / str(threads), write_threads=threads, parallel_from=2)
         w.add_table("detection", rows)
         names.append(sorted(r.path.name for r in w.flush()))
         w.close()

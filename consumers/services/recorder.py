@@ -3,9 +3,14 @@
 `Recorder(bus, store).start()` subscribes to ``imrisk/*/*/*`` (or one mission's
 ``imrisk/<mission>/*/*``) and, for every payload:
 
-1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
-   accepted events are buffered per (kind, mission, source) and written as Parquet
-   segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
+1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream):
+   zenoh's callback only queues the payload (``inbox_max`` at most: a full inbox blocks
+   the callback, so a recorder that falls behind slows its publishers); one ingest
+   thread takes up to ``batch_max`` queued payloads at a time through
+   `batch_intake.feed_many` (columnar decode and validation, the same verdicts as one
+   by one) and appends the accepted rows, still Arrow, to the segment writer, which
+   writes them as Parquet segments (`segments`) every ``flush_events`` events or
+   ``flush_ms`` ms per stream (``write_threads`` segments at once);
 2. appends the raw bytes, as received (duplicates and rejects too), to the mission's
    MCAP recording (`mcap_log`), log time = receive time;
 3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
@@ -49,6 +54,7 @@ Guarantees:
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -60,6 +66,7 @@ import pyarrow as pa
 
 from imrisk.schemas.errors import ImriskError
 from imrisk.schemas.events import DeadLetter, Event, Gap
+from imrisk.schemas.batch_intake import Fed, feed_many
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import check_id, mission_events, mission_of_key
 from imrisk.storage.compaction import CompactionPolicy, compact_store
@@ -95,7 +102,8 @@ class Recorder:
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
-                 compaction: CompactionPolicy | None = None):
+                 compaction: CompactionPolicy | None = None, batch_max: int = 256, inbox_max: int = 8192,
+                 write_threads: int = 4):
         self.bus, self.store = bus, Path(store)
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
@@ -116,6 +124,14 @@ class Recorder:
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
         self.compaction = compaction
+        self.batch_max, self.inbox_max, self.write_threads = batch_max, inbox_max, write_threads
+        # received payloads wait here for the ingest thread, which takes up to batch_max at
+        # once through feed_many (columnar decode); a full inbox blocks zenoh's callback, so
+        # a recorder that falls behind slows its publishers (BLOCK) instead of growing
+        self._inbox: collections.deque[tuple[bytes, str, int]] = collections.deque()
+        self._inbox_cv = threading.Condition()
+        self._ingest_lock = threading.Lock()  # one batch at a time, in arrival order
+        self._ingester: threading.Thread | None = None
         self._compactor: threading.Thread | None = None
         self._dirty: set[tuple[str, str]] = set()  # (kind, mission) partitions written to
         self._dirty_lock = threading.Lock()
@@ -133,7 +149,8 @@ class Recorder:
         if self._started:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
-        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
+        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms,
+                                    write_threads=self.write_threads)
         tracker = SeqTracker()
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():
@@ -145,6 +162,8 @@ class Recorder:
                              on_gap=self._on_gap, tracker=tracker)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
+        self._ingester = threading.Thread(target=self._ingest_loop, name="recorder-ingest", daemon=True)
+        self._ingester.start()
         if self.compaction is not None and self.compaction.every_s > 0:
             self._compactor = threading.Thread(target=self._compact_loop, name="recorder-compact", daemon=True)
             self._compactor.start()
@@ -173,12 +192,18 @@ class Recorder:
             self._accepting = False
             if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
                 log.error("%d sample callbacks still running at close", self._in_callback)
-        self._stop.set()
+        with self._inbox_cv:  # the ingest thread drains what was received, then ends
+            self._stop.set()
+            self._inbox_cv.notify_all()
+        if self._ingester:
+            self._ingester.join(timeout=60)
+        self._drain()
         self._wake.set()
         if self._flusher:
             self._flusher.join(timeout=30)
         try:
             self.flush()
+            self.writer.close()
         finally:
             with self._mcap_lock:
                 for m in self._mcaps.values():
@@ -213,21 +238,62 @@ class Recorder:
                     self._gate.notify_all()
 
     def _record_sample(self, sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            self._ingest(sample.payload.to_bytes(), key)
-        except Exception:  # never kill zenoh's thread
-            log.exception("recording %s failed", key)
-            self.counters.add("errors")
+        item = (sample.payload.to_bytes(), str(sample.key_expr), time.time_ns())
+        with self._inbox_cv:
+            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
+                self.counters.add("inbox_full_waits")
+                self._inbox_cv.wait(0.05)
+            self._inbox.append(item)
+            self._inbox_cv.notify_all()
+
+    def _ingest_loop(self) -> None:
+        while True:
+            with self._inbox_cv:
+                while not self._inbox and not self._stop.is_set():
+                    self._inbox_cv.wait(0.1)
+                if not self._inbox and self._stop.is_set():
+                    return
+            try:
+                self._drain(once=True)
+            except Exception:  # never end ingestion; what failed is counted
+                log.exception("recording a batch failed")
+                self.counters.add("errors")
+
+    def _drain(self, once: bool = False) -> None:
+        """Ingest what is in the inbox (one batch with ``once``), in arrival order."""
+        with self._ingest_lock:
+            while True:
+                with self._inbox_cv:
+                    batch = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
+                    self._inbox_cv.notify_all()
+                if not batch:
+                    return
+                self._ingest_many(batch)
+                if once:
+                    return
+
+    def _ingest_many(self, batch: list[tuple[bytes, str, int]]) -> Fed:
+        """Payloads received live or recovered: through the Intake (columnar) into the
+        segment writer's buffers, and each as received into the raw recording."""
+        self.counters.add("received", len(batch))
+        fed = feed_many(self.intake, [(p, k) for p, k, _ in batch])
+        full = False
+        for kind, table in fed.tables.items():
+            full |= self.writer.add_table(kind, table)
+        if full:
+            self._wake.set()
+        if self.mcap_enabled:
+            for (payload, key, t_recv), n, t0 in zip(batch, fed.accepted, fed.first_t_ns):
+                self._record_raw(key, payload, t_recv, t0 if n else _publish_time(payload))
+        return fed
 
     def _ingest(self, payload: bytes, key: str) -> list[Event]:
-        """One payload received live or recovered: into the Intake and the raw recording."""
-        self.counters.add("received")
-        t_recv = time.time_ns()
-        accepted = self.intake.feed(payload, key)
-        if self.mcap_enabled:
-            self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
-        return accepted
+        """One payload received (recovered from a cache): ingested at once, after what is
+        already waiting in the inbox; returns the accepted events."""
+        self._drain()
+        with self._ingest_lock:
+            fed = self._ingest_many([(payload, key, time.time_ns())])
+        return [e for e, _ in fed.events()]
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
         mission = mission_of_key(key)
@@ -305,6 +371,7 @@ class Recorder:
                 self.counters.add("compaction.errors")
 
     def _flush_for(self, kind: str, mission_id: str) -> None:
+        self._drain()  # what was received before the history query is answered with it
         self._stored(self.writer.flush(kind=kind, mission_id=mission_id))
 
     def _flush_mcaps(self) -> None:
@@ -330,9 +397,10 @@ class Recorder:
                 time.sleep(tick_s)
 
     def flush(self) -> list[SegmentRef]:
-        """Write everything accepted so far; returns the segments now durable."""
+        """Write everything received so far; returns the segments now durable."""
         if not self._started:
             return []
+        self._drain()
         refs = self.writer.flush()
         self._stored(refs)
         if self.mcap_enabled:
@@ -343,6 +411,7 @@ class Recorder:
         out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
         out.update(self.counters.snapshot())
         out["pending"] = self.writer.pending() if self.writer else 0
+        out["inbox"] = len(self._inbox)
         if self.recovery is not None:
             out.update(self.recovery.stats())
         return out
