@@ -108,7 +108,11 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]]) -> Fed:
             continue
         missions, sources, seqs, t_ns = cols[v.kind]
         rows = range(v.offset, v.offset + v.rows)
-        bad = next((r for r in rows if sources[r] != k.source or missions[r] != k.mission_id), None)
+        if v.rows == 1:
+            o = v.offset
+            bad = o if sources[o] != k.source or missions[o] != k.mission_id else None
+        else:
+            bad = next((r for r in rows if sources[r] != k.source or missions[r] != k.mission_id), None)
         if bad is not None:
             err = SchemaError(f"envelope says {missions[bad]}/{sources[bad]}, key says {k.mission_id}/{k.source}",
                               reason="key_mismatch", field="source", value=sources[bad])

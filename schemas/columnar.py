@@ -291,40 +291,41 @@ def decode_many(payloads: Sequence, expect_kinds: Sequence[str | None] | None = 
     if len(expect) != len(payloads):
         raise ValueError("one expected kind per payload")
     # per payload: (kind, batches) read; rejects and oddities decided by codec at once
-    pending: dict[str, list[tuple[int, list[pa.RecordBatch]]]] = {}
+    pending: dict[str, list[tuple[int, list[pa.RecordBatch], int]]] = {}
     final: dict[int, Verdict] = {}
     exact_batches: dict[int, list[pa.RecordBatch]] = {}
     for i, (p, ek) in enumerate(zip(payloads, expect)):
         fast = _read_fast(p)
         if fast is not None and (ek is None or fast[0] == ek) and fast[1] == codec.SCHEMA_VERSION:
-            pending.setdefault(fast[0], []).append((i, fast[2]))
+            bs = fast[2]
+            pending.setdefault(fast[0], []).append((i, bs, bs[0].num_rows if len(bs) == 1 else sum(b.num_rows for b in bs)))
             continue
         out.fallbacks += 1
         kind, batches, err = _exact(p, ek)
         if err is not None:
             final[i] = Verdict(None, 0, 0, err)
         else:
-            pending.setdefault(kind, []).append((i, batches))
+            pending.setdefault(kind, []).append((i, batches, sum(b.num_rows for b in batches)))
             exact_batches[i] = batches
     # check each kind's rows together, in chunks; payloads with a flagged row go to codec
     accepted_chunks: dict[str, list[pa.RecordBatch]] = {}
     offsets: dict[str, int] = {}
     for kind, items in pending.items():
-        chunk: list[tuple[int, list[pa.RecordBatch]]] = []
+        chunk: list[tuple[int, list[pa.RecordBatch], int]] = []
         rows = 0
 
         def flush_chunk():
             nonlocal chunk, rows
             if not chunk:
                 return
-            flat = [b for _, bs in chunk for b in bs]  # all read with (or built to) the contract schema
+            flat = [b for _, bs, _ in chunk for b in bs]  # all read with (or built to) the contract schema
             big = pa.concat_batches(flat) if len(flat) > 1 else flat[0]
             flags = flag_rows(big, kind)
             keep = np.ones(big.num_rows, dtype=bool)
             r = 0
-            for i, bs in chunk:
-                k = sum(b.num_rows for b in bs)
-                if flags[r:r + k].any() and i not in exact_batches:
+            any_flag = bool(flags.any())
+            for i, _, k in chunk:
+                if any_flag and flags[r:r + k].any() and i not in exact_batches:
                     out.fallbacks += 1
                     _, _, err = _exact(payloads[i], expect[i])
                     if err is not None:
@@ -339,9 +340,9 @@ def decode_many(payloads: Sequence, expect_kinds: Sequence[str | None] | None = 
             accepted_chunks.setdefault(kind, []).append(big if keep.all() else big.filter(pa.array(keep)))
             chunk, rows = [], 0
 
-        for i, bs in items:
-            chunk.append((i, bs))
-            rows += sum(b.num_rows for b in bs)
+        for item in items:
+            chunk.append(item)
+            rows += item[2]
             if rows >= chunk_rows:
                 flush_chunk()
         flush_chunk()

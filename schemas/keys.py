@@ -97,8 +97,10 @@ def history_key(mission_id: str | None, kind: str | None = None) -> str:
     return f"{ROOT}/{m}/history/" + ("*" if kind is None else _check_kind(kind))
 
 
-def rank_key(mission_id: str) -> str:
-    return f"{ROOT}/{check_id('mission_id', mission_id)}/rank"
+def rank_key(mission_id: str | None) -> str:
+    """The predictor's rank queryable of one mission, or of every mission with None."""
+    m = "*" if mission_id is None else check_id("mission_id", mission_id)
+    return f"{ROOT}/{m}/rank"
 
 
 def sim_token(worker_id: str | None = None) -> str:

@@ -4,8 +4,14 @@ Subscribes to Detections and Outcomes of one mission (or all), folds them on ONE
 thread through `PredictorCore` (so the model sees events in one well-defined order),
 and publishes Predictions, Alerts and Metrics as ``imrisk/<mission>/<kind>/<source>``.
 
-Live events it missed (down, or a router restarting) are fetched from the publishers'
-caches (``recover=True``, see `schemas.recovery`); the core learns each once.
+Received payloads are queued as they arrive (zenoh's callback does nothing else) and the
+fold thread takes up to ``batch_max`` of them at a time through
+`batch_intake.feed_many` (columnar decode and validation, the same verdicts, counters
+and dedupe as one by one), folds the events in arrival order and publishes what came
+out per stream as one payload (a Prediction payload holds one row per Prediction of the
+batch: one row when the predictor keeps up with single detections). Live events it
+missed (down, or a router restarting) are fetched from the publishers' caches
+(``recover=True``, see `schemas.transport.recovery`); the core learns each once.
 
 Start-up: subscriptions are declared first (live events queue up), then the history
 (predictions, detections, outcomes — from the recorder's history queryable, or any
@@ -20,8 +26,8 @@ Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Det
 
 from __future__ import annotations
 
+import collections
 import logging
-import queue
 import threading
 import time
 from typing import Callable, Iterable, Mapping
@@ -29,6 +35,8 @@ from typing import Callable, Iterable, Mapping
 import zenoh
 
 from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
+from imrisk.schemas.batch_intake import feed_many
+from imrisk.schemas.intake import Intake
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
 
@@ -46,7 +54,7 @@ class PredictorService:
     def __init__(self, bus: Bus, *, mission_id: str | None = None, protocol: str = "prequential",
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
-                 source: str | None = None, recover: bool = True):
+                 source: str | None = None, recover: bool = True, batch_max: int = 256, inbox_max: int = 8192):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -55,12 +63,18 @@ class PredictorService:
         self.history = history
         self.source = source or incarnation_id("predictor")
         self.recover = recover
-        self._q: queue.Queue = queue.Queue()
+        self.batch_max, self.inbox_max = batch_max, inbox_max
+        self.intake = Intake(component=bus.component)
+        self._inbox: collections.deque[tuple[bytes, str]] = collections.deque()  # raw payloads as received
+        self._ready: collections.deque[Event] = collections.deque()  # events recovered from caches
+        self._cv = threading.Condition()
+        self._ingest_lock = threading.Lock()  # payloads through the intake one batch at a time, in order
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._busy = threading.Event()
         self.subscribers = []
+        self.recoveries = []
         self.published = 0
         self.last_event_ns = 0
         self.lag_ms = 0.0  # publish → folded, of the last event (event time vs. wall clock)
@@ -68,10 +82,13 @@ class PredictorService:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "PredictorService":
         for kind in ("detection", "outcome"):
-            self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
-                                                       lambda ev, key: self._q.put(ev), recover=self.recover))
-        m = "*" if self.mission_id is None else self.mission_id
-        self.bus.declare(self.bus.session.declare_queryable(rank_key(m), self._on_rank))
+            key = mission_events(self.mission_id, kind)
+            self.subscribers.append(self.bus.declare(self.bus.session.declare_subscriber(key, self._on_sample)))
+            if self.recover:
+                from imrisk.schemas.transport.recovery import Recovery
+                self.recoveries.append(self.bus.declare(Recovery(self.bus.session, self.intake, key,
+                                                                 self._recovered).start()))
+        self.bus.declare(self.bus.session.declare_queryable(rank_key(self.mission_id), self._on_rank))
         if self.history is not None:
             self._rebuild()
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)
@@ -102,45 +119,90 @@ class PredictorService:
 
     def close(self, final_metrics: bool = True) -> None:
         self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=10)
         if final_metrics:
             with self._lock:
                 self._publish(self.core.flush_metrics(final=True))
 
+    # ------------------------------------------------------------------ receive
+    def _on_sample(self, sample) -> None:
+        item = (sample.payload.to_bytes(), str(sample.key_expr))
+        with self._cv:
+            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
+                self._cv.wait(0.05)  # a full inbox holds zenoh's thread: publishers slow down (BLOCK)
+            self._inbox.append(item)
+            self._cv.notify_all()
+
+    def _recovered(self, payload: bytes, key: str) -> list[Event]:
+        """Recovery's feed: a payload from a publisher's cache, through the same intake."""
+        with self._ingest_lock:
+            evs = [e for e, _ in feed_many(self.intake, [(payload, key)]).events()]
+        with self._cv:
+            self._ready.extend(evs)
+            self._cv.notify_all()
+        return evs
+
     # ------------------------------------------------------------------ fold thread
     def _run(self) -> None:
         last_flush = time.monotonic()
         while not self._stop.is_set():
-            try:
-                ev = self._q.get(timeout=0.05)
-            except queue.Empty:
-                self._busy.clear()
+            with self._cv:
+                if not self._inbox and not self._ready:
+                    self._busy.clear()
+                    self._cv.wait(0.05)
+                ready = [self._ready.popleft() for _ in range(len(self._ready))]
+                items = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
+                if items:
+                    self._cv.notify_all()
+                if ready or items:
+                    self._busy.set()
+            if not ready and not items:
                 if time.monotonic() - last_flush >= self.metrics_interval_s:
                     with self._lock:
                         self._publish(self.core.flush_metrics())
                     last_flush = time.monotonic()
                 continue
-            self._busy.set()
             try:
-                with self._lock:
-                    out = self.core.on_event(ev)
+                if items:
+                    with self._ingest_lock:
+                        ready += [e for e, _ in feed_many(self.intake, items).events()]
+            except Exception:  # a bug in the intake must not stop the predictor; counted
+                log.exception("intake failed on %d payloads", len(items))
+                self.intake.counters.add("intake_errors")
+            out: list[Event] = []
+            with self._lock:
+                for ev in ready:
+                    try:
+                        out += self.core.on_event(ev)
+                    except Exception:  # one bad event must not stop the predictor
+                        log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
+            try:
                 self._publish(out)
-            except Exception:  # one bad event must not stop the predictor
-                log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
-            self.last_event_ns = time.time_ns()
-            self.lag_ms = max(0.0, (self.last_event_ns - ev.t_ns) / 1e6)
+            except Exception:
+                log.exception("publishing %d events failed", len(out))
+            if ready:
+                self.last_event_ns = time.time_ns()
+                self.lag_ms = max(0.0, (self.last_event_ns - ready[-1].t_ns) / 1e6)
 
     def _publish(self, events: list[Event]) -> None:
+        """Each stream's events (in order) as one payload."""
+        streams: dict[tuple[str, str], list[Event]] = {}
         for ev in events:
-            self.bus.publisher(ev.mission_id, ev.KIND, self.source).put(ev)
-            self.published += 1
+            streams.setdefault((ev.mission_id, ev.KIND), []).append(ev)
+        for (mission, kind), evs in streams.items():
+            self.bus.publisher(mission, kind, self.source).put(evs)
+            self.published += len(evs)
 
     def wait_idle(self, timeout_s: float = 30.0) -> bool:
         """Block until the queue is drained and the core holds nothing it could act on."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            if self._q.empty() and not self._busy.is_set():
+            with self._cv:
+                empty = not self._inbox and not self._ready
+            if empty and not self._busy.is_set():
                 with self._lock:
                     if self.core.idle():
                         return True
@@ -149,16 +211,14 @@ class PredictorService:
 
     def counters(self) -> dict[str, int]:
         c = dict(self.core.counts)
-        for s in self.subscribers:
-            for k, v in s.counters.snapshot().items():
-                c[k] = c.get(k, 0) + v
+        for k, v in self.intake.counters.snapshot().items():
+            c[k] = c.get(k, 0) + v
         c["published"] = self.published
-        c["queue"] = self._q.qsize()
+        c["queue"] = len(self._inbox) + len(self._ready)
         c["lag_ms"] = round(self.lag_ms, 3)
-        for s in self.subscribers:
-            if s.recovery is not None:
-                for k, v in s.recovery.stats().items():
-                    c[k] = c.get(k, 0) + v
+        for r in self.recoveries:
+            for k, v in r.stats().items():
+                c[k] = c.get(k, 0) + v
         return c
 
     # ------------------------------------------------------------------ rank

@@ -38,7 +38,8 @@ from typing import Callable, Sequence
 
 import zenoh
 
-from imrisk.schemas.codec import MEDIA_TYPE, encode
+from imrisk.schemas.codec import MEDIA_TYPE
+from imrisk.schemas.columnar import encode  # codec's bytes and errors, the schema message written once
 from imrisk.schemas.errors import BusError, ImriskError, SchemaError
 from imrisk.schemas.events import Event
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
