@@ -141,15 +141,15 @@ def _loader(endpoint: str) -> int:
 
     def on_pred(sample) -> None:
         t = time.perf_counter()
-        try:
-            b = pa.ipc.open_stream(sample.payload.to_bytes()).read_next_batch()
-            iid = b.column(b.schema.get_field_index("interaction_id"))[0].as_py()
+        try:  # a Prediction payload holds one row per Prediction the predictor's batch made
+            iids = pa.ipc.open_stream(sample.payload.to_bytes()).read_all().column("interaction_id").to_pylist()
         except Exception:
             return
         with lock:
-            t0 = sent_at.get(iid)
-            if t0 is not None and iid not in latency:
-                latency[iid] = t - t0
+            for iid in iids:
+                t0 = sent_at.get(iid)
+                if t0 is not None and iid not in latency:
+                    latency[iid] = t - t0
     bus.declare(bus.session.declare_subscriber(f"imrisk/{M}/prediction/*", on_pred))
 
     def pub(key: str):

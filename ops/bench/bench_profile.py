@@ -3,9 +3,10 @@
 In one process, no network in the timed part (a zenoh session is opened, but payloads
 are handed to the receive paths directly, as zenoh's callback would):
 
-- **recorder**: `Recorder._ingest` (intake decode + validate + dedupe, segment buffer,
-  MCAP append) for pre-encoded Detection, Outcome and Prediction payloads, then the
-  Parquet flush;
+- **recorder**: its ingest path (payloads queued as zenoh's callback queues them, then
+  taken in batches: columnar decode + validate + dedupe, Arrow rows to the segment
+  buffer, MCAP append) for pre-encoded Detection, Outcome and Prediction payloads, then
+  the Parquet flush;
 - **predictor**: the predictor service's path per interaction: a Detection payload
   through its subscriber's intake, `PredictorCore.on_event`, the Prediction published
   (encode + put + cache), and the Outcome payload through intake and learning.
@@ -85,8 +86,10 @@ def profile_recorder(payloads, top: int) -> dict:
             t0 = time.perf_counter()
             if prof:
                 prof.enable()
+            # as zenoh's callback does: queue each payload; the ingest path takes them in batches
             for payload, key in items:
-                rec._ingest(payload, key)
+                rec._inbox.append((payload, key, time.time_ns()))
+            rec._drain()
             t_ingest = time.perf_counter() - t0
             rec.flush()
             if prof:
