@@ -48,6 +48,7 @@ log = logging.getLogger("imrisk.predictor")
 __all__ = ["PredictorService"]
 
 HistoryFn = Callable[[str], Iterable[Event]]
+SMALL_BATCH = 4  # payloads: below this the fold thread decodes one by one (codec), above columnar
 
 
 class PredictorService:
@@ -64,7 +65,7 @@ class PredictorService:
         self.source = source or incarnation_id("predictor")
         self.recover = recover
         self.batch_max, self.inbox_max = batch_max, inbox_max
-        self.intake = Intake(component=bus.component)
+        self.intake = Intake(lambda ev, key: None, component=bus.component)  # accepted events: feed's return
         self._inbox: collections.deque[tuple[bytes, str]] = collections.deque()  # raw payloads as received
         self._ready: collections.deque[Event] = collections.deque()  # events recovered from caches
         self._cv = threading.Condition()
@@ -168,7 +169,11 @@ class PredictorService:
             try:
                 if items:
                     with self._ingest_lock:
-                        ready += [e for e, _ in feed_many(self.intake, items).events()]
+                        if len(items) < SMALL_BATCH:  # one by one is cheaper for a few (and the same)
+                            for payload, key in items:
+                                ready += self.intake.feed(payload, key)
+                        else:
+                            ready += [e for e, _ in feed_many(self.intake, items).events()]
             except Exception:  # a bug in the intake must not stop the predictor; counted
                 log.exception("intake failed on %d payloads", len(items))
                 self.intake.counters.add("intake_errors")
