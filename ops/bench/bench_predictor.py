@@ -12,6 +12,9 @@ put on a zenoh session with no subscriber):
   at a time through `feed_many` (columnar), folds them in the same order and publishes
   each stream's output as one payload (`columnar.encode`).
 
+- ``core_only``: `PredictorCore.on_event` alone over events decoded beforehand (the
+  ceiling the model and its bookkeeping set, whatever the codec does).
+
 Both fold the same events in the same order, so the published probabilities must be
 equal bit for bit: checked (p_success, p_failure, p_success_calibrated, ood_score,
 expected_cost, model_version per interaction) before any figure is printed.
@@ -130,6 +133,21 @@ def batched(items, bus, sink: _Sink) -> dict:
             "interactions_per_cpu_s": round(n_int / cpu), "payloads_published": len(sent)}
 
 
+def core_only(items) -> dict:
+    """The ceiling: PredictorCore.on_event alone over events decoded beforehand."""
+    from imrisk.consumers.core.predictor import PredictorCore
+    from imrisk.schemas import decode
+
+    evs = [e for p, _ in items for e in decode(p)]
+    core = PredictorCore("live", metrics_every=10**9)
+    c0 = time.process_time()
+    for ev in evs:
+        core.on_event(ev)
+    cpu = time.process_time() - c0
+    n_int = len(items) // 2
+    return {"interactions": n_int, "cpu_s": round(cpu, 3), "interactions_per_cpu_s": round(n_int / cpu)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_predictor", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5000, help="interactions (default 5000)")
@@ -146,13 +164,14 @@ def main(argv: list[str] | None = None) -> int:
         res["one_by_one"] = one_by_one(items, bus, sinks["one_by_one"])
     with Bus.open(BusConfig(), component="pbench") as bus:
         res["batched"] = batched(items, bus, sinks["batched"])
+    res["core_only"] = core_only(items)
     a, b = sinks["one_by_one"].preds, sinks["batched"].preds
     res["predictions_equal_bit_for_bit"] = len(a) == n and a == b
     res["speedup_cpu"] = round(res["one_by_one"]["cpu_s"] / res["batched"]["cpu_s"], 2)
     if args.json:
         print(json.dumps(res))
     else:
-        for k in ("one_by_one", "batched"):
+        for k in ("one_by_one", "batched", "core_only"):
             print(f"{k:11s} {json.dumps(res[k])}")
         print(f"published probabilities equal bit for bit: {res['predictions_equal_bit_for_bit']}; "
               f"CPU speed-up {res['speedup_cpu']}x")
