@@ -309,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drain-ok-s", type=float, default=2.5,
                     help="a step holds only if its backlog drains within this (default 2.5 s: two health beats)")
     ap.add_argument("--drain-max-s", type=float, default=60.0, help="wait at most this for a backlog (default 60)")
+    ap.add_argument("--flush-ms", type=float, default=None,
+                    help="the recorder's --flush-ms (default: the recorder's own, 500); a segment per stream per flush")
     ap.add_argument("--stop-after-fail", action="store_true", help="stop the ladder at the first step that fails")
     ap.add_argument("--png", default=None, metavar="PATH", help="CPU/RSS figure (default: in the run's temp dir)")
     ap.add_argument("--quick", action="store_true", help="--workers 20,50,100,200 --step-seconds 4")
@@ -336,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     t_origin = time.monotonic()
     router = _spawn(["router", "--listen", ep])
     router.stdout.readline()
-    recorder = _spawn(["recorder", "--store", str(store), "--connect", ep, "--mode", "client"])
+    recorder = _spawn(["recorder", "--store", str(store), "--connect", ep, "--mode", "client"]
+                      + ([] if args.flush_ms is None else ["--flush-ms", str(args.flush_ms)]))
     recorder.stdout.readline()
     predictor = _spawn(["predictor", "--protocol", "live", "--connect", ep, "--mode", "client", "--no-history",
                         "--metrics-every", "1000"])
@@ -443,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
         last = steps[-1]
         need = {k: (None if not v else round(ladder[-1] / v, 2)) for k, v in last["workers_at_one_core"].items()}
         limiting = max((k for k in need if need[k] is not None), key=lambda k: need[k], default=None)
-        res = {"rate_per_worker": args.rate, "step_seconds": args.step_seconds, "loaders": args.loaders,
+        res = {"rate_per_worker": args.rate, "recorder_flush_ms": args.flush_ms, "step_seconds": args.step_seconds, "loaders": args.loaders,
                "sent_interactions": sent_total, "stored": stored,
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
                         "predictions_stored": sent_total - stored["predictions"],
