@@ -6,8 +6,8 @@ For Detection, Outcome and Prediction payloads (one event each, as the bus carri
 - ``codec``: `codec.decode` per payload (events out, every check);
 - ``columnar``: `columnar.decode_many` over the same payloads (every check, same verdicts;
   Arrow rows out), micro-batches of ``--batch`` payloads;
-- ``columnar_events``: the same, plus the events built from the rows (what a consumer of
-  Python objects pays).
+- ``columnar_events``: the same, plus the events built from each batch's rows column by
+  column (`batch_intake.events_of`: what the predictor pays).
 
 Best of ``--repeats`` interleaved rounds; ratios are to ``codec`` of the same round.
 
@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     import pyarrow as pa
 
     from imrisk.schemas import decode, encode
+    from imrisk.schemas.batch_intake import events_of
     from imrisk.schemas.columnar import decode_many
     from imrisk.schemas.testing import example_events
     from imrisk.schemas.vocabulary import S_EQ8
@@ -76,8 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         def many_events():
             for c, k in chunks:
                 d = decode_many(c, k)
-                for i in range(len(c)):
-                    d.events(i)
+                events_of(d.tables[kind], kind)
         best = {name: float("inf") for name in ("bare_read", "codec", "columnar", "columnar_events")}
         for _ in range(args.repeats):
             for name, fn in (("bare_read", bare), ("codec", one), ("columnar", many), ("columnar_events", many_events)):
