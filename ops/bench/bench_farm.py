@@ -24,8 +24,10 @@ The ladder: N workers for ``--step-seconds`` each (``--workers``, default
 
 A step *holds* when every event sent so far is accepted by the recorder and predicted,
 the backlog drained within ``--drain-ok-s``, the loaders kept 95 % of the pace, and p99
-< ``--p99-ms``. At the end the recorder is stopped (SIGTERM: flush, compaction) and the
-store counted with DuckDB: loss per kind = sent − stored (distinct). A PNG shows CPU and
+< ``--p99-ms``. At the end every backlog is given ``--final-drain-s`` to drain, then the
+recorder is stopped (SIGTERM: flush, compaction) and the store counted with DuckDB: loss
+per kind = sent − stored (distinct). (The loaders publish without a cache, so what is
+still queued when the recorder stops cannot be recovered: hence the final drain.) A PNG shows CPU and
 RSS over time with the steps marked.
 
     python -m imrisk.ops.bench.bench_farm [--workers 10,25,...] [--step-seconds 10] [--quick] [--json] [--png PATH]
@@ -275,7 +277,7 @@ def _plot(path: Path, sampler: Sampler, steps: list[dict], t_origin: float) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = sampler.rows
+    rows = list(sampler.rows)  # the sampler thread may still append
     t = np.array([r[0] - t_origin for r in rows])
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     for name in sampler.pids:
@@ -311,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drain-max-s", type=float, default=60.0, help="wait at most this for a backlog (default 60)")
     ap.add_argument("--flush-ms", type=float, default=None,
                     help="the recorder's --flush-ms (default: the recorder's own, 500); a segment per stream per flush")
+    ap.add_argument("--final-drain-s", type=float, default=300.0,
+                    help="after the ladder, wait up to this for every backlog before stopping anything (default 300)")
     ap.add_argument("--stop-after-fail", action="store_true", help="stop the ladder at the first step that fails")
     ap.add_argument("--png", default=None, metavar="PATH", help="CPU/RSS figure (default: in the run's temp dir)")
     ap.add_argument("--quick", action="store_true", help="--workers 20,50,100,200 --step-seconds 4")
@@ -434,6 +438,21 @@ def main(argv: list[str] | None = None) -> int:
                                f"cpu {cpu} -> {'held' if step['held'] else 'NOT held'}", file=sys.stderr)
                 if not step["held"] and args.stop_after_fail:
                     break
+            # before anything stops: let every backlog drain (BLOCK: a slow component holds
+            # events in flight, it does not drop them), so loss is loss, not an unread queue
+            t_fin = time.monotonic()
+            while time.monotonic() - t_fin < args.final_drain_s:
+                if all(rec_c(k) >= sent_total for k in ("detection", "outcome", "prediction")) \
+                        and pred_c("predicted") >= sent_total:
+                    break
+                time.sleep(0.5)
+            final_drain_s = round(time.monotonic() - t_fin, 1)
+            late = 0
+            for c in children:
+                c.send(op="latency", wait_s=10.0)
+            for c in children:
+                late += c.reply()["answered"]  # the last step's, answered by now
+            answered_total += late - len(lats)
             for c in children:
                 c.send(op="quit")
             health_end = {k: v.get("counters", {}) for k, v in health.items()}
@@ -446,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
         last = steps[-1]
         need = {k: (None if not v else round(ladder[-1] / v, 2)) for k, v in last["workers_at_one_core"].items()}
         limiting = max((k for k in need if need[k] is not None), key=lambda k: need[k], default=None)
-        res = {"rate_per_worker": args.rate, "recorder_flush_ms": args.flush_ms, "step_seconds": args.step_seconds, "loaders": args.loaders,
+        res = {"rate_per_worker": args.rate, "recorder_flush_ms": args.flush_ms, "final_drain_s": final_drain_s, "step_seconds": args.step_seconds, "loaders": args.loaders,
                "sent_interactions": sent_total, "stored": stored,
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
                         "predictions_stored": sent_total - stored["predictions"],
