@@ -37,6 +37,7 @@ from . import codec
 from .codec import QUAT_TOL, SUPPORTED_VERSIONS, arrow_schema, decode
 from .errors import SchemaError
 from .events import SCHEMA_VERSION, Event
+from .vocabulary import FAILURE_MODES
 
 __all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "encode", "CHUNK_ROWS"]
 
@@ -165,6 +166,7 @@ def _leaf_rows(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
 
 
 _CHECKS: dict[str, dict] = {}
+_KNOWN_CHECKS = (None, "id", "sigma", "nonneg", "prob", "cov", "failure_mode")
 
 
 def _checks(kind: str) -> dict:
@@ -179,7 +181,11 @@ def _checks(kind: str) -> dict:
             "ids": [name for name, _, ch, *_ in plan if ch == "id"],
             "cov": [name for name, _, ch, *_ in plan if ch == "cov"],
             "lists": [name for name, _, ch, is_float, is_list in plan if is_list],
-            "quats": [[col.name for col in p.cols[3:]] for p in codec._PARTS[kind] if p.shape == "pose"],
+            "poses": [[col.name for col in p.cols] for p in codec._PARTS[kind] if p.shape == "pose"],
+            "failure_modes": [name for name, _, ch, *_ in plan if ch == "failure_mode"],
+            # a rule this module does not know (added to codec later): every row it could
+            # apply to goes to codec, so nothing is accepted that codec would refuse
+            "unknown": [name for name, _, ch, *_ in plan if ch not in _KNOWN_CHECKS],
         }
     return c
 
@@ -223,10 +229,22 @@ def flag_rows(batch: pa.RecordBatch, kind: str) -> np.ndarray:
         for v in SUPPORTED_VERSIONS:
             ok |= sv == v
         bad |= ~ok
-        for names in ch["quats"]:
-            qx, qy, qz, qw = (_np(col(name)).astype(np.float64, copy=False) for name in names)
+        for names in ch["poses"]:
+            cs = [col(name) for name in names]
+            present = np.ones(n, dtype=bool)
+            if any(c.null_count for c in cs):  # a pose is all null (absent) or all set
+                valid = np.stack([_valid(c) for c in cs])
+                present = valid.all(axis=0)
+                bad |= valid.any(axis=0) & ~present
+            qx, qy, qz, qw = (_np(c).astype(np.float64, copy=False) for c in cs[3:])
             norm = np.sqrt(((qx * qx + qy * qy) + qz * qz) + qw * qw)  # the order of codec's sum()
-            bad |= ~(np.abs(norm - 1.0) <= QUAT_TOL)
+            bad |= present & ~(np.abs(norm - 1.0) <= QUAT_TOL)
+        for name in ch["failure_modes"]:
+            c = col(name)
+            ok = pc.is_in(c, value_set=pa.array(list(FAILURE_MODES), pa.string())).fill_null(True)
+            bad |= ~_np(ok)
+        for name in ch["unknown"]:
+            bad |= _valid(col(name))
         if kind == "trajectory":
             lens = [_np(pc.list_value_length(col(c)).fill_null(-1)) for c in ("t_s", "q_rad", "object_pose")]
             bad |= (lens[0] != lens[1]) | (lens[1] != lens[2])

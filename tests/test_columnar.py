@@ -217,3 +217,29 @@ def test_columnar_encode_refuses_what_codec_refuses_with_the_same_error(rows):
     with pytest.raises(SchemaError) as got:
         columnar.encode(evs)
     assert str(got.value) == str(want.value) and got.value.reason == "negative_sigma"
+
+
+def test_version_2_rules_failure_mode_and_absent_poses_are_columnar_too():
+    o = example_events("m-v2")["outcome"]
+    real = replace(o, seq=1, end_pose=None, desired_pose=None, true_start_pose=None, fa_distance_m=None, sim_steps=None)
+    d = decode_many([encode(real)], ["outcome"])
+    assert d.fallbacks == 0 and d.events(0) == decode(encode(real))
+    t = to_table([o])
+    i = t.schema.get_field_index("failure_mode")
+    bad_mode = _ipc(t.set_column(i, t.schema.field(i), pa.array(["exploded"])))
+    j = t.schema.get_field_index("end_qw")
+    half_pose = _ipc(t.set_column(j, t.schema.field(j), pa.array([None], pa.float64())))
+    for p in (bad_mode, half_pose):
+        got, _ = _columnar_verdicts([p], ["outcome"])
+        assert got == [_verdict(p, "outcome")] and got[0][0] == "err"
+
+
+def test_a_version_1_payload_is_judged_by_codec_and_comes_out_in_the_current_schema():
+    from imrisk.schemas.codec import arrow_schema
+    d0 = example_events("m-v1")["detection"]
+    t1 = to_table([d0]).drop_columns(["sensor_t_ns"]).replace_schema_metadata(arrow_schema("detection", 1).metadata)
+    t1 = t1.cast(arrow_schema("detection", 1))
+    p = _ipc(t1)
+    d = decode_many([p], ["detection"])
+    assert d.verdicts[0].error is None and d.events(0) == decode(p)
+    assert d.tables["detection"].schema.equals(arrow_schema("detection"))

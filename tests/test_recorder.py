@@ -56,16 +56,47 @@ def test_history_over_the_bus_includes_unflushed_events_in_stream_order(tmp_path
         assert [(e.source, e.seq) for e in got] == [("cam-0", s) for s in range(1, 6)] + [("cam-1", s) for s in range(1, 26)]
         assert [e.seq for e in fetch_history(b, "m-1", "detection", since=20, source="cam-1")] == [21, 22, 23, 24, 25]
         assert fetch_history(b, "m-1", "outcome", since=25) == []
-        # replies are normal wire payloads on event keys: an Intake takes them as they come
-        import zenoh
-        intake = Intake()
-        for r in b.session.get("imrisk/m-1/history/outcome?since=0", accept_replies=zenoh.ReplyKeyExpr.ANY,
-                               consolidation=zenoh.ConsolidationMode.NONE, timeout=5):
-            intake.feed(r.ok.payload.to_bytes(), str(r.ok.key_expr))
-        assert intake.counters["in.outcome"] == 30 and intake.counters["rejects"] == 0
+        # format=arrow replies are normal wire payloads, one per batch on its own key
+        from imrisk.schemas import decode
+        got = []
+        for r in b.session.get("imrisk/m-1/history/outcome/**?since=0;format=arrow", timeout=5):
+            assert str(r.ok.key_expr).startswith("imrisk/m-1/history/outcome/")
+            got += decode(r.ok.payload.to_bytes(), expect_kind="outcome")
+        assert len(got) == 30
         with pytest.raises(StoreError) as e:
             fetch_history(b, "m-1", "detection", since=-3)
         assert e.value.reason == "history_error" and "since" in str(e.value)
+
+
+def test_a_plain_get_on_history_returns_json_lines_and_logs_no_error(tmp_path, buses, caplog):
+    """What the stock zenoh-python ``z_get -s imrisk/m-1/history/detection`` does: a plain
+    ``session.get(selector, target=BEST_MATCHING, timeout=10)``, then
+    ``reply.ok.payload.to_string()`` for each reply (it would crash on a non-UTF-8 payload)."""
+    import logging
+
+    import zenoh
+    a, b = buses
+    caplog.set_level(logging.DEBUG, logger="imrisk")
+    with Recorder(a, tmp_path, flush_ms=50) as rec:
+        time.sleep(0.5)
+        _publish(b, 12)
+        _publish(b, 3, source="cam-0")
+        assert _wait(lambda: rec.intake.counters["in.detection"] == 15)
+        for selector, sources in (("imrisk/m-1/history/detection", ["cam-0"] * 3 + ["cam-1"] * 12),
+                                  ("imrisk/m-1/history/detection/**", ["cam-0"] * 3 + ["cam-1"] * 12),
+                                  ("imrisk/m-1/history/detection/cam-0", ["cam-0"] * 3),
+                                  ("imrisk/m-1/history/detection?since=10;source=cam-1", ["cam-1"] * 2)):
+            replies = list(b.session.get(selector, target=zenoh.QueryTarget.BEST_MATCHING, timeout=10))
+            assert all(r.ok is not None for r in replies), selector
+            rows = [json.loads(line) for r in replies for line in r.ok.payload.to_string().splitlines()]
+            assert sorted(r["source"] for r in rows) == sources, selector
+            assert all(r["mission_id"] == "m-1" and isinstance(r["sigma_x_m"], float) for r in rows)
+        (only,) = list(b.session.get("imrisk/m-1/history/detection", timeout=10))
+        assert str(only.ok.key_expr) == "imrisk/m-1/history/detection"
+        (bad,) = list(b.session.get("imrisk/m-1/history/detection?since=x", timeout=10))
+        assert bad.ok is None and "since" in bad.err.payload.to_string()
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING and r.name.startswith("imrisk")], \
+        [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
 
 
 def test_history_of_every_mission_and_what_a_one_mission_server_answers(tmp_path, buses, endpoint):
@@ -137,6 +168,63 @@ def test_dead_letters_and_gaps_are_stored_under_their_kinds_with_seqs_continued(
     gaps = query(con, "SELECT seq, observed_source, expected_seq, received_seq FROM gaps ORDER BY seq").to_pylist()
     assert gaps == [{"seq": 1, "observed_source": "cam-0", "expected_seq": 1, "received_seq": 5},
                     {"seq": 2, "observed_source": "cam-1", "expected_seq": 1, "received_seq": 5}]
+
+
+def _first_try_mistakes(mission: str, source: str) -> dict[str, tuple[bytes, str, str]]:
+    """The issue's first-try mistakes of a third-party client → (payload, reason, field)."""
+    import pyarrow as pa
+
+    from imrisk.schemas import arrow_schema
+    from imrisk.schemas.codec import to_table
+    from imrisk.storage.history import encode_table
+    det = replace(example_events(mission)["detection"], source=source, seq=1)
+    good = to_table([det])
+    schema = arrow_schema("detection")
+    out = {}
+    out["no_kind"] = (encode_table(good.replace_schema_metadata({"imrisk.schema_version": "2"})), "unknown_kind",
+                      "imrisk.kind")
+    i = schema.get_field_index("seq")
+    t = good.set_column(i, pa.field("seq", pa.int64(), False), pa.array([1], pa.int64()))
+    out["seq_int64"] = (encode_table(t), "wrong_type", "seq")
+    out["missing_nullable"] = (encode_table(good.drop_columns(["covariance"])), "missing_field", "covariance")
+    i = schema.get_field_index("covariance")
+    t = good.set_column(i, pa.field("covariance", pa.list_(pa.float64()), True),
+                        pa.array([[0.0] * 36], pa.list_(pa.float64())))
+    out["list_not_fixed"] = (encode_table(t), "wrong_type", "covariance")
+    return out
+
+
+def test_dead_letters_are_published_on_the_contract_key_once_each(tmp_path, endpoint):
+    """A client sees its own rejections on imrisk/<mission>/deadletter/*: reason, field,
+    value and the key it published on; each is stored once."""
+    from imrisk.schemas import decode
+    mistakes = _first_try_mistakes("m-1", "vessel-1")
+    seen = []
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a, \
+         Bus.open(BusConfig(connect=(endpoint,)), component="pub") as b:
+        sub = b.session.declare_subscriber("imrisk/m-1/deadletter/*", lambda s: seen.append(
+            (str(s.key_expr), decode(s.payload.to_bytes(), expect_kind="deadletter"))))
+        with Recorder(a, tmp_path, flush_ms=50) as rec:
+            time.sleep(0.5)
+            for payload, _, _ in mistakes.values():
+                b.session.put("imrisk/m-1/detection/vessel-1", payload)
+            assert _wait(lambda: len(seen) == len(mistakes))
+            time.sleep(0.3)  # nothing more comes (no echo, no second publisher)
+            assert len(seen) == len(mistakes)
+            st = rec.stats()
+        sub.undeclare()
+    assert st["own.deadletter"] == 4 and st.get("intake.duplicates", 0) == 0
+    got = [(k, e) for k, evs in seen for e in evs]
+    assert {k for k, _ in got} == {"imrisk/m-1/deadletter/recorder"}
+    assert [e.seq for _, e in got] == [1, 2, 3, 4]
+    for (_, dl), (name, (payload, reason, field)) in zip(got, mistakes.items()):
+        assert (dl.reason, dl.field_name, dl.key_expr) == (reason, field, "imrisk/m-1/detection/vessel-1"), name
+        assert dl.payload == payload
+    assert got[1][1].value == "'int64'"  # the value at fault, as text
+    con = connect(tmp_path)
+    rows = query(con, "SELECT seq, reason FROM deadletters ORDER BY seq").to_pylist()
+    assert [(r["seq"], r["reason"]) for r in rows] == [(1, "unknown_kind"), (2, "wrong_type"), (3, "missing_field"),
+                                                       (4, "wrong_type")]
 
 
 def test_replay_to_the_bus_republishes_the_recording_with_its_timing(tmp_path, endpoint):
