@@ -26,12 +26,19 @@ from pathlib import Path
 from imrisk.schemas.vocabulary import PROTOCOLS
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("action", choices=["run"], help="run a mission")
+def add_arguments(parent: argparse.ArgumentParser) -> None:
+    actions = parent.add_subparsers(dest="action", metavar="ACTION", required=True)
+    p = actions.add_parser(
+        "run", help="run one mission: detections -> predictions -> simulated outcomes -> store",
+        description="Run one mission on this machine: this process is the router and runs the recorder and the "
+                    "predictor; --workers pybullet workers run as processes (or --connect drives a mission on a "
+                    "running `imrisk up`). Prints a summary; the mission is in --store for `imrisk report`.")
     p.add_argument("--store", default="store", help="store directory (Parquet + MCAP; created if missing; default ./store)")
     p.add_argument("--interactions", type=int, default=1000, help="interactions in the mission (default 1000, the paper's)")
     p.add_argument("--workers", type=int, default=2, help="simulation worker processes to start (default 2; 0 = use workers already on the bus)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the perception sampler (same seed, same mission)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the perception sampler (default 0). The same seed and config give the same mission: "
+                        "pooling two such missions counts it twice (`imrisk report` warns)")
     p.add_argument("--perception", choices=["sampled", "candidates", "perfect"], default="sampled",
                    help="sampled: eq. 8-10 (Dataset 1); candidates: eq. 11 biased candidate sets (Dataset 2); perfect: σ = 0")
     p.add_argument("--candidates-file", default=None, help="real candidate set (.npz, see producers/perception.py) for --perception candidates")
@@ -49,6 +56,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "also given to the workers this command starts")
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (see README: consequence cost and thresholds)")
     p.add_argument("--rerun", default=None, metavar="save:FILE|spawn|connect:ADDR", help="stream the mission to rerun")
+    p.add_argument("--resume", default=None, metavar="MISSION",
+                   help="continue MISSION after any outage: read what the store/history holds and run only what has "
+                        "no outcome (same --interactions/--seed/--perception as the first run)")
+    p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
+                   help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
+                        "only makes it wait, with its status on the progress bar and in the log)")
     from .cmd_predictor import add_hold_arguments
     add_hold_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
@@ -66,12 +79,19 @@ def _check(args: argparse.Namespace) -> None:
     if args.zenoh_config and not args.connect:
         raise ConfigError("only with --connect (the embedded mission is its own router)", field="--zenoh-config",
                           value=args.zenoh_config)
+    if args.resume is not None and args.mission_id is not None and args.mission_id != args.resume:
+        raise ConfigError("--resume names the mission already", field="--mission-id", value=args.mission_id)
+    if not args.deadline_s > 0:
+        raise ConfigError("must be > 0", field="--deadline-s", value=args.deadline_s)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
+    from imrisk.storage.layout import store_dir
+    if not args.connect:  # the embedded recorder writes there (with --connect the pipeline's does)
+        store_dir(args.store, create=True)
     from imrisk.consumers.services.predictor_service import PredictorService
     from imrisk.consumers.services.recorder import Recorder
     from imrisk.producers.mission import MissionDriver, MissionPlan
@@ -79,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .policy import load_policies
 
-    mission_id = args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    mission_id = args.resume or args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
     in_flight = args.in_flight if args.in_flight is not None else max(1, args.workers)
     plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
                        in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file)
@@ -94,16 +114,21 @@ def run(args: argparse.Namespace) -> int:
         if endpoint != args.listen or not args.json:
             print(f"mission {mission_id}: listening on {endpoint}", file=sys.stderr, flush=True)
         recorder = Recorder(bus, store, mission_id=mission_id, compaction=CompactionPolicy()).start()
+        history = None
+        if args.resume:  # the predictor rebuilds from what this store holds, as `imrisk predictor` does
+            from imrisk.schemas.transport.history import fetch_history
+            history = lambda kind: fetch_history(bus, mission_id, kind, timeout_s=10.0)  # noqa: E731
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
                                      default_policy=default_policy, hold_alert_s=args.hold_alert,
-                                     hold_timeout_s=args.hold_timeout).start()
+                                     hold_timeout_s=args.hold_timeout, history=history).start()
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
             procs += _spawn_workers(args.workers, endpoint, mission_id)
-            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
+                                   resume=bool(args.resume), deadline_s=args.deadline_s)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             predictor.wait_idle(60)
@@ -187,7 +212,8 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
     try:
         with Bus.open(cfg, component="mission") as bus:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
-            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json)
+            driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
+                                   resume=bool(args.resume), deadline_s=args.deadline_s)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             end = time.monotonic() + 15

@@ -5,7 +5,7 @@ The robot plans from the ESTIMATED start pose only; physics acts on the TRUE par
 One interaction (:meth:`Simulator.run`)
     0. reset (deterministic, see :meth:`World.reset`): part at the true pose, arm
        *teleported* to the pre-grasp pose 8 cm above the estimated grasp (the
-       free-space approach is not simulated), fingers open;
+       free-space approach is not simulated), fingers open to ``open_width_m`` (8 cm);
     1. guarded descent to the grasp pose (0.30 s); the descent stops when the
        robot pushes on the ground or the part with more than ``stop_force_n``
        (20 N) - a collision reflex, since physics alone lets fingers dig into the
@@ -36,17 +36,40 @@ Determinism: no randomness inside; every episode starts from a state that does n
 depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
 give bit-identical results in any order and in any process (tested).
 
-Settings and fidelity: dt = 1/240 s, 50 solver iterations, control at 60 Hz (every 4
-steps), trajectory samples at 30 Hz.  Success/failure agreement between dt and dt/2
-(1/480 s, same control rate) on 200 sampled Dataset-1 interactions (seed 2024,
-``tests/test_sim_fidelity.py``): 197/200 = 98.5% with the far-away reset, 194/200 =
-97.0% with the final re-create reset -- at the 97% bar, so treat it as marginal; the
-disagreements are grasps on the edge of the envelope (|z| offset ≈ 2.2 cm, flange
-rim).  ~530 steps per interaction (2.2 s sim time).
+Settings (configuration key ``panda-pybullet-v2``, :class:`SimConfig`): dt = 1/240 s,
+50 solver iterations, control at 60 Hz (every 4 steps), trajectory samples at 30 Hz;
+the grasp geometry is :class:`imrisk.producers.task.FlangePart`'s, chosen with
+``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``).
+
+Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the detections
+``imrisk mission run --seed S`` draws, in-process; ``ops/bench/results/campaign.md``):
+
+====  =========  ============  ==================  =========================
+seed  successes  GNB accuracy  FF / FS / SF / SS   failures
+====  =========  ============  ==================  =========================
+0     636        0.685         159 / 204 / 110 / 525  missed 349, inaccurate 14, dropped 1
+1     679        0.727         114 / 206 / 64 / 604   missed 298, inaccurate 21, dropped 2
+2     646        0.710         171 / 182 / 107 / 538  missed 336, inaccurate 17, dropped 1
+mean  653.7      0.708         paper: 641, 0.671, 127 / 231 / 98 / 543
+====  =========  ============  ==================  =========================
+
+Fidelity: success/failure agreement between v2 and ``v2-fine`` (dt/2 = 1/480 s, the
+same control rate) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
+``imrisk bench sim``): 391/400 = 97.75 % — short of issue 16's 98.5 %.  All nine
+disagreements are grasps on the envelope's edge that the coarse step misses and the
+fine step holds (successes 265 vs 274): six shallow grasps (estimate 1.5-1.9 cm too
+high, 1-3 mm of flange between the pads: the part rises ~1 cm at dt and slips out) and
+three lateral ones (1.6-1.9 cm across: the pad lands on the flange's corner and the
+20 N guard trips at dt, the finger slides past at dt/2).  Tried and not kept:
+dt 1/360 with 30 iterations vs 1/720 (96.75 %: at 1/720 parts drop in transport; the
+URDF's soft finger contact, stiffness 3e4 / damping 1e3, turns into a dt-dependent
+ERP/CFM); 100 iterations at 1/240 fixes three of the nine.  ~530 steps per
+interaction (2.2 s sim time).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -55,9 +78,13 @@ import numpy as np
 from imrisk.schemas.vocabulary import SIM_FAILURE_MODES
 
 from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
-from .world import FINGER_OPEN_M, FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
+from .robot_config import SimConfig
+from .tasks import CONFIG_KEY, CONFIGS
+from .world import FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
 
-__all__ = ["FAILURE_MODES", "SimResult", "Simulator"]
+__all__ = ["DEFAULT_CONFIG", "FAILURE_MODES", "SimResult", "Simulator"]
+
+DEFAULT_CONFIG = CONFIGS[CONFIG_KEY]
 
 FAILURE_MODES = SIM_FAILURE_MODES
 
@@ -94,10 +121,8 @@ def _lift(pose, dz: float) -> np.ndarray:
 class Simulator:
     """One pybullet world per instance (and per process); call :meth:`run` repeatedly."""
 
-    PRE_GRASP_M = 0.08
     LIFT_M = 0.10
     RETREAT_M = 0.08
-    DESCEND_S = 0.30
     CLOSE_MAX_S = 0.50
     LIFT_S = 0.35
     TRANSPORT_S = 0.70
@@ -107,16 +132,20 @@ class Simulator:
     SETTLE_MAX_S = 1.0
     TIPPED_RAD = math.radians(20.0)
 
-    def __init__(self, task: TaskSpec = DEFAULT_TASK, dt: float = 1 / 240, solver_iterations: int = 50,
-                 trajectory_hz: float = 30.0, control_hz: float = 60.0, stop_force_n: float = 20.0,
-                 grip_force_n: float = 40.0):
+    def __init__(self, task: TaskSpec = DEFAULT_TASK, config: SimConfig = DEFAULT_CONFIG, **overrides):
+        """``overrides`` replace fields of ``config`` (e.g. ``Simulator(dt_s=1/480)``)."""
+        if overrides:
+            config = dataclasses.replace(config, **overrides)
         self.task = task
-        self.dt = dt
-        self.control_every = max(1, int(round(1.0 / (control_hz * dt))))
-        self.stop_force_n = stop_force_n
-        self.grip_force_n = grip_force_n
-        self.record_every = max(1, int(math.floor(1.0 / (trajectory_hz * dt) + 1e-9)))
-        self.world = World(task.part, dt=dt, solver_iterations=solver_iterations)
+        self.config = config
+        self.dt = config.dt_s
+        self.control_every = max(1, int(round(1.0 / (config.control_hz * self.dt))))
+        self.stop_force_n = config.stop_force_n
+        self.grip_force_n = config.grip_force_n
+        self.finger_open_m = 0.5 * config.open_width_m
+        self.record_every = max(1, int(math.floor(1.0 / (config.trajectory_hz * self.dt) + 1e-9)))
+        self.world = World(task.part, dt=self.dt, solver_iterations=config.solver_iterations,
+                           pad_width_m=config.pad_width_m)
         self.T_part_grasp = task.part.grasp_in_body(FINGER_TIP_TO_GRASP_TARGET_M)
         self._nominal = self._nominal_plan()
 
@@ -175,7 +204,7 @@ class Simulator:
         grasp = compose(estimated_pose, self.T_part_grasp)
         place = compose(compose(estimated_pose, self.task.T_0d), self.T_part_grasp)
         return dict(
-            pre=compose(grasp, [0, 0, -self.PRE_GRASP_M, 0, 0, 0, 1]),
+            pre=compose(grasp, [0, 0, -self.config.pre_grasp_m, 0, 0, 0, 1]),
             grasp=grasp,
             lift=_lift(grasp, self.LIFT_M),
             above=_lift(place, self.LIFT_M),
@@ -211,12 +240,12 @@ class Simulator:
         plan = self.plan(estimated_pose)
         self._steps = 0
         self._t, self._q, self._obj = [], [], []
-        w.reset(plan["pre"], FINGER_OPEN_M, true_pose)
+        w.reset(plan["pre"], self.finger_open_m, true_pose)
         self._record()
 
         f_stop = self.stop_force_n
         # 1. guarded descent
-        self._move(plan["grasp"], self.DESCEND_S,
+        self._move(plan["grasp"], self.config.descend_s,
                    guard=lambda: w.robot_ground_n() > f_stop or w.robot_part_n() > f_stop)
         # 2. close
         w.command_fingers(0.0, self.grip_force_n)
@@ -241,7 +270,7 @@ class Simulator:
                            guard=lambda: w.part_ground_n() > f_stop + 0.0 or w.robot_ground_n() > f_stop)
             dropped = lost[0] >= 3
         # 5. release, retreat, settle
-        w.command_fingers(FINGER_OPEN_M, self.grip_force_n)
+        w.command_fingers(self.finger_open_m, self.grip_force_n)
         self._wait(self.OPEN_S, lambda: False)
         if lifted and not dropped:
             self._move(plan["retreat"], self.RETREAT_S)

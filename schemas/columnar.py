@@ -39,7 +39,7 @@ from .errors import SchemaError
 from .events import SCHEMA_VERSION, Event
 from .vocabulary import FAILURE_MODES
 
-__all__ = ["Verdict", "Decoded", "decode_many", "flag_rows", "encode", "CHUNK_ROWS"]
+__all__ = ["Verdict", "Decoded", "decode_many", "events_of", "flag_rows", "encode", "CHUNK_ROWS"]
 
 CHUNK_ROWS = 256
 
@@ -401,3 +401,13 @@ def encode(events) -> bytes:
         prefix = _ENCODED_PREFIX[kind] = next(p for p, (k, v, _) in _prefixes().items()
                                               if k == kind and v == SCHEMA_VERSION)
     return prefix + b.serialize().to_pybytes() + _EOS
+
+
+def events_of(table: pa.Table, kind: str) -> list[Event]:
+    """Rows of the contract schema of `kind` → events, converting column by column."""
+    if table.num_rows == 0:
+        return []
+    names = table.schema.names
+    cols = [c.to_pylist() for c in table.columns]
+    parts = codec._PARTS[kind]
+    return [codec._event(kind, parts, dict(zip(names, vals))) for vals in zip(*cols)]

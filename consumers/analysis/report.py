@@ -49,13 +49,54 @@ __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_ACCURACY", "PAPER_PRECISION", "PAPER_RECALL",
     "CalibrationBin", "MissionReport", "Report", "open_store", "list_missions", "resolve_missions",
     "compute", "build_report", "running_accuracy", "features_and_outcomes", "shuffled_accuracy_curves",
-    "sigma_sums",
+    "sigma_sums", "PAPER_FIGURES", "wilson_ci95", "replication", "PROBABILITIES", "skill_captured",
+    "identical_missions",
 ]
 
 PAPER_TABLE1 = {"FF": 127, "FS": 231, "SF": 98, "SS": 543}
 PAPER_ACCURACY = 670 / 999
 PAPER_PRECISION = 543 / 774
 PAPER_RECALL = 543 / 641
+#: The paper's figures as binomial counts (k of n): section 4 and Table 1.
+PAPER_FIGURES: dict[str, tuple[int, int]] = {
+    "success rate": (641, 1000), "accuracy": (670, 999), "precision": (543, 774), "recall": (543, 641),
+    "FF share": (127, 999), "FS share": (231, 999), "SF share": (98, 999), "SS share": (543, 999),
+}
+
+
+def wilson_ci95(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score 95 % interval of the binomial proportion ``k / n`` (``(0, 1)`` for n = 0)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1.0 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def replication(r: "MissionReport") -> list[dict[str, Any]]:
+    """Each paper figure (:data:`PAPER_FIGURES`) with its Wilson 95 % interval, ours beside it.
+
+    ``inside`` says whether our proportion lies in the paper's interval — the range the
+    paper's own campaign could have produced by sampling alone — so False means a
+    difference that chance in the paper's 1000 interactions does not explain (our own
+    sampling spread adds to it: two honest campaigns disagree more often than 5 %).
+    Ours: successes / interactions, the Table 1 ratios, confusion cells / predicted.
+    """
+    c, n = r.confusion, r.predicted
+    ours = {"success rate": _ratio(r.successes, r.interactions), "accuracy": r.accuracy,
+            "precision": r.precision, "recall": r.recall}
+    ours.update({f"{k} share": _ratio(c[k], n) for k in ("FF", "FS", "SF", "SS")})
+    out = []
+    for name, (k, m) in PAPER_FIGURES.items():
+        lo, hi = wilson_ci95(k, m)
+        v = ours[name]
+        out.append(dict(figure=name, paper=k / m, paper_k=k, paper_n=m, ci95=(lo, hi), ours=v,
+                        inside=None if v is None else bool(lo <= v <= hi)))
+    return out
+
+
 # Table 2 of the paper: (lower, upper, n, s, M(P̂), R, Δ)
 PAPER_TABLE2 = (
     (0.00, 0.23, 90, 33, 0.09, 0.37, -0.27), (0.23, 0.45, 90, 43, 0.36, 0.48, -0.12),
@@ -116,11 +157,20 @@ class Report:
     store: str
     pooled: MissionReport
     per_mission: dict[str, MissionReport] = field(default_factory=dict)
+    identical: list[list[str]] = field(default_factory=list)  # groups of missions with the same data
+    #: the same, for the paper's GNB (``p_success_gnb``) beside the published probability
+    gnb_pooled: MissionReport | None = None
+    gnb_per_mission: dict[str, MissionReport] = field(default_factory=dict)
 
     def to_json_obj(self) -> dict[str, Any]:
-        """The ``--json`` object: the pooled fields; plus ``missions`` {id: fields} when several."""
+        """The ``--json`` object: the pooled fields (published probability); ``gnb``: the
+        pooled fields of the paper's GNB; ``identical_missions`` (groups the pooled result
+        counts more than once); plus ``missions`` {id: fields} when several."""
         obj = self.pooled.to_dict()
         obj["store"] = self.store
+        obj["identical_missions"] = [list(g) for g in self.identical]
+        if self.gnb_pooled is not None:
+            obj["gnb"] = self.gnb_pooled.to_dict()
         if len(self.per_mission) > 1:
             obj["missions"] = {m: r.to_dict() for m, r in self.per_mission.items()}
         return obj
@@ -132,10 +182,7 @@ def open_store(store: str | Path):
     """A DuckDB connection over `store`'s views. StoreError if there is no store there."""
     from imrisk.storage.catalog import connect
 
-    p = Path(store)
-    if not p.is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="store", value=str(store))
-    return connect(p)
+    return connect(Path(store))  # StoreError naming the path if it is not a store directory
 
 
 def _rows(con, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
@@ -179,6 +226,10 @@ _BASE_SELECT = """
   FROM interactions
   WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL
 """
+#: Which probability a report is about: the published one (``p_success``, schema v2: the
+#: experts' aggregate) or the paper's GNB (``p_success_gnb``; for version-1 rows the
+#: store's view falls back to ``p_success``, which was the GNB then).
+PROBABILITIES = {"published": "p_success", "gnb": "p_success_gnb"}
 _BASE = "WITH base AS (SELECT * FROM _report_base)\n"
 
 _EVAL = _BASE + """
@@ -196,19 +247,24 @@ def _ratio(a: int, b: int) -> float | None:
     return a / b if b else None
 
 
-def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 10) -> MissionReport:
-    """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several)."""
+def compute(con, missions: Sequence[str], discard_first: int = 100, bins: int = 10,
+            probability: str = "published") -> MissionReport:
+    """Tables 1-2, calibration scores and failure modes of `missions` (pooled if several),
+    for the ``probability`` of :data:`PROBABILITIES` ("published" or "gnb")."""
     _check_params(discard_first, bins)
+    if probability not in PROBABILITIES:
+        raise ConfigError(f"one of {sorted(PROBABILITIES)}", reason="bad_argument", field="probability", value=probability)
     ms = list(missions)
     # the interactions view (three de-duplicating windows and two joins) is evaluated once:
     # its few columns for these missions are the input of every query below
-    con.register("_report_base", retrying(lambda: con.sql(_BASE_SELECT, params=[ms]).to_arrow_table(), _BASE_SELECT))
+    sel = _BASE_SELECT.replace("interaction_id, p_success,", f"interaction_id, {PROBABILITIES[probability]} AS p_success,")
+    con.register("_report_base", retrying(lambda: con.sql(sel, params=[ms]).to_arrow_table(), sel))
     n_int, n_succ = _rows(con, _BASE + "SELECT count(*), count_if(success) FROM base")[0]
     cm = _rows(con, _BASE + """
         SELECT count_if(NOT success AND p_success < 0.5), count_if(NOT success AND p_success >= 0.5),
                count_if(success AND p_success < 0.5), count_if(success AND p_success >= 0.5)
         FROM base WHERE p_success IS NOT NULL""")[0]
-    ff, fs, sf, ss = (int(x) for x in cm)
+    ff, fs, sf, ss = (int(x or 0) for x in cm)
     n_pred = ff + fs + sf + ss
     rows = _rows(con, _EVAL + """
         SELECT b, min(p), max(p), count(*), sum(y), median(p), avg(p) FROM ev GROUP BY b ORDER BY b""",
@@ -245,7 +301,37 @@ def build_report(store: str | Path, missions: Sequence[str] | None = None, disca
     if pooled.interactions == 0:
         raise StoreError("no interaction of these missions has an outcome", reason="empty_store",
                          field="mission", value=ms if len(ms) > 1 else ms[0])
-    return Report(str(store), pooled, per)
+    identical = identical_missions(con, ms) if len(ms) > 1 else []
+    gper = {m: compute(con, [m], discard_first, bins, "gnb") for m in ms}
+    gpooled = gper[ms[0]] if len(ms) == 1 else compute(con, ms, discard_first, bins, "gnb")
+    if gpooled.predicted == 0:  # no GNB column anywhere (e.g. hand-made predictions): nothing to show
+        return Report(str(store), pooled, per, identical)
+    return Report(str(store), pooled, per, identical, gpooled, {m: g for m, g in gper.items() if g.predicted})
+
+
+def identical_missions(con, missions: Sequence[str]) -> list[list[str]]:
+    """Groups (of 2 or more) of `missions` whose interactions are the same: the same σ,
+    estimated pose and outcome for every interaction id, in order — what two missions
+    run with the same seed and config give. A pooled report counts such a group's
+    interactions once per mission, as if they were independent; the caller warns."""
+    cols = ", ".join(["interaction_id", *SIGMA_NAMES, "est_x_m", "est_y_m", "est_z_m", "est_qx", "est_qy", "est_qz",
+                      "est_qw", "success", "failure_mode"])
+    sql = (f"SELECT mission_id, md5(string_agg(concat_ws(',', {cols}), ';' ORDER BY interaction_id)) AS h "
+           f"FROM interactions WHERE list_contains(?::VARCHAR[], mission_id) AND success IS NOT NULL GROUP BY mission_id")
+    by_hash: dict[str, list[str]] = {}
+    for mission, h in _rows(con, sql, [list(missions)]):
+        by_hash.setdefault(h, []).append(mission)
+    return sorted(sorted(g) for g in by_hash.values() if len(g) > 1)
+
+
+def skill_captured(brier: float | None, oracle: dict[str, Any]) -> float | None:
+    """``(Brier_const - Brier) / (Brier_const - Brier_oracle)`` with the constant and oracle
+    Brier of an ``imrisk bench oracle`` file: the share of the skill σ allows (1 = the
+    σ-only limit, 0 = no better than ignoring σ)."""
+    if brier is None:
+        return None
+    bc, bo = float(oracle["constant_brier"]), float(oracle["oracle_brier"])
+    return (bc - brier) / (bc - bo) if bc > bo else None
 
 
 # ----------------------------------------------------------------------------- figure data

@@ -6,6 +6,10 @@ No zenoh, no files: `PredictorCore` takes events and returns the events to publi
 Semantics (docs/architecture.md):
 
 - **One model per (object, task, configuration)** = `Detection.model_key` (paper 5.4).
+- **The published probability** (``p_success``/``p_failure``) is the online aggregate
+  of the model key's calibrated experts (:mod:`imrisk.consumers.core.aggregate`); the
+  paper's GNB is published beside it as ``p_success_gnb``. Decisions, ranks and
+  ``expected_cost`` act on the published probability.
 - **Predict before learn.** An interaction is always predicted before its outcome is
   learned.
 - **prequential** (the paper's protocol): interactions of a mission are learned strictly
@@ -53,29 +57,49 @@ from typing import Mapping
 from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
 
-from imrisk.consumers.core.calibration import OnlinePlatt
+from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
 from imrisk.consumers.core.metrics import PrequentialMetrics
-from imrisk.consumers.core.model import Assessment, RiskModel
+from imrisk.consumers.core.model import Assessment, RiskModel, as_features
+from imrisk.consumers.core.ood import ConformalPrecision
 from imrisk.consumers.core.quality import DriftMonitor
 
 __all__ = ["PredictorCore", "MissionState", "ModelState", "DEFAULT_POLICY", "PROTOCOLS", "HELD", "HOLD_TIMEOUT"]
 
+_EMPTY: dict[int, "ModelState"] = {}
 DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_above=0.6)
 HELD, HOLD_TIMEOUT = "held", "hold_timeout"  # Alert kinds of held detections
 
 
 @dataclass
 class ModelState:
-    """Everything learned for one model key."""
+    """Everything learned for one model key.
+
+    ``model`` is the paper's GNB (and the OOD tests); ``ensemble`` holds it as expert
+    ``gnb`` beside the other experts, their calibrators and the aggregator, and learns
+    them all (``consumers/core/aggregate.py``). ``metrics``: of the published
+    probability; ``metrics_gnb``: of the raw GNB (the paper's method);
+    ``metrics_calibrated``: of the GNB after its calibrator.
+    """
 
     model: RiskModel = field(default_factory=RiskModel)
     metrics: PrequentialMetrics = field(default_factory=PrequentialMetrics)
+    metrics_gnb: PrequentialMetrics = field(default_factory=PrequentialMetrics)
     metrics_calibrated: PrequentialMetrics = field(default_factory=PrequentialMetrics)
-    calibrator: OnlinePlatt = field(default_factory=OnlinePlatt)
     drift: DriftMonitor = field(default_factory=DriftMonitor)
     missions: set[str] = field(default_factory=set)
     unpublished: int = 0
+    ensemble: Ensemble | None = None
+    conformal: ConformalPrecision | None = None
+    # the view of the last prediction: (mission, interaction, model version, view), reused
+    # by the learning step when nothing was learned in between (same numbers, half the cost)
+    last_view: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if self.ensemble is None:
+            self.ensemble = Ensemble(self.model)
+        if self.conformal is None:
+            self.conformal = ConformalPrecision(min_n=self.model.ood_precision_min_n)
 
 
 @dataclass
@@ -97,6 +121,8 @@ class MissionState:
 class PredictorCore:
     """Fold Detections and Outcomes into models; return the events to publish.
 
+    ``aggregation``: how each model key's experts become the published probability
+    (:data:`~imrisk.consumers.core.aggregate.AGGREGATIONS`, default the Bayesian mixture).
     ``policies`` maps a model key or a task key to its `CostPolicy` (model key first);
     anything else gets ``default_policy``. ``metrics_every``: publish a model's Metrics
     after this many newly learned outcomes (and on `flush_metrics`).
@@ -104,13 +130,16 @@ class PredictorCore:
 
     def __init__(self, protocol: str = "prequential", *, policies: Mapping[str, CostPolicy] | None = None,
                  default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100,
-                 hold_alert_s: float | None = 10.0, hold_timeout_s: float | None = None):
+                 hold_alert_s: float | None = 10.0, hold_timeout_s: float | None = None, aggregation: str = "mixture"):
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol={protocol!r}: must be one of {PROTOCOLS}")
         for name, v in (("hold_alert_s", hold_alert_s), ("hold_timeout_s", hold_timeout_s)):
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r}: must be a finite number of seconds >= 0, or None")
         self.hold_alert_s, self.hold_timeout_s = hold_alert_s, hold_timeout_s
+        if aggregation not in AGGREGATIONS:
+            raise ValueError(f"aggregation={aggregation!r}: must be one of {AGGREGATIONS}")
+        self.aggregation = aggregation
         self.protocol = protocol
         self.policies = dict(policies or {})
         self.default_policy = default_policy
@@ -141,7 +170,7 @@ class PredictorCore:
             return []
         ms.detections[iid] = det
         self.counts["detections"] += 1
-        self.models.setdefault(det.model_key, ModelState()).missions.add(det.mission_id)
+        self._model_state(det.model_key).missions.add(det.mission_id)
         out: list[Event] = []
         if self.protocol == "live":
             if iid not in ms.predicted:
@@ -251,6 +280,13 @@ class PredictorCore:
         ms = self.missions.setdefault(pred.mission_id, MissionState())
         ms.predicted.setdefault(pred.interaction_id, pred)
 
+    def _model_state(self, key: str) -> ModelState:
+        st = self.models.get(key)
+        if st is None:  # (not setdefault: a ModelState is not free to build)
+            m = RiskModel()
+            st = self.models[key] = ModelState(model=m, ensemble=Ensemble(m, aggregation=self.aggregation))
+        return st
+
     # ------------------------------------------------------------------ queries
     def policy_for(self, det: Detection) -> CostPolicy:
         return self.policies.get(det.model_key) or self.policies.get(det.task_key) or self.default_policy
@@ -259,10 +295,19 @@ class PredictorCore:
         """The Prediction the current model gives `det`, changing no state."""
         return self._assess(det, protocol)[0]
 
-    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment]:
-        ms = self.models.get(det.model_key) or ModelState()
-        a = ms.model.assess(det.sigma)
-        d = self.policy_for(det).decide(a.p_failure, a.ood_flag)
+    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView]:
+        ms = self.models.get(det.model_key)
+        if ms is None:
+            ms = _EMPTY.get(0) or _EMPTY.setdefault(0, ModelState())  # an untrained model: assess changes nothing
+        xs = as_features(det.sigma)
+        a = _with_conformal(ms.model.assess(xs), ms.conformal, ms.model, xs)
+        p_conf = a.ood_conformal_p
+        a = a.assessment
+        v = ms.ensemble.assess_xs(xs, a.p_success)
+        ok = a.status == "ok" and v.p_success is not None
+        p_s = v.p_success if ok else None
+        p_f = (1.0 - p_s) if ok else None
+        d = self.policy_for(det).decide(p_f, a.ood_flag)
         reason = {"untrained": "no outcome learned yet for this model: re-observe or decide without it",
                   "one_class": "only one outcome class learned so far: no discriminating evidence yet"
                   }.get(a.status, d.reason)
@@ -271,20 +316,29 @@ class PredictorCore:
         pred = Prediction(
             mission_id=det.mission_id, interaction_id=det.interaction_id, detection_source=det.source,
             detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status=a.status,
-            p_success=a.p_success, p_failure=a.p_failure,
-            p_success_calibrated=ms.calibrator.calibrate_one(a.p_success),
+            p_success=p_s, p_failure=p_f,
+            p_success_calibrated=v.calibrated["gnb"] if a.status == "ok" else None,
             ood_score=a.ood_score if a.ood_score is None or math.isfinite(a.ood_score) else None,
             ood_flag=bool(a.ood_flag), expected_cost=d.expected_cost, recommendation=d.recommendation,
-            reason=reason, protocol=protocol or self.protocol)
-        return pred, a
+            reason=reason, protocol=protocol or self.protocol,
+            p_success_gnb=a.p_success, p_success_gnb_log=v.raw["gnb_log"], p_success_lr=v.raw["lr"],
+            p_success_lr_log=v.raw["lr_log"], p_success_base=v.raw["base"],
+            weight_gnb=v.weights["gnb"] if ok else None, weight_gnb_log=v.weights["gnb_log"] if ok else None,
+            weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
+            weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation,
+            ood_conformal_p=p_conf)
+        return pred, a, v
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
         st = self.models[model_key]
         m = st.metrics
         s = m.snapshot()
         n_after = m.n_predicted - 100
+        g = st.metrics_gnb
         extra = {"bins": m.calibration_table() if n_after >= 10 else [], "ece_calibrated": st.metrics_calibrated.ece,
                  "brier_calibrated": st.metrics_calibrated.brier,
+                 "gnb": {"accuracy": g.accuracy, "brier": g.brier, "log_loss": g.log_loss, "ece": g.ece,
+                         "bins": g.calibration_table() if g.n_predicted - 100 >= 10 else []},
                  "precision_success": s["precision_success"], "recall_success": s["recall_success"]}
         return Metrics(mission_id=mission_id, model_key=model_key, n_outcomes=s["n_outcomes"],
                        n_predicted=s["n_predicted"], accuracy=_finite(s["accuracy"]), brier=_finite(s["brier"]),
@@ -335,7 +389,10 @@ class PredictorCore:
         return out
 
     def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
-        pred, a = self._assess(det)
+        pred, a, v = self._assess(det)
+        st = self.models.get(det.model_key)
+        if st is not None:
+            st.last_view = (det.mission_id, det.interaction_id, st.model.version, v)
         ms.predicted[det.interaction_id] = pred
         ms.held.pop(det.interaction_id, None)
         self.counts["predicted"] += 1
@@ -363,16 +420,22 @@ class PredictorCore:
             self.counts["aborted"] += 1
             return []
         det = ms.detections[iid]
-        st = self.models.setdefault(det.model_key, ModelState())
+        st = self._model_state(det.model_key)
         pred = ms.predicted.get(iid)
-        p = pred.p_success if pred is not None and pred.model_key == det.model_key else None
+        mine = pred is not None and pred.model_key == det.model_key
+        p = pred.p_success if mine else None
         st.metrics.update(p, oc.success)
-        pc = st.calibrator.calibrate_one(p)
-        st.metrics_calibrated.update(pc, oc.success)
-        if p is not None:
-            st.calibrator.learn_one(p, oc.success)
+        # a version-1 prediction (from history) has p_success = the GNB's
+        p_gnb = (pred.p_success_gnb if pred.schema_version >= 2 else pred.p_success) if mine else None
+        st.metrics_gnb.update(p_gnb, oc.success)
+        st.metrics_calibrated.update(pred.p_success_calibrated if mine else None, oc.success)
         alert = st.drift.update(p, oc.success)
-        st.model.learn_one(det.sigma, oc.success)
+        xs = as_features(det.sigma)
+        lv = st.last_view
+        view = lv[3] if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version) else None
+        st.conformal.learn(st.model.sigma_histogram, xs, oc.success)  # before the histogram holds xs
+        st.ensemble.learn_xs(xs, oc.success, view)  # learns the GNB (st.model) too
+        st.last_view = None
         st.unpublished += 1
         self.counts["learned"] += 1
         out: list[Event] = []
@@ -384,6 +447,39 @@ class PredictorCore:
             out.append(self.metrics_event(det.model_key, det.mission_id))
             st.unpublished = 0
         return out
+
+
+@dataclass(frozen=True, slots=True)
+class _Conformed:
+    assessment: Assessment
+    ood_conformal_p: float | None
+
+
+def _with_conformal(a: Assessment, conf: ConformalPrecision, model: RiskModel, xs: list[float]) -> _Conformed:
+    """The model's assessment with its precision test replaced by the conformal one once
+    that is ready (``consumers/core/ood.py``: no independence of the axes assumed); until
+    then the model's own precision test stands. The evidence test is the model's."""
+    p = conf.p_value(model.sigma_histogram, xs)
+    if not conf.ready:
+        return _Conformed(a, p)
+    fired_ev = "evidence" in a.ood_tests
+    fired_pr = conf.flag(p)
+    if fired_pr == ("precision" in a.ood_tests):
+        if not fired_pr:
+            return _Conformed(a, p)
+    tests: tuple[str, ...] = ()
+    words = []
+    if fired_ev:
+        tests += ("evidence",)
+        words.append(a.ood_reason.split("; precision test:")[0])
+    if fired_pr:
+        tests += ("precision",)
+        words.append(f"precision test (conformal): sigma is below the learned values on every axis at once, beyond "
+                     f"their own joint spread (conformal p={p:.2g} <= {conf.alpha:g}, no independence assumed); "
+                     f"high precision can hide a biased pose (paper 5.4)")
+    flag = bool(tests)
+    return _Conformed(Assessment(a.status, a.model_version, a.p_success, a.p_failure, a.log_evidence, a.ood_score,
+                                 flag, a.ood_evidence_score, a.ood_precision_p, tests, "; ".join(words)), p)
 
 
 def _given_up(ms: MissionState, iid: int) -> int | None:

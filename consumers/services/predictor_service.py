@@ -4,14 +4,8 @@ Subscribes to Detections and Outcomes of one mission (or all), folds them on ONE
 thread through `PredictorCore` (so the model sees events in one well-defined order),
 and publishes Predictions, Alerts and Metrics as ``imrisk/<mission>/<kind>/<source>``.
 
-Received payloads are queued as they arrive (zenoh's callback does nothing else) and the
-fold thread takes up to ``batch_max`` of them at a time through
-`batch_intake.feed_many` (columnar decode and validation, the same verdicts, counters
-and dedupe as one by one), folds the events in arrival order and publishes what came
-out per stream as one payload (a Prediction payload holds one row per Prediction of the
-batch: one row when the predictor keeps up with single detections). Live events it
-missed (down, or a router restarting) are fetched from the publishers' caches
-(``recover=True``, see `schemas.transport.recovery`); the core learns each once.
+Live events it missed (down, or a router restarting) are fetched from the publishers'
+caches (``recover=True``, see `schemas.recovery`); the core learns each once.
 
 Start-up: subscriptions are declared first (live events queue up), then the history
 (predictions, detections, outcomes — from the recorder's history queryable, or any
@@ -38,8 +32,8 @@ Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Det
 
 from __future__ import annotations
 
-import collections
 import logging
+import queue
 import threading
 import time
 from typing import Callable, Iterable, Mapping
@@ -47,8 +41,6 @@ from typing import Callable, Iterable, Mapping
 import zenoh
 
 from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
-from imrisk.schemas.batch_intake import feed_many
-from imrisk.schemas.intake import Intake
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
 
@@ -61,7 +53,6 @@ __all__ = ["PredictorService"]
 
 HistoryFn = Callable[[str], Iterable[Event]]
 REBUILD_KINDS = ("prediction", "detection", "alert", "outcome")
-SMALL_BATCH = 4  # payloads: below this the fold thread decodes one by one (codec), above columnar
 
 
 class PredictorService:
@@ -69,8 +60,7 @@ class PredictorService:
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
-                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
-                 batch_max: int = 256, inbox_max: int = 8192):
+                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -80,18 +70,12 @@ class PredictorService:
         self.history = history
         self.source = source or incarnation_id("predictor")
         self.recover = recover
-        self.batch_max, self.inbox_max = batch_max, inbox_max
-        self.intake = Intake(lambda ev, key: None, component=bus.component)  # accepted events: feed's return
-        self._inbox: collections.deque[tuple[bytes, str]] = collections.deque()  # raw payloads as received
-        self._ready: collections.deque[Event] = collections.deque()  # events recovered, or alerts to fold
-        self._cv = threading.Condition()
-        self._ingest_lock = threading.Lock()  # payloads through the intake one batch at a time, in order
+        self._q: queue.Queue = queue.Queue()
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._busy = threading.Event()
         self.subscribers = []
-        self.recoveries = []
         self.published = 0
         self.last_event_ns = 0
         self.lag_ms = 0.0  # publish → folded, of the last event (event time vs. wall clock)
@@ -99,12 +83,9 @@ class PredictorService:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "PredictorService":
         for kind in ("detection", "outcome"):
-            key = mission_events(self.mission_id, kind)
-            self.bus.declare(self.bus.session.declare_subscriber(key, self._on_sample))
-            if self.recover:
-                from imrisk.schemas.transport.recovery import Recovery
-                self.recoveries.append(self.bus.declare(Recovery(self.bus.session, self.intake, key,
-                                                                 self._recovered).start()))
+            self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
+                                                       lambda ev, key: self._q.put(ev), recover=self.recover,
+                                                       on_alert=self._integrity_alert))
         # hold decisions made by another predictor (or replayed from a recording) are folded
         # too, so a replay to the bus reproduces the predictions they shaped
         self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "alert"), self._on_alert,
@@ -118,9 +99,7 @@ class PredictorService:
 
     def _on_alert(self, ev, key: str) -> None:
         if ev.alert_kind == HOLD_TIMEOUT and ev.source != self.source:
-            with self._cv:
-                self._ready.append(ev)
-                self._cv.notify_all()
+            self._q.put(ev)
 
     def _rebuild(self) -> None:
         t0 = time.perf_counter()
@@ -148,31 +127,11 @@ class PredictorService:
 
     def close(self, final_metrics: bool = True) -> None:
         self._stop.set()
-        with self._cv:
-            self._cv.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=10)
         if final_metrics:
             with self._lock:
                 self._publish(self.core.flush_metrics(final=True))
-
-    # ------------------------------------------------------------------ receive
-    def _on_sample(self, sample) -> None:
-        item = (sample.payload.to_bytes(), str(sample.key_expr))
-        with self._cv:
-            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
-                self._cv.wait(0.05)  # a full inbox holds zenoh's thread: publishers slow down (BLOCK)
-            self._inbox.append(item)
-            self._cv.notify_all()
-
-    def _recovered(self, payload: bytes, key: str) -> list[Event]:
-        """Recovery's feed: a payload from a publisher's cache, through the same intake."""
-        with self._ingest_lock:
-            evs = [e for e, _ in feed_many(self.intake, [(payload, key)]).events()]
-        with self._cv:
-            self._ready.extend(evs)
-            self._cv.notify_all()
-        return evs
 
     # ------------------------------------------------------------------ fold thread
     def _run(self) -> None:
@@ -186,64 +145,42 @@ class PredictorService:
                     self._publish(out)
                 except Exception:
                     log.exception("tick failed")
-            with self._cv:
-                if not self._inbox and not self._ready:
-                    self._busy.clear()
-                    self._cv.wait(min(0.05, self.tick_s))
-                ready = [self._ready.popleft() for _ in range(len(self._ready))]
-                items = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
-                if items:
-                    self._cv.notify_all()
-                if ready or items:
-                    self._busy.set()
-            if not ready and not items:
+            try:
+                ev = self._q.get(timeout=min(0.05, self.tick_s))
+            except queue.Empty:
+                self._busy.clear()
                 if time.monotonic() - last_flush >= self.metrics_interval_s:
                     with self._lock:
                         self._publish(self.core.flush_metrics())
                     last_flush = time.monotonic()
                 continue
+            self._busy.set()
             try:
-                if items:
-                    with self._ingest_lock:
-                        if len(items) < SMALL_BATCH:  # one by one is cheaper for a few (and the same)
-                            for payload, key in items:
-                                ready += self.intake.feed(payload, key)
-                        else:
-                            ready += [e for e, _ in feed_many(self.intake, items).events()]
-            except Exception:  # a bug in the intake must not stop the predictor; counted
-                log.exception("intake failed on %d payloads", len(items))
-                self.intake.counters.add("intake_errors")
-            out: list[Event] = []
-            with self._lock:
-                for ev in ready:
-                    try:
-                        out += self.core.on_event(ev)
-                    except Exception:  # one bad event must not stop the predictor
-                        log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
-            try:
+                with self._lock:
+                    out = self.core.on_event(ev)
                 self._publish(out)
-            except Exception:
-                log.exception("publishing %d events failed", len(out))
-            if ready:
-                self.last_event_ns = time.time_ns()
-                self.lag_ms = max(0.0, (self.last_event_ns - ready[-1].t_ns) / 1e6)
+            except Exception:  # one bad event must not stop the predictor
+                log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
+            self.last_event_ns = time.time_ns()
+            self.lag_ms = max(0.0, (self.last_event_ns - ev.t_ns) / 1e6)
+
+    def _integrity_alert(self, alert) -> None:
+        """An input stream broke its integrity (``seq_jump``, ``conflict``): say so on the bus."""
+        try:
+            self._publish([alert])
+        except Exception:  # never kill zenoh's thread
+            log.exception("cannot publish %s alert", alert.alert_kind)
 
     def _publish(self, events: list[Event]) -> None:
-        """Each stream's events (in order) as one payload."""
-        streams: dict[tuple[str, str], list[Event]] = {}
         for ev in events:
-            streams.setdefault((ev.mission_id, ev.KIND), []).append(ev)
-        for (mission, kind), evs in streams.items():
-            self.bus.publisher(mission, kind, self.source).put(evs)
-            self.published += len(evs)
+            self.bus.publisher(ev.mission_id, ev.KIND, self.source).put(ev)
+            self.published += 1
 
     def wait_idle(self, timeout_s: float = 30.0) -> bool:
         """Block until the queue is drained and the core holds nothing it could act on."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            with self._cv:
-                empty = not self._inbox and not self._ready
-            if empty and not self._busy.is_set():
+            if self._q.empty() and not self._busy.is_set():
                 with self._lock:
                     if self.core.idle():
                         return True
@@ -252,20 +189,21 @@ class PredictorService:
 
     def counters(self) -> dict[str, int]:
         c = dict(self.core.counts)
-        for counters in [self.intake.counters] + [s.counters for s in self.subscribers]:
-            for k, v in counters.snapshot().items():
+        for s in self.subscribers:
+            for k, v in s.counters.snapshot().items():
                 c[k] = c.get(k, 0) + v
         c["published"] = self.published
-        c["queue"] = len(self._inbox) + len(self._ready)
+        c["queue"] = self._q.qsize()
         c["lag_ms"] = round(self.lag_ms, 3)
         with self._lock:
             holds = self.core.holds()
         c["holding"] = sum(h["held"] for h in holds)
         for h in holds[:10]:  # what each mission's held detections wait for (status lists it)
             c[f"held.{h['mission_id']}"] = f"{h['held']} waiting for the outcome of interaction {h['waiting_for']}"
-        for r in self.recoveries + [s.recovery for s in self.subscribers if s.recovery is not None]:
-            for k, v in r.stats().items():
-                c[k] = c.get(k, 0) + v
+        for s in self.subscribers:
+            if s.recovery is not None:
+                for k, v in s.recovery.stats().items():
+                    c[k] = c.get(k, 0) + v
         return c
 
     # ------------------------------------------------------------------ rank

@@ -3,19 +3,17 @@
 `Recorder(bus, store).start()` subscribes to ``imrisk/*/*/*`` (or one mission's
 ``imrisk/<mission>/*/*``) and, for every payload:
 
-1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream):
-   zenoh's callback only queues the payload (``inbox_max`` at most: a full inbox blocks
-   the callback, so a recorder that falls behind slows its publishers); one ingest
-   thread takes up to ``batch_max`` queued payloads at a time through
-   `batch_intake.feed_many` (columnar decode and validation, the same verdicts as one
-   by one) and appends the accepted rows, still Arrow, to the segment writer, which
-   writes them as Parquet segments (`segments`) every ``flush_events`` events or
-   ``flush_ms`` ms per stream (``write_threads`` segments at once);
-2. appends the raw bytes, as received (duplicates and rejects too), to the mission's
-   MCAP recording (`mcap_log`), log time = receive time;
-3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
-   under their own kinds with ``source`` = the bus component (seq continued from the
-   store across restarts). Each DeadLetter is also **published** at once on
+1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
+   accepted events are buffered per (kind, mission, source) and written as Parquet
+   segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
+2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
+   recording (`mcap_log`), log time = receive time; of a rejected payload only its
+   first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
+   length and SHA-256), so a flood of big rejects costs the recording next to nothing;
+3. rejected payloads become `DeadLetter` events, seq gaps `Gap` events and integrity
+   violations (``seq_jump``, ``conflict``) `Alert` events too, stored under their own
+   kinds with ``source`` = the bus component (seq continued from the store across
+   restarts). Each DeadLetter is also **published** at once on
    ``imrisk/<mission>/deadletter/<recorder>`` (mission ``unknown`` when the key named
    none), so the client whose payload was rejected sees why (reason, field, value, the
    offending key) without querying the store. The recorder is the one component that
@@ -59,7 +57,6 @@ Guarantees:
 
 from __future__ import annotations
 
-import collections
 import logging
 import threading
 import time
@@ -70,14 +67,13 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.errors import ImriskError
-from imrisk.schemas.events import DeadLetter, Event, Gap
-from imrisk.schemas.batch_intake import Fed, feed_many
-from imrisk.schemas.intake import Counters, Intake, SeqTracker, stream_of
+from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
+from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
 from imrisk.schemas.keys import check_id, deadletter_key, mission_events, mission_of_key
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
-from imrisk.storage.layout import SegmentRef, next_recording_path
-from imrisk.storage.mcap_log import McapLog
+from imrisk.storage.layout import SegmentRef
+from imrisk.storage.mcap_log import McapLog, open_next_recording
 from imrisk.storage.segments import SegmentWriter, seed_tracker
 
 log = logging.getLogger("imrisk.recorder")
@@ -107,9 +103,10 @@ class Recorder:
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
-                 compaction: CompactionPolicy | None = None, batch_max: int = 256, inbox_max: int = 8192,
-                 write_threads: int = 4):
+                 compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
+                 admission: Admission | None = None):
         self.bus, self.store = bus, Path(store)
+        self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
@@ -130,18 +127,11 @@ class Recorder:
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
         self.compaction = compaction
-        self.batch_max, self.inbox_max, self.write_threads = batch_max, inbox_max, write_threads
-        # received payloads wait here for the ingest thread, which takes up to batch_max at
-        # once through feed_many (columnar decode); a full inbox blocks zenoh's callback, so
-        # a recorder that falls behind slows its publishers (BLOCK) instead of growing
-        self._inbox: collections.deque[tuple[bytes, str, int]] = collections.deque()
-        self._inbox_cv = threading.Condition()
-        self._ingest_lock = threading.Lock()  # one batch at a time, in arrival order
-        self._ingester: threading.Thread | None = None
         self._compactor: threading.Thread | None = None
         self._dirty: set[tuple[str, str]] = set()  # (kind, mission) partitions written to
         self._dirty_lock = threading.Lock()
         self._sub = None
+        self._drain = None
         self._started = self._closed = False
         # samples zenoh still delivers after undeclare (measured: hundreds under load) must
         # not be accepted after the final flush: close stops accepting, then waits for the
@@ -155,27 +145,28 @@ class Recorder:
         if self._started:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
-        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms,
-                                    write_threads=self.write_threads)
-        tracker = SeqTracker()
+        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
+        tracker = SeqTracker(max_jump=self.max_seq_jump)
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():
             mission, kind, source = c.stream.split("/")
-            if source == self.component and kind in ("deadletter", "gap"):
+            if source == self.component and kind in ("deadletter", "gap", "alert"):
                 self._own_seq[(mission, kind)] = c.last_seq
+            if c.poisoned:
+                self.counters.add("poisoned_streams")
         self.counters.add("seeded_streams", len(coverage))
         self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
-                             on_gap=self._on_gap, tracker=tracker)
+                             on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
-        self._ingester = threading.Thread(target=self._ingest_loop, name="recorder-ingest", daemon=True)
-        self._ingester.start()
         if self.compaction is not None and self.compaction.every_s > 0:
             self._compactor = threading.Thread(target=self._compact_loop, name="recorder-compact", daemon=True)
             self._compactor.start()
         if self.serve_history:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
-        self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
+        from imrisk.schemas.transport.bus import receive
+        sub, self._drain = receive(self.bus.session, mission_events(self.mission_id), self._on_sample, name="recorder")
+        self._sub = self.bus.declare(sub)
         if self.recover:
             from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
@@ -194,22 +185,18 @@ class Recorder:
                     (thing.close if hasattr(thing, "close") else thing.undeclare)()
             except Exception:
                 pass
+        if self._drain is not None:
+            self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
         with self._gate:
             self._accepting = False
             if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
                 log.error("%d sample callbacks still running at close", self._in_callback)
-        with self._inbox_cv:  # the ingest thread drains what was received, then ends
-            self._stop.set()
-            self._inbox_cv.notify_all()
-        if self._ingester:
-            self._ingester.join(timeout=60)
-        self._drain()
+        self._stop.set()
         self._wake.set()
         if self._flusher:
             self._flusher.join(timeout=30)
         try:
             self.flush()
-            self.writer.close()
         finally:
             with self._mcap_lock:
                 for m in self._mcaps.values():
@@ -244,65 +231,31 @@ class Recorder:
                     self._gate.notify_all()
 
     def _record_sample(self, sample) -> None:
-        item = (sample.payload.to_bytes(), str(sample.key_expr), time.time_ns())
-        with self._inbox_cv:
-            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
-                self.counters.add("inbox_full_waits")
-                self._inbox_cv.wait(0.05)
-            self._inbox.append(item)
-            self._inbox_cv.notify_all()
+        key = str(sample.key_expr)
+        try:
+            if self.intake.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy, counted
+                return
+            self._ingest(sample.payload.to_bytes(), key, admitted=True)
+        except Exception:  # never kill zenoh's thread
+            log.exception("recording %s failed", key)
+            self.counters.add("errors")
 
-    def _ingest_loop(self) -> None:
-        while True:
-            with self._inbox_cv:
-                while not self._inbox and not self._stop.is_set():
-                    self._inbox_cv.wait(0.1)
-                if not self._inbox and self._stop.is_set():
-                    return
-            try:
-                self._drain(once=True)
-            except Exception:  # never end ingestion; what failed is counted
-                log.exception("recording a batch failed")
-                self.counters.add("errors")
-
-    def _drain(self, once: bool = False) -> None:
-        """Ingest what is in the inbox (one batch with ``once``), in arrival order."""
-        with self._ingest_lock:
-            while True:
-                with self._inbox_cv:
-                    batch = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
-                    self._inbox_cv.notify_all()
-                if not batch:
-                    return
-                self._ingest_many(batch)
-                if once:
-                    return
-
-    def _ingest_many(self, batch: list[tuple[bytes, str, int]]) -> Fed:
-        """Payloads received live or recovered: through the Intake (columnar) into the
-        segment writer's buffers, and each as received into the raw recording."""
-        batch = [x for x in batch if x[1] not in self._own_keys]  # our own dead letters' echo: stored when made
-        self.counters.add("received", len(batch))
-        fed = feed_many(self.intake, [(p, k) for p, k, _ in batch])
-        full = False
-        for kind, table in fed.tables.items():
-            full |= self.writer.add_table(kind, table)
-        if full:
-            self._wake.set()
-        if self.mcap_enabled:
-            for (payload, key, t_recv), n, t0 in zip(batch, fed.accepted, fed.first_t_ns):
-                self._record_raw(key, payload, t_recv, t0 if n else _publish_time(payload))
-        return fed
-
-    def _ingest(self, payload: bytes, key: str) -> list[Event]:
-        """One payload received (recovered from a cache): ingested at once, after what is
-        already waiting in the inbox; returns the accepted events."""
+    def _ingest(self, payload: bytes, key: str, admitted: bool = False) -> list[Event]:
+        """One payload received live or recovered: into the Intake and the raw recording."""
         if key in self._own_keys:  # our own dead letters coming back: stored when made
             return []
-        self._drain()
-        with self._ingest_lock:
-            fed = self._ingest_many([(payload, key, time.time_ns())])
-        return [e for e, _ in fed.events()]
+        self.counters.add("received")
+        t_recv = time.time_ns()
+        if not admitted and self.intake.admit(key, len(payload)) == "over_rate":
+            return []
+        accepted, rejected = self.intake.ingest(payload, key, admitted=True)
+        if self.mcap_enabled:
+            t_pub = accepted[0].t_ns if accepted else None
+            if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:
+                payload = payload[:DEAD_LETTER_PREFIX_BYTES]  # the DeadLetter holds its length and hash
+                self.counters.add("mcap.truncated_rejects")
+            self._record_raw(key, payload, t_recv, t_pub if t_pub is not None else _publish_time(payload))
+        return accepted
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
         mission = mission_of_key(key)
@@ -311,8 +264,8 @@ class Recorder:
             with self._mcap_lock:
                 m = self._mcaps.get(mission)
                 if m is None:
-                    m = self._mcaps[mission] = McapLog(next_recording_path(self.store, mission),
-                                                       chunk_size=self.mcap_chunk_bytes, mission_id=mission)
+                    m = self._mcaps[mission] = open_next_recording(self.store, mission,
+                                                                   chunk_size=self.mcap_chunk_bytes)
         m.write(key, payload, log_time_ns, publish_time_ns)
 
     def _accept(self, ev: Event, key: str) -> None:
@@ -353,6 +306,9 @@ class Recorder:
 
     def _on_gap(self, gap: Gap) -> None:
         self._own(gap)
+
+    def _on_alert(self, alert: Alert) -> None:
+        self._own(alert)
 
     # ------------------------------------------------------------------ flush
     def _stored(self, refs: list[SegmentRef]) -> None:
@@ -399,7 +355,6 @@ class Recorder:
                 self.counters.add("compaction.errors")
 
     def _flush_for(self, kind: str, mission_id: str) -> None:
-        self._drain()  # what was received before the history query is answered with it
         self._stored(self.writer.flush(kind=kind, mission_id=mission_id))
 
     def _flush_mcaps(self) -> None:
@@ -425,10 +380,9 @@ class Recorder:
                 time.sleep(tick_s)
 
     def flush(self) -> list[SegmentRef]:
-        """Write everything received so far; returns the segments now durable."""
+        """Write everything accepted so far; returns the segments now durable."""
         if not self._started:
             return []
-        self._drain()
         refs = self.writer.flush()
         self._stored(refs)
         if self.mcap_enabled:
@@ -439,7 +393,6 @@ class Recorder:
         out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
         out.update(self.counters.snapshot())
         out["pending"] = self.writer.pending() if self.writer else 0
-        out["inbox"] = len(self._inbox)
         if self.recovery is not None:
             out.update(self.recovery.stats())
         return out

@@ -7,7 +7,7 @@ For Detection, Outcome and Prediction payloads (one event each, as the bus carri
 - ``columnar``: `columnar.decode_many` over the same payloads (every check, same verdicts;
   Arrow rows out), micro-batches of ``--batch`` payloads;
 - ``columnar_events``: the same, plus the events built from each batch's rows column by
-  column (`batch_intake.events_of`: what the predictor pays).
+  column (`columnar.events_of`).
 
 Best of ``--repeats`` interleaved rounds; ratios are to ``codec`` of the same round.
 
@@ -38,8 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     import pyarrow as pa
 
     from imrisk.schemas import decode, encode
-    from imrisk.schemas.batch_intake import events_of
-    from imrisk.schemas.columnar import decode_many
+    from imrisk.schemas.columnar import decode_many, events_of
     from imrisk.schemas.testing import example_events
     from imrisk.schemas.vocabulary import S_EQ8
 
