@@ -61,6 +61,10 @@ command("up", "start router, recorder, predictor and sim workers as supervised p
 command("report", "the paper's tables and figures for missions in a store", "imrisk.ops.cmd_report:run")(_lazy("imrisk.ops.cmd_report"))
 
 
+command("eval", "score every expert and the published probability on your own (σ, outcome) file, prequentially",
+        "imrisk.ops.cmd_eval:run")(_lazy("imrisk.ops.cmd_eval"))
+
+
 command("sql", "ask the mission history in SQL (DuckDB over the Parquet store)", "imrisk.ops.cmd_sql:run")(_lazy("imrisk.ops.cmd_sql"))
 
 
@@ -68,7 +72,7 @@ command("compact", "merge a store's small Parquet segments (safe beside a runnin
         "imrisk.ops.cmd_compact:run")(_lazy("imrisk.ops.cmd_compact"))
 
 
-command("check", "verify every segment and recording of a store; --quarantine moves bad files aside",
+command("check", "verify a store: every segment and recording, and each stream's seq coverage (gaps, forged seqs); --quarantine moves bad files aside",
         "imrisk.ops.cmd_check:run")(_lazy("imrisk.ops.cmd_check"))
 
 

@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from .errors import SchemaError
 from .events import (
-    EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
 )
 from .vocabulary import FAILURE_MODES
 
@@ -140,6 +140,18 @@ PAYLOAD_V2["outcome"] = (
     _scalar("sim_steps", U32, True), _scalar("worker", STR),
     _scalar("reported_by", STR, True), _scalar("note", STR, True),
 )
+# a DeadLetter keeps a bounded prefix of the payload (intake.DEAD_LETTER_PREFIX_BYTES) and
+# says how long the payload was and its SHA-256
+PAYLOAD_V2["deadletter"] = PAYLOAD["deadletter"] + (_scalar("payload_bytes", U64, True),
+                                                    _scalar("payload_sha256", STR, True))
+
+# Version 2 (issue #14): the Prediction's experts and their weights; ``p_success`` /
+# ``p_failure`` became the published (aggregated) probability, ``p_success_gnb`` is the
+# paper's GNB (what ``p_success`` was in version 1).
+PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
+    tuple(_scalar(f"p_success_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+    + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+    + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")))
 
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
@@ -397,6 +409,8 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
 def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
     kw: dict[str, Any] = {}
     for p in parts:
+        if p.cols[0].name not in row:  # a column newer than the payload's version: the field's default
+            continue
         if p.shape == "scalar":
             kw[p.attr] = row[p.attr]
         elif p.shape == "pose":
@@ -411,7 +425,10 @@ def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
 
 
 def from_table(table: pa.Table, kind: str) -> list[Event]:
-    parts = _PARTS[kind]
+    """Rows → events. A table of an older version (fewer columns) gives the newer fields
+    their defaults."""
+    names = set(table.column_names)
+    parts = tuple(p for p in _PARTS[kind] if all(c.name in names for c in p.cols))
     return [_event(kind, parts, r) for r in table.to_pylist()]
 
 
@@ -426,7 +443,14 @@ def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str
                           field="payload", value=None) from None
 
 
+_CONTINUATION = b"\xff\xff\xff\xff"  # every Arrow IPC stream message since format 0.15 starts with it
+
+
 def _decode(payload, expect_kind: str | None) -> list[Event]:
+    if not isinstance(payload, pa.Buffer) and bytes(payload[:4]) != _CONTINUATION:
+        # cheap refusal of junk (a flood of it must cost microseconds, not Arrow's parse)
+        raise SchemaError("not an Arrow IPC stream (no continuation marker)", reason="not_arrow", field="payload",
+                          value=bytes(payload[:16]))
     try:
         reader = pa.ipc.open_stream(pa.py_buffer(payload) if not isinstance(payload, pa.Buffer) else payload)
         schema = reader.schema

@@ -6,11 +6,14 @@
 1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
    accepted events are buffered per (kind, mission, source) and written as Parquet
    segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
-2. appends the raw bytes, as received (duplicates and rejects too), to the mission's
-   MCAP recording (`mcap_log`), log time = receive time;
-3. rejected payloads become `DeadLetter` events and seq jumps `Gap` events, stored
-   under their own kinds with ``source`` = the bus component (seq continued from the
-   store across restarts). Each DeadLetter is also **published** at once on
+2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
+   recording (`mcap_log`), log time = receive time; of a rejected payload only its
+   first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
+   length and SHA-256), so a flood of big rejects costs the recording next to nothing;
+3. rejected payloads become `DeadLetter` events, seq gaps `Gap` events and integrity
+   violations (``seq_jump``, ``conflict``) `Alert` events too, stored under their own
+   kinds with ``source`` = the bus component (seq continued from the store across
+   restarts). Each DeadLetter is also **published** at once on
    ``imrisk/<mission>/deadletter/<recorder>`` (mission ``unknown`` when the key named
    none), so the client whose payload was rejected sees why (reason, field, value, the
    offending key) without querying the store. The recorder is the one component that
@@ -64,8 +67,8 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.errors import ImriskError
-from imrisk.schemas.events import DeadLetter, Event, Gap
-from imrisk.schemas.intake import Counters, Intake, SeqTracker, stream_of
+from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
+from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
 from imrisk.schemas.keys import check_id, deadletter_key, mission_events, mission_of_key
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
@@ -100,8 +103,10 @@ class Recorder:
                  flush_ms: float = 500.0, mcap: bool = True, mcap_chunk_bytes: int = 256 * 1024,
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
-                 compaction: CompactionPolicy | None = None):
+                 compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
+                 admission: Admission | None = None):
         self.bus, self.store = bus, Path(store)
+        self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
@@ -126,6 +131,7 @@ class Recorder:
         self._dirty: set[tuple[str, str]] = set()  # (kind, mission) partitions written to
         self._dirty_lock = threading.Lock()
         self._sub = None
+        self._drain = None
         self._started = self._closed = False
         # samples zenoh still delivers after undeclare (measured: hundreds under load) must
         # not be accepted after the final flush: close stops accepting, then waits for the
@@ -140,15 +146,17 @@ class Recorder:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
         self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
-        tracker = SeqTracker()
+        tracker = SeqTracker(max_jump=self.max_seq_jump)
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():
             mission, kind, source = c.stream.split("/")
-            if source == self.component and kind in ("deadletter", "gap"):
+            if source == self.component and kind in ("deadletter", "gap", "alert"):
                 self._own_seq[(mission, kind)] = c.last_seq
+            if c.poisoned:
+                self.counters.add("poisoned_streams")
         self.counters.add("seeded_streams", len(coverage))
         self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
-                             on_gap=self._on_gap, tracker=tracker)
+                             on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
         if self.compaction is not None and self.compaction.every_s > 0:
@@ -156,7 +164,9 @@ class Recorder:
             self._compactor.start()
         if self.serve_history:
             self.history = HistoryServer(self.bus, self.store, mission_id=self.mission_id, before_read=self._flush_for)
-        self._sub = self.bus.declare(self.bus.session.declare_subscriber(mission_events(self.mission_id), self._on_sample))
+        from imrisk.schemas.transport.bus import receive
+        sub, self._drain = receive(self.bus.session, mission_events(self.mission_id), self._on_sample, name="recorder")
+        self._sub = self.bus.declare(sub)
         if self.recover:
             from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
@@ -175,6 +185,8 @@ class Recorder:
                     (thing.close if hasattr(thing, "close") else thing.undeclare)()
             except Exception:
                 pass
+        if self._drain is not None:
+            self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
         with self._gate:
             self._accepting = False
             if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
@@ -221,20 +233,28 @@ class Recorder:
     def _record_sample(self, sample) -> None:
         key = str(sample.key_expr)
         try:
-            self._ingest(sample.payload.to_bytes(), key)
+            if self.intake.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy, counted
+                return
+            self._ingest(sample.payload.to_bytes(), key, admitted=True)
         except Exception:  # never kill zenoh's thread
             log.exception("recording %s failed", key)
             self.counters.add("errors")
 
-    def _ingest(self, payload: bytes, key: str) -> list[Event]:
+    def _ingest(self, payload: bytes, key: str, admitted: bool = False) -> list[Event]:
         """One payload received live or recovered: into the Intake and the raw recording."""
         if key in self._own_keys:  # our own dead letters coming back: stored when made
             return []
         self.counters.add("received")
         t_recv = time.time_ns()
-        accepted = self.intake.feed(payload, key)
+        if not admitted and self.intake.admit(key, len(payload)) == "over_rate":
+            return []
+        accepted, rejected = self.intake.ingest(payload, key, admitted=True)
         if self.mcap_enabled:
-            self._record_raw(key, payload, t_recv, accepted[0].t_ns if accepted else _publish_time(payload))
+            t_pub = accepted[0].t_ns if accepted else None
+            if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:
+                payload = payload[:DEAD_LETTER_PREFIX_BYTES]  # the DeadLetter holds its length and hash
+                self.counters.add("mcap.truncated_rejects")
+            self._record_raw(key, payload, t_recv, t_pub if t_pub is not None else _publish_time(payload))
         return accepted
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
@@ -286,6 +306,9 @@ class Recorder:
 
     def _on_gap(self, gap: Gap) -> None:
         self._own(gap)
+
+    def _on_alert(self, alert: Alert) -> None:
+        self._own(alert)
 
     # ------------------------------------------------------------------ flush
     def _stored(self, refs: list[SegmentRef]) -> None:
