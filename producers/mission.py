@@ -286,6 +286,9 @@ class MissionDriver:
         with ThreadPoolExecutor(max_workers=plan.in_flight, thread_name_prefix="task") as pool:
             for det in plan_detections(plan):
                 if det.interaction_id in done_ids:
+                    if det.interaction_id not in stored_dets:  # its outcome is stored, its detection was lost
+                        pub.put(det)
+                        self.resumed["detections_republished"] = self.resumed.get("detections_republished", 0) + 1
                     continue
                 gate.acquire()
                 if errors:

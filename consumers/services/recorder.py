@@ -58,6 +58,7 @@ Guarantees:
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from dataclasses import replace
@@ -132,6 +133,8 @@ class Recorder:
         self._dirty_lock = threading.Lock()
         self._sub = None
         self._drain = None
+        self._dl_queue: queue.Queue = queue.Queue(maxsize=1000)
+        self._dl_thread: threading.Thread | None = None
         self._started = self._closed = False
         # samples zenoh still delivers after undeclare (measured: hundreds under load) must
         # not be accepted after the final flush: close stops accepting, then waits for the
@@ -187,6 +190,9 @@ class Recorder:
                 pass
         if self._drain is not None:
             self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
+        if self._dl_thread is not None:  # the dead letters still queued are published and stored
+            self._dl_queue.put(None)
+            self._dl_thread.join(timeout=30)
         with self._gate:
             self._accepting = False
             if not self._gate.wait_for(lambda: self._in_callback == 0, timeout=10):
@@ -283,6 +289,30 @@ class Recorder:
             self._wake.set()
 
     def _on_reject(self, dl: DeadLetter) -> None:
+        """Hand the dead letter to the publishing thread: publishing from the receive
+        thread could block on this recorder's own (bounded, full) receive channel."""
+        if self._dl_thread is None:
+            with self._own_lock:
+                if self._dl_thread is None:
+                    self._dl_thread = threading.Thread(target=self._dl_loop, name="recorder-dl", daemon=True)
+                    self._dl_thread.start()
+        try:
+            self._dl_queue.put_nowait(dl)
+        except queue.Full:
+            self.counters.add("deadletters.dropped")
+
+    def _dl_loop(self) -> None:
+        while True:
+            dl = self._dl_queue.get()
+            if dl is None:
+                return
+            try:
+                self._publish_dead_letter(dl)
+            except Exception:
+                log.exception("dead letter not published")
+                self.counters.add("deadletters.unpublished")
+
+    def _publish_dead_letter(self, dl: DeadLetter) -> None:
         """Publish the dead letter (seq continued from the store), then store it; its
         stream is marked seen, so neither the echo nor a cache recovery stores it twice."""
         with self._own_lock:
