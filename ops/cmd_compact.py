@@ -6,7 +6,8 @@ One compaction pass over a store (all missions, or one): every stream with at le
 existed. Safe beside a running recorder and readers: it waits for the recorder's own
 compaction pass (one store lock), never touches a segment being written, and removes
 merged-away segments only ``--grace-s`` after writing the merged one. Prints the segment
-counts before and after; exit 0, or 2 for a bad store/option.
+counts before and after; exit 0, 1 when a bad segment was found (named, left alone: run
+`imrisk check --store DIR --quarantine`), or 2 for a bad store/option.
 """
 
 from __future__ import annotations
@@ -28,11 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from imrisk.schemas.errors import ConfigError, StoreError
     from imrisk.schemas.keys import check_id
     from imrisk.storage.compaction import CompactionPolicy, compact_store
+    from imrisk.storage.layout import list_segments, store_dir
 
     if args.mission is not None:
         check_id("--mission", args.mission)
@@ -40,8 +41,9 @@ def run(args: argparse.Namespace) -> int:
                             ("--grace-s", args.grace_s, 0)):
         if not value >= lo:
             raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
-    if not Path(args.store).is_dir():
-        raise StoreError("no such store directory", reason="no_store", field="--store", value=args.store)
+    store_dir(args.store)
+    if args.mission is not None and not list_segments(args.store, mission_id=args.mission):
+        raise StoreError("no such mission in the store", reason="unknown_mission", field="--mission", value=args.mission)
     policy = CompactionPolicy(every_s=0, min_files=args.min_files, max_rows=args.max_rows, grace_s=args.grace_s)
     report = compact_store(args.store, policy, mission_id=args.mission)
     out = report.as_dict() | {"store": str(args.store), "mission": args.mission}
@@ -50,4 +52,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{args.store}: {out['segments_before']} -> {out['segments_after']} segments "
               f"({out['merged']} merged, {out['removed']} removed, {out['rows_rewritten']} rows rewritten)")
-    return 0
+        for path, why in sorted(report.bad.items()):
+            print(f"bad segment left alone: {path}: {why}")
+        if report.bad:
+            print(f"run: imrisk check --store {args.store} --quarantine")
+    return 1 if report.bad else 0

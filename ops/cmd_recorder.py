@@ -84,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 0", reason="bad_option", field="--flush-ms", value=args.flush_ms)
     if args.mission is not None:
         check_id("--mission", args.mission)
+    from imrisk.storage.layout import store_dir
+    store_dir(args.store, create=True)
     compaction = compaction_policy(args)
     from imrisk.schemas.intake import MAX_SEQ_JUMP, Admission
     for flag, value in (("--max-seq-jump", args.max_seq_jump), ("--max-payload-bytes", args.max_payload_bytes)):

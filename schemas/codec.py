@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from .errors import SchemaError
 from .events import (
-    EVENT_TYPES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
 )
 from .vocabulary import FAILURE_MODES
 
@@ -144,6 +144,14 @@ PAYLOAD_V2["outcome"] = (
 # says how long the payload was and its SHA-256
 PAYLOAD_V2["deadletter"] = PAYLOAD["deadletter"] + (_scalar("payload_bytes", U64, True),
                                                     _scalar("payload_sha256", STR, True))
+
+# Version 2 (issue #14): the Prediction's experts and their weights; ``p_success`` /
+# ``p_failure`` became the published (aggregated) probability, ``p_success_gnb`` is the
+# paper's GNB (what ``p_success`` was in version 1).
+PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
+    tuple(_scalar(f"p_success_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+    + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+    + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")))
 
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
@@ -417,7 +425,10 @@ def _event(kind: str, parts: Sequence[Part], row: dict[str, Any]) -> Event:
 
 
 def from_table(table: pa.Table, kind: str) -> list[Event]:
-    parts = _PARTS[kind]
+    """Rows → events. A table of an older version (fewer columns) gives the newer fields
+    their defaults."""
+    names = set(table.column_names)
+    parts = tuple(p for p in _PARTS[kind] if all(c.name in names for c in p.cols))
     return [_event(kind, parts, r) for r in table.to_pylist()]
 
 

@@ -7,6 +7,7 @@ import random
 
 import pyarrow as pa
 
+from imrisk.schemas import SCHEMA_VERSION
 from imrisk.schemas import arrow_schema, encode
 from imrisk.schemas.codec import to_table
 from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, Admission, Intake

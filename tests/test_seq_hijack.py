@@ -145,7 +145,7 @@ def test_a_recorder_restarts_on_a_poisoned_store_in_bounded_memory_and_check_rep
     assert measured["poisoned"][1] - measured["clean"][1] < 32 * 1024
     chk = subprocess.run([*CLI, "check", "--store", str(tmp_path / "poisoned"), "--json"], capture_output=True, text=True)
     assert chk.returncode == 1, chk.stderr
-    rep = json.loads(chk.stdout)
+    rep = json.loads(chk.stdout)["coverage"]
     assert rep["problems"] == [{"stream": f"{M}/detection/perception-1", "problem": "poisoned",
                                 "ranges": [[2**62, 2**62]], "segments": 1}]
     ok = subprocess.run([*CLI, "check", "--store", str(tmp_path / "clean")], capture_output=True, text=True)
