@@ -186,7 +186,8 @@ def connect(store: str | Path, con: duckdb.DuckDBPyConnection | None = None, *,
                     raise
                 bad |= found
         if dedupe and kind in RERUN_VIEWS:  # one row per (mission, interaction); re-runs kept apart
-            _split_reruns(con, view, RERUN_VIEWS[kind])
+            # binding these views reads the footers too: re-run them if a compaction removed a segment
+            _retry(lambda: _split_reruns(con, view, RERUN_VIEWS[kind]), view)
         skipped += sorted(bad)
     if skipped:
         log.warning("%d unreadable segment(s) left out of the views: %s; run `imrisk check --store %s` "
