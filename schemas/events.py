@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import dataclass, field, replace
+from typing import ClassVar, Sequence
 
 import numpy as np
 
+from .errors import SchemaError
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
 SCHEMA_VERSION = 2
@@ -44,7 +45,7 @@ JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 __all__ = [
     "SCHEMA_VERSION", "EXPERT_NAMES", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
     "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
-    "EVENT_TYPES", "now_ns",
+    "EVENT_TYPES", "now_ns", "stamp_events",
 ]
 
 
@@ -297,3 +298,15 @@ class Gap(Event):
 EVENT_TYPES: dict[str, type[Event]] = {
     c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap)
 }
+
+
+def stamp_events(events: "Event | Sequence[Event]", *, kind: str, mission_id: str, source: str,
+                 first_seq: int) -> "list[Event]":
+    """What a publisher of one stream sends: `events` with its mission, source and
+    consecutive seqs from `first_seq`. SchemaError(reason="wrong_type") if one is not of
+    the stream's `kind` (nothing stamped, so no seq is used)."""
+    evs = [events] if isinstance(events, Event) else list(events)
+    for e in evs:
+        if e.KIND != kind:
+            raise SchemaError(f"this publisher sends {kind}", reason="wrong_type", field="kind", value=e.KIND)
+    return [replace(e, source=source, seq=first_seq + i, mission_id=mission_id) for i, e in enumerate(evs)]

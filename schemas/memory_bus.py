@@ -17,12 +17,10 @@ over this double and the real bus.
 from __future__ import annotations
 
 import threading
-from dataclasses import replace
 from typing import Callable, Sequence
 
 from .codec import encode
-from .errors import SchemaError
-from .events import Event
+from .events import Event, stamp_events
 from .intake import Counters, Intake
 from .keys import check_id, event_key, key_matches
 
@@ -43,14 +41,9 @@ class MemoryPublisher:
         return self.put_payload(events)[0]
 
     def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
-        evs = [events] if isinstance(events, Event) else list(events)
         with self._lock:
-            stamped = [replace(e, source=self.source, seq=self.next_seq + i, mission_id=self.mission_id)
-                       for i, e in enumerate(evs)]
-            for e in stamped:
-                if e.KIND != self.kind:
-                    raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind",
-                                      value=e.KIND)
+            stamped = stamp_events(events, kind=self.kind, mission_id=self.mission_id, source=self.source,
+                                   first_seq=self.next_seq)
             payload = encode(stamped)
             self.next_seq += len(stamped)
         self.bus.counters.add(f"out.{self.kind}", len(stamped))

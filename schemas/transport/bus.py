@@ -34,7 +34,7 @@ import json
 import logging
 import threading
 import uuid
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -43,7 +43,7 @@ import zenoh
 from imrisk.schemas.codec import MEDIA_TYPE
 from imrisk.schemas.columnar import encode  # codec's bytes and errors, the schema message written once
 from imrisk.schemas.errors import BusError, ImriskError, SchemaError
-from imrisk.schemas.events import Event
+from imrisk.schemas.events import Event, stamp_events
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
 from imrisk.schemas.keys import cache_key, check_id, event_key
 
@@ -221,13 +221,9 @@ class EventPublisher:
 
     def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
         """As `put`, and also return the payload as sent (to forward it without re-encoding)."""
-        evs = [events] if isinstance(events, Event) else list(events)
         with self._lock:
-            stamped = [replace(e, source=self.source, seq=self.next_seq + i, mission_id=self.mission_id)
-                       for i, e in enumerate(evs)]
-            for e in stamped:
-                if e.KIND != self.kind:
-                    raise SchemaError(f"this publisher sends {self.kind}", reason="wrong_type", field="kind", value=e.KIND)
+            stamped = stamp_events(events, kind=self.kind, mission_id=self.mission_id, source=self.source,
+                                   first_seq=self.next_seq)
             payload = encode(stamped)
             self.cache.add(self.next_seq, self.next_seq + len(stamped) - 1, payload)
             self.bus._trim_caches()
