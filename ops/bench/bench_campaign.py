@@ -21,7 +21,8 @@ import multiprocessing as mp
 import time
 from pathlib import Path
 
-from imrisk.ops.bench.bench_sensitivity import RESULTS, _detections, _gnb, _run_chunk, wilson
+from imrisk.consumers.analysis.report import wilson_ci95
+from imrisk.ops.bench.bench_sensitivity import RESULTS, _detections, _gnb, _run_chunk
 
 PAPER = dict(successes=641, n=1000, accuracy_k=670, accuracy_n=999, confusion={"FF": 127, "FS": 231, "SF": 98, "SS": 543})
 
@@ -40,8 +41,8 @@ def campaign(seed: int, n: int, pool, progress=None) -> dict:
     ys = [s for s, _ in res]
     acc, cm = _gnb(sigmas, ys)
     k = int(sum(ys))
-    lo, hi = wilson(PAPER["successes"], PAPER["n"])
-    alo, ahi = wilson(PAPER["accuracy_k"], PAPER["accuracy_n"])
+    lo, hi = wilson_ci95(PAPER["successes"], PAPER["n"])
+    alo, ahi = wilson_ci95(PAPER["accuracy_k"], PAPER["accuracy_n"])
     return dict(seed=seed, n=n, config_key=CONFIG_KEY, successes=k, success_in_paper_ci95=lo <= k / n <= hi,
                 within_30_of_641=abs(k * 1000 / n - 641) <= 30, gnb_accuracy=acc,
                 accuracy_in_paper_ci95=acc is not None and alo <= acc <= ahi,

@@ -31,7 +31,6 @@ import argparse
 import collections
 import dataclasses
 import json
-import math
 import multiprocessing as mp
 import os
 import time
@@ -152,20 +151,11 @@ def _gnb(sigmas, successes) -> tuple[float | None, dict[str, int]]:
     return metrics.accuracy, metrics.confusion
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval of a binomial proportion k/n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
-
-
 def sweep(knobs, n: int, seed: int, workers: int, chunk: int = 25, progress: bool = True) -> list[dict]:
     """Every (knob, value) point plus the baseline, on the same ``n`` detections each."""
     from tqdm import tqdm
+
+    from imrisk.consumers.analysis.report import wilson_ci95
     points = [("baseline", None, None)] + [(k.name, k, v) for k in knobs for v in k.values]
     jobs, meta = [], {}
     for name, knob, value in points:
@@ -192,7 +182,7 @@ def sweep(knobs, n: int, seed: int, workers: int, chunk: int = 25, progress: boo
         acc, cm = _gnb(meta[key]["sigmas"], ys)
         modes = collections.Counter(m for _, m in res)
         out.append(dict(knob=name, value=value, n=n, successes=k, success_rate=k / n,
-                        success_ci95=wilson(k, n), gnb_accuracy=acc, confusion=cm,
+                        success_ci95=wilson_ci95(k, n), gnb_accuracy=acc, confusion=cm,
                         majority_baseline=max(k, n - k) / n,
                         failure_modes={m: modes.get(m, 0) for m in MODES}))
     return out
