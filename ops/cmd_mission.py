@@ -62,6 +62,12 @@ def add_arguments(parent: argparse.ArgumentParser) -> None:
     p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
                    help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
                         "only makes it wait, with its status on the progress bar and in the log)")
+    p.add_argument("--twin", type=int, default=0, metavar="K",
+                   help="physics twin (off by default, 0): before each task a worker runs K simulations with offsets "
+                        "drawn from N(0, sigma^2) and the predictor adds their Beta-smoothed success fraction as an "
+                        "expert, usable from interaction 1; costs K simulations per interaction (K = 32: ~33x the "
+                        "physics of a plain interaction; ops/bench/bench_twin.py). With --connect the pipeline's "
+                        "predictor must run with --twin (imrisk up --twin)")
     from .cmd_predictor import add_hold_arguments
     add_hold_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary object instead of text")
@@ -102,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
     mission_id = args.resume or args.mission_id or "m-" + dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
     in_flight = args.in_flight if args.in_flight is not None else max(1, args.workers)
     plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
-                       in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file)
+                       in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file,
+                       twin_k=args.twin)
     default_policy, policies = load_policies(args.policy)
     store = Path(args.store)
     procs: list[subprocess.Popen] = []
@@ -120,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
             history = lambda kind: fetch_history(bus, mission_id, kind, timeout_s=10.0)  # noqa: E731
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
                                      default_policy=default_policy, hold_alert_s=args.hold_alert,
-                                     hold_timeout_s=args.hold_timeout, history=history).start()
+                                     hold_timeout_s=args.hold_timeout, history=history, twin=plan.twin_k > 0).start()
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live
@@ -132,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             predictor.wait_idle(60)
-            predictor.close(final_metrics=True)
+            predictor.close(final_metrics=True)  # (with --twin, every twin was answered before its task ran)
             time.sleep(0.2)
             recorder.flush()
         finally:

@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds to wait for a recorder serving the mission's history before giving up "
                         "with an error (default: wait as long as it takes)")
     p.add_argument("--source", default=None, help="source id for published events (default predictor-<random>)")
+    p.add_argument("--twin", action="store_true",
+                   help="physics twin expert (off by default): hold each detection until its Twin event (K "
+                        "simulations a sim worker ran, asked by `imrisk mission run --connect ... --twin K`) is "
+                        "folded, and add the twin to the experts")
     add_hold_arguments(p)
     add_bus_args(p)
 
@@ -100,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,
                                history=history, source=args.source, hold_alert_s=args.hold_alert,
-                               hold_timeout_s=args.hold_timeout).start()
+                               hold_timeout_s=args.hold_timeout, twin=args.twin).start()
         health = HealthPublisher(bus, "predictor", svc.counters).start()
         print(f"predictor {svc.source} ready ({svc.core.counts['learned']} outcomes rebuilt)", flush=True)
         stop.wait()

@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         worker = SimWorker(bus, args.id, mission_id=args.serve_mission)
         print(f"sim-worker {worker.worker_id} joined via {', '.join(cfg.connect or cfg.listen)}", flush=True)
         health = HealthPublisher(bus, worker.worker_id, lambda: {"tasks": worker.done, "rejected": worker.rejected,
+                                                                 "twins": worker.twins, "twin_sims": worker.twin_sims,
                                                                  **bus.counters.snapshot()}).start()
         try:
             worker.serve(stop, args.max_tasks)

@@ -16,13 +16,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--store", default=None, help="store directory (default ./store)")
     p.add_argument("--workers", type=int, default=None, help="simulation workers (default 2)")
     p.add_argument("--mission", default=None, help="record/predict one mission only (default: every mission)")
+    p.add_argument("--twin", action="store_true", default=None,
+                   help="physics twin (off by default): the predictor holds each detection for its Twin and adds the "
+                        "twin expert; drive missions with `imrisk mission run --connect ENDPOINT --twin K`")
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
 
     from .supervisor import Supervisor, load_up_config
-    cfg = load_up_config(args.config, listen=args.listen, store=args.store, workers=args.workers, mission=args.mission)
+    cfg = load_up_config(args.config, listen=args.listen, store=args.store, workers=args.workers, mission=args.mission,
+                          twin=args.twin)
     sup = Supervisor(cfg).start()
     names = ", ".join(c.name for c in sup.components)
     print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)", flush=True)

@@ -79,6 +79,7 @@ class UpConfig:
     start_limit_burst: int = 5
     start_limit_interval_s: float = 60.0
     zenoh_configs: dict | None = None
+    twin: bool = False  # the predictor runs with --twin (drive missions with `mission run --connect ... --twin K`)
 
     def config_for(self, component: str) -> str | None:
         """The zenoh config file of one component (``sim-worker-2`` falls back to
@@ -92,6 +93,8 @@ class UpConfig:
             raise ConfigError("must be a whole number 0..64", field="workers", value=self.workers)
         if self.protocol not in PROTOCOLS:
             raise ConfigError("must be prequential or live", field="protocol", value=self.protocol)
+        if not isinstance(self.twin, bool):
+            raise ConfigError("must be true or false", field="twin", value=self.twin)
         if self.mission is not None:
             check_id("mission", self.mission)
         if not isinstance(self.listen, str) or "/" not in self.listen:
@@ -215,7 +218,7 @@ class Supervisor:
         self.components = [Component("router", base + ["router", "--listen", cfg.listen] + zc("router"))]
         self.components.append(Component("recorder", base + ["recorder", "--store", cfg.store] + mission + conn("recorder")))
         self.components.append(Component("predictor", base + ["predictor", "--protocol", cfg.protocol] + mission
-                                         + conn("predictor")))
+                                         + (["--twin"] if cfg.twin else []) + conn("predictor")))
         for k in range(cfg.workers):
             name = f"sim-worker-{k + 1}"
             self.components.append(Component(name, base + ["sim-worker", "--id", f"sim{k + 1}"] + conn(name)))

@@ -17,6 +17,13 @@ Protocols (what the predictor's answer means for the task):
 A worker that dies or times out is dropped and the task is sent to another; the list of
 workers is refreshed from their liveliness tokens, so a restarted worker rejoins.
 
+**Physics twin** (``twin_k`` = K > 0, ``imrisk mission run --twin K``; off by default):
+after publishing a detection and before its task runs, the driver asks a worker for the
+detection's Twin (``imrisk/@sim/<worker>/twin?k=K``: K simulations with offsets ~
+N(0, sigma^2), published by the worker as a ``Twin`` event) with the same retries and
+deadline as a task; the predictor (``--twin``) holds the detection until that Twin is
+folded. A twin costs K simulations per interaction (``ops/bench/bench_twin.py``).
+
 **Partitions.** While no worker answers (a cut link, every worker restarting) a task
 waits and retries; the mission fails (``task_failed``) only once a task has had no
 outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
@@ -47,7 +54,9 @@ import numpy as np
 from imrisk.schemas import Detection, Outcome, Pose, decode_one, encode, mission_events
 from imrisk.schemas.transport.bus import Bus
 from imrisk.schemas.errors import BusError, ConfigError
-from imrisk.schemas.keys import SIM_SCOPES, SIM_TOKENS, check_id, parse_sim_token, sim_run_key
+from imrisk.schemas.keys import (
+    SIM_SCOPES, SIM_TOKENS, TWIN_MAX_SIMS, check_id, parse_sim_token, sim_run_key, sim_twin_key,
+)
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
@@ -72,6 +81,7 @@ class MissionPlan:
     config_key: str = CONFIG_KEY
     candidates_file: str | None = None
     source: str = "perception-1"
+    twin_k: int = 0  # physics twin: simulations per detection before its task (0 = off)
 
     def __post_init__(self):
         check_id("mission_id", self.mission_id)
@@ -86,6 +96,9 @@ class MissionPlan:
             raise ConfigError("must be a whole number >= 1", field="in_flight", value=self.in_flight)
         if self.seed < 0:
             raise ConfigError("must be >= 0", field="seed", value=self.seed)
+        if not isinstance(self.twin_k, int) or not 0 <= self.twin_k <= TWIN_MAX_SIMS:
+            raise ConfigError(f"must be a whole number in 0 … {TWIN_MAX_SIMS} (0 = no twin)", field="twin",
+                              value=self.twin_k)
 
 
 def plan_detections(plan: MissionPlan) -> Iterator[Detection]:
@@ -135,6 +148,8 @@ class MissionDriver:
         self.on_outcome = on_outcome
         self.outcomes: dict[int, Outcome] = {}
         self.retries = 0
+        self.twins = 0
+        self.twin_s = 0.0  # wall seconds waited for twins (sum over interactions)
         self._lock = threading.Lock()
         self._predicted: dict[int, threading.Event] = collections.defaultdict(threading.Event)
         self._slots: queue.Queue[str] = queue.Queue()
@@ -183,10 +198,21 @@ class MissionDriver:
 
     # ------------------------------------------------------------------ one task
     def _execute(self, det: Detection, payload: bytes) -> Outcome:
+        if self.plan.twin_k:
+            t0 = time.perf_counter()
+            self._on_a_worker(det, lambda w, t: self._ask_twin(w, payload, t), self.task_timeout_s * self.plan.twin_k)
+            with self._lock:
+                self.twins += 1
+                self.twin_s += time.perf_counter() - t0
         if self.plan.protocol == "live":
             if not self._predicted[det.interaction_id].wait(self.prediction_timeout_s):
                 log.warning("no prediction for interaction %d within %.0fs; running anyway",
                             det.interaction_id, self.prediction_timeout_s)
+        return self._on_a_worker(det, lambda w, t: self._ask(w, payload, t), self.task_timeout_s)
+
+    def _on_a_worker(self, det: Detection, ask: Callable[[str, float], object | None], timeout_s: float):
+        """``ask(worker, timeout_s)`` on free workers until one answers (not None), within
+        the deadline; a worker that gives no answer is dropped and another is asked."""
         t0 = last_note = time.monotonic()
         while True:
             waited = time.monotonic() - t0
@@ -207,7 +233,7 @@ class MissionDriver:
                 continue
             if w in self._dead:
                 continue
-            oc = self._ask(w, payload, timeout_s=min(self.task_timeout_s, max(1.0, self.deadline_s - waited)))
+            oc = ask(w, min(timeout_s, max(1.0, self.deadline_s - waited)))
             if oc is not None:
                 self._slots.put(w)
                 self.status = "running"
@@ -220,12 +246,13 @@ class MissionDriver:
             self._refresh_slots()
             time.sleep(0.2)  # a partition: do not spin on workers whose tokens have not expired yet
 
-    def _ask(self, worker: str, payload: bytes, timeout_s: float | None = None) -> Outcome | None:
+    def _ask(self, worker: str, payload: bytes, timeout_s: float | None = None, *, key: str | None = None,
+             kind: str = "outcome"):
         try:
-            for r in self.bus.session.get(sim_run_key(worker), payload=payload, timeout=timeout_s or self.task_timeout_s):
+            for r in self.bus.session.get(key or sim_run_key(worker), payload=payload,
+                                          timeout=timeout_s or self.task_timeout_s):
                 if r.ok is not None:
-                    oc = decode_one(r.ok.payload.to_bytes(), expect_kind="outcome")
-                    return oc  # type: ignore[return-value]
+                    return decode_one(r.ok.payload.to_bytes(), expect_kind=kind)
                 why = r.err.payload.to_bytes()[:200]
                 if b"[wrong_mission]" in why:  # bound to another mission: never ask it again
                     self.foreign.add(worker)
@@ -233,6 +260,9 @@ class MissionDriver:
         except Exception as exc:
             log.warning("query to %s failed: %s", worker, exc)
         return None
+
+    def _ask_twin(self, worker: str, payload: bytes, timeout_s: float):
+        return self._ask(worker, payload, timeout_s, key=f"{sim_twin_key(worker)}?k={self.plan.twin_k}", kind="twin")
 
     # ------------------------------------------------------------------ mission
     def run(self) -> dict:
@@ -314,6 +344,8 @@ class MissionDriver:
                 "worker_ids": sorted({oc.worker for oc in self.outcomes.values()}),
                 "foreign_workers_skipped": sorted(self.foreign),
                 "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight,
+                **({"twin": {"k": plan.twin_k, "twins": self.twins, "twin_s": round(self.twin_s, 3)}}
+                   if plan.twin_k else {}),
                 **({"resumed": dict(self.resumed)} if self.resume else {})}
 
     def _stored(self) -> tuple[dict[int, Detection], set[int]]:

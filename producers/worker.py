@@ -17,6 +17,13 @@ workers on any machine that can reach the bus. The physics is deterministic: the
 detection gives the same outcome on every worker, in any order (producers/sim.py).
 If a worker dies mid-task the mission re-sends the detection elsewhere; a duplicate
 Outcome that may result is dropped by the predictor (learned once per interaction).
+
+**Physics twin** (issue #14): ``imrisk/@sim/<worker>/twin?k=<K>`` takes one Detection
+too; the worker runs K simulations of the task with offsets ~ N(0, sigma^2)
+(``producers/twin.py``), publishes the ``Twin`` on ``imrisk/<mission>/twin/<worker>-<6 hex>``
+and replies with it. A detection of a task or configuration the simulator does not know
+gets a Twin with status ``unavailable`` (published too, so a predictor waiting for it
+goes on); a bad ``k`` or payload is refused with the typed error, as on ``run``.
 """
 
 from __future__ import annotations
@@ -27,13 +34,14 @@ import time
 
 import zenoh
 
-from imrisk.schemas import Detection, Outcome, Pose, Trajectory, decode_one, encode
+from imrisk.schemas import Detection, Outcome, Pose, Trajectory, Twin, decode_one, encode
 from imrisk.schemas.transport.bus import Bus, incarnation_id
-from imrisk.schemas.errors import ImriskError, SchemaError
-from imrisk.schemas.keys import check_id, sim_run_key, sim_scope_token, sim_token
+from imrisk.schemas.errors import ConfigError, ImriskError, SchemaError
+from imrisk.schemas.keys import check_id, parse_twin_parameters, sim_run_key, sim_scope_token, sim_token, sim_twin_key
 
 from .sim import SimResult, Simulator
 from .tasks import config_for, task_for
+from .twin import run_twin, unavailable_twin
 
 log = logging.getLogger("imrisk.sim-worker")
 
@@ -65,6 +73,8 @@ class SimWorker:
         self._sims: dict[tuple[str, str, str], Simulator] = {}
         self.done = 0
         self.rejected = 0
+        self.twins = 0
+        self.twin_sims = 0
 
     def _sim(self, det: Detection) -> Simulator:
         key = (det.object_key, det.task_key, det.config_key)
@@ -72,12 +82,31 @@ class SimWorker:
             self._sims[key] = self._factory(task_for(det.object_key, det.task_key), config_for(det.config_key))
         return self._sims[key]
 
-    def handle(self, payload: bytes) -> Outcome:
+    def _detection(self, payload: bytes) -> Detection:
         det = decode_one(payload, expect_kind="detection")
         assert isinstance(det, Detection)
         if self.mission_id is not None and det.mission_id != self.mission_id:
             raise SchemaError(f"this worker serves mission {self.mission_id} only", reason="wrong_mission",
                               field="mission_id", value=det.mission_id)
+        return det
+
+    def handle_twin(self, payload: bytes, parameters: str) -> Twin:
+        """Run a detection's physics twin (``k`` from the query's parameters), publish it."""
+        k = parse_twin_parameters(parameters)
+        det = self._detection(payload)
+        try:
+            sim = self._sim(det)
+        except ConfigError as err:
+            tw = unavailable_twin(det, err, self.worker_id)
+        else:
+            tw = run_twin(sim, det, k, self.worker_id)
+            self.twin_sims += k
+        (tw,) = self.bus.publisher(det.mission_id, "twin", self.source).put(tw)
+        self.twins += 1
+        return tw
+
+    def handle(self, payload: bytes) -> Outcome:
+        det = self._detection(payload)
         sim = self._sim(det)
         res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
         oc, tr = outcome_events(det, res, self.worker_id)
@@ -90,19 +119,22 @@ class SimWorker:
         stop = stop or threading.Event()
         s = self.bus.session
         queryable = self.bus.declare(s.declare_queryable(sim_run_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
+        twin_q = self.bus.declare(s.declare_queryable(sim_twin_key(self.worker_id), zenoh.handlers.FifoChannel(64)))
         if self.mission_id is not None:  # the scope first: a driver never sees this worker unscoped
             self.bus.declare(s.liveliness().declare_token(sim_scope_token(self.worker_id, self.mission_id)))
         self.bus.declare(s.liveliness().declare_token(sim_token(self.worker_id)))
         log.info("worker %s ready", self.worker_id)
         while not stop.is_set() and (max_tasks is None or self.done < max_tasks):
-            query = queryable.try_recv()
+            query, is_twin = queryable.try_recv(), False
+            if query is None:
+                query, is_twin = twin_q.try_recv(), True
             if query is None:
                 time.sleep(0.002)
                 continue
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                oc = self.handle(payload)
-                query.reply(query.key_expr, encode(oc))
+                ev = self.handle_twin(payload, str(query.parameters)) if is_twin else self.handle(payload)
+                query.reply(query.key_expr, encode(ev))
             except ImriskError as err:
                 self.rejected += 1
                 log.warning("rejected task: %s", err)

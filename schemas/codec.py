@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from .errors import SchemaError
 from .events import (
-    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Event, Pose,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, TWIN_EXPERT, TWIN_STATUSES, Event, Pose,
 )
 from .vocabulary import FAILURE_MODES
 
@@ -48,7 +48,7 @@ class Col:
     name: str
     type: pa.DataType
     nullable: bool = False
-    check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov" | "failure_mode"
+    check: str | None = None  # "id" | "sigma" | "prob" | "nonneg" | "cov" | "failure_mode" | "twin_status"
 
 
 @dataclass(frozen=True)
@@ -153,10 +153,24 @@ PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
     + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
     + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")))
 
+
+# Version 2, physics twin (issue #14, ``mission run --twin K``): the Twin kind (new in
+# version 2 only), and the twin expert's two columns at the very end of a Prediction.
+# A version-2 Prediction written before them (without these two last columns) is still
+# accepted (``OPTIONAL_TAIL``): they read as null, as a missing column does in the store.
+PAYLOAD_V2["prediction"] = PAYLOAD_V2["prediction"] + (
+    _scalar(f"p_success_{TWIN_EXPERT}", F64, True, "prob"), _scalar(f"weight_{TWIN_EXPERT}", F64, True, "prob"))
+PAYLOAD_V2["twin"] = (
+    _scalar("detection_source", STR, check="id"), _scalar("detection_seq", U64), _scalar("model_key", STR),
+    _scalar("status", STR, check="twin_status"), _scalar("n_sims", U32), _scalar("n_success", U32),
+    _scalar("seed", U64), _scalar("sim_s", F64, True, "nonneg"), _scalar("worker", STR), _scalar("reason", STR),
+)
+OPTIONAL_TAIL: dict[tuple[str, int], int] = {("prediction", 2): 2}
+
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
     (k, ver): ENVELOPE + v for ver, payload in _BY_VERSION.items() for k, v in payload.items()}
-_PARTS: dict[str, tuple[Part, ...]] = {k: _PARTS_V[(k, SCHEMA_VERSION)] for k in PAYLOAD}
+_PARTS: dict[str, tuple[Part, ...]] = {k: _PARTS_V[(k, SCHEMA_VERSION)] for k in PAYLOAD_V2}
 _SCHEMAS: dict[str, pa.Schema] = {}
 
 
@@ -170,9 +184,9 @@ def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
     if key not in _SCHEMAS:
         if kind not in _PARTS:
             raise SchemaError(f"known kinds: {', '.join(_PARTS)}", reason="unknown_kind", field="imrisk.kind", value=kind)
-        if version not in SUPPORTED_VERSIONS:
-            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
-                              field="imrisk.schema_version", value=version)
+        if version not in SUPPORTED_VERSIONS or (kind, version) not in _PARTS_V:
+            raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS} ({kind}: from version 2)",
+                              reason="unknown_version", field="imrisk.schema_version", value=version)
         fields = [pa.field(c.name, c.type, nullable=c.nullable) for p in _parts(kind, version) for c in p.cols]
         _SCHEMAS[key] = pa.schema(fields, metadata={"imrisk.kind": kind, "imrisk.schema_version": str(version)})
     return _SCHEMAS[key]
@@ -190,9 +204,9 @@ def kind_of_schema(schema: pa.Schema) -> tuple[str, int]:
     except ValueError:
         raise SchemaError("schema metadata imrisk.schema_version is not an integer", reason="unknown_version",
                           field="imrisk.schema_version", value=raw) from None
-    if version not in SUPPORTED_VERSIONS:
-        raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS}", reason="unknown_version",
-                          field="imrisk.schema_version", value=version)
+    if version not in SUPPORTED_VERSIONS or (kind, version) not in _PARTS_V:
+        raise SchemaError(f"supported versions: {SUPPORTED_VERSIONS} ({kind}: from version 2)",
+                          reason="unknown_version", field="imrisk.schema_version", value=version)
     return kind, version
 
 
@@ -315,6 +329,8 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
         check_covariance(v)
     elif check == "failure_mode" and v not in FAILURE_MODES:
         raise SchemaError(f"must be one of {', '.join(FAILURE_MODES)}", reason="out_of_range", field=name, value=v)
+    elif check == "twin_status" and v not in TWIN_STATUSES:
+        raise SchemaError(f"must be one of {', '.join(TWIN_STATUSES)}", reason="out_of_range", field=name, value=v)
 
 
 def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | None = None,
@@ -324,7 +340,7 @@ def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | N
     poses = [p for p in _parts(kind, version) if p.shape == "pose"]
     for row in rows:
         for name, nullable, check, is_float, is_list in plan:
-            v = row[name]
+            v = row.get(name)  # (absent: an optional tail column, nullable)
             if v is None:
                 if not nullable:
                     raise SchemaError("must not be null", reason="null", field=name, value=None)
@@ -345,6 +361,13 @@ def validate_rows(rows: Sequence[dict[str, Any]], kind: str, table: pa.Table | N
             if abs(norm - 1.0) > QUAT_TOL:
                 raise SchemaError(f"quaternion norm {norm:.9g} is not 1 (tol {QUAT_TOL})",
                                   reason="non_unit_quaternion", field=p.attr, value=q)
+        if kind == "twin":
+            n, k = row["n_sims"], row["n_success"]
+            if k > n:
+                raise SchemaError(f"n_success must be <= n_sims ({n})", reason="out_of_range", field="n_success", value=k)
+            if (row["status"] == "ok") != (n > 0):
+                raise SchemaError("a twin is ok with n_sims >= 1, unavailable with n_sims = 0", reason="out_of_range",
+                                  field="n_sims", value=n)
         if kind == "trajectory":
             lens = (len(row["t_s"]), len(row["q_rad"]), len(row["object_pose"]))
             if len(set(lens)) != 1:
@@ -390,6 +413,10 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
     want = arrow_schema(kind, version)
     if schema.equals(want, check_metadata=False):
         return
+    tail = OPTIONAL_TAIL.get((kind, version), 0)
+    if tail and len(schema) == len(want) - tail and schema.equals(
+            pa.schema(list(want)[:-tail]), check_metadata=False):
+        return  # written before its optional last columns: they read as null
     have = {f.name: f for f in schema}
     for f in want:
         g = have.get(f.name)

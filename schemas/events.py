@@ -39,11 +39,17 @@ segments still decode (the new fields are null)."""
 #: The experts behind a Prediction's published probability, in column order
 #: (``p_success_<name>``, ``weight_<name>``); see ``consumers/core/experts.py``.
 EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base")
+#: The optional physics twin expert (``mission run --twin K``): its columns
+#: ``p_success_twin``, ``weight_twin`` come last in a version-2 Prediction.
+TWIN_EXPERT = "twin"
+#: Twin statuses: ``ok`` (``n_sims`` simulations ran), ``unavailable`` (the simulator does
+#: not know the task or configuration: no probability, the prediction goes ahead without it).
+TWIN_STATUSES: tuple[str, ...] = ("ok", "unavailable")
 
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
 __all__ = [
-    "SCHEMA_VERSION", "EXPERT_NAMES", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
+    "SCHEMA_VERSION", "EXPERT_NAMES", "TWIN_EXPERT", "TWIN_STATUSES", "Twin", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
     "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
     "EVENT_TYPES", "now_ns", "stamp_events",
 ]
@@ -143,6 +149,8 @@ class Prediction(Event):
     expert ``e``'s raw P(success) (``gnb`` = the paper's GNB, bit-identical to river);
     ``weight_<e>``: its weight in the aggregate (``aggregation`` names the rule);
     ``ood_conformal_p``: the conformal p-value of the joint OOD score (null until defined).
+    ``p_success_twin``/``weight_twin``: the physics twin expert (the predictor runs with
+    ``--twin``), null otherwise.
     Version-1 events decode with these fields null.
     """
 
@@ -174,6 +182,8 @@ class Prediction(Event):
     weight_base: float | None = None
     aggregation: str | None = None
     ood_conformal_p: float | None = None
+    p_success_twin: float | None = None
+    weight_twin: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -295,8 +305,36 @@ class Gap(Event):
     received_seq: int
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Twin(Event):
+    """The physics twin of one Detection (schema version 2; issue #14): before the task,
+    a simulation worker ran ``n_sims`` pick-and-places of the task's part at its nominal
+    pose, each planned from that pose composed with an offset drawn from N(0, sigma^2)
+    (eq. 9-10 with the detection's sigma; the offsets are ``numpy.random.default_rng(seed)``
+    normals times sigma, so anyone can redo them), and ``n_success`` of them succeeded.
+
+    ``interaction_id``, ``detection_source``/``detection_seq``: the Detection it answers;
+    ``status``: ``ok`` or ``unavailable`` (the simulator does not know the task or the
+    configuration: ``n_sims = n_success = 0``, ``reason`` says why); ``sim_s``: wall
+    seconds the simulations took on ``worker`` (a cost measurement: no fold reads it).
+    """
+
+    KIND: ClassVar[str] = "twin"
+
+    detection_source: str
+    detection_seq: int
+    model_key: str
+    status: str
+    n_sims: int
+    n_success: int
+    seed: int
+    sim_s: float | None = None
+    worker: str = ""
+    reason: str = ""
+
+
 EVENT_TYPES: dict[str, type[Event]] = {
-    c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap)
+    c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap, Twin)
 }
 
 

@@ -12,6 +12,7 @@ Layout (see schemas/README.md):
     imrisk/@sim/<worker>                     liveliness: a simulation worker
     imrisk/@sim/<worker>/mission/<mission>   liveliness: it serves only that mission (none: any)
     imrisk/@sim/<worker>/run                 its task queryable
+    imrisk/@sim/<worker>/twin                its physics-twin queryable (?k=<K>)
 
 A mission or source id is one key chunk: 1-64 chars of ``[A-Za-z0-9._-]`` (no ``/``,
 no wildcards ``*``/``$``, no ``#``/``?``, not starting with ``@``).
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 from .errors import SchemaError
 
 ROOT = "imrisk"
-EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "alert", "deadletter", "gap")
+EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "alert", "deadletter", "gap", "twin")
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
@@ -33,7 +34,7 @@ __all__ = [
     "sim_scope_token", "parse_sim_token", "SIM_TOKENS", "SIM_SCOPES", "key_matches", "kind_of_key", "mission_of_key",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "history_key", "rank_key", "source_pattern", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
-    "event_key_of_cache", "history_token", "history_tokens",
+    "event_key_of_cache", "history_token", "history_tokens", "sim_twin_key", "parse_twin_parameters", "TWIN_MAX_SIMS",
 ]
 
 CACHE_ROOT = f"{ROOT}/@cache"
@@ -142,6 +143,29 @@ def sim_run_key(worker_id: str | None = None) -> str:
     """Where a sim worker takes tasks: ``imrisk/@sim/<worker>/run`` (a query whose payload
     is one Detection; the reply is the Outcome and Trajectory). None: every worker."""
     return sim_token(worker_id) + "/run"
+
+
+TWIN_MAX_SIMS = 1024  # a twin query asks for at most this many simulations
+
+
+def sim_twin_key(worker_id: str | None = None) -> str:
+    """Where a sim worker runs a Detection's physics twin: ``imrisk/@sim/<worker>/twin``
+    (a query ``?k=<K>`` whose payload is one Detection; the reply is the Twin event,
+    which the worker also publishes on ``imrisk/<mission>/twin/<worker>``)."""
+    return sim_token(worker_id) + "/twin"
+
+
+def parse_twin_parameters(parameters: str) -> int:
+    """``k=<K>`` of a twin query → K, a whole number in 1 … TWIN_MAX_SIMS, else SchemaError."""
+    params = dict(p.partition("=")[::2] for p in str(parameters).split(";") if p)
+    raw = params.get("k")
+    try:
+        k = int(raw) if raw is not None and raw.isdigit() else None
+    except ValueError:  # pragma: no cover - isdigit() admits only what int() reads
+        k = None
+    if k is None or not 1 <= k <= TWIN_MAX_SIMS:
+        raise SchemaError(f"a twin query needs k=<1..{TWIN_MAX_SIMS}>", reason="out_of_range", field="k", value=raw)
+    return k
 
 
 def health_key(component: str | None = None) -> str:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import socket
 
 from .vocabulary import PAPER_XI0_POSE
-from .events import Alert, DeadLetter, Detection, Gap, Metrics, Outcome, Pose, Prediction, Trajectory
+from .events import Alert, DeadLetter, Detection, Gap, Metrics, Outcome, Pose, Prediction, Trajectory, Twin
 
 XI0 = Pose(*PAPER_XI0_POSE)  # the paper's ξ₀ (roll 0, pitch −π, yaw 0)
 
@@ -50,6 +50,8 @@ def example_events(mission_id: str = "m-test", interaction_id: int = 1) -> dict[
                                  field_name="payload", value="b'xx'", message="not arrow", payload=b"xx"),
         "gap": Gap(mission_id=mission_id, source="example-1", seq=1, observed_source="perception-1", observed_kind="detection",
                    expected_seq=3, received_seq=5),
+        "twin": Twin(**env, detection_source="perception-1", detection_seq=1, model_key="pump-part/pick-place/panda-sim",
+                     status="ok", n_sims=32, n_success=25, seed=12345, sim_s=3.9, worker="sim-1"),
     }
 
 

@@ -20,7 +20,7 @@ with learning rate 1 under log loss: ``w_k ∝ Π_t p_{k,t}(y_t)``, ``p = Σ_k w
 Log loss is 1-mixable, so for every sequence and every expert k
 (Cesa-Bianchi & Lugosi 2006, Prop. 3.1 / Thm 3.2)::
 
-    Σ_t logloss(p_t, y_t) <= Σ_t logloss(p_{k,t}, y_t) + ln K      (K = 5 experts)
+    Σ_t logloss(p_t, y_t) <= Σ_t logloss(p_{k,t}, y_t) + ln K      (K = 5 experts; 6 with the twin)
 
 An expert that cannot answer yet "sleeps": its log weight moves by the mixture's own log
 likelihood (the specialists construction of Freund et al. 1997), which keeps the bound
@@ -46,8 +46,9 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from imrisk.consumers.core.experts import (
-    EXPERT_NAMES, BayesLogit, expert_from_state, logit, make_experts, sigmoid,
+    EXPERT_NAMES, BayesLogit, TwinExpert, expert_from_state, logit, make_experts, sigmoid,
 )
+from imrisk.schemas.events import TWIN_EXPERT
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 
 __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
@@ -59,7 +60,9 @@ P_CLIP = 1e-6  # calibrated and published probabilities stay in [P_CLIP, 1 - P_C
 # 0.05-0.07 of the skill captured (cold, 3 seeds; ops/bench/bench_oracle.py); leaving
 # `lr_log` uncalibrated as well raised the real-like streams' worst ECE from 0.025 to
 # 0.037 (target 0.03; ops/bench/bench_experts.py), so `lr_log` keeps its calibrator.
-_UNCALIBRATED = ("base", "lr")
+# The physics twin (``twin=True``) is not recalibrated either: its empirical-Bayes Beta
+# prior already is its calibration (ops/bench/bench_twin.py).
+_UNCALIBRATED = ("base", "lr", TWIN_EXPERT)
 
 
 def _clip(p: float) -> float:
@@ -108,12 +111,15 @@ class Ensemble:
 
     ``gnb``: the predictor's :class:`RiskModel` (the ensemble learns it: do not learn it
     elsewhere). ``calibrate=False`` aggregates the raw experts (for measurement).
+    ``twin=True`` adds the physics twin expert (:class:`~imrisk.consumers.core.experts.TwinExpert`,
+    name ``twin``, last): the caller passes each sigma's twin counts ``(k, K)`` to
+    :meth:`assess_xs` and :meth:`learn_xs` (``None``: no twin for it, the expert sleeps).
     """
 
     FORMAT = "imrisk.consumers.core.aggregate.Ensemble"
 
     def __init__(self, gnb: RiskModel | None = None, *, aggregation: str = "mixture", alpha: float = 0.002,
-                 calibrate: bool = True) -> None:
+                 calibrate: bool = True, twin: bool = False) -> None:
         if aggregation not in AGGREGATIONS:
             raise ModelInputError(f"must be one of {AGGREGATIONS}", reason="out_of_range", field="aggregation", value=aggregation)
         if not (0.0 <= alpha < 1.0):
@@ -122,6 +128,9 @@ class Ensemble:
         self.alpha = float(alpha)
         self.calibrate = bool(calibrate)
         self.experts = make_experts(gnb)
+        self.twin = bool(twin)
+        if self.twin:
+            self.experts[TWIN_EXPERT] = TwinExpert()
         self.names: tuple[str, ...] = tuple(self.experts)
         self.calibrators = {k: BayesPlatt() for k in self.names if k not in _UNCALIBRATED}
         self.log_w = {k: 0.0 for k in self.names}
@@ -134,11 +143,14 @@ class Ensemble:
         return self.experts["gnb"].model
 
     # ------------------------------------------------------------------ assess
-    def _view(self, xs: list[float], gnb_p: Any = False) -> EnsembleView:
+    def _view(self, xs: list[float], gnb_p: Any = False, twin: tuple[int, int] | None = None) -> EnsembleView:
         raw: dict[str, float | None] = {}
         cal: dict[str, float | None] = {}
         for name, e in self.experts.items():
-            p = gnb_p if name == "gnb" and gnb_p is not False else e.p_one(xs)
+            if name == TWIN_EXPERT:
+                p = None if twin is None else e.p_one(xs, *twin)
+            else:
+                p = gnb_p if name == "gnb" and gnb_p is not False else e.p_one(xs)
             raw[name] = p
             if p is None:
                 cal[name] = None
@@ -165,10 +177,12 @@ class Ensemble:
             p += w[k] * cal[k]
         return EnsembleView(raw, cal, w, _clip(p))
 
-    def assess_xs(self, xs: list[float], gnb_p: float | None | bool = False) -> EnsembleView:
+    def assess_xs(self, xs: list[float], gnb_p: float | None | bool = False,
+                  twin: tuple[int, int] | None = None) -> EnsembleView:
         """The view of validated features; ``gnb_p``: the GNB's P(success) if the caller has
-        it already (``RiskModel.assess(xs).p_success``, the same number), to skip recomputing it."""
-        return self._view(xs, gnb_p)
+        it already (``RiskModel.assess(xs).p_success``, the same number), to skip recomputing it;
+        ``twin``: this sigma's twin counts ``(k, K)`` (``twin=True`` only)."""
+        return self._view(xs, gnb_p, twin)
 
     def assess(self, sigma: Mapping[str, float] | Sequence[float]) -> EnsembleView:
         return self._view(as_features(sigma))
@@ -178,9 +192,12 @@ class Ensemble:
         return None if p is None else {True: p, False: 1.0 - p}
 
     # ------------------------------------------------------------------ learn
-    def learn_xs(self, xs: list[float], y: bool, view: EnsembleView | None = None) -> EnsembleView:
-        """Learn one validated outcome; returns the pre-learn view it scored."""
-        v = view if view is not None else self._view(xs)
+    def learn_xs(self, xs: list[float], y: bool, view: EnsembleView | None = None,
+                  twin: tuple[int, int] | None = None) -> EnsembleView:
+        """Learn one validated outcome; returns the pre-learn view it scored. ``twin``: the
+        sigma's twin counts ``(k, K)``, learned into the twin expert after the outcome
+        (``view``, if given, must have been assessed with the same counts)."""
+        v = view if view is not None else self._view(xs, twin=twin)
         if v.p_success is not None:
             if self.aggregation == "stack":
                 phi = [logit(v.calibrated[k]) if v.calibrated[k] is not None else 0.0 for k in self.names] + [1.0]
@@ -205,6 +222,8 @@ class Ensemble:
                 c.learn(p, y)
         for e in self.experts.values():
             e.learn_xs(xs, y)
+        if twin is not None and self.twin:
+            self.experts[TWIN_EXPERT].learn_twin(xs, *twin)
         self.n_learned += 1
         return v
 
@@ -215,7 +234,7 @@ class Ensemble:
     # ------------------------------------------------------------------ state
     def to_state(self) -> dict:
         return {"format": self.FORMAT, "aggregation": self.aggregation, "alpha": self.alpha.hex(),
-                "calibrate": self.calibrate, "n_learned": self.n_learned,
+                "calibrate": self.calibrate, "n_learned": self.n_learned, "twin": self.twin,
                 "experts": {k: e.to_state() for k, e in self.experts.items()},
                 "calibrators": {k: c.to_state() for k, c in self.calibrators.items()},
                 "log_w": {k: v.hex() for k, v in self.log_w.items()}, "stacker": self.stacker.to_state()}
@@ -225,10 +244,12 @@ class Ensemble:
         if not isinstance(d, Mapping) or d.get("format") != cls.FORMAT:
             raise ModelInputError("not an Ensemble snapshot", reason="unknown_kind", field="format",
                                   value=d.get("format") if isinstance(d, Mapping) else type(d).__name__)
-        e = cls(aggregation=d["aggregation"], alpha=float.fromhex(d["alpha"]), calibrate=bool(d["calibrate"]))
-        if set(d["experts"]) != set(EXPERT_NAMES):
-            raise ModelInputError(f"experts must be {EXPERT_NAMES}", reason="bad_snapshot", field="experts", value=sorted(d["experts"]))
-        e.experts = {k: expert_from_state(d["experts"][k]) for k in EXPERT_NAMES}
+        twin = bool(d.get("twin", False))
+        e = cls(aggregation=d["aggregation"], alpha=float.fromhex(d["alpha"]), calibrate=bool(d["calibrate"]), twin=twin)
+        names = EXPERT_NAMES + ((TWIN_EXPERT,) if twin else ())
+        if set(d["experts"]) != set(names):
+            raise ModelInputError(f"experts must be {names}", reason="bad_snapshot", field="experts", value=sorted(d["experts"]))
+        e.experts = {k: expert_from_state(d["experts"][k]) for k in names}
         e.calibrators = {k: BayesPlatt.from_state(v) for k, v in d["calibrators"].items()}
         e.log_w = {k: float.fromhex(v) for k, v in d["log_w"].items()}
         e.stacker = BayesLogit.from_state(d["stacker"])

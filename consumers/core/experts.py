@@ -36,6 +36,17 @@ The experts (names are the Prediction's column suffixes, ``p_success_<name>``):
 ``base``
     The running base rate, Beta(1, 1)-smoothed: ``(successes + 1) / (n + 2)``
     (:class:`BaseRate`), the "ignore sigma" reference every other expert must beat.
+``twin`` (optional: a predictor started with ``--twin``)
+    The physics twin (:class:`TwinExpert`): before the task, a simulation worker ran K
+    pick-and-places with offsets drawn from N(0, sigma^2) (a ``Twin`` event, k successes);
+    its probability is the Beta-smoothed success fraction ``(k + a) / (K + a + b)``, usable
+    from the first interaction. It needs no outcome: it is the sigma-only oracle's Monte
+    Carlo estimate. The Beta prior is empirical Bayes over the twins already learned:
+    ``a = c q``, ``b = c (1 - q)`` where ``q`` is a Bayesian logistic regression on
+    standardised log sigma fitted to the earlier twins' *simulated* outcomes (K per
+    interaction, so it converges ~K times faster than a model of real outcomes) and ``c``
+    the prior strength its residuals support. Before any twin is learned this is
+    Beta(1, 1): ``(k + 1) / (K + 2)``.
 
 The sigma = 0 floor
 -------------------
@@ -57,7 +68,7 @@ from imrisk.schemas.events import EXPERT_NAMES
 
 __all__ = [
     "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
-    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit",
+    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit", "TwinExpert",
 ]
 
 LOG_FLOOR = 1e-6
@@ -211,6 +222,21 @@ class BayesLogit:
         self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
         self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
         self.n += 1
+
+    def learn_counts(self, phi: Sequence[float], k: int, n: int) -> None:
+        """``k`` successes of ``n`` Bernoulli trials at the same ``phi`` in one step: the
+        update above with the binomial likelihood (gradient ``k - n p``, curvature
+        ``n p (1 - p)``). Used by :class:`TwinExpert` for a Twin's K simulations."""
+        a, v, u = self._moments(phi)
+        self._last = None
+        p = sigmoid(a)
+        h = n * p * (1.0 - p)
+        denom = 1.0 + h * v
+        g = (k - n * p) / denom
+        c = h / denom
+        self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
+        self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
+        self.n += n
 
     def to_state(self) -> dict:
         return {"d": self.d, "n": self.n, "m": [_h(v) for v in self.m], "S": [[_h(v) for v in r] for r in self.S]}
@@ -414,7 +440,98 @@ class GNBExpert:
         return cls(RiskModel.from_state(d["model"]))
 
 
-_CLASSES = {c.FORMAT: c for c in (LogisticExpert, LogGNB, BaseRate, GNBExpert)}
+class TwinExpert:
+    """The physics twin expert: a Twin's ``k`` successes of ``K`` simulations, Beta-smoothed.
+
+    ``p_twin(xs, k, K) = (k + a) / (K + a + b)``, ``a = c q(xs)``, ``b = c (1 - q(xs))``:
+
+    * ``q``: a :class:`BayesLogit` on standardised ``log(max(sigma, LOG_FLOOR))`` plus a
+      bias (prior as :class:`LogisticExpert`'s), learned from every earlier twin's K
+      simulated outcomes at once (:meth:`BayesLogit.learn_counts`);
+    * ``c``: the Beta prior's strength, from the residuals of ``q`` on the earlier twins
+      (method of moments). With ``f = k / K``, ``E[(f - q)^2] = E[(p - q)^2] + E[p (1 - p)] / K``
+      and ``k (K - k) / (K^2 (K - 1))`` estimates ``p (1 - p) / K`` without bias, so
+      ``r = mean((f - q)^2) - mean(k (K - k) / (K^2 (K - 1)))`` estimates how far the true
+      p lies from ``q``; a Beta(c q, c (1 - q)) has that variance when
+      ``c + 1 = mean(q (1 - q)) / r``. ``c`` is clipped to ``[C_MIN, C_MAX]`` and is
+      ``C_MIN`` (= 2, with ``q = 1/2``: Beta(1, 1)) until ``MIN_TWINS`` twins are learned.
+
+    Why the prior: K = 32 simulations alone carry a sampling variance ``p (1 - p) / K``
+    (~0.0045 in Brier on the simulator, ~17 % of the gap between the constant and the
+    oracle); shrinking towards a model of the twins' own outcomes removes most of it
+    (``ops/bench/bench_twin.py``). ``q`` and ``c`` at interaction i come from twins 1 … i-1
+    only (the twin is learned with its interaction's outcome, in mission order), so the
+    fold is prequential and a replay rebuilds it bit for bit. Plain floats, no randomness.
+    """
+
+    FORMAT = "imrisk.consumers.core.experts.TwinExpert"
+    C_MIN, C_MAX, MIN_TWINS = 2.0, 1000.0, 10
+
+    def __init__(self, *, prior_var: float = 1.0, bias_var: float = 4.0) -> None:
+        self.model = LogisticExpert(log_sigma=True, prior_var=prior_var, bias_var=bias_var)
+        self.n = 0  # twins learned (with K >= 2)
+        self.sum_d2 = 0.0  # sum of (k/K - q)^2
+        self.sum_var = 0.0  # sum of k (K - k) / (K^2 (K - 1))
+        self.sum_qq = 0.0  # sum of q (1 - q)
+
+    def q_one(self, xs: list[float]) -> float:
+        """The prior mean: the twin-trained logistic model's P(success | sigma)."""
+        return self.model.p_one(xs)
+
+    def strength(self) -> float:
+        if self.n < self.MIN_TWINS:
+            return self.C_MIN
+        r = (self.sum_d2 - self.sum_var) / self.n
+        qq = self.sum_qq / self.n
+        if not r > 0.0:
+            return self.C_MAX
+        c = qq / r - 1.0
+        return self.C_MIN if c < self.C_MIN else (self.C_MAX if c > self.C_MAX else c)
+
+    def p_one(self, xs: list[float], k: int | None = None, n_sims: int | None = None) -> float | None:
+        """``(k + a) / (K + a + b)``; None without a twin (``k``/``n_sims`` None or K = 0)."""
+        if k is None or not n_sims:
+            return None
+        q = self.q_one(xs) if self.n >= self.MIN_TWINS else 0.5
+        c = self.strength()
+        return (k + c * q) / (n_sims + c)
+
+    def learn_twin(self, xs: list[float], k: int, n_sims: int) -> None:
+        """Fold one twin (its sigma, k of K): residual statistics first (with the q it was
+        predicted with), then the logistic model."""
+        if n_sims < 1:
+            return
+        if n_sims >= 2:
+            q = self.q_one(xs)
+            f = k / n_sims
+            self.sum_d2 += (f - q) * (f - q)
+            self.sum_var += k * (n_sims - k) / (n_sims * n_sims * (n_sims - 1))
+            self.sum_qq += q * (1.0 - q)
+            self.n += 1
+        m = self.model
+        raw, phi = m._features(xs)
+        m.post.learn_counts(phi, k, n_sims)
+        m.scaler.add(raw)
+        m._last = None
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        """A real outcome teaches the twin nothing (it is a simulation): no-op."""
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "model": self.model.to_state(), "n": self.n, "sum_d2": _h(self.sum_d2),
+                "sum_var": _h(self.sum_var), "sum_qq": _h(self.sum_qq)}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "TwinExpert":
+        _check_state(d, cls.FORMAT)
+        t = cls()
+        t.model = LogisticExpert.from_state(d["model"])
+        t.n = int(d["n"])
+        t.sum_d2, t.sum_var, t.sum_qq = _u(d["sum_d2"]), _u(d["sum_var"]), _u(d["sum_qq"])
+        return t
+
+
+_CLASSES = {c.FORMAT: c for c in (LogisticExpert, LogGNB, BaseRate, GNBExpert, TwinExpert)}
 
 
 def expert_from_state(d: Mapping[str, Any]):

@@ -42,9 +42,20 @@ Semantics (docs/architecture.md):
   that arrives after its own interaction was given up (it had no detection then) is
   predicted at once with what is learned at that moment (``late_detections``); only its
   logged Prediction, which a rebuild folds first, says which model that was.
-- Rebuild: feed the history (predictions, detections, hold_timeout alerts, outcomes) with
-  ``replaying=True``: the state comes back, predictions already published are not
+- Rebuild: feed the history (predictions, twins, detections, hold_timeout alerts, outcomes)
+  with ``replaying=True``: the state comes back, predictions already published are not
   repeated, and metrics/alerts of the past are not re-published.
+- **Physics twin** (``twin=True``, ``imrisk predictor --twin``; off by default). Each
+  model key gains the ``twin`` expert (:class:`~imrisk.consumers.core.experts.TwinExpert`).
+  A detection is predicted only once its ``Twin`` event (K simulations run by a sim worker
+  before the task, asked by ``mission run --twin K``) is folded, in both protocols, so
+  the prediction is a function of the log: the twin's counts are events in the store,
+  never recomputed, and a rebuild folds them before the detections. A Twin with status
+  ``unavailable`` (the simulator does not know the task) releases the detection without
+  a twin probability. With the twin the published probability exists from interaction 1
+  (status ``ok`` with ``model_version`` 0: the twin needs no outcome). A twin is learned
+  into its expert with its interaction's outcome (mission order). A missing twin holds
+  like a missing outcome (``held`` Alert naming it; ``hold_timeout_s`` gives it up).
 """
 
 from __future__ import annotations
@@ -55,7 +66,8 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 from imrisk.schemas.vocabulary import PROTOCOLS
-from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction
+from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction, Twin
+from imrisk.schemas.events import TWIN_EXPERT
 
 from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
@@ -116,6 +128,7 @@ class MissionState:
     held: dict[int, int | None] = field(default_factory=dict)  # held detection → first tick that saw it held
     given_up: list[tuple[int, int]] = field(default_factory=list)  # runs lo..hi whose outcomes are not waited for
     alerted: set[int] = field(default_factory=set)  # blocking interactions a `held` Alert named
+    twins: dict[int, Twin | None] = field(default_factory=dict)  # the physics twin per interaction (twin=True)
 
 
 class PredictorCore:
@@ -130,7 +143,8 @@ class PredictorCore:
 
     def __init__(self, protocol: str = "prequential", *, policies: Mapping[str, CostPolicy] | None = None,
                  default_policy: CostPolicy = DEFAULT_POLICY, metrics_every: int = 100,
-                 hold_alert_s: float | None = 10.0, hold_timeout_s: float | None = None, aggregation: str = "mixture"):
+                 hold_alert_s: float | None = 10.0, hold_timeout_s: float | None = None, aggregation: str = "mixture",
+                 twin: bool = False):
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol={protocol!r}: must be one of {PROTOCOLS}")
         for name, v in (("hold_alert_s", hold_alert_s), ("hold_timeout_s", hold_timeout_s)):
@@ -140,6 +154,7 @@ class PredictorCore:
         if aggregation not in AGGREGATIONS:
             raise ValueError(f"aggregation={aggregation!r}: must be one of {AGGREGATIONS}")
         self.aggregation = aggregation
+        self.twin = bool(twin)
         self.protocol = protocol
         self.policies = dict(policies or {})
         self.default_policy = default_policy
@@ -148,7 +163,7 @@ class PredictorCore:
         self.missions: dict[str, MissionState] = {}
         self.counts = {"detections": 0, "outcomes": 0, "learned": 0, "predicted": 0, "duplicate_outcomes": 0,
                        "duplicate_detections": 0, "aborted": 0, "held": 0, "given_up": 0, "late_outcomes": 0,
-                       "late_detections": 0}
+                       "late_detections": 0, "twins": 0, "duplicate_twins": 0}
 
     # ------------------------------------------------------------------ inputs
     def on_event(self, ev: Event, *, replaying: bool = False) -> list[Event]:
@@ -160,7 +175,35 @@ class PredictorCore:
             self.on_prediction_seen(ev)
         if isinstance(ev, Alert) and ev.alert_kind == HOLD_TIMEOUT:
             return self.on_given_up(ev, replaying=replaying)
+        if isinstance(ev, Twin):
+            return self.on_twin(ev, replaying=replaying)
         return []
+
+    def on_twin(self, tw: Twin, *, replaying: bool = False) -> list[Event]:
+        """A detection's physics twin (``twin=True``; ignored otherwise): the first per
+        (mission, interaction) is kept (repeats counted ``duplicate_twins``), and the held
+        detection it releases is predicted."""
+        if not self.twin:
+            return []
+        ms = self.missions.setdefault(tw.mission_id, MissionState())
+        iid = tw.interaction_id
+        if iid in ms.twins:
+            self.counts["duplicate_twins"] += 1
+            return []
+        ms.twins[iid] = tw
+        self.counts["twins"] += 1
+        if self.protocol == "live":
+            out: list[Event] = []
+            det = ms.detections.get(iid)
+            if det is not None and iid not in ms.predicted:
+                out += self._predict(ms, det, replaying)
+                if iid in ms.outcomes and iid not in ms.learned:
+                    out += self._learn(ms, iid, replaying)
+            return out
+        return self._advance(ms, replaying)
+
+    def _waits_for_twin(self, ms: MissionState, iid: int) -> bool:
+        return self.twin and iid not in ms.twins
 
     def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
         ms = self.missions.setdefault(det.mission_id, MissionState())
@@ -173,6 +216,8 @@ class PredictorCore:
         self._model_state(det.model_key).missions.add(det.mission_id)
         out: list[Event] = []
         if self.protocol == "live":
+            if self._waits_for_twin(ms, iid):
+                return out
             if iid not in ms.predicted:
                 out += self._predict(ms, det, replaying)
             if iid in ms.outcomes and iid not in ms.learned:
@@ -199,7 +244,7 @@ class PredictorCore:
             self.counts["late_outcomes"] += 1
             return []
         if self.protocol == "live":
-            if iid in ms.detections and iid not in ms.learned:
+            if iid in ms.detections and iid not in ms.learned and not self._waits_for_twin(ms, iid):
                 return self._learn(ms, iid, replaying)
             return []
         return self._advance(ms, replaying)
@@ -236,6 +281,8 @@ class PredictorCore:
                 ms.alerted.add(blocker)
                 what = "outcome" if ms.detections.get(blocker) is not None or blocker in ms.predicted \
                     else "detection and outcome"
+                if ms.detections.get(blocker) is not None and self._waits_for_twin(ms, blocker):
+                    what = "physics twin"
                 out.append(Alert(mission_id=mission, interaction_id=oldest, model_key=det.model_key,
                                  alert_kind=HELD, value=float(blocker),
                                  message=f"{len(ms.held)} detection(s) held (oldest: interaction {oldest}, "
@@ -284,7 +331,8 @@ class PredictorCore:
         st = self.models.get(key)
         if st is None:  # (not setdefault: a ModelState is not free to build)
             m = RiskModel()
-            st = self.models[key] = ModelState(model=m, ensemble=Ensemble(m, aggregation=self.aggregation))
+            st = self.models[key] = ModelState(model=m, ensemble=Ensemble(m, aggregation=self.aggregation,
+                                                                          twin=self.twin))
         return st
 
     # ------------------------------------------------------------------ queries
@@ -295,6 +343,17 @@ class PredictorCore:
         """The Prediction the current model gives `det`, changing no state."""
         return self._assess(det, protocol)[0]
 
+    def _twin_counts(self, det: Detection) -> tuple[int, int] | None:
+        """(k, K) of the detection's folded Twin; None without one, when it is unavailable,
+        or when it names another model key."""
+        if not self.twin:
+            return None
+        mission = self.missions.get(det.mission_id)
+        tw = mission.twins.get(det.interaction_id) if mission is not None else None
+        if tw is None or tw.status != "ok" or tw.n_sims < 1 or tw.model_key != det.model_key:
+            return None
+        return tw.n_success, tw.n_sims
+
     def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView]:
         ms = self.models.get(det.model_key)
         if ms is None:
@@ -303,19 +362,21 @@ class PredictorCore:
         a = _with_conformal(ms.model.assess(xs), ms.conformal, ms.model, xs)
         p_conf = a.ood_conformal_p
         a = a.assessment
-        v = ms.ensemble.assess_xs(xs, a.p_success)
-        ok = a.status == "ok" and v.p_success is not None
+        v = ms.ensemble.assess_xs(xs, a.p_success, self._twin_counts(det))
+        p_twin = v.raw.get(TWIN_EXPERT)
+        # the twin needs no outcome: with it the published probability exists from interaction 1
+        ok = (a.status == "ok" or p_twin is not None) and v.p_success is not None
         p_s = v.p_success if ok else None
         p_f = (1.0 - p_s) if ok else None
         d = self.policy_for(det).decide(p_f, a.ood_flag)
         reason = {"untrained": "no outcome learned yet for this model: re-observe or decide without it",
                   "one_class": "only one outcome class learned so far: no discriminating evidence yet"
-                  }.get(a.status, d.reason)
+                  }.get(a.status if p_twin is None else "ok", d.reason)
         if a.ood_flag:  # which OOD test fired, in words (the model's text)
             reason = f"{reason}; {a.ood_reason}"
         pred = Prediction(
             mission_id=det.mission_id, interaction_id=det.interaction_id, detection_source=det.source,
-            detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status=a.status,
+            detection_seq=det.seq, model_key=det.model_key, model_version=a.model_version, status="ok" if ok else a.status,
             p_success=p_s, p_failure=p_f,
             p_success_calibrated=v.calibrated["gnb"] if a.status == "ok" else None,
             ood_score=a.ood_score if a.ood_score is None or math.isfinite(a.ood_score) else None,
@@ -326,7 +387,8 @@ class PredictorCore:
             weight_gnb=v.weights["gnb"] if ok else None, weight_gnb_log=v.weights["gnb_log"] if ok else None,
             weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
             weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation,
-            ood_conformal_p=p_conf)
+            ood_conformal_p=p_conf, p_success_twin=p_twin,
+            weight_twin=v.weights.get(TWIN_EXPERT) if ok and p_twin is not None else None)
         return pred, a, v
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
@@ -374,7 +436,10 @@ class PredictorCore:
             j = ms.learned_through + 1
             det = ms.detections.get(j)
             if det is not None and j not in ms.predicted:
-                out += self._predict(ms, det, replaying)
+                if not self._waits_for_twin(ms, j):
+                    out += self._predict(ms, det, replaying)
+                elif _given_up(ms, j) is None:
+                    break  # held for its physics twin
             hi = _given_up(ms, j)
             if hi is not None:  # jump to the next interaction we know of inside the run
                 nxt = min((k for k in ms.detections if j < k <= hi), default=hi + 1)
@@ -412,6 +477,8 @@ class PredictorCore:
         finally:
             if iid in ms.predicted:  # done with this interaction: keep its id, drop its events
                 ms.detections[iid] = ms.outcomes[iid] = ms.predicted[iid] = None
+                if iid in ms.twins:
+                    ms.twins[iid] = None
 
     def _learn_once(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
         oc = ms.outcomes[iid]
@@ -434,7 +501,7 @@ class PredictorCore:
         lv = st.last_view
         view = lv[3] if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version) else None
         st.conformal.learn(st.model.sigma_histogram, xs, oc.success)  # before the histogram holds xs
-        st.ensemble.learn_xs(xs, oc.success, view)  # learns the GNB (st.model) too
+        st.ensemble.learn_xs(xs, oc.success, view, self._twin_counts(det))  # learns the GNB (st.model) too
         st.last_view = None
         st.unpublished += 1
         self.counts["learned"] += 1

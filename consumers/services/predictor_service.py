@@ -26,6 +26,11 @@ the interaction the held detections wait for.
 ``lag_ms``: publication (the event's ``t_ns``, UTC wall time) → folded, of the last live
 event: pipeline lag only (a sensor's own stamp is ``sensor_t_ns`` and never enters it).
 
+Physics twin (``twin=True``, ``imrisk predictor --twin``): it also subscribes to the
+mission's ``Twin`` events (asked of the sim workers by ``mission run --twin K``) and
+rebuilds them before the detections; the core holds each detection until its Twin is
+folded (``consumers/core/predictor.py``).
+
 Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Detections
 (alternatives) is answered with their Predictions, best P(success) first (paper 5.3).
 """
@@ -53,6 +58,7 @@ __all__ = ["PredictorService"]
 
 HistoryFn = Callable[[str], Iterable[Event]]
 REBUILD_KINDS = ("prediction", "detection", "alert", "outcome")
+TWIN_REBUILD_KINDS = ("prediction", "twin", "detection", "alert", "outcome")  # twins before their detections
 
 
 class PredictorService:
@@ -60,11 +66,14 @@ class PredictorService:
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
-                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns):
+                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
+                 twin: bool = False):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
-                                  metrics_every=metrics_every, hold_alert_s=hold_alert_s, hold_timeout_s=hold_timeout_s)
+                                  metrics_every=metrics_every, hold_alert_s=hold_alert_s, hold_timeout_s=hold_timeout_s,
+                                  twin=twin)
+        self.rebuild_kinds = TWIN_REBUILD_KINDS if twin else REBUILD_KINDS
         self.tick_s, self.clock = tick_s, clock
         self.metrics_interval_s = metrics_interval_s
         self.history = history
@@ -82,7 +91,7 @@ class PredictorService:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "PredictorService":
-        for kind in ("detection", "outcome"):
+        for kind in ("detection", "outcome") + (("twin",) if self.core.twin else ()):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
                                                        lambda ev, key: self._q.put(ev), recover=self.recover,
                                                        on_alert=self._integrity_alert))
@@ -106,7 +115,7 @@ class PredictorService:
         n = 0
         out: list[Event] = []
         by_mission: dict[str, dict[str, list[Event]]] = {}
-        for kind in REBUILD_KINDS:
+        for kind in self.rebuild_kinds:
             for ev in self.history(kind):
                 if kind == "alert" and ev.alert_kind != HOLD_TIMEOUT:
                     continue  # only the hold decisions change what the core learns
@@ -117,7 +126,7 @@ class PredictorService:
             # decisions, then outcomes: models shared by missions learn in the order they
             # did live when missions ran one after another.
             for mission in sorted(by_mission, key=lambda m: (_start_ns(by_mission[m]), m)):
-                for kind in REBUILD_KINDS:
+                for kind in self.rebuild_kinds:
                     for ev in by_mission[mission].get(kind, ()):
                         out += self.core.on_event(ev, replaying=True)
                         n += 1

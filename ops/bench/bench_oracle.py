@@ -49,18 +49,10 @@ import numpy as np
 def _sim_chunk(args):
     seed, sigmas, offsets = args
     os.nice(5)
-    from imrisk.producers.perception import compose, pose_from_xyzrpy
     from imrisk.producers.sim import Simulator
-    out = []
+    from imrisk.producers.twin import simulate_offsets
     with Simulator() as sim:
-        true = sim.task.start_pose
-        for s_off in offsets:
-            row = []
-            for off in s_off:
-                est = compose(true, pose_from_xyzrpy(off))
-                row.append(bool(sim.run(est, true).success))
-            out.append(row)
-    return out
+        return [simulate_offsets(sim, s_off) for s_off in offsets]
 
 
 def simulate(M: int, R: int, seed: int = 2024, procs: int = 2) -> dict:
