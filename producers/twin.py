@@ -60,11 +60,14 @@ def _envelope(det: Detection) -> dict:
                 detection_seq=det.seq, model_key=det.model_key)
 
 
-def run_twin(sim, det: Detection, k: int, worker: str = "") -> Twin:
-    """The Twin of `det`: `k` simulations on `sim` (a Simulator of the detection's task)."""
+def run_twin(sim, det: Detection, k: int, worker: str = "", outcomes: list | None = None) -> Twin:
+    """The Twin of `det`: `k` simulations on `sim` (a Simulator of the detection's task);
+    each simulation's success is appended to ``outcomes`` if given."""
     seed = twin_seed(det)
     t0 = time.perf_counter()
     wins = simulate_offsets(sim, twin_offsets(seed, det.sigma, k))
+    if outcomes is not None:
+        outcomes.extend(wins)
     return Twin(**_envelope(det), status="ok", n_sims=k, n_success=sum(wins), seed=seed,
                 sim_s=time.perf_counter() - t0, worker=worker)
 

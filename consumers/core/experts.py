@@ -43,9 +43,9 @@ The experts (names are the Prediction's column suffixes, ``p_success_<name>``):
     from the first interaction. It needs no outcome: it is the sigma-only oracle's Monte
     Carlo estimate. The Beta prior is empirical Bayes over the twins already learned:
     ``a = c q``, ``b = c (1 - q)`` where ``q`` is a Bayesian logistic regression on
-    standardised log sigma fitted to the earlier twins' *simulated* outcomes (K per
-    interaction, so it converges ~K times faster than a model of real outcomes) and ``c``
-    the prior strength its residuals support. Before any twin is learned this is
+    standardised sigma and log sigma fitted to the earlier twins' *simulated* outcomes (K
+    per interaction, so it converges ~K times faster than a model of real outcomes) and
+    ``c`` the prior strength its residuals support. Before any twin is learned this is
     Beta(1, 1): ``(k + 1) / (K + 2)``.
 
 The sigma = 0 floor
@@ -222,21 +222,6 @@ class BayesLogit:
         self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
         self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
         self.n += 1
-
-    def learn_counts(self, phi: Sequence[float], k: int, n: int) -> None:
-        """``k`` successes of ``n`` Bernoulli trials at the same ``phi`` in one step: the
-        update above with the binomial likelihood (gradient ``k - n p``, curvature
-        ``n p (1 - p)``). Used by :class:`TwinExpert` for a Twin's K simulations."""
-        a, v, u = self._moments(phi)
-        self._last = None
-        p = sigmoid(a)
-        h = n * p * (1.0 - p)
-        denom = 1.0 + h * v
-        g = (k - n * p) / denom
-        c = h / denom
-        self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
-        self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
-        self.n += n
 
     def to_state(self) -> dict:
         return {"d": self.d, "n": self.n, "m": [_h(v) for v in self.m], "S": [[_h(v) for v in r] for r in self.S]}
@@ -445,44 +430,60 @@ class TwinExpert:
 
     ``p_twin(xs, k, K) = (k + a) / (K + a + b)``, ``a = c q(xs)``, ``b = c (1 - q(xs))``:
 
-    * ``q``: a :class:`BayesLogit` on standardised ``log(max(sigma, LOG_FLOOR))`` plus a
-      bias (prior as :class:`LogisticExpert`'s), learned from every earlier twin's K
-      simulated outcomes at once (:meth:`BayesLogit.learn_counts`);
+    * ``q``: a :class:`BayesLogit` on standardised sigma *and* log sigma (12 features plus a
+      bias; weights ``N(0, 1)``, bias ``N(0, 4)``), learned from every earlier twin's K
+      simulated outcomes, one Bernoulli step each (the successes spread evenly over the K
+      steps: trial j succeeds iff ``floor((j+1) k / K) > floor(j k / K)``, deterministic).
+      The standardisation is frozen after ``SCALE_TWINS`` twins: a running scale under a
+      Kalman posterior that has already shrunk would mix features of different units
+      (measured: the squared error of ``q`` fell 3-10x with it frozen);
     * ``c``: the Beta prior's strength, from the residuals of ``q`` on the earlier twins
       (method of moments). With ``f = k / K``, ``E[(f - q)^2] = E[(p - q)^2] + E[p (1 - p)] / K``
       and ``k (K - k) / (K^2 (K - 1))`` estimates ``p (1 - p) / K`` without bias, so
       ``r = mean((f - q)^2) - mean(k (K - k) / (K^2 (K - 1)))`` estimates how far the true
       p lies from ``q``; a Beta(c q, c (1 - q)) has that variance when
-      ``c + 1 = mean(q (1 - q)) / r``. ``c`` is clipped to ``[C_MIN, C_MAX]`` and is
-      ``C_MIN`` (= 2, with ``q = 1/2``: Beta(1, 1)) until ``MIN_TWINS`` twins are learned.
+      ``c + 1 = mean(q (1 - q)) / r``. ``c`` is clipped to ``[C_MIN, C_MAX]``; until
+      ``SCALE_TWINS`` twins are learned ``q = 1/2`` and ``c = C_MIN = 2``: Beta(1, 1).
 
     Why the prior: K = 32 simulations alone carry a sampling variance ``p (1 - p) / K``
     (~0.0045 in Brier on the simulator, ~17 % of the gap between the constant and the
-    oracle); shrinking towards a model of the twins' own outcomes removes most of it
-    (``ops/bench/bench_twin.py``). ``q`` and ``c`` at interaction i come from twins 1 … i-1
-    only (the twin is learned with its interaction's outcome, in mission order), so the
-    fold is prequential and a replay rebuilds it bit for bit. Plain floats, no randomness.
+    oracle); shrinking towards a model of the twins' own outcomes (K per interaction, so it
+    learns ~K times faster than a model of real outcomes) removes most of it
+    (``tests/test_twin.py``, ``ops/bench/bench_twin.py``). ``q`` and ``c`` at interaction i
+    come from twins 1 … i-1 only (a twin is learned with its interaction's outcome, in
+    mission order), so the fold is prequential and a replay rebuilds it bit for bit. Plain
+    floats, no randomness.
     """
 
     FORMAT = "imrisk.consumers.core.experts.TwinExpert"
-    C_MIN, C_MAX, MIN_TWINS = 2.0, 1000.0, 10
+    C_MIN, C_MAX, SCALE_TWINS = 2.0, 1000.0, 20
 
     def __init__(self, *, prior_var: float = 1.0, bias_var: float = 4.0) -> None:
-        self.model = LogisticExpert(log_sigma=True, prior_var=prior_var, bias_var=bias_var)
-        self.n = 0  # twins learned (with K >= 2)
+        self.scaler = Standardizer(12)
+        self.post = BayesLogit(13, prior_var=[prior_var] * 12 + [bias_var])
+        self.n = 0  # twins learned
+        self.n_resid = 0  # twins in the residual sums (K >= 2, after the scale froze)
         self.sum_d2 = 0.0  # sum of (k/K - q)^2
         self.sum_var = 0.0  # sum of k (K - k) / (K^2 (K - 1))
         self.sum_qq = 0.0  # sum of q (1 - q)
 
+    @staticmethod
+    def _raw(xs: list[float]) -> list[float]:
+        return list(xs) + _log_features(xs)
+
+    def _phi(self, xs: list[float]) -> list[float]:
+        return self.scaler.transform(self._raw(xs)) + [1.0]
+
     def q_one(self, xs: list[float]) -> float:
-        """The prior mean: the twin-trained logistic model's P(success | sigma)."""
-        return self.model.p_one(xs)
+        """The prior mean: the twin-trained logistic model's P(success | sigma) (1/2 until
+        the scale is frozen)."""
+        return self.post.predict(self._phi(xs)) if self.n >= self.SCALE_TWINS else 0.5
 
     def strength(self) -> float:
-        if self.n < self.MIN_TWINS:
+        if self.n_resid < self.SCALE_TWINS:
             return self.C_MIN
-        r = (self.sum_d2 - self.sum_var) / self.n
-        qq = self.sum_qq / self.n
+        r = (self.sum_d2 - self.sum_var) / self.n_resid
+        qq = self.sum_qq / self.n_resid
         if not r > 0.0:
             return self.C_MAX
         c = qq / r - 1.0
@@ -492,41 +493,44 @@ class TwinExpert:
         """``(k + a) / (K + a + b)``; None without a twin (``k``/``n_sims`` None or K = 0)."""
         if k is None or not n_sims:
             return None
-        q = self.q_one(xs) if self.n >= self.MIN_TWINS else 0.5
-        c = self.strength()
+        q = self.q_one(xs)
+        c = self.strength() if self.n >= self.SCALE_TWINS else self.C_MIN
         return (k + c * q) / (n_sims + c)
 
     def learn_twin(self, xs: list[float], k: int, n_sims: int) -> None:
-        """Fold one twin (its sigma, k of K): residual statistics first (with the q it was
-        predicted with), then the logistic model."""
+        """Fold one twin (its sigma, k of K): the residual sums first (with the q it was
+        predicted with), then the K Bernoulli steps of the logistic model."""
         if n_sims < 1:
             return
-        if n_sims >= 2:
+        if n_sims >= 2 and self.n >= self.SCALE_TWINS:
             q = self.q_one(xs)
             f = k / n_sims
             self.sum_d2 += (f - q) * (f - q)
             self.sum_var += k * (n_sims - k) / (n_sims * n_sims * (n_sims - 1))
             self.sum_qq += q * (1.0 - q)
-            self.n += 1
-        m = self.model
-        raw, phi = m._features(xs)
-        m.post.learn_counts(phi, k, n_sims)
-        m.scaler.add(raw)
-        m._last = None
+            self.n_resid += 1
+        if self.n < self.SCALE_TWINS:
+            self.scaler.add(self._raw(xs))
+        phi = self._phi(xs)
+        for j in range(n_sims):
+            self.post.learn(phi, (j + 1) * k // n_sims > j * k // n_sims)
+        self.n += 1
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
         """A real outcome teaches the twin nothing (it is a simulation): no-op."""
 
     def to_state(self) -> dict:
-        return {"format": self.FORMAT, "model": self.model.to_state(), "n": self.n, "sum_d2": _h(self.sum_d2),
-                "sum_var": _h(self.sum_var), "sum_qq": _h(self.sum_qq)}
+        return {"format": self.FORMAT, "scaler": self.scaler.to_state(), "post": self.post.to_state(), "n": self.n,
+                "n_resid": self.n_resid, "sum_d2": _h(self.sum_d2), "sum_var": _h(self.sum_var),
+                "sum_qq": _h(self.sum_qq)}
 
     @classmethod
     def from_state(cls, d: Mapping[str, Any]) -> "TwinExpert":
         _check_state(d, cls.FORMAT)
         t = cls()
-        t.model = LogisticExpert.from_state(d["model"])
-        t.n = int(d["n"])
+        t.scaler = Standardizer.from_state(d["scaler"])
+        t.post = BayesLogit.from_state(d["post"])
+        t.n, t.n_resid = int(d["n"]), int(d["n_resid"])
         t.sum_d2, t.sum_var, t.sum_qq = _u(d["sum_d2"]), _u(d["sum_var"]), _u(d["sum_qq"])
         return t
 

@@ -48,7 +48,8 @@ import numpy as np
 
 def _sim_chunk(args):
     seed, sigmas, offsets = args
-    os.nice(5)
+    from imrisk.ops.bench import nice_at_least
+    nice_at_least(5)
     from imrisk.producers.sim import Simulator
     from imrisk.producers.twin import simulate_offsets
     with Simulator() as sim:

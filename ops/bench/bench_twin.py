@@ -1,0 +1,255 @@
+"""`imrisk bench twin`: the physics twin's cost per interaction and the skill it buys.
+
+For a mission's detections (``imrisk mission run --seed S``'s, eq. 8-10, the same
+``plan_detections``, stamped with the source and seq its publisher gives them) this bench
+
+1. runs, on ``--procs`` processes under ``nice`` (in-process pybullet, no bus), each
+   detection's task (the plain interaction: planned from its estimate, executed on the
+   part at the true pose) and its Twin (``producers/twin.py`` :func:`run_twin`, the
+   function the sim worker runs: K simulations with offsets ~ N(0, sigma^2)); the two are
+   timed in the same process on the same detections, so ``twin / plain`` is a same-run
+   ratio (sims/s and seconds per interaction beside it);
+2. folds the events (Detection, Twin, Outcome per interaction, in mission order) through
+   the real :class:`~imrisk.consumers.core.predictor.PredictorCore` twice — with the twin
+   (``twin=True``) and without (cold, the default experts) — timing the fold per
+   interaction, and scores interactions 101-N (the paper's evaluation set): Brier of the
+   published probability, of the twin expert alone and of the paper's GNB;
+3. prints the skill captured, ``(Brier_const - Brier) / (Brier_const - Brier_oracle)``:
+   against ``--oracle FILE`` (an ``imrisk bench oracle`` JSON, as ``imrisk report --oracle``
+   computes it, with the range the oracle Brier's 95 % interval allows), and against the
+   stream's own oracle estimate from its twins, ``mean k (K - k) / (K (K - 1))`` over the
+   scored interactions (unbiased for E[p(1-p)] on these very sigma; independent of the
+   outcomes scored), with a 95 % bootstrap interval over interactions.
+
+Everything is written to ``--out`` (default ``bench-twin.json``); ``--from FILE`` refolds
+an earlier run's simulations without simulating again. ``--quick``: 200 interactions,
+K = 16. Full: 1000 interactions, K = 32 (33,000 simulations: ~35 min on 2 loaded cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def _detections(n: int, seed: int, mission_id: str):
+    from imrisk.producers.mission import MissionPlan, plan_detections
+    plan = MissionPlan(mission_id, interactions=n, seed=seed)
+    # as the mission's detection publisher stamps them: source perception-1, seq = interaction
+    return [replace(d, source=plan.source, seq=d.interaction_id) for d in plan_detections(plan)]
+
+
+def _sim_chunk(args):
+    n, seed, mission_id, k, ids = args
+    from imrisk.ops.bench import nice_at_least
+    nice_at_least(5)
+    from imrisk.producers.sim import Simulator
+    from imrisk.producers.twin import run_twin
+    dets = {d.interaction_id: d for d in _detections(n, seed, mission_id)}
+    rows = []
+    with Simulator() as sim:
+        for i in ids:
+            det = dets[i]
+            t0 = time.perf_counter()
+            res = sim.run(det.estimated_pose.as_array(), sim.task.start_pose)
+            plain_s = time.perf_counter() - t0
+            wins: list = []
+            tw = run_twin(sim, det, k, "bench", wins)
+            rows.append({"interaction_id": i, "success": bool(res.success), "failure_mode": res.failure_mode,
+                         "plain_s": plain_s, "n_success": tw.n_success, "n_sims": tw.n_sims, "seed": tw.seed,
+                         "twin_s": tw.sim_s, "twin_outcomes": [int(w) for w in wins]})
+    return rows
+
+
+def simulate(n: int, k: int, seed: int, procs: int, mission_id: str, checkpoint: Path | None = None) -> dict:
+    """Chunks of 10 interactions; each finished chunk is appended to ``checkpoint`` (JSON
+    lines: a header, then rows), so a run stopped early can still be scored (``--from``)."""
+    chunks = [list(range(i, min(n, i + 9) + 1)) for i in range(1, n + 1, 10)]
+    from tqdm import tqdm
+    bar = tqdm(total=n, desc=f"plain + twin (K={k})", unit="int", file=sys.stderr)
+    head = {"n": n, "k": k, "seed": seed, "procs": procs, "mission_id": mission_id}
+    rows: list = []
+    t0 = time.perf_counter()
+    ck = open(checkpoint, "w") if checkpoint is not None else None
+    if ck:
+        ck.write(json.dumps(head) + "\n")
+    with ProcessPoolExecutor(procs) as ex:
+        for part in ex.map(_sim_chunk, [(n, seed, mission_id, k, c) for c in chunks]):
+            rows += part
+            bar.update(len(part))
+            if ck:
+                ck.writelines(json.dumps(r) + "\n" for r in part)
+                ck.flush()
+    bar.close()
+    if ck:
+        ck.close()
+    return {**head, "wall_s": time.perf_counter() - t0, "rows": sorted(rows, key=lambda r: r["interaction_id"])}
+
+
+def load_sim(path: str) -> dict:
+    """An earlier ``--out`` JSON, or a checkpoint (JSON lines) of a run stopped early: then
+    the interactions 1 … m that all finished (the first gap ends it)."""
+    text = Path(path).read_text()
+    if not text.lstrip().startswith("{\"n\""):
+        return json.loads(text)["sim"]
+    lines = [json.loads(x) for x in text.splitlines() if x.strip()]
+    head, rows = lines[0], {r["interaction_id"]: r for r in lines[1:]}
+    m = 0
+    while m + 1 in rows:
+        m += 1
+    return {**head, "n": m, "wall_s": None, "rows": [rows[i] for i in range(1, m + 1)], "stopped_early": m < head["n"]}
+
+
+def events(sim: dict):
+    """(Detection, Twin, Outcome) per interaction, as the mission would log them."""
+    from imrisk.schemas import Outcome, Twin
+    dets = _detections(sim["n"], sim["seed"], sim["mission_id"])
+    out = []
+    for det, r in zip(dets, sim["rows"]):
+        env = dict(mission_id=det.mission_id, interaction_id=det.interaction_id)
+        tw = Twin(**env, source="bench", seq=det.interaction_id, detection_source=det.source, detection_seq=det.seq,
+                  model_key=det.model_key, status="ok", n_sims=r["n_sims"], n_success=r["n_success"], seed=r["seed"],
+                  sim_s=r["twin_s"], worker="bench")
+        oc = Outcome(**env, source="bench", seq=det.interaction_id, success=r["success"],
+                     failure_mode=r["failure_mode"], worker="bench")
+        out.append((det, tw, oc))
+    return out
+
+
+def fold(evs, twin: bool) -> tuple[list, float]:
+    """Predictions in interaction order, and the fold's seconds per interaction."""
+    from imrisk.consumers.core.predictor import PredictorCore
+    from imrisk.schemas import Prediction
+    core = PredictorCore("prequential", metrics_every=10**12, twin=twin)
+    preds = []
+    t0 = time.perf_counter()
+    for det, tw, oc in evs:
+        if twin:
+            core.on_twin(tw)
+        preds += [e for e in core.on_detection(det) if isinstance(e, Prediction)]
+        core.on_outcome(oc)
+    return preds, (time.perf_counter() - t0) / max(1, len(evs))
+
+
+def _brier(preds, attr: str, y: np.ndarray) -> float:
+    p = np.array([v if (v := getattr(x, attr)) is not None else 0.5 for x in preds])
+    return float(np.mean((p - y) ** 2))
+
+
+def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> dict:
+    rows = sim["rows"]
+    evs = events(sim)
+    y = np.array([r["success"] for r in rows], dtype=float)[discard:]
+    k = np.array([r["n_success"] for r in rows], dtype=float)[discard:]
+    K = np.array([r["n_sims"] for r in rows], dtype=float)[discard:]
+    pq = k * (K - k) / (K * (K - 1))  # unbiased p(1-p) per sigma, from the twins alone
+    res: dict = {"scored": f"{discard + 1}-{len(rows)}", "n_scored": len(y), "success_scored": float(y.mean())}
+    preds_twin, fold_twin_s = fold(evs, True)
+    preds_cold, fold_cold_s = fold(evs, False)
+    res["fold_us_per_interaction"] = {"twin": fold_twin_s * 1e6, "cold": fold_cold_s * 1e6}
+    series = {"published_twin": (preds_twin, "p_success"), "twin_expert": (preds_twin, "p_success_twin"),
+              "published_cold": (preds_cold, "p_success"), "gnb": (preds_cold, "p_success_gnb")}
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(y), (B, len(y)))
+    probs = {name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])[discard:]
+             for name, (ps, a) in series.items()}
+    # stream constant: the base rate of the scored outcomes; stream oracle: from the twins
+    bc_stream_b = y[idx].mean(axis=1) * (1 - y[idx].mean(axis=1))
+    bo_stream_b = pq[idx].mean(axis=1)
+    res["stream_oracle_brier"] = float(pq.mean())
+    res["stream_constant_brier"] = float(y.mean() * (1 - y.mean()))
+    res["models"] = {}
+    for name, p in probs.items():
+        se = (p - y) ** 2
+        b = float(se.mean())
+        row = {"brier": b}
+        sb = (bc_stream_b - se[idx].mean(axis=1)) / (bc_stream_b - bo_stream_b)  # resampled interactions
+        row["skill_stream"] = (res["stream_constant_brier"] - b) / (res["stream_constant_brier"] - res["stream_oracle_brier"])
+        row["skill_stream_ci95"] = [float(np.percentile(sb, 2.5)), float(np.percentile(sb, 97.5))]
+        if oracle is not None:
+            bc, bo = oracle["constant_brier"], oracle["oracle_brier"]
+            lo, hi = oracle.get("oracle_brier_ci95", [bo, bo])
+            row["skill_oracle"] = (bc - b) / (bc - bo)
+            row["skill_oracle_range"] = [(bc - b) / (bc - lo), (bc - b) / (bc - hi) if bc > hi else None]
+            bb = se[idx].mean(axis=1)
+            sk = (bc - bb) / (bc - bo)
+            row["skill_oracle_ci95_outcomes"] = [float(np.percentile(sk, 2.5)), float(np.percentile(sk, 97.5))]
+        res["models"][name] = row
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m imrisk.ops.bench.bench_twin")
+    p.add_argument("--quick", action="store_true", help="200 interactions, K = 16")
+    p.add_argument("--n", type=int, default=None, help="interactions (default 1000; --quick 200)")
+    p.add_argument("--k", type=int, default=None, help="twin simulations per interaction (default 32; --quick 16)")
+    p.add_argument("--seed", type=int, default=0, help="the mission seed (imrisk mission run --seed)")
+    p.add_argument("--procs", type=int, default=2)
+    p.add_argument("--oracle", default=None, metavar="FILE", help="an `imrisk bench oracle` JSON to score skill against")
+    p.add_argument("--out", default="bench-twin.json")
+    p.add_argument("--from", dest="from_file", default=None,
+                   help="refold the simulations of an earlier --out (or its .partial.jsonl checkpoint)")
+    a = p.parse_args(argv)
+    from imrisk.ops.cmd_report import _read_oracle
+    oracle = _read_oracle(a.oracle) if a.oracle else None
+    if a.from_file:
+        sim = load_sim(a.from_file)
+    else:
+        n = a.n or (200 if a.quick else 1000)
+        k = a.k or (16 if a.quick else 32)
+        if not (2 <= k <= 1024) or n < 2:
+            p.error("--k must be in 2..1024 and --n >= 2")
+        sim = simulate(n, k, a.seed, a.procs, f"bench-twin-{a.seed}", Path(a.out + ".partial.jsonl"))
+    rows = sim["rows"]
+    plain = np.array([r["plain_s"] for r in rows])
+    twin = np.array([r["twin_s"] for r in rows])
+    cost = {"plain_s_per_interaction": float(plain.mean()), "twin_s_per_interaction": float(twin.mean()),
+            "twin_over_plain": float(twin.mean() / plain.mean()), "sims_per_s_one_process":
+            float((len(rows) * (1 + sim["k"])) / (plain.sum() + twin.sum())), "wall_s": sim["wall_s"],
+            "procs": sim["procs"]}
+    if sim.get("wall_s") is None:
+        cost["wall_s"] = float("nan")
+    discard = min(100, len(rows) // 10)
+    res = score(sim, oracle, discard)
+    try:
+        load = os.getloadavg()
+    except OSError:  # pragma: no cover
+        load = None
+    out = {"cost": cost, "skill": res, "load_avg": load, "oracle_file": a.oracle, "sim": sim}
+    Path(a.out).write_text(json.dumps(out))
+    print(f"twin bench: {sim['n']} interactions of mission seed {sim['seed']}, K = {sim['k']}, "
+          f"{sim['procs']} processes, load average {load[0]:.1f} (1 min)" if load else "")
+    print(f"cost (same run, same detections): plain interaction {cost['plain_s_per_interaction'] * 1e3:.0f} ms, "
+          f"twin {cost['twin_s_per_interaction'] * 1e3:.0f} ms = {cost['twin_over_plain']:.1f}x plain; "
+          f"{cost['sims_per_s_one_process']:.1f} sims/s per process; wall {cost['wall_s']:.0f} s")
+    f = res["fold_us_per_interaction"]
+    print(f"predictor fold: {f['twin']:.0f} us per interaction with the twin, {f['cold']:.0f} us without "
+          f"({f['twin'] / f['cold']:.2f}x)")
+    print(f"scored interactions {res['scored']} (success {res['success_scored']:.3f}); stream oracle Brier "
+          f"{res['stream_oracle_brier']:.4f} (from the twins), stream constant {res['stream_constant_brier']:.4f}")
+    if oracle is not None:
+        print(f"bench oracle {a.oracle}: constant Brier {oracle['constant_brier']:.4f}, oracle Brier "
+              f"{oracle['oracle_brier']:.4f} {oracle.get('oracle_brier_ci95')}")
+    for name, m in res["models"].items():
+        line = (f"  {name:<15} Brier {m['brier']:.4f}  skill (stream oracle) {m['skill_stream']:+.3f} "
+                f"[{m['skill_stream_ci95'][0]:+.3f}, {m['skill_stream_ci95'][1]:+.3f}]")
+        if oracle is not None:
+            r = m["skill_oracle_range"]
+            line += (f"  skill (bench oracle) {m['skill_oracle']:+.3f} (oracle CI range [{r[0]:+.2f}, "
+                     f"{'–' if r[1] is None else format(r[1], '+.2f')}], outcomes CI "
+                     f"[{m['skill_oracle_ci95_outcomes'][0]:+.3f}, {m['skill_oracle_ci95_outcomes'][1]:+.3f}])")
+        print(line)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
