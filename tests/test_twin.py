@@ -119,7 +119,8 @@ def test_a_detection_is_held_until_its_twin_and_then_published_from_interaction_
     pr = p[1]
     assert (pr.status, pr.model_version) == ("ok", 0)  # usable before any outcome
     assert pr.p_success_twin == (tw.n_success + 1) / (tw.n_sims + 2) and pr.p_success is not None
-    assert pr.weight_twin is not None and 0 < pr.weight_twin <= 1
+    # the mixture's prior: half its mass on the twin; base, lr, lr_log share the rest at interaction 1
+    assert pr.weight_twin == pytest.approx(5 / 8, abs=1e-12)
     # an unavailable twin (a task the simulator does not know) releases the detection without
     # it: what the learned experts say alone (one outcome learned: one class, no probability)
     un = replace(tw2, status="unavailable", n_sims=0, n_success=0, reason="unknown_config")

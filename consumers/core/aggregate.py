@@ -114,6 +114,9 @@ class Ensemble:
     ``twin=True`` adds the physics twin expert (:class:`~imrisk.consumers.core.experts.TwinExpert`,
     name ``twin``, last): the caller passes each sigma's twin counts ``(k, K)`` to
     :meth:`assess_xs` and :meth:`learn_xs` (``None``: no twin for it, the expert sleeps).
+    The mixture's prior puts half its mass on the twin (it answers from the first
+    interaction, the others need outcomes): the regret bound becomes ``ln 2`` against the
+    twin and ``ln 10`` against each other expert, instead of ``ln 6`` for all.
     """
 
     FORMAT = "imrisk.consumers.core.aggregate.Ensemble"
@@ -134,6 +137,8 @@ class Ensemble:
         self.names: tuple[str, ...] = tuple(self.experts)
         self.calibrators = {k: BayesPlatt() for k in self.names if k not in _UNCALIBRATED}
         self.log_w = {k: 0.0 for k in self.names}
+        if self.twin:  # prior mass 1/2 on the twin, 1/2 shared by the others (see the class docstring)
+            self.log_w[TWIN_EXPERT] = math.log(len(self.names) - 1)
         k = len(self.names)
         self.stacker = BayesLogit(k + 1, prior_mean=[1.0 / k] * k + [0.0], prior_var=[0.25] * k + [1.0])
         self.n_learned = 0

@@ -13,7 +13,8 @@ For a mission's detections (``imrisk mission run --seed S``'s, eq. 8-10, the sam
    the real :class:`~imrisk.consumers.core.predictor.PredictorCore` twice — with the twin
    (``twin=True``) and without (cold, the default experts) — timing the fold per
    interaction, and scores interactions 101-N (the paper's evaluation set): Brier of the
-   published probability, of the twin expert alone and of the paper's GNB;
+   published probability, of the twin expert alone, of the plain ``(k + 1) / (K + 2)``
+   (``twin_beta11``: what the expert's empirical-Bayes prior improves on) and of the GNB;
 3. prints the skill captured, ``(Brier_const - Brier) / (Brier_const - Brier_oracle)``:
    against ``--oracle FILE`` (an ``imrisk bench oracle`` JSON, as ``imrisk report --oracle``
    computes it, with the range the oracle Brier's 95 % interval allows), and against the
@@ -161,6 +162,7 @@ def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> 
     idx = rng.integers(0, len(y), (B, len(y)))
     probs = {name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])[discard:]
              for name, (ps, a) in series.items()}
+    probs["twin_beta11"] = (k + 1) / (K + 2)  # the plain Beta(1, 1)-smoothed fraction, no learned prior
     # stream constant: the base rate of the scored outcomes; stream oracle: from the twins
     bc_stream_b = y[idx].mean(axis=1) * (1 - y[idx].mean(axis=1))
     bo_stream_b = pq[idx].mean(axis=1)
