@@ -14,37 +14,30 @@ from __future__ import annotations
 
 import argparse
 
+from imrisk.ops.compaction_args import add_compaction_args, compaction_policy_from
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", required=True, metavar="DIR", help="store directory")
     parser.add_argument("--mission", default=None, metavar="ID", help="only this mission (default: every mission)")
-    parser.add_argument("--min-files", type=int, default=2, metavar="N",
-                        help="merge a stream that has at least N small segments (default 2)")
-    parser.add_argument("--max-rows", type=int, default=100_000, metavar="N",
-                        help="rows per merged segment at most; bigger segments are left alone (default 100000)")
-    parser.add_argument("--grace-s", type=float, default=1.0, metavar="S",
-                        help="keep merged-away segments this long for readers that listed them (default 1)")
+    add_compaction_args(parser, min_files=2)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from imrisk.schemas.errors import ConfigError, StoreError
+    from imrisk.schemas.errors import StoreError
     from imrisk.schemas.keys import check_id
-    from imrisk.storage.compaction import CompactionPolicy, compact_store
+    from imrisk.storage.compaction import compact_store
     from imrisk.storage.layout import list_segments, store_dir
 
     if args.mission is not None:
         check_id("--mission", args.mission)
-    for flag, value, lo in (("--min-files", args.min_files, 2), ("--max-rows", args.max_rows, 2),
-                            ("--grace-s", args.grace_s, 0)):
-        if not value >= lo:
-            raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
+    policy = compaction_policy_from(args)
     store_dir(args.store)
     if args.mission is not None and not list_segments(args.store, mission_id=args.mission):
         raise StoreError("no such mission in the store", reason="unknown_mission", field="--mission", value=args.mission)
-    policy = CompactionPolicy(every_s=0, min_files=args.min_files, max_rows=args.max_rows, grace_s=args.grace_s)
     report = compact_store(args.store, policy, mission_id=args.mission)
     out = report.as_dict() | {"store": str(args.store), "mission": args.mission}
     if args.json:

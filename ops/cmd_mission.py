@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from imrisk.ops.procs import stop_all
 from imrisk.schemas.vocabulary import PROTOCOLS
 
 
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
             recorder.flush()
         finally:
-            _stop_all(procs)
+            stop_all(procs)
             if rerun is not None:
                 rerun.close()
             predictor.close(final_metrics=False)
@@ -191,16 +192,6 @@ def _spawn_workers(n: int, endpoint: str, mission_id: str, zenoh_config: str | N
                              stdout=subprocess.DEVNULL) for k in range(n)]
 
 
-def _stop_all(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-
-
 def _run_connected(args: argparse.Namespace, plan) -> int:
     """Drive on a running pipeline: its predictor predicts, its recorder stores."""
     from imrisk.producers.mission import MissionDriver
@@ -220,7 +211,7 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
             while time.monotonic() < end and not any(m.n_outcomes >= plan.interactions for m in latest.values()):
                 time.sleep(0.1)
     finally:
-        _stop_all(procs)
+        stop_all(procs)
     summary.update(_models_summary(latest.values()))
     summary["store"] = "(the pipeline's recorder)"
     print(json.dumps(summary)) if args.json else _print_summary(summary)

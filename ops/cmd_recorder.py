@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 
+from imrisk.ops.compaction_args import add_compaction_args, compaction_policy_from
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from imrisk.ops.busargs import add_bus_args
@@ -34,14 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-payload-bytes", type=int, default=None, metavar="N",
                    help="payloads over N bytes are dropped unread and counted (default 4 MiB)")
     g = parser.add_argument_group("compaction (small segments merged while recording and at exit)")
-    g.add_argument("--compact-every-s", type=float, default=30.0, metavar="S",
-                   help="seconds between background passes (default 30; 0 = only at exit)")
-    g.add_argument("--compact-min-files", type=int, default=8, metavar="N",
-                   help="merge a stream once it has N small segments (default 8; at exit: 2)")
-    g.add_argument("--compact-max-rows", type=int, default=100_000, metavar="N",
-                   help="rows per merged segment at most; bigger segments are left alone (default 100000)")
-    g.add_argument("--compact-grace-s", type=float, default=1.0, metavar="S",
-                   help="keep merged-away segments this long for readers that listed them (default 1)")
+    add_compaction_args(g, prefix="compact-", min_files=8, every_s=30.0)
     g.add_argument("--no-compact", action="store_true", help="never compact (imrisk compact can do it later)")
     add_bus_args(parser)
 
@@ -49,18 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def compaction_policy(args: argparse.Namespace):
     """The --compact-* flags as a CompactionPolicy (None with --no-compact); a bad value is a
     ConfigError naming its flag."""
-    from imrisk.schemas.errors import ConfigError
-    from imrisk.storage.compaction import CompactionPolicy
-
     if args.no_compact:
         return None
-    for flag, value, lo in (("--compact-every-s", args.compact_every_s, 0), ("--compact-grace-s", args.compact_grace_s, 0),
-                            ("--compact-min-files", args.compact_min_files, 2),
-                            ("--compact-max-rows", args.compact_max_rows, 2)):
-        if not value >= lo:
-            raise ConfigError(f"must be >= {lo}", reason="bad_option", field=flag, value=value)
-    return CompactionPolicy(every_s=args.compact_every_s, min_files=args.compact_min_files,
-                            max_rows=args.compact_max_rows, grace_s=args.compact_grace_s)
+    return compaction_policy_from(args, prefix="compact-")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ class ImriskError(Exception):
         reason: a stable snake_case code, the key under which the error is counted.
         field: the field, option or path at fault ("" when the whole input is at fault).
         value: the offending value (kept as given; the message shows a shortened repr).
+        message: what is wrong, without the reason/field prefix of ``str(err)``.
     """
 
     reason: str = "error"
@@ -33,6 +34,7 @@ class ImriskError(Exception):
             self.reason = reason
         self.field = field
         self.value = value
+        self.message = message
         detail = f"{field}={_short(value)}: " if field else ""
         super().__init__(f"[{self.reason}] {detail}{message}")
 

@@ -17,38 +17,22 @@ over this double and the real bus.
 from __future__ import annotations
 
 import threading
-from typing import Callable, Sequence
+from typing import Callable
 
-from .codec import encode
-from .events import Event, stamp_events
+from .events import Event
 from .intake import Counters, Intake
+from .publishing import StreamPublisher
 from .keys import check_id, event_key, key_matches
 
 __all__ = ["MemoryBus", "MemoryPublisher", "MemorySubscriber"]
 
 
-class MemoryPublisher:
-    """One stream's publisher: ``imrisk/<mission>/<kind>/<source>``, seqs from `first_seq`."""
+class MemoryPublisher(StreamPublisher):
+    """One stream's publisher: ``imrisk/<mission>/<kind>/<source>``, seqs from `first_seq`;
+    each payload is delivered on the publishing thread once its seq is taken."""
 
-    def __init__(self, bus: "MemoryBus", mission_id: str, kind: str, source: str, first_seq: int = 1):
-        self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
-        self.key = event_key(mission_id, kind, source)
-        self.next_seq = first_seq
-        self._lock = threading.Lock()
-
-    def put(self, events: Event | Sequence[Event]) -> list[Event]:
-        """Stamp, encode as one payload, deliver. SchemaError: nothing sent, no seq used."""
-        return self.put_payload(events)[0]
-
-    def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
-        with self._lock:
-            stamped = stamp_events(events, kind=self.kind, mission_id=self.mission_id, source=self.source,
-                                   first_seq=self.next_seq)
-            payload = encode(stamped)
-            self.next_seq += len(stamped)
-        self.bus.counters.add(f"out.{self.kind}", len(stamped))
+    def _delivered(self, payload: bytes) -> None:
         self.bus.deliver(self.key, payload)
-        return stamped, payload
 
     def close(self) -> None:
         pass

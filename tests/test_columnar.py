@@ -15,7 +15,7 @@ from imrisk.schemas.codec import to_table
 from imrisk.schemas.columnar import decode_many, flag_rows
 from imrisk.schemas.testing import example_events
 
-from test_schemas_fuzz import _bad_value_payload, _flipped, _ipc, _truncated, _wrong_schema_payload
+from fuzz_support import FAMILIES, ipc, mutate
 
 
 def _verdict(payload, kind):
@@ -44,19 +44,11 @@ def _corpus(seed: int, per_kind: int) -> list[tuple[bytes, str]]:
     for kind, ev in example_events().items():
         good = encode(ev)
         for _ in range(per_kind):
-            for family in ("good", "random", "truncate", "schema", "value", "flip"):
+            for family in ("good", *FAMILIES):
                 if family == "good":
                     p = encode(replace(ev, seq=rng.randrange(1, 10**6)))
-                elif family == "random":
-                    p = rng.randbytes(rng.randrange(0, 2000))
-                elif family == "truncate":
-                    p = _truncated(rng, good)
-                elif family == "schema":
-                    p = _wrong_schema_payload(rng, kind)
-                elif family == "value":
-                    p = _bad_value_payload(rng, kind)
                 else:
-                    p = _flipped(rng, good)
+                    p = mutate(rng, family, kind, good)
                 # the key's kind: mostly the payload's own, sometimes another (a misrouted payload)
                 k = kind if rng.random() < 0.9 else rng.choice(list(example_events()))
                 items.append((p, k))
@@ -111,7 +103,7 @@ def test_one_bad_row_rejects_its_whole_payload_with_codecs_error_and_nothing_els
     d0 = example_events("m-col")["detection"]
     table = to_table([replace(d0, seq=s) for s in (1, 2, 3)])
     i = table.schema.get_field_index("sigma_y_m")
-    bad = _ipc(table.set_column(i, table.schema.field(i), pa.array([0.1, -2.0, 0.1])))
+    bad = ipc(table.set_column(i, table.schema.field(i), pa.array([0.1, -2.0, 0.1])))
     goods = [encode(replace(d0, seq=s)) for s in (10, 11)]
     d = decode_many([goods[0], bad, goods[1]], ["detection"] * 3)
     err = d.verdicts[1].error
@@ -135,7 +127,7 @@ def test_each_row_rule_is_flagged_columnar_and_named_by_codec(mutate, reason):
     table = to_table([d0])
     name, col = mutate(table)
     i = table.schema.get_field_index(name)
-    bad = _ipc(table.set_column(i, table.schema.field(i), col))
+    bad = ipc(table.set_column(i, table.schema.field(i), col))
     assert flag_rows(table.set_column(i, table.schema.field(i), col).to_batches()[0], "detection").tolist() == [True]
     d = decode_many([bad], ["detection"])
     assert d.verdicts[0].error is not None and d.verdicts[0].error.reason == reason
@@ -149,7 +141,7 @@ def test_ids_follow_codecs_own_rule_even_where_it_is_surprising():
     assert d.events(0) == decode(p)
     t = to_table([d0])
     i = t.schema.get_field_index("object_key")
-    bad = _ipc(t.set_column(i, t.schema.field(i), pa.array(["pu mp"])))
+    bad = ipc(t.set_column(i, t.schema.field(i), pa.array(["pu mp"])))
     assert decode_many([bad], ["detection"]).verdicts[0].error.reason == "bad_key"
 
 
@@ -181,9 +173,9 @@ def test_version_2_rules_failure_mode_and_absent_poses_are_columnar_too():
     assert d.fallbacks == 0 and d.events(0) == decode(encode(real))
     t = to_table([o])
     i = t.schema.get_field_index("failure_mode")
-    bad_mode = _ipc(t.set_column(i, t.schema.field(i), pa.array(["exploded"])))
+    bad_mode = ipc(t.set_column(i, t.schema.field(i), pa.array(["exploded"])))
     j = t.schema.get_field_index("end_qw")
-    half_pose = _ipc(t.set_column(j, t.schema.field(j), pa.array([None], pa.float64())))
+    half_pose = ipc(t.set_column(j, t.schema.field(j), pa.array([None], pa.float64())))
     for p in (bad_mode, half_pose):
         got, _ = _columnar_verdicts([p], ["outcome"])
         assert got == [_verdict(p, "outcome")] and got[0][0] == "err"
@@ -194,7 +186,7 @@ def test_a_version_1_payload_is_judged_by_codec_and_comes_out_in_the_current_sch
     d0 = example_events("m-v1")["detection"]
     t1 = to_table([d0]).drop_columns(["sensor_t_ns"]).replace_schema_metadata(arrow_schema("detection", 1).metadata)
     t1 = t1.cast(arrow_schema("detection", 1))
-    p = _ipc(t1)
+    p = ipc(t1)
     d = decode_many([p], ["detection"])
     assert d.verdicts[0].error is None and d.events(0) == decode(p)
     assert d.tables["detection"].schema.equals(arrow_schema("detection"))

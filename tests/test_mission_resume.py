@@ -19,7 +19,7 @@ import time
 import pytest
 
 from imrisk.storage import connect, query
-from imrisk.storage.segments import stored_streams
+from store_support import outcomes_stored, predictions_by_interaction
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -28,22 +28,7 @@ CLI = [sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--interactions
        "--workers", "2", "--json", "--no-progress"]
 
 
-def _outcomes_stored(store, mission) -> int:
-    if not store.exists():
-        return 0
-    return sum(c.count for c in stored_streams(store, mission).values() if c.stream.split("/")[1] == "outcome")
-
-
-def _predictions(store, mission):
-    rows = query(connect(store, dedupe=False), f"SELECT interaction_id, p_success, p_failure, model_version, status "
-                                               f"FROM predictions WHERE mission_id = '{mission}'").to_pylist()
-    out: dict[int, set] = {}
-    for r in rows:
-        out.setdefault(r["interaction_id"], set()).add((r["p_success"], r["p_failure"], r["model_version"], r["status"]))
-    return out
-
-
-def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undisturbed_predictions(tmp_path, endpoint):
+def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undisturbedpredictions_by_interaction(tmp_path, endpoint):
     ref = subprocess.run([*CLI, "--store", str(tmp_path / "ref"), "--mission-id", "m-ref", "--listen", endpoint],
                          capture_output=True, text=True, timeout=600)
     assert ref.returncode == 0, ref.stderr[-2000:]
@@ -52,13 +37,13 @@ def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undi
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         end = time.monotonic() + 300
-        while _outcomes_stored(store, m) < 10 and time.monotonic() < end and first.poll() is None:
+        while outcomes_stored(store, m) < 10 and time.monotonic() < end and first.poll() is None:
             time.sleep(0.2)
         assert first.poll() is None, "the first run ended before it could be killed"
         os.killpg(first.pid, signal.SIGKILL)  # the mission process and its workers
     finally:
         first.wait(timeout=30)
-    killed_at = _outcomes_stored(store, m)
+    killed_at = outcomes_stored(store, m)
     assert 10 <= killed_at < N
     again = subprocess.run([*CLI, "--store", str(store), "--resume", m, "--listen", endpoint],
                            capture_output=True, text=True, timeout=600)
@@ -71,7 +56,7 @@ def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undi
     assert sorted(d["interaction_id"] for d in dets) == list(range(1, N + 1)) and {d["n"] for d in dets} == {1}
     ocs = query(con, f"SELECT interaction_id FROM outcomes WHERE mission_id = '{m}' ORDER BY 1").to_pylist()
     assert [o["interaction_id"] for o in ocs] == list(range(1, N + 1))
-    got, want = _predictions(store, m), _predictions(tmp_path / "ref", "m-ref")
+    got, want = predictions_by_interaction(store, m), predictions_by_interaction(tmp_path / "ref", "m-ref")
     assert sorted(got) == sorted(want) == list(range(1, N + 1))
     assert all(got[i] == want[i] and len(want[i]) == 1 for i in want), {i: (got[i], want[i]) for i in want if got[i] != want[i]}
     print(f"killed with {killed_at} outcomes stored; resumed: {summary['resumed']}")

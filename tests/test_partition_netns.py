@@ -28,8 +28,9 @@ import uuid
 
 import pytest
 
+from imrisk.ops.procs import stop_all
 from imrisk.storage import connect, query
-from imrisk.storage.segments import stored_streams
+from store_support import outcomes_stored, predictions_by_interaction
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -86,21 +87,6 @@ def _in(ns, argv, **kw):
     return subprocess.Popen(["ip", "netns", "exec", ns, *argv], **kw)
 
 
-def _outcomes_stored(store, mission):
-    if not store.exists():
-        return 0
-    return sum(c.count for c in stored_streams(store, mission).values() if c.stream.split("/")[1] == "outcome")
-
-
-def _predictions(store, mission):
-    rows = query(connect(store, dedupe=False), f"SELECT interaction_id, p_success, p_failure, model_version, status "
-                                               f"FROM predictions WHERE mission_id = '{mission}'").to_pylist()
-    out: dict[int, set] = {}
-    for r in rows:
-        out.setdefault(r["interaction_id"], set()).add((r["p_success"], r["p_failure"], r["model_version"], r["status"]))
-    return out
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     from imrisk.schemas.testing import loopback_endpoint
@@ -108,11 +94,11 @@ def reference(tmp_path_factory):
     ref = subprocess.run([*MISSION, "--workers", "2", "--store", str(store), "--mission-id", "m-ref",
                           "--listen", loopback_endpoint()], capture_output=True, text=True, timeout=900)
     assert ref.returncode == 0, ref.stderr[-2000:]
-    return _predictions(store, "m-ref")
+    return predictions_by_interaction(store, "m-ref")
 
 
 @pytest.mark.parametrize("case", ["waits", "fails_then_resumes"])
-def test_a_partition_ends_with_every_interaction_once_and_undisturbed_predictions(link, reference, tmp_path, case):
+def test_a_partition_ends_with_every_interaction_once_and_undisturbedpredictions_by_interaction(link, reference, tmp_path, case):
     store, m = tmp_path / "store", f"m-part-{case.replace('_', '-')}"
     deadline = PARTITION_S * 4 if case == "waits" else PARTITION_S / 2
     args = [*MISSION, "--workers", "0", "--store", str(store), "--mission-id", m, "--listen", link["ep"],
@@ -127,13 +113,13 @@ def test_a_partition_ends_with_every_interaction_once_and_undisturbed_prediction
         mission = _in(link["vessel"], args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         workers[:] = [worker(k) for k in (1, 2)]
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 40 and _outcomes_stored(store, m) == 0:  # a worker started before the
+        while time.monotonic() - t0 < 40 and outcomes_stored(store, m) == 0:  # a worker started before the
             for k, w in enumerate(workers):                                   # router listened: start it again
                 if w.poll() is not None:
                     workers[k] = worker(k + 1)
             time.sleep(1.0)
         end = time.monotonic() + 300
-        while _outcomes_stored(store, m) < 8 and time.monotonic() < end and mission.poll() is None:
+        while outcomes_stored(store, m) < 8 and time.monotonic() < end and mission.poll() is None:
             time.sleep(0.2)
         assert mission.poll() is None, mission.communicate()[1][-2000:]
         _sh("ip", "-n", link["vessel"], "link", "set", link["dev"], "down")
@@ -153,19 +139,13 @@ def test_a_partition_ends_with_every_interaction_once_and_undisturbed_prediction
         summary = json.loads(out.strip().splitlines()[-1])
         assert summary["interactions"] == N
     finally:
-        for w in workers:
-            w.terminate()
-        for w in workers:
-            try:
-                w.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                w.kill()
+        stop_all(workers)
     con = connect(store)
     dets = query(con, f"SELECT interaction_id, count(*) AS n FROM detections WHERE mission_id = '{m}' GROUP BY 1").to_pylist()
     assert sorted(d["interaction_id"] for d in dets) == list(range(1, N + 1)) and {d["n"] for d in dets} == {1}
     ocs = query(con, f"SELECT interaction_id FROM outcomes WHERE mission_id = '{m}' ORDER BY 1").to_pylist()
     assert [o["interaction_id"] for o in ocs] == list(range(1, N + 1))
-    got = _predictions(store, m)
+    got = predictions_by_interaction(store, m)
     assert sorted(got) == sorted(reference) == list(range(1, N + 1))
     assert all(got[i] == reference[i] for i in reference), [i for i in reference if got[i] != reference[i]]
     reruns = query(con, f"SELECT count(*) AS n FROM outcome_reruns WHERE mission_id = '{m}'").to_pylist()[0]["n"]

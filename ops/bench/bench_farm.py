@@ -48,29 +48,13 @@ from pathlib import Path
 
 import numpy as np
 
+from imrisk.ops.procs import cpu_s, rss_mib, spawn_cli, stop_all
+from imrisk.ops.bench.common import pct
+
 M = "m-farm"
-TICK = os.sysconf("SC_CLK_TCK")
 
 
 # ----------------------------------------------------------------------------- /proc
-
-def _cpu_s(pid: int) -> float | None:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(f[11]) + int(f[12])) / TICK
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def _rss_mib(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
-
 
 class Sampler:
     """CPU seconds and RSS of named processes every `period_s` (a thread)."""
@@ -91,8 +75,8 @@ class Sampler:
             self._stop.wait(self.period_s)
 
     def sample(self):
-        row = (time.monotonic(), {k: _cpu_s(p) for k, p in self.pids.items()},
-               {k: _rss_mib(p) for k, p in self.pids.items()})
+        row = (time.monotonic(), {k: cpu_s(p) for k, p in self.pids.items()},
+               {k: rss_mib(p) for k, p in self.pids.items()})
         self.rows.append(row)
         return row
 
@@ -247,11 +231,6 @@ def _loader(endpoint: str) -> int:
 
 # ----------------------------------------------------------------------------- main
 
-def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-
-
 class Child:
     def __init__(self, endpoint: str):
         self.p = subprocess.Popen([sys.executable, "-m", "imrisk.ops.bench.bench_farm", "--loader", endpoint],
@@ -266,10 +245,6 @@ class Child:
         if not line:
             raise SystemExit(f"loader {self.p.pid} died (rc {self.p.poll()})")
         return json.loads(line)
-
-
-def _pct(xs, q) -> float | None:
-    return round(float(np.percentile(np.asarray(xs) * 1e3, q)), 3) if len(xs) else None
 
 
 def _plot(path: Path, sampler: Sampler, steps: list[dict], t_origin: float) -> None:
@@ -340,12 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     store = tmp / "store"
     png = Path(args.png) if args.png else tmp / "bench_farm.png"
     t_origin = time.monotonic()
-    router = _spawn(["router", "--listen", ep])
+    router = spawn_cli(["router", "--listen", ep])
     router.stdout.readline()
-    recorder = _spawn(["recorder", "--store", str(store), "--connect", ep, "--mode", "client"]
+    recorder = spawn_cli(["recorder", "--store", str(store), "--connect", ep, "--mode", "client"]
                       + ([] if args.flush_ms is None else ["--flush-ms", str(args.flush_ms)]))
     recorder.stdout.readline()
-    predictor = _spawn(["predictor", "--protocol", "live", "--connect", ep, "--mode", "client", "--no-history",
+    predictor = spawn_cli(["predictor", "--protocol", "live", "--connect", ep, "--mode", "client", "--no-history",
                         "--metrics-every", "1000"])
     predictor.stdout.readline()
     children = [Child(ep) for _ in range(args.loaders)]
@@ -407,13 +382,13 @@ def main(argv: list[str] | None = None) -> int:
                 window = t1 - t0
                 achieved = sent / window if window > 0 else 0.0
                 cpu = sampler.cpu_between(t0, t1)
-                cpu_s = sampler.cpu_seconds_between(t0, t_drained)
+                cpu_used = sampler.cpu_seconds_between(t0, t_drained)
                 drain_s = round(t_drained - t1, 2)
                 rec_ok = all(rec_c(k) >= sent_total for k in ("detection", "outcome", "prediction"))
                 deliveries = sent * (4 + 1 + len(children))
-                work = {"recorder_events_per_cpu_s": 3 * sent / cpu_s["recorder"] if cpu_s.get("recorder") else None,
-                        "predictor_interactions_per_cpu_s": sent / cpu_s["predictor"] if cpu_s.get("predictor") else None,
-                        "router_deliveries_per_cpu_s": deliveries / cpu_s["router"] if cpu_s.get("router") else None}
+                work = {"recorder_events_per_cpu_s": 3 * sent / cpu_used["recorder"] if cpu_used.get("recorder") else None,
+                        "predictor_interactions_per_cpu_s": sent / cpu_used["predictor"] if cpu_used.get("predictor") else None,
+                        "router_deliveries_per_cpu_s": deliveries / cpu_used["router"] if cpu_used.get("router") else None}
                 holds_at_one_core = {
                     "recorder": work["recorder_events_per_cpu_s"] and work["recorder_events_per_cpu_s"] / (3 * args.rate),
                     "predictor": work["predictor_interactions_per_cpu_s"] and work["predictor_interactions_per_cpu_s"] / args.rate,
@@ -421,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
                 step = {"workers": n, "offered_per_s": round(n * args.rate, 1), "achieved_per_s": round(achieved, 1),
                         "sent": sent, "answered": len(lats), "drain_s": drain_s, "recorder_all_accepted": rec_ok,
                         "predicted_all": pred_c("predicted") >= sent_total,
-                        "latency_ms": {"p50": _pct(lats, 50), "p99": _pct(lats, 99), "max": _pct(lats, 100)},
+                        "latency_ms": {"p50": pct(lats, 50), "p99": pct(lats, 99), "max": pct(lats, 100)},
                         "cpu_pct": cpu, "rss_mib": {k: round(v, 1) for k, v in rss_after.items() if v is not None},
                         "rss_growth_mib": {k: round(rss_after[k] - rss_before[k], 1) for k in rss_after
                                            if rss_after.get(k) is not None and rss_before.get(k) is not None},
@@ -486,14 +461,7 @@ def main(argv: list[str] | None = None) -> int:
                     c.p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     c.p.kill()
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs.values(), timeout=30)
     if args.json:
         print(json.dumps(res))
     else:

@@ -19,11 +19,8 @@ import time
 
 import numpy as np
 
+from imrisk.ops.bench.common import pct
 from imrisk.schemas.vocabulary import S_EQ8
-
-
-def _pct(xs, q):
-    return float(np.percentile(np.asarray(xs) * 1e6, q))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             ours.append(arrived[i] - t0)
         svc.close(final_metrics=False)
     res = {"n": n, "payload_bytes": size,
-           "raw_rtt_us": {"p50": _pct(raw, 50), "p99": _pct(raw, 99)},
-           "detection_to_prediction_us": {"p50": _pct(ours, 50), "p99": _pct(ours, 99)}}
+           "raw_rtt_us": {"p50": pct(raw, 50, 1e6, None), "p99": pct(raw, 99, 1e6, None)},
+           "detection_to_prediction_us": {"p50": pct(ours, 50, 1e6, None), "p99": pct(ours, 99, 1e6, None)}}
     res["ratio_p50"] = res["detection_to_prediction_us"]["p50"] / res["raw_rtt_us"]["p50"]
     res["ratio_p99"] = res["detection_to_prediction_us"]["p99"] / res["raw_rtt_us"]["p99"]
     if args.json:

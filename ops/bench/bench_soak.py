@@ -26,8 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -36,40 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from imrisk.ops.bench.common import paced, pct
+from imrisk.ops.procs import rss_mib, spawn_cli, stop_all
 from imrisk.schemas.vocabulary import S_EQ8
 
 M = "m-soak"
-
-
-def _rss_mib(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return round(int(line.split()[1]) / 1024, 1)
-    except OSError:
-        return None
-    return None
-
-
-def _spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-
-
-def _paced(n: int, rate: float):
-    """Yield 0..n-1, the k-th no earlier than k / rate seconds after the start (open loop:
-    late steps are not skipped, they catch up)."""
-    t0 = time.perf_counter()
-    for k in range(n):
-        due = t0 + k / rate
-        now = time.perf_counter()
-        if due > now:
-            time.sleep(due - now)
-        yield k
-
-
-def _pct(xs, q) -> float | None:
-    return float(np.percentile(np.asarray(xs) * 1e3, q)) if len(xs) else None
 
 
 class Load:
@@ -100,7 +69,7 @@ class Load:
         first, n = self.next_i, int(rate * seconds)
         sig = np.abs(self.rng.normal(0, 1, (n, 6))) * s
         t0 = time.perf_counter()
-        for k in _paced(n, rate):
+        for k in paced(range(n), rate):
             i = first + k
             with self._lock:
                 self.sent_at[i] = time.perf_counter()
@@ -140,7 +109,7 @@ def _baseline(bus_a, bus_b, rate: float, n: int) -> list[float]:
     bus_a.declare(bus_a.session.declare_subscriber("bench/pong", pong))
     time.sleep(0.5)
     pad = bytes(size - 8)
-    for i in _paced(n, rate):
+    for i in paced(range(n), rate):
         with lock:
             sent[i] = time.perf_counter()
         bus_a.session.put("bench/ping", i.to_bytes(8, "little") + pad)
@@ -171,11 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     ep = loopback_endpoint()
     tmp = Path(tempfile.mkdtemp(prefix="imrisk-soak-"))
     store = tmp / "store"
-    router = _spawn(["router", "--listen", ep])
+    router = spawn_cli(["router", "--listen", ep])
     router.stdout.readline()
-    recorder = _spawn(["recorder", "--store", str(store), "--mission", M, "--connect", ep])
+    recorder = spawn_cli(["recorder", "--store", str(store), "--mission", M, "--connect", ep])
     recorder.stdout.readline()
-    predictor = _spawn(["predictor", "--mission", M, "--protocol", "live", "--connect", ep, "--no-history",
+    predictor = spawn_cli(["predictor", "--mission", M, "--protocol", "live", "--connect", ep, "--no-history",
                         "--metrics-every", "1000"])
     predictor.stdout.readline()
     procs = {"router": router, "recorder": recorder, "predictor": predictor}
@@ -202,10 +171,10 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(1.5)  # a health beat after the step
                 want = 2 * (run["first"] + run["n"] - 1)
                 held = (len(lat) == run["n"] and recorder_accepted() >= want
-                        and run["achieved_rate"] >= 0.95 * rate and (_pct(lat, 99) or 0) < args.p99_ms)
+                        and run["achieved_rate"] >= 0.95 * rate and (pct(lat, 99) or 0) < args.p99_ms)
                 steps.append({"rate": rate, "achieved": round(run["achieved_rate"], 1), "answered": len(lat),
                               "n": run["n"], "recorder_accepted": recorder_accepted(), "want": want,
-                              "p99_ms": _pct(lat, 99), "held": held})
+                              "p99_ms": pct(lat, 99), "held": held})
                 if not args.json:
                     print(f"  ramp {rate:7.0f}/s: achieved {run['achieved_rate']:7.1f}/s, predictions {len(lat)}/{run['n']}, "
                           f"recorder {recorder_accepted()}/{want}, p99 {steps[-1]['p99_ms'] or float('nan'):.1f} ms"
@@ -229,10 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             # ---- baseline at the sustained rate
             rtt = _baseline(bus, echo, best, int(best * min(args.step_seconds, 5)))
             # ---- soak
-            rss0 = {k: _rss_mib(p.pid) for k, p in procs.items()}
+            rss0 = {k: rss_mib(p.pid) for k, p in procs.items()}
             run = load.run(best, args.seconds)
             lat = load.answered(run["first"], run["n"], wait_s=10.0)
-            rss1 = {k: _rss_mib(p.pid) for k, p in procs.items()}
+            rss1 = {k: rss_mib(p.pid) for k, p in procs.items()}
             sent_total = load.next_i - 1
             answered_total = len(load.latency)
             # the recorder's backlog: how long until it has accepted all three kinds
@@ -252,21 +221,14 @@ def main(argv: list[str] | None = None) -> int:
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
                         "predictions_stored": sent_total - stored["predictions"],
                         "predictions_received": sent_total - answered_total},
-               "soak_latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99), "answered": len(lat)},
-               "bare_zenoh_rtt_ms": {"p50": _pct(rtt, 50), "p99": _pct(rtt, 99), "n": len(rtt)},
+               "soak_latency_ms": {"p50": pct(lat, 50), "p99": pct(lat, 99), "answered": len(lat)},
+               "bare_zenoh_rtt_ms": {"p50": pct(rtt, 50), "p99": pct(rtt, 99), "n": len(rtt)},
                "rss_mib_start": rss0, "rss_mib_end": rss1, "ramp": steps}
         if rtt and lat:
             res["ratio_p50"] = res["soak_latency_ms"]["p50"] / res["bare_zenoh_rtt_ms"]["p50"]
             res["ratio_p99"] = res["soak_latency_ms"]["p99"] / res["bare_zenoh_rtt_ms"]["p99"]
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs.values())
     if args.json:
         print(json.dumps(res))
     else:

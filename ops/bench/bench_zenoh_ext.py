@@ -37,6 +37,8 @@ import threading
 import time
 from dataclasses import replace
 
+from imrisk.ops.bench.common import paced
+
 KEY = "imrisk/m-zx/detection/cam-1"
 
 
@@ -52,16 +54,6 @@ def _payloads(n: int) -> list[bytes]:
     from imrisk.schemas.testing import example_events
     d = example_events("m-zx")["detection"]
     return [encode(replace(d, source="cam-1", seq=i, interaction_id=i)) for i in range(1, n + 1)]
-
-
-def _paced(items, rate: float):
-    t0 = time.perf_counter()
-    for k, x in enumerate(items):
-        due = t0 + k / rate
-        now = time.perf_counter()
-        if due > now:
-            time.sleep(due - now)
-        yield x
 
 
 class Side:
@@ -170,7 +162,7 @@ def steady(mode: str, ep: str, payloads: list[bytes], rate: float, idle_s: float
     side = Side(mode, ep, len(payloads))
     time.sleep(1.0)
     c0, w0 = time.process_time(), time.perf_counter()
-    for seq, p in _paced(list(enumerate(payloads, 1)), rate):
+    for seq, p in paced(list(enumerate(payloads, 1)), rate):
         side.put(seq, p)
     done = side.wait_for(len(payloads), 10)
     c1, w1 = time.process_time(), time.perf_counter()
@@ -191,15 +183,15 @@ def subscriber_down(mode: str, ep: str, payloads: list[bytes], rate: float) -> d
     side = Side(mode, ep, n)
     time.sleep(1.0)
     items = list(enumerate(payloads, 1))
-    for seq, p in _paced(items[:a], rate):
+    for seq, p in paced(items[:a], rate):
         side.put(seq, p)
     side.wait_for(a, 5)
     side.close_sub()
-    for seq, p in _paced(items[a:b], rate):
+    for seq, p in paced(items[a:b], rate):
         side.put(seq, p)
     t_back = time.monotonic()
     side.open_sub()
-    for seq, p in _paced(items[b:], rate):
+    for seq, p in paced(items[b:], rate):
         side.put(seq, p)
     t = side.wait_for(n, 30)
     res = {"published": n, "down_for": b - a, "accepted_distinct": len(side.accepted),
@@ -215,21 +207,21 @@ def router_restart(mode: str, ep: str, payloads: list[bytes], rate: float, outag
     time.sleep(1.0)
     items = list(enumerate(payloads, 1))
     a = n // 3
-    for seq, p in _paced(items[:a], rate):
+    for seq, p in paced(items[:a], rate):
         side.put(seq, p)
     router.kill()
     router.wait()
     t_kill = time.monotonic()
     during = 0
     # publish on through the outage at the same pace (these puts have no route)
-    for seq, p in _paced(list(items[a:]), rate):
+    for seq, p in paced(list(items[a:]), rate):
         side.put(seq, p)
         during += 1
         if time.monotonic() - t_kill >= outage_s:
             break
     router = _router(ep)
     t_up = time.monotonic()
-    for seq, p in _paced(items[a + during:], rate):
+    for seq, p in paced(items[a + during:], rate):
         side.put(seq, p)
     t = side.wait_for(n, 30)
     res = {"published": n, "during_outage": during, "accepted_distinct": len(side.accepted),

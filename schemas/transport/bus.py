@@ -36,15 +36,15 @@ import threading
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import zenoh
 
 from imrisk.schemas.codec import MEDIA_TYPE
-from imrisk.schemas.columnar import encode  # codec's bytes and errors, the schema message written once
 from imrisk.schemas.errors import BusError, ImriskError, SchemaError
-from imrisk.schemas.events import Event, stamp_events
+from imrisk.schemas.events import Event
 from imrisk.schemas.intake import Counters, Intake, SeqTracker
+from imrisk.schemas.publishing import StreamPublisher
 from imrisk.schemas.keys import cache_key, check_id, event_key
 
 log = logging.getLogger("imrisk.bus")
@@ -190,7 +190,7 @@ def _seq_param(query, name: str, default: int) -> int:
         raise SchemaError("must be an integer >= 0", reason="out_of_range", field=name, value=raw) from None
 
 
-class EventPublisher:
+class EventPublisher(StreamPublisher):
     """Publishes events of one kind for one mission as one source, assigning ``seq``.
 
     The payloads sent are also kept in a `PayloadCache` served at
@@ -200,37 +200,18 @@ class EventPublisher:
 
     def __init__(self, bus: "Bus", mission_id: str, kind: str, source: str, first_seq: int = 1,
                  cache_bytes: int = CACHE_BYTES):
-        self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
-        self.key = event_key(mission_id, kind, source)
+        super().__init__(bus, mission_id, kind, source, first_seq)
         self.cache_key = cache_key(self.key)
-        self.next_seq = first_seq
         self.cache = PayloadCache(cache_bytes)
-        self._lock = threading.Lock()
         self._pub = bus.session.declare_publisher(
             self.key, encoding=zenoh.Encoding(MEDIA_TYPE),
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
         self._cache_q = bus.session.declare_queryable(self.cache_key, self._on_cache_query) if cache_bytes > 0 else None
 
-    def put(self, events: Event | Sequence[Event]) -> list[Event]:
-        """Stamp source/seq/mission on the events, encode them as one payload, publish.
-
-        Returns the stamped events. Raises SchemaError (nothing sent, no seq consumed)
-        if an event violates the contract.
-        """
-        return self.put_payload(events)[0]
-
-    def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
-        """As `put`, and also return the payload as sent (to forward it without re-encoding)."""
-        with self._lock:
-            stamped = stamp_events(events, kind=self.kind, mission_id=self.mission_id, source=self.source,
-                                   first_seq=self.next_seq)
-            payload = encode(stamped)
-            self.cache.add(self.next_seq, self.next_seq + len(stamped) - 1, payload)
-            self.bus._trim_caches()
-            self._pub.put(payload)
-            self.next_seq += len(stamped)
-        self.bus.counters.add(f"out.{self.kind}", len(stamped))
-        return stamped, payload
+    def _send(self, first_seq: int, n: int, payload: bytes) -> None:
+        self.cache.add(first_seq, first_seq + n - 1, payload)
+        self.bus._trim_caches()
+        self._pub.put(payload)
 
     def _on_cache_query(self, query) -> None:
         answer_query(query, self._answer_cache, "cache")
