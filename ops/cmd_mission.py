@@ -60,6 +60,9 @@ def add_arguments(parent: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", default=None, metavar="MISSION",
                    help="continue MISSION after any outage: read what the store/history holds and run only what has "
                         "no outcome (same --interactions/--seed/--perception as the first run)")
+    p.add_argument("--wait-workers-s", type=float, default=60.0, metavar="S",
+                   help="wait up to S seconds for the simulation workers to join before the first task "
+                        "(default 60; with --workers 0, for one worker of this mission or of none)")
     p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
                    help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
                         "only makes it wait, with its status on the progress bar and in the log)")
@@ -84,6 +87,8 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError("--resume names the mission already", field="--mission-id", value=args.mission_id)
     if not args.deadline_s > 0:
         raise ConfigError("must be > 0", field="--deadline-s", value=args.deadline_s)
+    if not args.wait_workers_s > 0:
+        raise ConfigError("must be > 0", field="--wait-workers-s", value=args.wait_workers_s)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
@@ -130,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
             procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
                                    resume=bool(args.resume), deadline_s=args.deadline_s)
-            driver.wait_for_workers(max(1, args.workers))
+            driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
             summary = driver.run()
             predictor.wait_idle(60)
             predictor.close(final_metrics=True)
@@ -205,7 +210,7 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
                                    resume=bool(args.resume), deadline_s=args.deadline_s)
-            driver.wait_for_workers(max(1, args.workers))
+            driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
             summary = driver.run()
             end = time.monotonic() + 15
             while time.monotonic() < end and not any(m.n_outcomes >= plan.interactions for m in latest.values()):

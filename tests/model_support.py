@@ -46,3 +46,14 @@ def test_eq8_sigma_is_half_normal():
 def test_eq8_stream_success_rate_is_near_the_paper():
     ys = [y for _, y in eq8_stream(4000, seed=2)]
     assert 0.55 < sum(ys) / len(ys) < 0.75  # paper: 641/1000
+
+
+def learned_both_ways(data):
+    """Two fresh RiskModels, one taught ``data`` in order and one in reverse."""
+    from imrisk.consumers.core.model import RiskModel
+    a, b = RiskModel(), RiskModel()
+    for s, y in data:
+        a.learn_one(s, y)
+    for s, y in reversed(data):
+        b.learn_one(s, y)
+    return a, b

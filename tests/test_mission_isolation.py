@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+from imrisk.ops.procs import stop_all
+
 pytestmark = pytest.mark.integration
 
 
@@ -32,9 +34,12 @@ def _endpoint_of(proc, timeout_s=60.0) -> str:
 
 @pytest.mark.slow
 def test_two_mission_runs_on_one_host_never_run_each_others_tasks(tmp_path):
-    a = subprocess.Popen(_cli("mission", "run", "--listen", "tcp/127.0.0.1:0", "--workers", "1", "--interactions",
-                              "30", "--mission-id", "m-a", "--store", str(tmp_path / "store-a"), "--json",
-                              "--no-progress"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # No step races another: mission A waits (--workers 0) until the test starts A's worker,
+    # and B's worker lives until A has ended, so each driver sees the other's worker for sure.
+    a = subprocess.Popen(_cli("mission", "run", "--listen", "tcp/127.0.0.1:0", "--workers", "0", "--wait-workers-s",
+                              "900", "--interactions", "30", "--mission-id", "m-a", "--store", str(tmp_path / "store-a"),
+                              "--json", "--no-progress"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers = []
     try:
         ep = _endpoint_of(a)
         assert not ep.endswith(":0")
@@ -43,24 +48,32 @@ def test_two_mission_runs_on_one_host_never_run_each_others_tasks(tmp_path):
                                    "--mission-id", "m-c", "--store", str(tmp_path / "store-c")),
                               capture_output=True, text=True, timeout=60)
         assert busy.returncode == 2 and "endpoint_busy" in busy.stderr and "--listen" in busy.stderr, busy.stderr
-        # a second mission reaching the first one's endpoint, with its own (bound) worker
-        b = subprocess.run(_cli("mission", "run", "--connect", ep, "--workers", "1", "--interactions", "6",
-                                "--mission-id", "m-b", "--json", "--no-progress"),
-                           capture_output=True, text=True, timeout=300)
+        # mission B on A's router, with its own bound worker; A is waiting for a worker meanwhile
+        workers.append(subprocess.Popen(_cli("sim-worker", "--connect", ep, "--id", "m-b-sim1", "--mission", "m-b"),
+                                        stdout=subprocess.DEVNULL))
+        b = subprocess.run(_cli("mission", "run", "--connect", ep, "--workers", "0", "--wait-workers-s", "900",
+                                "--interactions", "6", "--mission-id", "m-b", "--json", "--no-progress"),
+                           capture_output=True, text=True, timeout=900)
         assert b.returncode == 0, b.stderr[-3000:]
-        out_a, err_a = a.communicate(timeout=300)
+        # now A's worker: A runs its 30 with it, beside B's (still alive, and not A's)
+        workers.append(subprocess.Popen(_cli("sim-worker", "--connect", ep, "--id", "m-a-sim1", "--mission", "m-a"),
+                                        stdout=subprocess.DEVNULL))
+        out_a, err_a = a.communicate(timeout=900)
         assert a.returncode == 0, err_a[-3000:]
     finally:
         if a.poll() is None:
             a.kill()
+        stop_all(workers)
     sa, sb = json.loads(out_a.strip().splitlines()[-1]), json.loads(b.stdout.strip().splitlines()[-1])
     assert sa["interactions"] == 30 and sb["interactions"] == 6
     assert sa["worker_ids"] == ["m-a-sim1"] and sb["worker_ids"] == ["m-b-sim1"]
-    # each driver saw the other's worker on the bus and left it alone
-    assert "m-a-sim1" in sb["foreign_workers_skipped"]
+    # A saw B's worker on the bus the whole time, and left it alone
+    assert "m-b-sim1" in sa["foreign_workers_skipped"]
     from imrisk.storage import connect, query
     rows = query(connect(tmp_path / "store-a"), "SELECT DISTINCT mission_id FROM outcomes").to_pylist()
     assert rows == [{"mission_id": "m-a"}]  # the embedded recorder keeps to its mission
+    got = query(connect(tmp_path / "store-a"), "SELECT count(*) AS n FROM outcomes").to_pylist()[0]["n"]
+    assert got == 30
 
 
 @pytest.mark.parametrize("key, want", [("imrisk/@sim/w-1", ("w-1", None)),

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from imrisk.consumers.core.model import FEATURES, ModelInputError, RiskModel
-from model_support import eq8_stream
+from model_support import learned_both_ways, eq8_stream
 
 QUERIES = [s for s, _ in eq8_stream(300, seed=99)] + [(0.0,) * 6, (1.0,) * 6]
 
@@ -92,12 +92,7 @@ def test_learning_is_deterministic():
 def test_learning_order_changes_state_only_by_float_rounding():
     # Welford in a different order is the same statistic up to rounding: counts
     # identical, predictions close, not necessarily equal bits (no guarantee claimed).
-    data = eq8_stream(400, seed=3)
-    a, b = RiskModel(), RiskModel()
-    for s, y in data:
-        a.learn_one(s, y)
-    for s, y in reversed(data):
-        b.learn_one(s, y)
+    a, b = learned_both_ways(eq8_stream(400, seed=3))
     assert a.class_counts == b.class_counts
     for q in QUERIES[:50]:
         assert abs(a.predict_proba_one(q)[True] - b.predict_proba_one(q)[True]) < 1e-9

@@ -31,7 +31,7 @@ from scipy.stats import norm
 from imrisk.consumers.core.model import FEATURES, RiskModel
 from imrisk.producers.perception import detection_from_candidates, generate_candidates
 from imrisk.producers.task import DEFAULT_TASK, pose_from_xyzrpy
-from model_support import S_EQ8, eq8_sigmas, eq8_stream
+from model_support import learned_both_ways, S_EQ8, eq8_sigmas, eq8_stream
 
 
 def dataset2_sigmas(n: int, seed: int) -> list[np.ndarray]:
@@ -244,12 +244,7 @@ def test_rebuild_from_the_same_outcomes_gives_identical_scores_bit_for_bit():
 def test_histogram_state_is_independent_of_learning_order():
     # Integer counts: the precision test is bit-identical whatever the order (the
     # evidence reference and river's Welford sums are only equal up to rounding).
-    data = eq8_stream(400, seed=39)
-    a, b = RiskModel(), RiskModel()
-    for s, y in data:
-        a.learn_one(s, y)
-    for s, y in reversed(data):
-        b.learn_one(s, y)
+    a, b = learned_both_ways(eq8_stream(400, seed=39))
     assert a.sigma_histogram == b.sigma_histogram
     for q in eq8_sigmas(100, seed=40):
         assert a.precision_p(q) == b.precision_p(q)
