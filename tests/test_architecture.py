@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import ast
 import subprocess
 import sys
@@ -40,6 +42,7 @@ def test_zenoh_is_imported_only_by_transport_services_and_ops():
     assert offenders == []
 
 
+@pytest.mark.integration  # a fresh interpreter without zenoh
 def test_pure_contract_imports_without_zenoh(tmp_path):
     # A meta-path finder that refuses zenoh stands in for "zenoh not installed".
     code = (

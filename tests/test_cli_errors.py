@@ -117,6 +117,7 @@ def test_a_mission_the_store_does_not_have(tmp_path, capsys, name):
     assert "m-zz" in line
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_mission_run_into_a_file_is_not_a_raw_file_exists_error(tmp_path):
     f = tmp_path / "store"
     f.write_text("a file")

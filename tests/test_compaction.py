@@ -223,6 +223,7 @@ def test_two_compactors_at_once_take_turns(tmp_path):
     assert _each_identity_in_one_segment(tmp_path) == {f"{MISSION}/detection/cam-1": n, f"{MISSION}/detection/cam-2": n}
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_compact_cli_reports_counts_and_rejects_bad_options(tmp_path):
     _small_store(tmp_path, n_segments=10, rows=4)
 

@@ -1,5 +1,6 @@
 """Perception math: eq. 8-10 (Dataset 1 sampler) and eq. 11 (Dataset 2 candidate sets)."""
 
+import functools
 import math
 
 import numpy as np
@@ -23,7 +24,10 @@ from imrisk.producers.task import XI0, compose, pose_from_xyzrpy, relative, rota
 N = 20_000
 
 
+@functools.lru_cache(maxsize=None)
 def _draws(seed=7, n=N):
+    """One sample of ``n`` Dataset-1 detections (cached: eq. 8 and eq. 9 read the same
+    20,000; the arrays are not modified by the tests)."""
     rng = np.random.default_rng(seed)
     dets = [sample_detection(rng, XI0) for _ in range(n)]
     return np.array([d.sigma for d in dets]), np.array([d.offset for d in dets]), dets
@@ -41,7 +45,7 @@ def test_eq8_sigma_is_half_normal():
 
 
 def test_eq9_offset_is_normal_with_sampled_sigma():
-    sigma, offset, _ = _draws(seed=8)
+    sigma, offset, _ = _draws()
     u = offset / sigma  # N(0,1) per entry if eq. 9 holds
     np.testing.assert_array_less(np.abs(u.mean(axis=0)), 5 / math.sqrt(N))
     np.testing.assert_array_less(np.abs((u**2).mean(axis=0) - 1.0), 5 * math.sqrt(2) / math.sqrt(N))

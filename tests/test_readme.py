@@ -46,6 +46,7 @@ def test_every_imrisk_command_in_the_readme_parses():
     assert n >= 8
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_readme_sql_examples_run_against_a_store(tmp_path):
     store = tmp_path / "store"
     write_mission(store, "m-readme", n=300, seed=1)

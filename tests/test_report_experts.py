@@ -41,6 +41,7 @@ def test_both_probabilities_are_reported_from_their_own_columns(store):
     assert rep.pooled.brier < rep.gnb_pooled.brier
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_report_oracle_prints_the_skill_captured(store, tmp_path):
     d, _, _ = store
     oracle = tmp_path / "oracle.json"
@@ -60,6 +61,7 @@ def test_report_oracle_prints_the_skill_captured(store, tmp_path):
     assert "GNB P̂" in text and "published P̂" in text and "| score (same evaluation set) | paper's GNB | published |" in text
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_a_bad_oracle_file_is_a_typed_error(store, tmp_path):
     d, _, _ = store
     bad = tmp_path / "bad.json"

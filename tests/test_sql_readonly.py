@@ -163,6 +163,7 @@ def test_report_and_replay_use_the_same_read_only_connection(tmp_path):
         con.execute("SELECT * FROM read_csv('/etc/passwd')")
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_a_refusal_from_the_real_command_is_one_line_exit_2(tmp_path):
     store = _store(tmp_path / "store")
     r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "sql", "--store", str(store),
