@@ -8,9 +8,11 @@ subscriber is an `Intake` (decode, validate, dedupe, gaps, dead letters — the 
 the zenoh subscriber runs); ``counters``, ``component``, ``close()`` and ``with``.
 
 Delivery: synchronous, on the publishing thread, to every subscriber whose key
-expression matches (`keys.key_matches`), in publication order, each payload once. There
-are no caches, queryables or liveliness tokens: services that need those are tested
-on real zenoh (the `integration` tests). `tests/test_bus_contract.py` runs one suite
+expression matches (`keys.key_matches`), in publication order, each payload once.
+Queryables: ``answer(key_expr, respond)`` and ``ask(key, payload)``, as the predictor's
+rank queryable uses them. There are no publisher caches (``recover=`` is accepted and
+has nothing to do) and no liveliness tokens: services that need those are tested on
+real zenoh (the `integration` tests). `tests/test_bus_contract.py` runs one suite
 over this double and the real bus.
 """
 
@@ -41,9 +43,11 @@ class MemoryPublisher(StreamPublisher):
 class MemorySubscriber(Intake):
     """An `Intake` fed by the MemoryBus for every payload on a matching key."""
 
-    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw):
+    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
+                 recover: bool = False, recover_interval_s: float = 1.0, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr = bus, key_expr
+        self.recovery = None  # delivery never loses a payload: there is nothing to recover
 
     def close(self) -> None:
         self.bus.unsubscribe(self)
@@ -57,6 +61,7 @@ class MemoryBus:
         self.counters = Counters()
         self._publishers: dict[str, MemoryPublisher] = {}
         self._subscribers: list[MemorySubscriber] = []
+        self._answerers: list[tuple[str, Callable[[bytes], bytes]]] = []
         self._lock = threading.Lock()
         self._closed = False
 
@@ -89,10 +94,24 @@ class MemoryBus:
         for s in subs:
             s.feed(payload, key)
 
+    def answer(self, key_expr: str, respond: Callable[[bytes], bytes], what: str) -> None:
+        """Serve `ask` on ``key_expr`` with ``respond(payload) -> reply payload``."""
+        with self._lock:
+            self._answerers.append((key_expr, respond))
+
+    def ask(self, key: str, payload: bytes = b"") -> list[bytes]:
+        """The replies of every queryable matching ``key``, on this thread. What a responder
+        raises reaches the asker as is (on zenoh, an `ImriskError` is an error reply)."""
+        with self._lock:
+            # zenoh answers when the two expressions intersect; here one side is a plain key
+            found = [r for k, r in self._answerers if key_matches(k, key) or key_matches(key, k)]
+        return [r(payload) for r in found]
+
     def close(self) -> None:
         self._closed = True
         with self._lock:
             self._subscribers.clear()
+            self._answerers.clear()
 
     def __enter__(self) -> "MemoryBus":
         return self

@@ -96,6 +96,22 @@ def test_an_invalid_event_is_refused_before_anything_is_sent(buses):
     assert wait_until(lambda: sub.queue.qsize() == 1)
 
 
+def test_a_queryable_answers_every_asker_and_an_error_reaches_the_asker_typed(buses):
+    from imrisk.schemas.errors import ImriskError
+    server, client = buses
+
+    def respond(payload: bytes) -> bytes:
+        if payload == b"bad":
+            raise SchemaError("refused", reason="not_arrow", field="payload", value=payload)
+        return payload[::-1]
+    server.answer("imrisk/m-1/rank", respond, "rank")
+    assert wait_until(lambda: client.ask("imrisk/m-1/rank", b"abc") == [b"cba"], timeout=30)
+    assert client.ask("imrisk/*/rank", b"xy") == [b"yx"]
+    with pytest.raises(ImriskError) as e:
+        client.ask("imrisk/m-1/rank", b"bad")
+    assert "not_arrow" in str(e.value) and "payload" in str(e.value)
+
+
 def test_key_matches_follows_zenoh_wildcards():
     assert key_matches("imrisk/*/detection/*", "imrisk/m-1/detection/cam-1")
     assert key_matches("imrisk/**", "imrisk/m-1/detection/cam-1")

@@ -38,9 +38,7 @@ import threading
 import time
 from typing import Callable, Iterable, Mapping
 
-import zenoh
-
-from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
+from imrisk.schemas import Detection, Event, Prediction, decode, encode, mission_events
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
 
@@ -90,7 +88,7 @@ class PredictorService:
         # too, so a replay to the bus reproduces the predictions they shaped
         self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "alert"), self._on_alert,
                                                    recover=self.recover))
-        self.bus.declare(self.bus.session.declare_queryable(rank_key(self.mission_id), self._on_rank))
+        self.bus.answer(rank_key(self.mission_id), self.rank, "rank")
         if self.history is not None:
             self._rebuild()
         self._thread = threading.Thread(target=self._run, name="predictor-fold", daemon=True)
@@ -207,21 +205,16 @@ class PredictorService:
         return c
 
     # ------------------------------------------------------------------ rank
-    def _on_rank(self, query: zenoh.Query) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            dets = [d for d in decode(payload, expect_kind="detection") if isinstance(d, Detection)]
-            with self._lock:
-                preds = [self.core.assess(d) for d in dets]
-            order = rank_alternatives([(i, p.p_success) for i, p in enumerate(preds)])
-            ranked = [preds[i] for i, _ in order]
-            reply = encode([_stamp(p, self.source, n + 1, f"rank {n + 1} of {len(ranked)}") for n, p in enumerate(ranked)])
-            query.reply(str(query.key_expr), reply)
-        except SchemaError as err:
-            query.reply_err(str(err).encode())
-        except Exception as exc:  # never let a query kill the zenoh thread
-            log.exception("rank query failed")
-            query.reply_err(f"rank failed: {exc}".encode())
+    def rank(self, payload: bytes) -> bytes:
+        """The rank queryable: Detections of alternative poses (one payload) → their
+        Predictions, best P(success) first, as one payload; nothing is learned or published.
+        A malformed payload is a SchemaError (an error reply naming the field)."""
+        dets = [d for d in decode(payload, expect_kind="detection") if isinstance(d, Detection)]
+        with self._lock:
+            preds = [self.core.assess(d) for d in dets]
+        order = rank_alternatives([(i, p.p_success) for i, p in enumerate(preds)])
+        ranked = [preds[i] for i, _ in order]
+        return encode([_stamp(p, self.source, n + 1, f"rank {n + 1} of {len(ranked)}") for n, p in enumerate(ranked)])
 
 
 def _start_ns(events: Mapping[str, list[Event]]) -> int:

@@ -377,6 +377,26 @@ class Bus:
         self._closeables.append(thing)
         return thing
 
+    def answer(self, key_expr: str, respond: Callable[[bytes], bytes], what: str) -> None:
+        """Serve queries on ``key_expr``: the reply is ``respond(the query's payload)`` on the
+        query's key; an `ImriskError` is an error reply naming its field (`answer_query`)."""
+        def on_query(query) -> None:
+            def reply(q) -> None:
+                q.reply(str(q.key_expr), respond(q.payload.to_bytes() if q.payload is not None else b""))
+            answer_query(query, reply, what)
+        self.declare(self.session.declare_queryable(key_expr, on_query))
+
+    def ask(self, key: str, payload: bytes = b"", timeout_s: float = 5.0) -> list[bytes]:
+        """The reply payloads of every queryable matching ``key`` (within ``timeout_s``).
+        An error reply is a BusError(reason="error_reply") carrying the responder's message."""
+        out = []
+        for reply in self.session.get(key, payload=payload or None, consolidation=zenoh.ConsolidationMode.NONE,
+                                      timeout=timeout_s):
+            if reply.ok is None:
+                raise BusError(reply.err.payload.to_string(), reason="error_reply", field=key)
+            out.append(reply.ok.payload.to_bytes())
+        return out
+
     def close(self) -> None:
         if self._closed:
             return
