@@ -14,6 +14,8 @@ SIGTERM (or ``--duration-s``) and prints its counters on exit.
 from __future__ import annotations
 
 import argparse
+
+from imrisk.ops.keyargs import add_model_key_args
 import json
 import signal
 import sys
@@ -34,9 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (default 0)")
     p.add_argument("--node", default="imrisk_bridge", help="ROS node name (default imrisk_bridge)")
     p.add_argument("--namespace", default="/", help="ROS namespace (default /)")
-    p.add_argument("--object", default="brass_pump_flange_v1", help="object key (default brass_pump_flange_v1)")
-    p.add_argument("--task", default="pick_place_x20cm_rz90", help="task key (default pick_place_x20cm_rz90)")
-    p.add_argument("--config", default="panda-pybullet-v2", help="configuration key (default panda-pybullet-v2)")
+    add_model_key_args(p)
     p.add_argument("--source", default=None, help="source id of the detections (default ros-bridge-<random>)")
     p.add_argument("--first-interaction", type=int, default=1, help="interaction id of the first pose (default 1)")
     p.add_argument("--predictor", action="store_true", help="also run the online predictor in this process")
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                            prediction_topic=args.prediction_topic, diagnostics_topic=args.diagnostics_topic,
                            pose_type=args.pose_type, domain=args.domain, node=args.node,
                            namespace=args.namespace, object_key=args.object, task_key=args.task,
-                           config_key=args.config, source=args.source,
+                           config_key=args.config_key, source=args.source,
                            first_interaction=args.first_interaction).start()
         predictor = None
         if args.predictor:

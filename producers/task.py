@@ -56,6 +56,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from imrisk.schemas.vocabulary import DEFAULT_OBJECT_KEY, DEFAULT_TASK_KEY
+
 __all__ = [
     "FLANGE_PART",
     "FlangePart",
@@ -262,8 +264,8 @@ T_0D = np.concatenate([[0.2, 0.0, 0.0], Rotation.from_euler("z", math.pi / 2).as
 class TaskSpec:
     """One interaction type: object, task, start pose, relative goal and acceptance."""
 
-    object_key: str = "brass_pump_flange_v1"
-    task_key: str = "pick_place_x20cm_rz90"
+    object_key: str = DEFAULT_OBJECT_KEY
+    task_key: str = DEFAULT_TASK_KEY
     start_pose: np.ndarray = field(default_factory=lambda: XI0.copy())
     T_0d: np.ndarray = field(default_factory=lambda: T_0D.copy())
     threshold_m: float = 0.05

@@ -21,13 +21,14 @@ from __future__ import annotations
 import dataclasses
 
 from imrisk.schemas.errors import ConfigError
+from imrisk.schemas.vocabulary import DEFAULT_CONFIG_KEY
 
 from .robot_config import SimConfig
 from .task import DEFAULT_TASK, TaskSpec
 
 __all__ = ["CONFIG_KEY", "CONFIGS", "TASKS", "config_for", "task_for"]
 
-CONFIG_KEY = "panda-pybullet-v2"
+CONFIG_KEY = DEFAULT_CONFIG_KEY
 CONFIGS: dict[str, SimConfig] = {CONFIG_KEY: SimConfig()}
 CONFIGS[CONFIG_KEY + "-fine"] = dataclasses.replace(CONFIGS[CONFIG_KEY], dt_s=CONFIGS[CONFIG_KEY].dt_s / 2)
 TASKS: dict[tuple[str, str], TaskSpec] = {(DEFAULT_TASK.object_key, DEFAULT_TASK.task_key): DEFAULT_TASK}

@@ -35,6 +35,7 @@ import numpy as np
 from imrisk.schemas.codec import check_covariance
 from imrisk.schemas.errors import SchemaError
 from imrisk.schemas.events import Detection, Pose, now_ns
+from imrisk.schemas.vocabulary import DEFAULT_CONFIG_KEY, DEFAULT_OBJECT_KEY, DEFAULT_TASK_KEY
 
 __all__ = [
     "POSE_COV_STAMPED", "FLOAT64_MULTI_ARRAY", "BOOL", "MSG_TEXT", "msgdef", "type_description",
@@ -46,9 +47,6 @@ __all__ = [
     "DEFAULT_OBJECT_KEY", "DEFAULT_TASK_KEY", "DEFAULT_CONFIG_KEY", "check_topic", "rotation_block_in_body_frame", "stamp_of",
 ]
 
-DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
-DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
-DEFAULT_CONFIG_KEY = "panda-pybullet-v2"
 
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"

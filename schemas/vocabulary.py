@@ -9,7 +9,14 @@ from __future__ import annotations
 __all__ = [
     "SIGMA_NAMES", "POSE_NAMES", "FAILURE_MODES", "SIM_FAILURE_MODES", "PROTOCOLS", "RECOMMENDATIONS",
     "PERCEPTIONS", "S_EQ8", "PAPER_XI0_XYZRPY", "PAPER_XI0_POSE",
+    "DEFAULT_OBJECT_KEY", "DEFAULT_TASK_KEY", "DEFAULT_CONFIG_KEY",
 ]
+
+#: The model key of the simulated task (object / task / configuration), the default of
+#: every command that names one; the registry (producers/tasks.py) serves these.
+DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
+DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
+DEFAULT_CONFIG_KEY = "panda-pybullet-v2"
 
 #: σ, the six standard deviations of the pose estimate, in the order every model sees them
 #: (units in the names: metres for x y z, radians for roll pitch yaw; paper eq. 2).
