@@ -5,7 +5,7 @@ success with a probability that decreases logistically in the normalised total
 uncertainty u = sum_k sigma_k / s_k (E[u] = 6 * sqrt(2/pi) ≈ 4.79, P(success) ≈ 0.65
 there, near the paper's 641/1000).
 
-Other test modules import :func:`eq8_stream` from here.
+Other test modules import :func:`eq8_stream` from here; tests/test_model_support_data.py checks it.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ import math
 
 import numpy as np
 
-S_EQ8 = np.array([0.015, 0.015, 0.015, 0.04, 0.04, 0.04])
+from imrisk.schemas import vocabulary
+
+S_EQ8 = np.array(vocabulary.S_EQ8)
 
 
 def p_success_of(sigma) -> float:
@@ -34,18 +36,6 @@ def eq8_stream(n: int, seed: int) -> list[tuple[tuple[float, ...], bool]]:
     for s in eq8_sigmas(n, seed):
         out.append((tuple(float(v) for v in s), bool(rng.random() < p_success_of(s))))
     return out
-
-
-def test_eq8_sigma_is_half_normal():
-    s = eq8_sigmas(20000, seed=1)
-    assert (s >= 0).all()
-    # E|N(0, s^2)| = s * sqrt(2/pi); standard error ~ 0.6 s / sqrt(20000) ≈ 0.004 s.
-    np.testing.assert_allclose(s.mean(axis=0) / S_EQ8, math.sqrt(2 / math.pi), atol=0.02)
-
-
-def test_eq8_stream_success_rate_is_near_the_paper():
-    ys = [y for _, y in eq8_stream(4000, seed=2)]
-    assert 0.55 < sum(ys) / len(ys) < 0.75  # paper: 641/1000
 
 
 def learned_both_ways(data):
