@@ -17,12 +17,15 @@ For a mission's detections (``imrisk mission run --seed S``'s, eq. 8-10, the sam
    (``twin_beta11``: what the expert's empirical-Bayes prior improves on) and of the GNB;
 3. prints the skill captured, ``(Brier_const - Brier) / (Brier_const - Brier_oracle)``:
    against ``--oracle FILE`` (an ``imrisk bench oracle`` JSON, as ``imrisk report --oracle``
-   computes it, with the range the oracle Brier's 95 % interval allows), and against the
+   computes it, with the range the oracle Brier's 95 % interval allows; without the flag,
+   ``bench oracle``'s own ``oracle_figures`` on this run's twins: M = N sigma by eq. 8,
+   R = K offsets each, the same config), and against the
    stream's own oracle estimate from its twins, ``mean k (K - k) / (K (K - 1))`` over the
    scored interactions (unbiased for E[p(1-p)] on these very sigma; independent of the
    outcomes scored), with a 95 % bootstrap interval over interactions.
 
-Everything is written to ``--out`` (default ``bench-twin.json``); ``--from FILE`` refolds
+Everything is written to ``--out`` (default ``bench-twin.json``), the running Brier of each
+series to the PNG beside it (``bench-twin.png``); ``--from FILE`` refolds
 an earlier run's simulations without simulating again. ``--quick``: 200 interactions,
 K = 16. Full: 1000 interactions, K = 32 (33,000 simulations: ~35 min on 2 loaded cores).
 """
@@ -163,6 +166,10 @@ def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> 
     probs = {name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])[discard:]
              for name, (ps, a) in series.items()}
     probs["twin_beta11"] = (k + 1) / (K + 2)  # the plain Beta(1, 1)-smoothed fraction, no learned prior
+    kk = np.array([r["n_success"] for r in rows], float)
+    KK = np.array([r["n_sims"] for r in rows], float)
+    res["_probs_all"] = {**{name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])
+                            for name, (ps, a) in series.items()}, "twin_beta11": (kk + 1) / (KK + 2)}
     # stream constant: the base rate of the scored outcomes; stream oracle: from the twins
     bc_stream_b = y[idx].mean(axis=1) * (1 - y[idx].mean(axis=1))
     bo_stream_b = pq[idx].mean(axis=1)
@@ -186,6 +193,31 @@ def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> 
             row["skill_oracle_ci95_outcomes"] = [float(np.percentile(sk, 2.5)), float(np.percentile(sk, 97.5))]
         res["models"][name] = row
     return res
+
+
+def figure(sim: dict, res: dict, path: str) -> None:
+    """Running Brier over interactions 1 … N: published with and without the twin, the twin
+    expert, the GNB, the plain Beta(1, 1) fraction, beside the stream's oracle estimate."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    y = np.array([r["success"] for r in sim["rows"]], dtype=float)
+    n = np.arange(1, len(y) + 1)
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for name, p in res["_probs_all"].items():
+        ax.plot(n, np.cumsum((p - y) ** 2) / n, label=name, lw=1.2)
+    k = np.array([r["n_success"] for r in sim["rows"]], float)
+    K = np.array([r["n_sims"] for r in sim["rows"]], float)
+    ax.plot(n, np.cumsum(k * (K - k) / (K * (K - 1))) / n, "k--", lw=1, label="oracle E[p(1-p)] (twins)")
+    ax.plot(n, np.cumsum(y) / n * (1 - np.cumsum(y) / n), "k:", lw=1, label="constant s(1-s)")
+    ax.set_xlabel("interaction")
+    ax.set_ylabel("running Brier (1 … i)")
+    ax.set_ylim(0.1, 0.35)
+    ax.set_title(f"physics twin, K = {sim['k']}, mission seed {sim['seed']}, {len(y)} interactions")
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -220,12 +252,23 @@ def main(argv=None) -> int:
     if sim.get("wall_s") is None:
         cost["wall_s"] = float("nan")
     discard = min(100, len(rows) // 10)
+    oracle_label = a.oracle
+    if oracle is None and all("twin_outcomes" in r for r in rows):
+        # `bench oracle`'s own estimator on this run's twins: M = N sigma by eq. 8, R = K offsets each
+        from imrisk.ops.bench.bench_oracle import oracle_figures
+        oracle = oracle_figures(np.array([r["twin_outcomes"] for r in rows], dtype=bool))
+        oracle_label = f"bench oracle's oracle_figures on this run's twins (M = {oracle['M']}, R = {oracle['R']})"
     res = score(sim, oracle, discard)
     try:
         load = os.getloadavg()
     except OSError:  # pragma: no cover
         load = None
-    out = {"cost": cost, "skill": res, "load_avg": load, "oracle_file": a.oracle, "sim": sim}
+    png = str(Path(a.out).with_suffix(".png"))
+    figure(sim, res, png)
+    res.pop("_probs_all")
+    out = {"cost": cost, "skill": res, "load_avg": load, "oracle": oracle_label,
+           "oracle_figures": {k: v for k, v in (oracle or {}).items() if k not in ("sigma", "outcomes", "skill")},
+           "sim": sim, "png": png}
     Path(a.out).write_text(json.dumps(out))
     print(f"twin bench: {sim['n']} interactions of mission seed {sim['seed']}, K = {sim['k']}, "
           f"{sim['procs']} processes, load average {load[0]:.1f} (1 min)" if load else "")
@@ -238,7 +281,7 @@ def main(argv=None) -> int:
     print(f"scored interactions {res['scored']} (success {res['success_scored']:.3f}); stream oracle Brier "
           f"{res['stream_oracle_brier']:.4f} (from the twins), stream constant {res['stream_constant_brier']:.4f}")
     if oracle is not None:
-        print(f"bench oracle {a.oracle}: constant Brier {oracle['constant_brier']:.4f}, oracle Brier "
+        print(f"{oracle_label}: constant Brier {oracle['constant_brier']:.4f}, oracle Brier "
               f"{oracle['oracle_brier']:.4f} {oracle.get('oracle_brier_ci95')}")
     for name, m in res["models"].items():
         line = (f"  {name:<15} Brier {m['brier']:.4f}  skill (stream oracle) {m['skill_stream']:+.3f} "
@@ -249,7 +292,7 @@ def main(argv=None) -> int:
                      f"{'–' if r[1] is None else format(r[1], '+.2f')}], outcomes CI "
                      f"[{m['skill_oracle_ci95_outcomes'][0]:+.3f}, {m['skill_oracle_ci95_outcomes'][1]:+.3f}])")
         print(line)
-    print(f"wrote {a.out}")
+    print(f"wrote {a.out} and {png}")
     return 0
 
 
