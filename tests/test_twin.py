@@ -229,3 +229,13 @@ def test_a_twin_query_needs_k_in_range(params):
         parse_twin_parameters(params)
     assert e.value.field == "k"
     assert parse_twin_parameters("k=32") == 32
+
+
+def test_bench_twin_scores_a_run_stopped_early_from_its_contiguous_prefix(tmp_path):
+    import json
+    from imrisk.ops.bench.bench_twin import load_sim
+    rows = [{"interaction_id": i, "success": True, "n_success": 3, "n_sims": 4} for i in (1, 2, 4, 3, 6)]
+    ck = tmp_path / "b.json.partial.jsonl"
+    ck.write_text("\n".join(json.dumps(x) for x in [{"n": 10, "k": 4, "seed": 0, "procs": 2, "mission_id": "b"}] + rows))
+    sim = load_sim(str(ck))
+    assert sim["n"] == 4 and [r["interaction_id"] for r in sim["rows"]] == [1, 2, 3, 4] and sim["stopped_early"]
