@@ -109,3 +109,19 @@ if __name__ == "__main__":  # pragma: no cover
         raise SystemExit("usage: python tests/test_predictor_golden.py --write")
     GOLDEN.write_text(json.dumps({k: {"n": len(v), "sha256": _digests(v)} for k, v in streams().items()}, indent=1) + "\n")
     print(f"wrote {GOLDEN}")
+
+
+def test_the_written_out_platt_step_is_bayeslogit_on_logit_p_bit_for_bit():
+    """BayesPlatt's d = 2 arithmetic against the general BayesLogit on phi = [logit(p), 1]."""
+    from imrisk.consumers.core.aggregate import BayesPlatt
+    from imrisk.consumers.core.experts import BayesLogit, logit
+    rng = np.random.default_rng(4)
+    fast, ref = BayesPlatt(), BayesLogit(2, prior_mean=[1.0, 0.0], prior_var=[1.0, 1.0])
+    for p, y in zip(rng.beta(0.5, 0.5, 3000), rng.random(3000) < 0.7):
+        p = float(p)
+        want = min(max(ref.predict([logit(p), 1.0]), 1e-6), 1 - 1e-6)
+        assert fast.calibrate(p) == want
+        fast.learn(p, bool(y))
+        ref.learn([logit(p), 1.0], bool(y))
+        assert fast.post.m == ref.m and fast.post.S == ref.S
+    assert fast.post.n == ref.n == 3000

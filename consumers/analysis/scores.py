@@ -44,31 +44,56 @@ def score(p: np.ndarray, y: np.ndarray) -> dict[str, float | None]:
             "ece": expected_calibration_error(p.tolist(), y.tolist()) if len(p) >= 10 else None}
 
 
+_BLOCK = 16  # resamples per block: a block of (16, 10k) float64 weights stays in cache
+
+
 def _weighted(p: np.ndarray, y: np.ndarray, w: np.ndarray, bins: int = 10) -> dict[str, np.ndarray]:
-    """Scores under row weights ``w`` (B, n) (integer counts of a resample)."""
+    """Scores under row weights ``w`` (B, n) (integer counts of a resample).
+
+    The rows are sorted by ``p`` once; then per block of resamples: accuracy, Brier and log
+    loss are one matrix product; AUC counts, for each positive row, the negative weight
+    below its tie group plus half the negative weight inside it (from one cumulative sum);
+    ECE puts each row in the equal-weight bin of its weight's midpoint
+    (``floor(mid * bins / W)``, mid = cumulative weight before it + half its own) and takes
+    the bins' sums from cumulative sums at their boundaries. Integer counts keep every
+    weight sum exact."""
     order = np.argsort(p, kind="stable")
-    p, y, w = p[order], y[order], w[:, order]
+    p, y = p[order], y[order]
     yf = y.astype(float)
-    W = w.sum(axis=1)
+    n = len(p)
     pc = np.clip(p, LOG_LOSS_EPS, 1 - LOG_LOSS_EPS)
-    out = {"accuracy": (w @ ((p >= 0.5) == y).astype(float)) / W,
-           "brier": (w @ ((p - yf) ** 2)) / W,
-           "log_loss": -(w @ (yf * np.log(pc) + (1 - yf) * np.log(1 - pc))) / W}
-    # AUC by tie groups of the sorted p
-    starts = np.flatnonzero(np.r_[True, p[1:] != p[:-1]])
-    wp = np.add.reduceat(w * yf, starts, axis=1)
-    wn = np.add.reduceat(w * (1 - yf), starts, axis=1)
-    below = np.cumsum(wn, axis=1) - wn
-    Wp, Wn = wp.sum(axis=1), wn.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out["auc"] = (wp * (below + 0.5 * wn)).sum(axis=1) / (Wp * Wn)
-    # ECE over equal-weight bins of the sorted predictions
-    mid = np.cumsum(w, axis=1) - 0.5 * w
-    b = np.minimum((mid * bins / W[:, None]).astype(int), bins - 1)
-    flat = (b + bins * np.arange(len(w))[:, None]).ravel()  # one bincount for every resample's bins
-    sp = np.bincount(flat, weights=(w * p).ravel(), minlength=bins * len(w)).reshape(len(w), bins)
-    sy = np.bincount(flat, weights=(w * yf).ravel(), minlength=bins * len(w)).reshape(len(w), bins)
-    out["ece"] = np.abs(sp - sy).sum(axis=1) / W
+    V = np.column_stack([((p >= 0.5) == y).astype(float), (p - yf) ** 2,
+                         -(yf * np.log(pc) + (1 - yf) * np.log(1 - pc)), yf, np.ones(n), p])
+    # tie groups of the sorted p: each row's group spans [lo, hi) (positions in the cumulative sums)
+    new_group = np.r_[True, p[1:] != p[:-1]]
+    starts = np.flatnonzero(new_group)
+    ends = np.r_[starts[1:], n]
+    gid = np.cumsum(new_group) - 1
+    pos = np.flatnonzero(y)
+    lo, hi = starts[gid[pos]], ends[gid[pos]]
+    neg = 1.0 - yf
+    B = len(w)
+    out = {k: np.empty(B) for k in SCORES}
+    ks = np.arange(1, bins)
+    for b0 in range(0, B, _BLOCK):
+        ws = w[b0:b0 + _BLOCK][:, order]
+        m = ws @ V
+        W, Wp = m[:, 4], m[:, 3]
+        blk = slice(b0, b0 + len(ws))
+        out["accuracy"][blk], out["brier"][blk], out["log_loss"][blk] = m[:, 0] / W, m[:, 1] / W, m[:, 2] / W
+        cn = np.zeros((len(ws), n + 1))
+        np.cumsum(ws * neg, axis=1, out=cn[:, 1:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["auc"][blk] = 0.5 * (ws[:, pos] * (cn[:, lo] + cn[:, hi])).sum(axis=1) / (Wp * (W - Wp))
+        cw = np.cumsum(ws, axis=1)
+        t = (cw - 0.5 * ws) * bins / W[:, None]
+        cp = np.zeros((len(ws), n + 1))
+        cy = np.zeros((len(ws), n + 1))
+        np.cumsum(ws * p, axis=1, out=cp[:, 1:])
+        np.cumsum(ws * yf, axis=1, out=cy[:, 1:])
+        for r in range(len(ws)):
+            cut = np.r_[0, np.searchsorted(t[r], ks, side="left"), n]  # bin k: t in [k, k + 1)
+            out["ece"][b0 + r] = np.abs(np.diff(cp[r, cut]) - np.diff(cy[r, cut])).sum() / W[r]
     return out
 
 

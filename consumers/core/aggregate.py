@@ -48,6 +48,8 @@ from typing import Any, Sequence
 from imrisk.consumers.core.experts import (
     EXPERT_NAMES, BayesLogit, expert_from_state, logit, make_experts, sigmoid,
 )
+
+_PI_8 = math.pi / 8.0
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 
 __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
@@ -73,12 +75,42 @@ class BayesPlatt:
 
     def __init__(self, *, slope_var: float = 1.0, bias_var: float = 1.0) -> None:
         self.post = BayesLogit(2, prior_mean=[1.0, 0.0], prior_var=[slope_var, bias_var])
+        self._last: tuple | None = None  # (p, a, v, u0, u1) of the last calibrate, for its learn
+
+    # BayesLogit.predict/learn on phi = [logit(p), 1.0], written out for d = 2: the same
+    # float operations in the same order (sum() is ((0.0 + x0) + x1); x * 1.0 == x exactly),
+    # without the lists (the calibrators run three times per interaction).
+    def _moments(self, p: float) -> tuple:
+        last = self._last
+        if last is not None and last[0] == p:
+            return last
+        l = logit(p)
+        (m0, m1), (r0, r1) = self.post.m, self.post.S
+        u0 = 0.0 + r0[0] * l + r0[1]
+        u1 = 0.0 + r1[0] * l + r1[1]
+        v = 0.0 + l * u0 + u1
+        last = self._last = (p, 0.0 + m0 * l + m1, v if v > 0.0 else 0.0, u0, u1)
+        return last
 
     def calibrate(self, p: float) -> float:
-        return _clip(self.post.predict([logit(p), 1.0]))
+        _, a, v, _, _ = self._moments(p)
+        return _clip(sigmoid(a / math.sqrt(1.0 + _PI_8 * v)))
 
     def learn(self, p: float, y: bool) -> None:
-        self.post.learn([logit(p), 1.0], y)
+        _, a, v, u0, u1 = self._moments(p)
+        self._last = None
+        q = sigmoid(a)
+        h = q * (1.0 - q)
+        denom = 1.0 + h * v
+        g = ((1.0 if y else 0.0) - q) / denom
+        c = h / denom
+        post = self.post
+        m0, m1 = post.m
+        post.m = [m0 + u0 * g, m1 + u1 * g]
+        (s00, s01), (s10, s11) = post.S
+        c0, c1 = c * u0, c * u1
+        post.S = [[s00 - c0 * u0, s01 - c0 * u1], [s10 - c1 * u0, s11 - c1 * u1]]
+        post.n += 1
 
     def to_state(self) -> dict:
         return self.post.to_state()
@@ -135,34 +167,39 @@ class Ensemble:
 
     # ------------------------------------------------------------------ assess
     def _view(self, xs: list[float], gnb_p: Any = False) -> EnsembleView:
+        names = self.names
+        cals = self.calibrators if self.calibrate else {}
         raw: dict[str, float | None] = {}
         cal: dict[str, float | None] = {}
+        awake = []
         for name, e in self.experts.items():
             p = gnb_p if name == "gnb" and gnb_p is not False else e.p_one(xs)
             raw[name] = p
             if p is None:
                 cal[name] = None
-            elif self.calibrate and name in self.calibrators:
-                cal[name] = self.calibrators[name].calibrate(p)
-            else:
-                cal[name] = _clip(p)
-        awake = [k for k in self.names if cal[k] is not None]
+                continue
+            c = cals.get(name)
+            cal[name] = c.calibrate(p) if c is not None else _clip(p)
+            awake.append(name)
         if not awake:
-            return EnsembleView(raw, cal, {k: 0.0 for k in self.names}, None)
+            return EnsembleView(raw, cal, dict.fromkeys(names, 0.0), None)
         if self.aggregation == "stack":
-            phi = [logit(cal[k]) if cal[k] is not None else 0.0 for k in self.names] + [1.0]
+            phi = [logit(cal[k]) if cal[k] is not None else 0.0 for k in names] + [1.0]
             p = _clip(self.stacker.predict(phi))
-            mags = [abs(self.stacker.m[i]) if cal[k] is not None else 0.0 for i, k in enumerate(self.names)]
+            mags = [abs(self.stacker.m[i]) if cal[k] is not None else 0.0 for i, k in enumerate(names)]
             tot = sum(mags)
-            w = {k: (m / tot if tot > 0 else 0.0) for k, m in zip(self.names, mags)}
+            w = {k: (m / tot if tot > 0 else 0.0) for k, m in zip(names, mags)}
             return EnsembleView(raw, cal, w, p)
-        top = max(self.log_w[k] for k in awake)
-        ew = {k: math.exp(self.log_w[k] - top) for k in awake}
-        z = sum(ew[k] for k in awake)
-        w = {k: (ew[k] / z if k in ew else 0.0) for k in self.names}
+        log_w = self.log_w
+        top = max([log_w[k] for k in awake])
+        exp = math.exp
+        ew = [exp(log_w[k] - top) for k in awake]
+        z = sum(ew)
+        w = dict.fromkeys(names, 0.0)
         p = 0.0
-        for k in awake:
-            p += w[k] * cal[k]
+        for k, e in zip(awake, ew):
+            wk = w[k] = e / z
+            p += wk * cal[k]
         return EnsembleView(raw, cal, w, _clip(p))
 
     def assess_xs(self, xs: list[float], gnb_p: float | None | bool = False) -> EnsembleView:
@@ -186,13 +223,14 @@ class Ensemble:
                 phi = [logit(v.calibrated[k]) if v.calibrated[k] is not None else 0.0 for k in self.names] + [1.0]
                 self.stacker.learn(phi, y)
             else:
-                lp_mix = math.log(v.p_success if y else 1.0 - v.p_success)
-                for k in self.names:
-                    c = v.calibrated[k]
-                    self.log_w[k] += lp_mix if c is None else math.log(c if y else 1.0 - c)
-                top = max(self.log_w.values())
-                for k in self.names:
-                    self.log_w[k] -= top
+                log = math.log
+                log_w = self.log_w
+                lp_mix = log(v.p_success if y else 1.0 - v.p_success)
+                for k, c in v.calibrated.items():
+                    log_w[k] += lp_mix if c is None else log(c if y else 1.0 - c)
+                top = max(log_w.values())
+                for k in log_w:
+                    log_w[k] -= top
                 if self.aggregation == "fixed_share" and self.alpha > 0.0:
                     n = len(self.names)
                     z = sum(math.exp(lw) for lw in self.log_w.values())

@@ -80,8 +80,22 @@ def logit(p: float, clip: float = 1e-6) -> float:
     return math.log(p / (1.0 - p))
 
 
-def _log_features(xs: list[float]) -> list[float]:
-    return [math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs]
+_LOG_MEMO: tuple = ((), ())
+
+
+def _log_features(xs: Sequence[float]) -> tuple[float, ...]:
+    """``log(max(x, LOG_FLOOR))`` per feature. The last answer for a list is kept (a pure
+    function of ``xs``): ``gnb_log`` and ``lr_log`` ask it for the same sigma when predicting
+    and learning."""
+    global _LOG_MEMO
+    if type(xs) is not list:
+        return tuple([math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs])
+    memo = _LOG_MEMO
+    if memo[0] == xs:
+        return memo[1]
+    out = tuple([math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs])
+    _LOG_MEMO = (list(xs), out)
+    return out
 
 
 def _h(x: float) -> str:
@@ -304,6 +318,18 @@ class LogGNB:
     def __init__(self, *, var_floor: float = 1e-6) -> None:
         self.var_floor = float(var_floor)
         self.stats = {True: Standardizer(6), False: Standardizer(6)}
+        self._cache: dict[bool, tuple] = {}  # per class: (its Standardizer, its n, [(mean, var, log 2pi + log var)])
+
+    def _class_terms(self, y: bool, st: Standardizer) -> list[tuple[float, float, float]]:
+        c = self._cache.get(y)
+        if c is not None and c[0] is st and c[1] == st.n:
+            return c[2]
+        terms = []
+        for k in range(6):
+            var = st.m2[k] / (st.n - 1) + self.var_floor
+            terms.append((st.mean[k], var, _LOG_2PI + math.log(var)))
+        self._cache[y] = (st, st.n, terms)
+        return terms
 
     def p_one(self, xs: list[float]) -> float | None:
         st_t, st_f = self.stats[True], self.stats[False]
@@ -312,12 +338,12 @@ class LogGNB:
         z = _log_features(xs)
         total = st_t.n + st_f.n
         jll = []
-        for st in (st_t, st_f):
+        for y, st in ((True, st_t), (False, st_f)):
             s = math.log((st.n + 1) / (total + 2))
-            for k in range(6):
-                var = st.m2[k] / (st.n - 1) + self.var_floor
-                dlt = z[k] - st.mean[k]
-                s -= 0.5 * (_LOG_2PI + math.log(var) + dlt * dlt / var)
+            # s -= 0.5 * (log 2pi + log var + dlt^2 / var), the first sum cached per class
+            for zk, (mean, var, c) in zip(z, self._class_terms(y, st)):
+                dlt = zk - mean
+                s -= 0.5 * (c + dlt * dlt / var)
             jll.append(s)
         return sigmoid(jll[0] - jll[1])
 
@@ -397,7 +423,7 @@ class GNBExpert:
         return None if p is None else p[True]
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
-        self.model.learn_one(xs, y)
+        self.model.learn_xs(xs, y)
 
     def learn_one(self, sigma, success) -> None:
         self.model.learn_one(sigma, success)

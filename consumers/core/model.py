@@ -298,6 +298,9 @@ class RiskModel:
             self._labels.append(c)
             self._params.append(self._class_params(c))
         self._refresh_priors()
+        # the last assessment's (features, jll, lse) while nothing was learned since: the
+        # learning step's pre-learn log evidence is that lse (the same numbers, not recomputed)
+        self._memo: tuple | None = None
 
     def _class_params(self, c: bool) -> list[tuple[float, float] | None]:
         # Mirrors river.proba.Gaussian.__call__: n > ddof, variance = S / (n - ddof) > 0.
@@ -348,10 +351,14 @@ class RiskModel:
         the model has both classes and ``ood_warmup`` outcomes); its sigma is counted in
         the precision test's histogram.
         """
-        xs = as_features(sigma)
-        y = _check_label(success)
+        self.learn_xs(as_features(sigma), _check_label(success))
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        """:meth:`learn_one` of features already validated by :func:`as_features` (a list of
+        six floats) and a bool label: the predictor validates once per detection."""
         if len(self._labels) == 2 and self.version >= self.ood_warmup:
-            le = self._lse(self._jll(xs))
+            memo = self._memo
+            le = memo[2] if memo is not None and memo[0] == xs else self._lse(self._jll(xs))
             self._ref_n += 1
             d = le - self._ref_mean
             self._ref_mean += d / self._ref_n
@@ -364,6 +371,7 @@ class RiskModel:
         else:
             self._params[self._labels.index(y)] = self._class_params(y)
         self._refresh_priors()
+        self._memo = None
 
     # -------------------------------------------------------------- fast path
     def _jll(self, xs: list[float]) -> list[float]:
@@ -503,12 +511,16 @@ class RiskModel:
 
     def assess(self, sigma: Mapping[str, float] | Sequence[float]) -> Assessment:
         """Probabilities, evidence and both OOD tests for one sigma in one pass (same numbers as above)."""
-        xs = as_features(sigma)
+        return self.assess_xs(as_features(sigma))
+
+    def assess_xs(self, xs: list[float]) -> Assessment:
+        """:meth:`assess` of features already validated by :func:`as_features`."""
         v = self.version
         if not self._labels:
             return Assessment(STATUS_UNTRAINED, v, None, None, None, None, False)
         jll = self._jll(xs)
         lse = self._lse(jll)
+        self._memo = (list(xs), jll, lse)
         ev = self._evidence_score(lse)
         pp = self._precision_p(xs)
         score, flag, tests, why = self._ood(ev, pp)
@@ -584,7 +596,7 @@ class RiskModel:
 
     def __getstate__(self) -> dict:
         d = self.__dict__.copy()
-        for k in ("_labels", "_log_prior", "_params"):
+        for k in ("_labels", "_log_prior", "_params", "_memo"):
             d.pop(k, None)
         return d
 

@@ -82,6 +82,15 @@ def _bin(m: float) -> int:
     return _bin_pos(m)[0]
 
 
+N_GROUPS = -LO_EXP + 2  # bin 0; one group per octave; the top bin
+_GROUP_START = [0] + [1 + g * SUB for g in range(-LO_EXP)] + [N_BINS - 1]
+
+
+def _group(b: int) -> int:
+    """The group of bin ``b``: 0 for bin 0, then one per octave, the top bin alone."""
+    return (b + SUB - 1) // SUB if b < N_BINS - 1 else N_GROUPS - 1
+
+
 def _tie_uniform(xs) -> float:
     """A number in (0, 1) determined by the sigma's exact bits (blake2b): the tie-breaker."""
     h = hashlib.blake2b(struct.pack("<6d", *xs), digest_size=8).digest()
@@ -107,7 +116,10 @@ class ConformalPrecision:
         self.n_ref = 0
         self.n_withheld = 0
         self.counts = [0] * N_BINS
-        self._last: tuple | None = None
+        # per octave of bins (bin 0, then SUB bins each, then the top bin): their totals, so a
+        # rank is a sum of <= N_GROUPS + SUB integers instead of up to N_BINS (exact either way)
+        self.groups = [0] * N_GROUPS
+        self._memo: tuple | None = None  # (xs, m, n_ref, p) of the last p_value
 
     @property
     def ready(self) -> bool:
@@ -117,24 +129,28 @@ class ConformalPrecision:
     def statistic(self, hist: SigmaHistogram, xs) -> float | None:
         if hist.n < self.min_n:
             return None
-        key = (hist.n, tuple(xs))
-        last = self._last
-        if last is not None and last[0] is hist and last[1] == key:  # same sigma, same histogram: same number
-            return last[2]
-        m = hist.max_cdf(xs)
-        self._last = (hist, key, m)
-        return m
+        return hist.max_cdf(xs)  # kept by the histogram until it learns: the model asked it the same
 
     def p_value(self, hist: SigmaHistogram, xs) -> float | None:
         """The conformal p-value of validated ``xs`` against ``hist``; None without references."""
         m = self.statistic(hist, xs)
         if m is None or self.n_ref == 0:
             return None
+        memo = self._memo
+        if memo is not None and memo[1] == m and memo[2] == self.n_ref and type(xs) is list and memo[0] == xs:
+            return memo[3]  # the prediction's own p, asked again when learning
+        p = self._p_value(m, xs)
+        self._memo = (list(xs), m, self.n_ref, p) if type(xs) is list else None
+        return p
+
+    def _p_value(self, m: float, xs) -> float:
         b = _bin(m)
         # references in m's bin are ties: broken by a uniform drawn from the sigma itself
         # (a hash, so replay gives the same number): the randomised conformal p-value
         u = _tie_uniform(xs)
-        return (sum(self.counts[:b]) + u * (self.counts[b] + 1)) / (self.n_ref + 1)
+        g = _group(b)
+        below = sum(self.groups[:g]) + sum(self.counts[_GROUP_START[g]:b])  # == sum(self.counts[:b])
+        return (below + u * (self.counts[b] + 1)) / (self.n_ref + 1)
 
     def flag(self, p: float | None) -> bool:
         return p is not None and self.ready and p <= self.alpha
@@ -152,7 +168,9 @@ class ConformalPrecision:
         if not success and self.flag(self.p_value(hist, xs)):
             self.n_withheld += 1
             return
-        self.counts[_bin(m)] += 1
+        b = _bin(m)
+        self.counts[b] += 1
+        self.groups[_group(b)] += 1
         self.n_ref += 1
 
     def to_state(self) -> dict:
@@ -166,7 +184,10 @@ class ConformalPrecision:
                                   value=d.get("format") if isinstance(d, Mapping) else type(d).__name__)
         c = cls(alpha=float.fromhex(d["alpha"]), min_n=d["min_n"])
         for i, v in d["counts"].items():
+            if not 0 <= int(i) < N_BINS:
+                raise ModelInputError(f"a bin is in [0, {N_BINS})", reason="bad_snapshot", field="counts", value=i)
             c.counts[int(i)] = int(v)
+            c.groups[_group(int(i))] += int(v)
         c.n_ref = int(d["n_ref"])
         c.n_withheld = int(d["n_withheld"])
         if sum(c.counts) != c.n_ref:

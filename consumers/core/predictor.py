@@ -91,7 +91,7 @@ class ModelState:
     unpublished: int = 0
     ensemble: Ensemble | None = None
     conformal: ConformalPrecision | None = None
-    # the view of the last prediction: (mission, interaction, model version, view), reused
+    # the view of the last prediction: (mission, interaction, model version, view, features), reused
     # by the learning step when nothing was learned in between (same numbers, half the cost)
     last_view: tuple | None = None
 
@@ -163,7 +163,7 @@ class PredictorCore:
         return []
 
     def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
-        ms = self.missions.setdefault(det.mission_id, MissionState())
+        ms = self._mission(det.mission_id)
         iid = det.interaction_id
         if iid in ms.detections:
             self.counts["duplicate_detections"] += 1
@@ -188,7 +188,7 @@ class PredictorCore:
         return out
 
     def on_outcome(self, oc: Outcome, *, replaying: bool = False) -> list[Event]:
-        ms = self.missions.setdefault(oc.mission_id, MissionState())
+        ms = self._mission(oc.mission_id)
         iid = oc.interaction_id
         if iid in ms.outcomes:
             self.counts["duplicate_outcomes"] += 1
@@ -207,7 +207,7 @@ class PredictorCore:
     def on_given_up(self, alert: Alert, *, replaying: bool = False) -> list[Event]:
         """A ``hold_timeout`` decision from the log: the outcomes of interactions
         ``alert.interaction_id`` … ``alert.value`` are not waited for (nor learned) any more."""
-        ms = self.missions.setdefault(alert.mission_id, MissionState())
+        ms = self._mission(alert.mission_id)
         lo = alert.interaction_id
         hi = int(alert.value) if alert.value is not None and alert.value >= lo else lo
         if (lo, hi) in ms.given_up or hi <= ms.learned_through:
@@ -277,8 +277,14 @@ class PredictorCore:
 
     def on_prediction_seen(self, pred: Prediction) -> None:
         """A prediction already published (from history): never publish it again."""
-        ms = self.missions.setdefault(pred.mission_id, MissionState())
+        ms = self._mission(pred.mission_id)
         ms.predicted.setdefault(pred.interaction_id, pred)
+
+    def _mission(self, mission_id: str) -> MissionState:
+        ms = self.missions.get(mission_id)
+        if ms is None:  # (not setdefault: that builds a MissionState per event)
+            ms = self.missions[mission_id] = MissionState()
+        return ms
 
     def _model_state(self, key: str) -> ModelState:
         st = self.models.get(key)
@@ -295,12 +301,12 @@ class PredictorCore:
         """The Prediction the current model gives `det`, changing no state."""
         return self._assess(det, protocol)[0]
 
-    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView]:
+    def _assess(self, det: Detection, protocol: str | None = None) -> tuple[Prediction, Assessment, EnsembleView, list]:
         ms = self.models.get(det.model_key)
         if ms is None:
             ms = _EMPTY.get(0) or _EMPTY.setdefault(0, ModelState())  # an untrained model: assess changes nothing
         xs = as_features(det.sigma)
-        a = _with_conformal(ms.model.assess(xs), ms.conformal, ms.model, xs)
+        a = _with_conformal(ms.model.assess_xs(xs), ms.conformal, ms.model, xs)
         p_conf = a.ood_conformal_p
         a = a.assessment
         v = ms.ensemble.assess_xs(xs, a.p_success)
@@ -327,7 +333,7 @@ class PredictorCore:
             weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
             weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation,
             ood_conformal_p=p_conf)
-        return pred, a, v
+        return pred, a, v, xs
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
         st = self.models[model_key]
@@ -389,10 +395,10 @@ class PredictorCore:
         return out
 
     def _predict(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
-        pred, a, v = self._assess(det)
+        pred, a, v, xs = self._assess(det)
         st = self.models.get(det.model_key)
         if st is not None:
-            st.last_view = (det.mission_id, det.interaction_id, st.model.version, v)
+            st.last_view = (det.mission_id, det.interaction_id, st.model.version, v, xs)
         ms.predicted[det.interaction_id] = pred
         ms.held.pop(det.interaction_id, None)
         self.counts["predicted"] += 1
@@ -430,9 +436,11 @@ class PredictorCore:
         st.metrics_gnb.update(p_gnb, oc.success)
         st.metrics_calibrated.update(pred.p_success_calibrated if mine else None, oc.success)
         alert = st.drift.update(p, oc.success)
-        xs = as_features(det.sigma)
         lv = st.last_view
-        view = lv[3] if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version) else None
+        if lv is not None and lv[:3] == (det.mission_id, iid, st.model.version):
+            view, xs = lv[3], lv[4]  # the prediction's own view and validated features
+        else:
+            view, xs = None, as_features(det.sigma)
         st.conformal.learn(st.model.sigma_histogram, xs, oc.success)  # before the histogram holds xs
         st.ensemble.learn_xs(xs, oc.success, view)  # learns the GNB (st.model) too
         st.last_view = None

@@ -51,7 +51,7 @@ class SigmaHistogram:
     six finite numbers >= 0 in feature order.
     """
 
-    __slots__ = ("n", "_counts", "_octaves")
+    __slots__ = ("n", "_counts", "_octaves", "_memo")
 
     def __init__(self) -> None:
         self.n = 0
@@ -59,6 +59,7 @@ class SigmaHistogram:
         # and, per octave (with under/overflow as octaves of one bin), their totals.
         self._counts: list[list[int]] = [[0] * N_BINS for _ in range(N_AXES)]
         self._octaves: list[list[int]] = [[0] * (N_OCT + 2) for _ in range(N_AXES)]
+        self._memo: tuple | None = None  # (xs, max_cdf(xs)) while nothing was added since
 
     def add(self, xs: Sequence[float]) -> None:
         """Count one learned sigma (six values, feature order)."""
@@ -75,6 +76,7 @@ class SigmaHistogram:
                 counts[1 + (e - LO_EXP - 1) * SUB + int((m + m - 1.0) * SUB)] += 1
                 octaves[e - LO_EXP] += 1
         self.n += 1
+        self._memo = None
 
     def cdf(self, axis: int, x: float) -> float:
         """Smoothed ``F_axis(x)`` = (values below x, interpolated, + 1) / (n + 2)."""
@@ -94,7 +96,13 @@ class SigmaHistogram:
         return sum(octaves[: e - LO_EXP]) + sum(counts[start:b]) + (t - j) * counts[b] + 1.0
 
     def max_cdf(self, xs: Sequence[float]) -> float:
-        """``max_k F_k(xs[k])`` over the six axes (the same numbers as :meth:`cdf`)."""
+        """``max_k F_k(xs[k])`` over the six axes (the same numbers as :meth:`cdf`).
+
+        The last answer for a list ``xs`` is kept until the next :meth:`add`: the model's
+        precision test and the conformal test ask it for the same sigma on every prediction."""
+        memo = self._memo
+        if memo is not None and type(xs) is list and memo[0] == xs:
+            return memo[1]
         best = 0.0
         n = self.n
         frexp = _FREXP
@@ -113,7 +121,9 @@ class SigmaHistogram:
                 r = sum(octaves[: e - LO_EXP]) + sum(counts[start:b]) + (t - j) * counts[b] + 1.0
             if r > best:
                 best = r
-        return best / (n + 2.0)
+        best = best / (n + 2.0)
+        self._memo = (list(xs), best) if type(xs) is list else None
+        return best
 
     # -------------------------------------------------------------- snapshots
     def to_state(self) -> dict[str, Any]:
@@ -153,3 +163,4 @@ class SigmaHistogram:
 
     def __setstate__(self, d: dict[str, Any]) -> None:
         self.n, self._counts, self._octaves = d["n"], d["_counts"], d["_octaves"]
+        self._memo = None

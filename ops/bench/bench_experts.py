@@ -10,21 +10,14 @@ aggregation, and what the experts cost.
    equals river's GaussianNB bit for bit on the whole stream.
 2. **Aggregations**, same streams (``--quick``: 2 of them): mixture, fixed share and
    stacking, calibrated or raw experts: mean Brier excess over the truth.
-3. **Cost**: µs per interaction of the PredictorCore fold (five experts, calibrators,
-   mixture, both OOD tests) beside a fold of the GNB alone (``RiskModel.assess`` +
-   ``learn_one``: the paper's model and its OOD tests, the previous predictor core's
-   work), same run, same stream: the ratio is the experts' cost. And ``imrisk eval`` on
-   10 000 rows end to end (read, fold, 200 bootstrap resamples × 6 models), against the
-   5 s budget.
+3. **Cost**: ``imrisk bench eval`` (``ops/bench/bench_eval.py``): the PredictorCore fold
+   of ``imrisk eval`` on 10 000 rows beside the GNB alone (the paper's model and its OOD
+   tests), same run, and ``imrisk eval`` end to end against the 5 s budget.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
-import tempfile
-import time
 
 import numpy as np
 
@@ -90,43 +83,6 @@ def aggregations(streams, n=3000):
               f"max {np.max(gaps):+.4f}", flush=True)
 
 
-def cost(n=2000):
-    from imrisk.consumers.core.model import RiskModel
-    from imrisk.ops.cmd_eval import events_of, fold
-    s, data = _stream_data(n, 0, 0.3)
-    dets, outs = events_of(data)
-    best_core = best_gnb = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        fold(dets, outs)
-        best_core = min(best_core, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        m = RiskModel()
-        for d, o in zip(dets, outs):
-            m.assess(d.sigma)
-            m.learn_one(d.sigma, o.success)
-        best_gnb = min(best_gnb, time.perf_counter() - t0)
-    print(f"  PredictorCore fold (5 experts + calibrators + mixture + OOD): {1e6 * best_core / n:.0f} us/interaction; "
-          f"GNB alone (assess + learn): {1e6 * best_gnb / n:.0f} us/interaction; ratio {best_core / best_gnb:.1f}x")
-
-
-def eval_10k():
-    from imrisk.producers.reallike import reallike_stream, write_csv
-    import subprocess
-    with tempfile.TemporaryDirectory() as d:
-        f = os.path.join(d, "r.csv")
-        write_csv(f, reallike_stream(10_000, 0))
-        t0 = time.perf_counter()
-        c0 = os.times()
-        r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "eval", "--data", f, "--json"], capture_output=True, text=True)
-        dt = time.perf_counter() - t0
-        c1 = os.times()
-        user = (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
-        assert r.returncode == 0, r.stderr
-        print(f"  imrisk eval on 10 000 rows (process start to exit): {dt:.2f} s = {dt / 5:.2f} x the 5 s budget; "
-              f"the eval process used {user:.2f} s of CPU meanwhile (machine load shows as the gap)")
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m imrisk.ops.bench.bench_experts")
     p.add_argument("--quick", action="store_true")
@@ -137,9 +93,9 @@ def main(argv=None) -> int:
     real_like(seeds, rates)
     print("aggregations (same streams):")
     aggregations([(0, 0.15), (1, 0.6)] if a.quick else [(s, r) for r in rates for s in range(2)])
-    print("cost:")
-    cost()
-    eval_10k()
+    print("cost (imrisk bench eval):")
+    from imrisk.ops.bench.bench_eval import measure, render
+    print(render(measure(10_000, 1 if a.quick else 3)))
     return 0
 
 
