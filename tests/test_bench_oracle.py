@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from imrisk.ops.bench.bench_oracle import main, oracle_figures, skill_streams
+from imrisk.ops.bench.bench_oracle import main, oracle_figures, paired_skill, skill_streams
 from imrisk.schemas.vocabulary import S_EQ8
 
 
@@ -49,3 +49,32 @@ def test_main_reuses_simulations_from_a_file(tmp_path):
     assert main(["--from", str(src), "--out", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["M"] == 400 and d["R"] == 2 and len(d["skill"]) == 6 and 0 < d["oracle_brier"] < d["constant_brier"]
+
+
+def test_paired_skill_is_one_for_the_truth_and_zero_for_the_constant():
+    """Scored on every outcome of each σ against the unbiased oracle on the same σ: the true
+    P(success | σ) captures all the skill (its interval covers 1), the constant none (exactly)."""
+    _, p, outcomes = _known(M=4000)
+    s = float(outcomes.mean())
+    sk, lo, hi = paired_skill(p, outcomes, s)
+    assert lo <= 1.0 <= hi and abs(sk - 1.0) < 0.1, (sk, lo, hi)
+    assert paired_skill(np.full(len(p), s), outcomes, s)[0] == 0.0
+    half = np.clip(0.5 * (p + s), 0, 1)  # halfway to the constant: a quarter of the squared error is left
+    sk_half, lo, hi = paired_skill(half, outcomes, s)
+    assert lo <= 0.75 <= hi, (sk_half, lo, hi)
+
+
+def test_main_pools_the_simulations_of_several_files(tmp_path):
+    files = []
+    for seed in (1, 2):
+        sigma, _, outcomes = _known(M=300, seed=seed)
+        f = tmp_path / f"sims{seed}.json"
+        f.write_text(json.dumps({"sigma": sigma.tolist(), "outcomes": outcomes.astype(int).tolist(), "seconds": 2.0}))
+        files.append(str(f))
+    out = tmp_path / "oracle.json"
+    assert main(["--from", *files, "--out", str(out), "--results", str(tmp_path / "res")]) == 0
+    d = json.loads(out.read_text())
+    assert d["M"] == 600 and d["seconds"] == 4.0
+    assert all("skill_published_paired_ci95" in r for r in d["skill"])
+    assert (tmp_path / "res" / "oracle.png").stat().st_size > 0
+    assert "| seed | start |" in (tmp_path / "res" / "oracle.md").read_text()

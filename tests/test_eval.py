@@ -36,6 +36,8 @@ def _cli(*args):
     return [sys.executable, "-m", "imrisk.ops.cli", *args]
 
 
+@pytest.mark.slow  # two CLI runs over 3000 rows, then report and sql on the store: ~12 s
+@pytest.mark.integration
 def test_the_readme_eval_commands_run_and_their_claims_hold(tmp_path):
     cmds = _readme_eval_commands()
     assert len(cmds) == 2 and "reallike" in cmds[0] and " eval " in cmds[1]

@@ -23,8 +23,15 @@ In Dataset 1 the true pose is fixed, so σ is all a predictor can know: the Baye
    **warm** first learns an earlier 1000-interaction campaign on the same model key (other
    σ of the set). Skill is against the bench oracle (the Brier figures of step 2, as
    ``imrisk report --oracle`` computes it), with the range its 95 % interval allows, and
-   against the unbiased oracle estimate on the stream's own σ (noisier with R = 2). The published probability and the
-   paper's GNB side by side.
+   against the unbiased oracle estimate on the stream's own σ (noisier with R = 2), and
+   *paired* (:func:`paired_skill`): every outcome of each scored σ against the constant
+   and the unbiased oracle on that same σ, with a bootstrap interval over σ. The
+   published probability and the paper's GNB side by side.
+
+Sampling noise, honestly: with 900 scored outcomes the skill of one stream is uncertain by
+about ±0.2 (the denominator Brier_const − Brier_oracle is ~0.04 on this simulator), and
+the bench oracle's own 95 % interval moves the bench figure by as much again; pooling
+``--from`` runs narrows the latter. ``--results DIR`` writes ``oracle.md`` and ``oracle.png``.
 
 ``--quick``: M = 300, R = 2 (600 simulations, a few minutes on 2 cores); the streams
 then have 250 interactions; full: M = 2000, R = 2 (4000 simulations, ~10-20 min).
@@ -112,6 +119,30 @@ def oracle_figures(outcomes: np.ndarray, B: int = 2000, seed: int = 0) -> dict:
             "oracle_accuracy_bounds": [acc_lo, acc_hi], "majority_accuracy": float(max(s, 1 - s))}
 
 
+def paired_skill(p: np.ndarray, Y: np.ndarray, c: float, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Skill of predictions ``p`` (one per σ) scored on every outcome of their σ ``Y`` (n, R),
+    against the constant ``c`` and the unbiased oracle on the *same* σ and outcomes::
+
+        skill = 1 - Σ_i (B_i - O_i) / Σ_i (C_i - O_i)
+
+    ``B_i``/``C_i``: mean Brier of ``p_i``/``c`` over σ_i's R outcomes; ``O_i = k(R-k)/(R(R-1))``.
+    Each term is unbiased given σ_i: ``E[B_i - O_i] = (p_i - π_i)^2``, ``E[C_i - O_i] = (c - π_i)^2``
+    (π_i the true P(success | σ_i); p_i must not depend on the outcomes it is scored on:
+    prequential predictions are made before their outcome is learned, and the other outcomes
+    are never learned). Pairing on σ removes the spread of π(1-π) between the stream and the
+    bench's σ, which dominates the difference of two independent Brier figures. Returns
+    (skill, and its 95 % percentile bootstrap interval over σ)."""
+    Y = np.asarray(Y, dtype=float)
+    R = Y.shape[1]
+    k = Y.sum(axis=1)
+    O = k * (R - k) / (R * (R - 1))
+    Bi = ((np.asarray(p, dtype=float)[:, None] - Y) ** 2).mean(axis=1) - O
+    Ci = ((c - Y) ** 2).mean(axis=1) - O
+    idx = np.random.default_rng(seed).integers(0, len(Bi), (B, len(Bi)))
+    boot = 1.0 - Bi[idx].sum(axis=1) / Ci[idx].sum(axis=1)
+    return float(1.0 - Bi.sum() / Ci.sum()), float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
+
+
 def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int, seeds=(0, 1, 2),
                   discard: int = 100) -> list[dict]:
     """Cold and warm prequential runs of the real PredictorCore on streams from the pairs."""
@@ -145,6 +176,9 @@ def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int
                 row[f"skill_{name}"] = (bc - b) / (bc - b_oracle)
                 row[f"skill_{name}_ci95"] = [(bc - b) / (bc - lo), (bc - b) / (bc - hi) if bc > hi else None]
                 row[f"skill_{name}_stream"] = (bc - b) / (bc - b_stream)
+                sk, plo, phi = paired_skill(p, outcomes[idx][discard:], figures["success"], seed=seed)
+                row[f"skill_{name}_paired"] = sk
+                row[f"skill_{name}_paired_ci95"] = [plo, phi]
             rows.append(row)
     return rows
 
@@ -157,13 +191,20 @@ def main(argv=None) -> int:
     p.add_argument("--procs", type=int, default=2)
     p.add_argument("--seed", type=int, default=2024)
     p.add_argument("--out", default=os.environ.get("IMRISK_ORACLE_OUT", "bench-oracle.json"))
-    p.add_argument("--from", dest="from_file", default=None, help="reuse the simulations of an earlier --out")
+    p.add_argument("--from", dest="from_files", nargs="+", default=None, metavar="FILE",
+                   help="reuse the simulations of earlier --out files (several: their σ are pooled; same R)")
+    p.add_argument("--results", default=None, metavar="DIR",
+                   help="also write DIR/oracle.md (the table) and DIR/oracle.png (skill per seed with intervals)")
     a = p.parse_args(argv)
     if a.R < 2:
         p.error("--R must be >= 2 (the unbiased estimate needs two outcomes per σ)")
-    if a.from_file:
-        d = json.loads(Path(a.from_file).read_text())
-        sim = {"sigma": np.array(d["sigma"]), "outcomes": np.array(d["outcomes"], dtype=bool), "seconds": d["seconds"]}
+    if a.from_files:
+        parts = [json.loads(Path(f).read_text()) for f in a.from_files]
+        outs = [np.array(d["outcomes"], dtype=bool) for d in parts]
+        if len({o.shape[1] for o in outs}) != 1:
+            p.error(f"--from files have different R: {[o.shape[1] for o in outs]}")
+        sim = {"sigma": np.vstack([np.array(d["sigma"]) for d in parts]), "outcomes": np.vstack(outs),
+               "seconds": float(sum(d["seconds"] for d in parts))}
     else:
         M = a.M or (300 if a.quick else 2000)
         sim = simulate(M, a.R, a.seed, a.procs)
@@ -182,20 +223,89 @@ def main(argv=None) -> int:
     print(f"skill captured over interactions {min(100, n // 10) + 1}-{n} (published | paper's GNB):")
     print("  (skill against the bench oracle, as `imrisk report --oracle` computes it; in brackets the range over the "
           "oracle Brier's 95 % interval; 'stream': against the unbiased oracle estimate on the stream's own σ)")
+    print("  ('paired': scored on both outcomes of each σ against the constant and the unbiased oracle on the same "
+          "σ, with its 95 % bootstrap interval over σ)")
     for r in rows:
-        ci = r["skill_published_ci95"]
+        ci, pc = r["skill_published_ci95"], r["skill_published_paired_ci95"]
         print(f"  seed {r['seed']} {r['mode']:<4}: {r['skill_published']:+.3f} [{ci[0]:+.2f}, "
               f"{'–' if ci[1] is None else format(ci[1], '+.2f')}] | {r['skill_gnb']:+.3f}   "
               f"stream {r['skill_published_stream']:+.3f} | {r['skill_gnb_stream']:+.3f}   "
+              f"paired {r['skill_published_paired']:+.3f} [{pc[0]:+.2f}, {pc[1]:+.2f}] | {r['skill_gnb_paired']:+.3f}   "
               f"(Brier {r['brier_published']:.4f} | {r['brier_gnb']:.4f})")
     for mode in ("cold", "warm"):
         s = [r["skill_published"] for r in rows if r["mode"] == mode]
         g = [r["skill_gnb"] for r in rows if r["mode"] == mode]
         ss = [r["skill_published_stream"] for r in rows if r["mode"] == mode]
-        print(f"  {mode}: published {min(s):.3f}-{max(s):.3f} (stream {min(ss):.3f}-{max(ss):.3f}), "
-              f"GNB {min(g):.3f}-{max(g):.3f} (ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
+        sp = [r["skill_published_paired"] for r in rows if r["mode"] == mode]
+        print(f"  {mode}: published {min(s):.3f}-{max(s):.3f} (stream {min(ss):.3f}-{max(ss):.3f}, paired "
+              f"{min(sp):.3f}-{max(sp):.3f}), GNB {min(g):.3f}-{max(g):.3f} "
+              f"(ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
     print(f"wrote {a.out}")
+    if a.results:
+        d = Path(a.results)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "oracle.md").write_text(table(out, rows))
+        plot(out, rows, d / "oracle.png")
+        print(f"wrote {d / 'oracle.md'}, {d / 'oracle.png'}")
     return 0
+
+
+BARS = {"cold": 0.7, "warm": 0.85}  # issue #14's targets over interactions 101-1000
+
+
+def table(fig: dict, rows: list[dict]) -> str:
+    """The skill table (markdown) of one run of this bench."""
+    f = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
+    lo, hi = fig["oracle_brier_ci95"]
+    lines = ["# imrisk bench oracle", "",
+             f"{fig['M']} σ by eq. 8 × {fig['R']} offsets ({fig['sims']} simulations): success {fig['success']:.3f}, "
+             f"constant Brier {fig['constant_brier']:.4f}, oracle Brier {fig['oracle_brier']:.4f} [{lo:.4f}, {hi:.4f}]; "
+             f"oracle accuracy in [{fig['oracle_accuracy_bounds'][0]:.3f}, {fig['oracle_accuracy_bounds'][1]:.3f}] "
+             f"(majority {fig['majority_accuracy']:.3f}).", "",
+             f"Skill captured over interactions {rows[0]['interactions'] // 10 + 1}-{rows[0]['interactions']} "
+             f"(bars: cold >= {BARS['cold']}, warm >= {BARS['warm']}). *bench*: against the bench oracle, as "
+             "`imrisk report --oracle` computes it, with the range the oracle Brier's 95 % interval allows; "
+             "*paired*: scored on both outcomes of each σ against the constant and the unbiased oracle on the same σ, "
+             "95 % bootstrap interval over σ.", "",
+             "| seed | start | published (bench) | range | published (paired) | 95 % | GNB (bench) | GNB (paired) | Brier published / GNB |",
+             "|---:|---|---:|---|---:|---|---:|---:|---|"]
+    for r in rows:
+        ci, pc = r["skill_published_ci95"], r["skill_published_paired_ci95"]
+        lines.append(f"| {r['seed']} | {r['mode']} | {r['skill_published']:.3f} | [{f(ci[0])}, {f(ci[1])}] | "
+                     f"{r['skill_published_paired']:.3f} | [{f(pc[0])}, {f(pc[1])}] | {r['skill_gnb']:.3f} | "
+                     f"{r['skill_gnb_paired']:.3f} | {r['brier_published']:.4f} / {r['brier_gnb']:.4f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(fig: dict, rows: list[dict], path: Path) -> None:
+    """Skill per seed, cold and warm, published beside the paper's GNB, with both intervals and the bars."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig_, axes = plt.subplots(1, 2, figsize=(10, 4.4), sharey=True)
+    for ax, mode in zip(axes, ("cold", "warm")):
+        rs = [r for r in rows if r["mode"] == mode]
+        x = np.arange(len(rs))
+        for dx, name, color in ((-0.2, "published", "tab:blue"), (0.2, "gnb", "tab:gray")):
+            for k, (key, marker) in enumerate(((f"skill_{name}", "o"), (f"skill_{name}_paired", "s"))):
+                v = np.array([r[key] for r in rs])
+                ci = [r.get(f"{key}_ci95") for r in rs]
+                lo = np.array([v[i] - (c[0] if c and c[0] is not None else v[i]) for i, c in enumerate(ci)])
+                hi = np.array([(c[1] if c and c[1] is not None else v[i]) - v[i] for i, c in enumerate(ci)])
+                ax.errorbar(x + dx + 0.1 * k - 0.05, v, yerr=[lo, hi], fmt=marker, color=color, capsize=3,
+                            label=f"{'published' if name == 'published' else 'paper GNB'} ({'bench' if k == 0 else 'paired'})")
+        ax.axhline(BARS[mode], color="tab:red", ls="--", lw=1, label=f"bar {BARS[mode]}")
+        ax.axhline(1.0, color="k", lw=0.5)
+        ax.set_xticks(x, [f"seed {r['seed']}" for r in rs])
+        ax.set_title(f"{mode} start")
+        ax.set_ylabel("skill captured (interactions 101-1000)")
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig_.legend(handles, labels, loc="lower center", ncol=5, fontsize=8, frameon=False)
+    fig_.suptitle(f"σ-only skill on the simulator: oracle Brier {fig['oracle_brier']:.4f}, constant "
+                  f"{fig['constant_brier']:.4f} ({fig['M']} σ × {fig['R']})", fontsize=10)
+    fig_.tight_layout(rect=(0, 0.07, 1, 1))
+    fig_.savefig(path, dpi=110)
+    plt.close(fig_)
 
 
 if __name__ == "__main__":
