@@ -142,21 +142,25 @@ class Standardizer:
     def add(self, x: Sequence[float]) -> None:
         self.n += 1
         n = self.n
+        mean, m2 = self.mean, self.m2
         for k in range(self.d):
-            delta = x[k] - self.mean[k]
-            self.mean[k] += delta / n
-            self.m2[k] += delta * (x[k] - self.mean[k])
+            xk = x[k]
+            delta = xk - mean[k]
+            mk = mean[k] = mean[k] + delta / n
+            m2[k] += delta * (xk - mk)
 
     def transform(self, x: Sequence[float]) -> list[float]:
-        if self.n < 2:
+        n1 = self.n - 1
+        if n1 < 1:
             return [0.0] * self.d
+        mean, m2, sqrt = self.mean, self.m2, math.sqrt
         out = []
         for k in range(self.d):
-            var = self.m2[k] / (self.n - 1)
+            var = m2[k] / n1
             if not var > 1e-24:
                 out.append(0.0)
                 continue
-            z = (x[k] - self.mean[k]) / math.sqrt(var)
+            z = (x[k] - mean[k]) / sqrt(var)
             out.append(Z_CLIP if z > Z_CLIP else (-Z_CLIP if z < -Z_CLIP else z))
         return out
 
