@@ -92,7 +92,8 @@ def simulate(M: int, R: int, seed: int = 2024, procs: int = 2) -> dict:
     if bar:
         bar.close()
     outcomes = np.array([row for part in results for row in part], dtype=bool)
-    return {"sigma": sigma, "outcomes": outcomes, "seconds": time.perf_counter() - t0}
+    from imrisk.producers.tasks import CONFIG_KEY
+    return {"sigma": sigma, "outcomes": outcomes, "seconds": time.perf_counter() - t0, "config": CONFIG_KEY}
 
 
 def oracle_figures(outcomes: np.ndarray, B: int = 2000, seed: int = 0) -> dict:
@@ -203,15 +204,18 @@ def main(argv=None) -> int:
         outs = [np.array(d["outcomes"], dtype=bool) for d in parts]
         if len({o.shape[1] for o in outs}) != 1:
             p.error(f"--from files have different R: {[o.shape[1] for o in outs]}")
+        configs = sorted({str(d.get("config", "unrecorded")) for d in parts})
+        if len(configs) != 1:
+            p.error(f"--from files were simulated on different configurations: {configs}")
         sim = {"sigma": np.vstack([np.array(d["sigma"]) for d in parts]), "outcomes": np.vstack(outs),
-               "seconds": float(sum(d["seconds"] for d in parts))}
+               "seconds": float(sum(d["seconds"] for d in parts)), "config": configs[0]}
     else:
         M = a.M or (300 if a.quick else 2000)
         sim = simulate(M, a.R, a.seed, a.procs)
     fig = oracle_figures(sim["outcomes"])
     n = min(1000, sim["outcomes"].shape[0] // 2)
     rows = skill_streams(sim["sigma"], sim["outcomes"], fig, n, discard=min(100, n // 10))
-    out = {**fig, "seconds": sim["seconds"], "sims": int(sim["outcomes"].size), "seed": a.seed,
+    out = {**fig, "seconds": sim["seconds"], "sims": int(sim["outcomes"].size), "seed": a.seed, "config": sim["config"],
            "skill": rows, "sigma": sim["sigma"].tolist(), "outcomes": sim["outcomes"].astype(int).tolist()}
     Path(a.out).write_text(json.dumps(out))
     lo, hi = fig["oracle_accuracy_bounds"]
@@ -258,6 +262,7 @@ def table(fig: dict, rows: list[dict]) -> str:
     f = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
     lo, hi = fig["oracle_brier_ci95"]
     lines = ["# imrisk bench oracle", "",
+             f"Configuration `{fig.get('config', 'unrecorded')}`. "
              f"{fig['M']} σ by eq. 8 × {fig['R']} offsets ({fig['sims']} simulations): success {fig['success']:.3f}, "
              f"constant Brier {fig['constant_brier']:.4f}, oracle Brier {fig['oracle_brier']:.4f} [{lo:.4f}, {hi:.4f}]; "
              f"oracle accuracy in [{fig['oracle_accuracy_bounds'][0]:.3f}, {fig['oracle_accuracy_bounds'][1]:.3f}] "
@@ -294,14 +299,14 @@ def plot(fig: dict, rows: list[dict], path: Path) -> None:
                 hi = np.array([(c[1] if c and c[1] is not None else v[i]) - v[i] for i, c in enumerate(ci)])
                 ax.errorbar(x + dx + 0.1 * k - 0.05, v, yerr=[lo, hi], fmt=marker, color=color, capsize=3,
                             label=f"{'published' if name == 'published' else 'paper GNB'} ({'bench' if k == 0 else 'paired'})")
-        ax.axhline(BARS[mode], color="tab:red", ls="--", lw=1, label=f"bar {BARS[mode]}")
+        ax.axhline(BARS[mode], color="tab:red", ls="--", lw=1, label="issue #14 bar (cold 0.7, warm 0.85)")
         ax.axhline(1.0, color="k", lw=0.5)
         ax.set_xticks(x, [f"seed {r['seed']}" for r in rs])
         ax.set_title(f"{mode} start")
         ax.set_ylabel("skill captured (interactions 101-1000)")
     handles, labels = axes[1].get_legend_handles_labels()
     fig_.legend(handles, labels, loc="lower center", ncol=5, fontsize=8, frameon=False)
-    fig_.suptitle(f"σ-only skill on the simulator: oracle Brier {fig['oracle_brier']:.4f}, constant "
+    fig_.suptitle(f"σ-only skill on the simulator ({fig.get('config', 'unrecorded')}): oracle Brier {fig['oracle_brier']:.4f}, constant "
                   f"{fig['constant_brier']:.4f} ({fig['M']} σ × {fig['R']})", fontsize=10)
     fig_.tight_layout(rect=(0, 0.07, 1, 1))
     fig_.savefig(path, dpi=110)
