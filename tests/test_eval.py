@@ -73,6 +73,7 @@ def test_the_readme_eval_commands_run_and_their_claims_hold(tmp_path):
     assert (tmp_path / "rep" / "report.md").is_file()
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_json_output_has_every_model_and_interval(tmp_path):
     f = tmp_path / "d.parquet"
     s = reallike_stream(400, 3)
@@ -90,21 +91,39 @@ def test_json_output_has_every_model_and_interval(tmp_path):
             assert lo <= hi
 
 
-@pytest.mark.parametrize("mutate,field,reason", [
+BAD_FILES = [
     (lambda t: t.set_column(2, "sigma_z_m", pa.array([-0.1] + [0.01] * 9)), "sigma_z_m", "negative_sigma"),
     (lambda t: t.set_column(0, "sigma_x_m", pa.array([0.01] * 4 + [float("nan")] + [0.01] * 5)), "sigma_x_m", "non_finite"),
     (lambda t: t.drop_columns(["sigma_yaw_rad"]), "sigma_yaw_rad", "missing_field"),
     (lambda t: t.set_column(6, "success", pa.array(["yes", "maybe"] + ["no"] * 8)), "success", "wrong_type"),
-])
-def test_bad_files_get_a_typed_error_naming_the_column(tmp_path, mutate, field, reason):
+]
+
+
+def _bad_file(tmp_path, mutate):
     t = pa.table({**{n: [0.01] * 10 for n in SIGMA_NAMES}, "success": [True, False] * 5})
     f = tmp_path / "bad.csv"
     pcsv.write_csv(mutate(t), f)
-    out = _run(_cli("eval", "--data", str(f)), tmp_path)
+    return f
+
+
+@pytest.mark.parametrize("mutate,field,reason", BAD_FILES)
+def test_bad_files_get_a_typed_error_naming_the_column(tmp_path, mutate, field, reason):
+    from imrisk.ops.cmd_eval import read_data
+    from imrisk.schemas.errors import ImriskError
+    with pytest.raises(ImriskError) as exc:
+        read_data(_bad_file(tmp_path, mutate))
+    assert exc.value.field == field and exc.value.reason == reason and field in str(exc.value)
+
+
+@pytest.mark.integration  # starts imrisk processes
+@pytest.mark.parametrize("mutate,field,reason", BAD_FILES[:1] + BAD_FILES[-1:])
+def test_the_cli_exits_2_with_the_typed_error(tmp_path, mutate, field, reason):
+    out = _run(_cli("eval", "--data", str(_bad_file(tmp_path, mutate))), tmp_path)
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert field in out.stderr and reason in out.stderr
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_a_missing_file_is_a_config_error(tmp_path):
     out = _run(_cli("eval", "--data", str(tmp_path / "nope.csv")), tmp_path)
     assert out.returncode == 2 and "--data" in out.stderr
