@@ -46,10 +46,8 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from imrisk.consumers.core.experts import (
-    EXPERT_NAMES, BayesLogit, expert_from_state, logit, make_experts, sigmoid,
+    EXPERT_NAMES, BayesLogit, expert_from_state, kalman_gains, logit, make_experts, probit_predictive,
 )
-
-_PI_8 = math.pi / 8.0
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 
 __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
@@ -94,16 +92,12 @@ class BayesPlatt:
 
     def calibrate(self, p: float) -> float:
         _, a, v, _, _ = self._moments(p)
-        return _clip(sigmoid(a / math.sqrt(1.0 + _PI_8 * v)))
+        return _clip(probit_predictive(a, v))
 
     def learn(self, p: float, y: bool) -> None:
         _, a, v, u0, u1 = self._moments(p)
         self._last = None
-        q = sigmoid(a)
-        h = q * (1.0 - q)
-        denom = 1.0 + h * v
-        g = ((1.0 if y else 0.0) - q) / denom
-        c = h / denom
+        g, c = kalman_gains(a, v, y)
         post = self.post
         m0, m1 = post.m
         post.m = [m0 + u0 * g, m1 + u1 * g]

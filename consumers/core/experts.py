@@ -57,7 +57,7 @@ from imrisk.schemas.events import EXPERT_NAMES
 
 __all__ = [
     "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
-    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit",
+    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit", "probit_predictive", "kalman_gains",
 ]
 
 LOG_FLOOR = 1e-6
@@ -178,6 +178,20 @@ class Standardizer:
         return s
 
 
+def probit_predictive(a: float, v: float) -> float:
+    """MacKay's (1992) predictive of a logistic model with ``phi . w ~ N(a, v)``."""
+    return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
+
+
+def kalman_gains(a: float, v: float, y: bool) -> tuple[float, float]:
+    """The scalars of one Spiegelhalter & Lauritzen step at ``phi . m = a``, ``phi^T S phi = v``:
+    ``(g, c)`` with ``m <- m + g u`` and ``S <- S - c u u^T`` (``u = S phi``)."""
+    p = sigmoid(a)
+    h = p * (1.0 - p)
+    denom = 1.0 + h * v
+    return ((1.0 if y else 0.0) - p) / denom, h / denom
+
+
 class BayesLogit:
     """Bayesian logistic regression, one outcome at a time (features already built).
 
@@ -212,7 +226,7 @@ class BayesLogit:
     def predict(self, phi: Sequence[float]) -> float:
         a, v, u = self._moments(phi)
         self._last = (list(phi), a, v, u)  # a learn on the same phi reuses them (same numbers)
-        return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
+        return probit_predictive(a, v)
 
     def learn(self, phi: Sequence[float], y: bool) -> None:
         last = self._last
@@ -221,11 +235,7 @@ class BayesLogit:
         else:
             a, v, u = self._moments(phi)
         self._last = None
-        p = sigmoid(a)
-        h = p * (1.0 - p)
-        denom = 1.0 + h * v
-        g = ((1.0 if y else 0.0) - p) / denom
-        c = h / denom
+        g, c = kalman_gains(a, v, y)
         self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
         self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
         self.n += 1
