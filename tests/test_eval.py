@@ -127,3 +127,13 @@ def test_the_cli_exits_2_with_the_typed_error(tmp_path, mutate, field, reason):
 def test_a_missing_file_is_a_config_error(tmp_path):
     out = _run(_cli("eval", "--data", str(tmp_path / "nope.csv")), tmp_path)
     assert out.returncode == 2 and "--data" in out.stderr
+
+
+@pytest.mark.integration  # starts imrisk eval
+def test_bench_eval_times_the_fold_beside_the_gnb_alone(tmp_path, capsys):
+    from imrisk.ops.bench.bench_eval import main as bench_eval
+    out = tmp_path / "eval.md"
+    assert bench_eval(["--rows", "300", "--quick", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "GNB alone (assess + learn)" in text and "x the 5 s budget" in text and "load average" in text
+    assert text.strip() in out.read_text()

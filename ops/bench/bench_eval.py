@@ -107,11 +107,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="--repeat 1")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, metavar="FILE", help="also write the figures to FILE (markdown)")
     a = p.parse_args(argv)
     if a.rows < 100 or a.repeat < 1:
         p.error("--rows >= 100 and --repeat >= 1")
     r = measure(a.rows, 1 if a.quick else a.repeat)
     print(json.dumps(r) if a.json else render(r))
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(f"# imrisk bench eval\n\n```\n{render(r)}\n```\n")
     return 0
 
 
