@@ -2,8 +2,9 @@
 
 The speed work on the fold (issue #14: ``imrisk eval`` on 10k rows in < 5 s) must not
 move a single published bit. ``tests/golden_predictions.json`` holds, per stream, the
-SHA-256 of every Prediction field (floats as ``float.hex``; the envelope's wall-clock
-``t_ns`` left out) per block of 250 interactions, recorded from main at 6c731ed before any
+SHA-256 of every Prediction field it names (floats as ``float.hex``; the envelope's
+wall-clock ``t_ns`` left out; fields added to the schema later are not held) per block of
+250 interactions, recorded from main at 6c731ed before any
 change. The streams cover what the fast paths touch: correlated log-normal sigma with
 exact zeros (the log floor), eq.-8 sigma with a burst of the paper's Dataset 2 (tight,
 biased: both OOD tests and the conformal withheld references), two model keys
@@ -28,18 +29,21 @@ GOLDEN = Path(__file__).with_name("golden_predictions.json")
 BLOCK = 250
 
 
-def _rows(pred) -> str:
+def _fields() -> list[str]:
+    from imrisk.schemas import Prediction
+    return [f.name for f in dataclasses.fields(Prediction) if f.name != "t_ns"]
+
+
+def _rows(pred, fields) -> str:
     out = []
-    for f in dataclasses.fields(pred):
-        if f.name == "t_ns":
-            continue
-        v = getattr(pred, f.name)
-        out.append(f"{f.name}={v.hex() if isinstance(v, float) else repr(v)}")
+    for name in fields:
+        v = getattr(pred, name)
+        out.append(f"{name}={v.hex() if isinstance(v, float) else repr(v)}")
     return ";".join(out)
 
 
-def _digests(preds) -> list[str]:
-    return [hashlib.sha256("\n".join(_rows(p) for p in preds[i:i + BLOCK]).encode()).hexdigest()
+def _digests(preds, fields) -> list[str]:
+    return [hashlib.sha256("\n".join(_rows(p, fields) for p in preds[i:i + BLOCK]).encode()).hexdigest()
             for i in range(0, len(preds), BLOCK)]
 
 
@@ -89,8 +93,9 @@ def folded():
 @pytest.mark.parametrize("name", ["reallike_mixture", "eq8_dataset2", "two_keys", "reallike_fixed_share",
                                   "reallike_stack", "warm_start"])
 def test_every_prediction_field_is_bit_identical_to_the_recorded_run(folded, name):
-    golden = json.loads(GOLDEN.read_text())[name]
-    got = _digests(folded[name])
+    recorded = json.loads(GOLDEN.read_text())
+    golden = recorded[name]
+    got = _digests(folded[name], recorded["fields"])  # the fields recorded: a field added later is not held
     assert len(folded[name]) == golden["n"]
     bad = [i * BLOCK + 1 for i, (g, w) in enumerate(zip(got, golden["sha256"])) if g != w]
     assert not bad, f"{name}: predictions differ in the blocks starting at interactions {bad}"
@@ -107,7 +112,9 @@ def test_the_golden_streams_exercise_the_paths_they_claim(folded):
 if __name__ == "__main__":  # pragma: no cover
     if sys.argv[1:] != ["--write"]:
         raise SystemExit("usage: python tests/test_predictor_golden.py --write")
-    GOLDEN.write_text(json.dumps({k: {"n": len(v), "sha256": _digests(v)} for k, v in streams().items()}, indent=1) + "\n")
+    fields = _fields()
+    GOLDEN.write_text(json.dumps({"fields": fields, **{k: {"n": len(v), "sha256": _digests(v, fields)}
+                                                       for k, v in streams().items()}}, indent=1) + "\n")
     print(f"wrote {GOLDEN}")
 
 
