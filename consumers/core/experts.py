@@ -510,7 +510,7 @@ class TwinExpert:
 
     @staticmethod
     def _raw(xs: list[float]) -> list[float]:
-        return list(xs) + _log_features(xs)
+        return list(xs) + list(_log_features(xs))
 
     def _phi(self, xs: list[float]) -> list[float]:
         return self.scaler.transform(self._raw(xs)) + [1.0]
