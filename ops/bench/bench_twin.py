@@ -251,7 +251,7 @@ def main(argv=None) -> int:
             "procs": sim["procs"]}
     if sim.get("wall_s") is None:
         cost["wall_s"] = float("nan")
-    discard = min(100, len(rows) // 10)
+    discard = 100 if len(rows) >= 200 else len(rows) // 10  # the paper's evaluation set: 101-N
     oracle_label = a.oracle
     if oracle is None and all("twin_outcomes" in r for r in rows):
         # `bench oracle`'s own estimator on this run's twins: M = N sigma by eq. 8, R = K offsets each
