@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", required=True, metavar="ID", help="mission id (a key chunk: [A-Za-z0-9._-]{1,64})")
     p.add_argument("--object", default="brass_pump_flange_v1", help="object key (default brass_pump_flange_v1)")
     p.add_argument("--task", default="pick_place_x20cm_rz90", help="task key (default pick_place_x20cm_rz90)")
-    p.add_argument("--config-key", default="panda-pybullet-v2", help="configuration key of the model (default panda-pybullet-v2)")
+    p.add_argument("--config-key", default="panda-pybullet-v3", help="configuration key of the model (default panda-pybullet-v3)")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--outcome-topic", default=None, help="std_msgs/msg/Bool topic in the same bag (k-th Bool = k-th pose)")
     out.add_argument("--outcomes-csv", default=None, metavar="FILE", help="CSV interaction_id,success,failure_mode")

@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--namespace", default="/", help="ROS namespace (default /)")
     p.add_argument("--object", default="brass_pump_flange_v1", help="object key (default brass_pump_flange_v1)")
     p.add_argument("--task", default="pick_place_x20cm_rz90", help="task key (default pick_place_x20cm_rz90)")
-    p.add_argument("--config", default="panda-pybullet-v2", help="configuration key (default panda-pybullet-v2)")
+    p.add_argument("--config", default="panda-pybullet-v3", help="configuration key (default panda-pybullet-v3)")
     p.add_argument("--source", default=None, help="source id of the detections (default ros-bridge-<random>)")
     p.add_argument("--first-interaction", type=int, default=1, help="interaction id of the first pose (default 1)")
     p.add_argument("--predictor", action="store_true", help="also run the online predictor in this process")

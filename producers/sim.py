@@ -6,12 +6,14 @@ One interaction (:meth:`Simulator.run`)
     0. reset (deterministic, see :meth:`World.reset`): part at the true pose, arm
        *teleported* to the pre-grasp pose 8 cm above the estimated grasp (the
        free-space approach is not simulated), fingers open to ``open_width_m`` (8 cm);
-    1. guarded descent to the grasp pose (0.30 s); the descent stops when the
-       robot pushes on the ground or the part with more than ``stop_force_n``
-       (20 N) - a collision reflex, since physics alone lets fingers dig into the
+    1. guarded descent to the grasp pose (``descend_s`` 0.60 s); the descent stops
+       when the robot pushes on the ground or the part with more than ``stop_force_n``
+       (20 N) averaged over one control period (the impulse of the period / its
+       length) - a collision reflex, since physics alone lets fingers dig into the
        ground with hundreds of newtons;
-    2. close the fingers (position control to 0 with ``grip_force_n`` 40 N per
-       finger, gear-coupled), until they stop moving (<= 0.5 s);
+    2. close the fingers at ``finger_speed_m_s`` (0.05 m/s per finger, the Franka
+       Hand's speed: the position target ramps every control tick; ``grip_force_n``
+       40 N per finger, gear-coupled), until they stop moving (<= 0.9 s);
     3. lift 10 cm (0.35 s); **lift check**: both fingers touch the part and the
        part rose >= 5 cm, else ``missed_grasp`` (the gripper opens, the arm stays,
        the part settles, end);
@@ -19,7 +21,7 @@ One interaction (:meth:`Simulator.run`)
        (0.70 s) and guarded lowering (0.35 s; stops on > 20 N part-ground or
        robot-ground force); **drop check** during both: no finger touches the part
        for 3 consecutive control ticks (≈ 50 ms) -> ``dropped``;
-    5. open (0.20 s), retreat 8 cm along the hand axis (0.25 s), settle: until the
+    5. open at the same finger speed (0.20 s), retreat 8 cm along the hand axis (0.25 s), settle: until the
        part moves < 2 mm/s and < 0.02 rad/s for 3 consecutive ticks (max 1.0 s);
     6. read the part's end pose (its base pose = part frame, CoM origin), f_a.
 
@@ -31,6 +33,15 @@ Motion: joint targets are interpolated linearly in joint space between iterated-
 way-points with a smoothstep time profile; position control (the URDF's effort
 limits) is commanded at ``control_hz`` (60 Hz: every 4 physics steps at 1/240 s).  Paths are planned
 up-front from the estimate; guarded moves freeze at the measured joint positions.
+
+Time, not steps: every duration, rate and gain is set in seconds and converted with the
+step, so that ``-fine`` (dt/2) is the same robot stepped twice as often.  pybullet's
+position control is a per-step fraction (``positionGain`` kp: each step the motor aims to
+remove kp of the position error, a first-order lag of dt/kp); at the stock kp 0.1 the
+arm lagged 42 ms at dt 1/240 but 21 ms at 1/480, so v2's fine profile was a stiffer
+robot.  The gain is now ``dt / servo_time_constant_s`` (the same 0.1 at 1/240), and so is
+the finger gear constraint's ERP; the descent guard integrates the contact impulse over
+the control period instead of reading the force of the last physics step.
 
 Determinism: no randomness inside; every episode starts from a state that does not
 depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
@@ -126,7 +137,7 @@ class Simulator:
 
     LIFT_M = 0.10
     RETREAT_M = 0.08
-    CLOSE_MAX_S = 0.50
+    CLOSE_MAX_S = 0.90
     LIFT_S = 0.35
     TRANSPORT_S = 0.70
     LOWER_S = 0.35
@@ -147,8 +158,9 @@ class Simulator:
         self.grip_force_n = config.grip_force_n
         self.finger_open_m = 0.5 * config.open_width_m
         self.record_every = max(1, int(math.floor(1.0 / (config.trajectory_hz * self.dt) + 1e-9)))
+        kp = self.dt / config.servo_time_constant_s  # per-step gain of the same lag in seconds
         self.world = World(task.part, dt=self.dt, solver_iterations=config.solver_iterations,
-                           pad_width_m=config.pad_width_m)
+                           pad_width_m=config.pad_width_m, servo_kp=kp, gear_erp=kp)
         self.T_part_grasp = task.part.grasp_in_body(FINGER_TIP_TO_GRASP_TARGET_M)
         self._nominal = self._nominal_plan()
 
@@ -175,24 +187,53 @@ class Simulator:
         self._obj.append(self.world.part_pose())
 
     def _move(self, q_to, duration_s: float, guard=None, watch=None) -> bool:
-        """Interpolate the arm to ``q_to``; return False if ``guard()`` stopped it."""
+        """Interpolate the arm to ``q_to``; return False if the guard stopped it.
+
+        ``guard()`` reads contact forces (N, a tuple) after every physics step; the move
+        stops at a control tick when any of them, averaged over the control period just
+        past (the impulse a force sensor integrates over one reflex cycle, divided by the
+        period), exceeds ``stop_force_n``.
+        """
         w = self.world
         q_from = w.joint_state()[0][:7]
         q_to = np.asarray(q_to, dtype=float)
         n = max(1, int(round(duration_s / self.dt)))
+        ce = self.control_every
+        impulse = None
         for i in range(n):
-            if i % self.control_every == 0:
-                if guard is not None and i > 0 and guard():
+            if i % ce == 0:
+                if impulse is not None and max(impulse) / ce > self.stop_force_n:
                     w.command_arm(w.joint_state()[0][:7])
-                    for _ in range(self.control_every):
+                    for _ in range(ce):
                         self._step()
                     return False
+                impulse = None
                 if watch is not None and i > 0 and watch():
                     return True
-                s = _smoothstep(min(1.0, (i + self.control_every) / n))
+                s = _smoothstep(min(1.0, (i + ce) / n))
                 w.command_arm(q_from + s * (q_to - q_from))
             self._step()
+            if guard is not None:
+                f = guard()
+                impulse = f if impulse is None else tuple(a + b for a, b in zip(impulse, f))
         return True
+
+    def _fingers(self, target_m: float, max_s: float, stop_when_stalled: bool = False) -> None:
+        """Move both fingers towards ``target_m`` at ``finger_speed_m_s`` (the finger
+        target ramps at every control tick; position control with ``grip_force_n``), for
+        at most ``max_s``; with ``stop_when_stalled`` end once both fingers stopped
+        (blocked by the part, or closed) — checked from 0.05 s on."""
+        w = self.world
+        x0 = float(w.joint_state()[0][7:].mean())
+        ce, v = self.control_every, self.config.finger_speed_m_s
+        n, n_min = int(round(max_s / self.dt)), int(round(0.05 / self.dt))
+        for i in range(n):
+            if i % ce == 0:
+                if stop_when_stalled and i >= n_min and float(np.abs(w.joint_state()[1][7:]).max()) < 1e-3:
+                    return
+                reach = v * (i + ce) * self.dt
+                w.command_fingers(x0 + float(np.clip(target_m - x0, -reach, reach)), self.grip_force_n)
+            self._step()
 
     def _wait(self, max_s: float, done, min_s: float = 0.0) -> None:
         n = int(round(max_s / self.dt))
@@ -246,13 +287,11 @@ class Simulator:
         w.reset(plan["pre"], self.finger_open_m, true_pose)
         self._record()
 
-        f_stop = self.stop_force_n
         # 1. guarded descent
         self._move(plan["grasp"], self.config.descend_s,
-                   guard=lambda: w.robot_ground_n() > f_stop or w.robot_part_n() > f_stop)
+                   guard=lambda: (w.robot_ground_n(), w.robot_part_n()))
         # 2. close
-        w.command_fingers(0.0, self.grip_force_n)
-        self._wait(self.CLOSE_MAX_S, lambda: float(np.abs(w.joint_state()[1][7:]).max()) < 1e-3, min_s=0.05)
+        self._fingers(0.0, self.CLOSE_MAX_S, stop_when_stalled=True)
         # 3. lift + check
         self._move(plan["lift"], self.LIFT_S)
         left, right = w.finger_contact_n()
@@ -270,11 +309,10 @@ class Simulator:
             # 4. transport + guarded lowering, watching for a drop
             if self._move(plan["above"], self.TRANSPORT_S, watch=no_contact) and lost[0] < 3:
                 self._move(plan["place"], self.LOWER_S, watch=no_contact,
-                           guard=lambda: w.part_ground_n() > f_stop + 0.0 or w.robot_ground_n() > f_stop)
+                           guard=lambda: (w.part_ground_n(), w.robot_ground_n()))
             dropped = lost[0] >= 3
         # 5. release, retreat, settle
-        w.command_fingers(self.finger_open_m, self.grip_force_n)
-        self._wait(self.OPEN_S, lambda: False)
+        self._fingers(self.finger_open_m, self.OPEN_S)
         if lifted and not dropped:
             self._move(plan["retreat"], self.RETREAT_S)
 

@@ -158,7 +158,7 @@ class FlangePart:
     * the gripper grasps the flange across its width (v) at ``u = grasp_u_m`` with the
       fingertips ``grasp_tip_h_m`` above the ground.
 
-    The grasp (configuration key ``panda-pybullet-v2``; issue 16) was chosen with
+    The grasp (configuration key ``panda-pybullet-v3``, from v2; issue 16) was chosen with
     ``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``), which varies
     each of these over a plausible range; the paper fixes the task but not the geometry
     that decides how much estimation offset a grasp tolerates:
@@ -170,8 +170,12 @@ class FlangePart:
     * ``grasp_u_m`` 8.95 cm: the stock 21 mm pad's outer edge flush with the rim (10 cm)
       — "grasped by its extended flange", as far from the housing as the pad allows; an
       offset beyond ~2 cm along the flange leaves no flange between the pads;
-    * ``grasp_tip_h_m`` 1.5 cm: 2 cm of the 3.5 cm flange between the pads; an estimate
-      more than ~1.75 cm too high closes the fingers above the flange.
+    * ``grasp_tip_h_m`` 1.7 cm (v3; v2 had 1.5 cm): 1.8 cm of the 3.5 cm flange between
+      the pads; an estimate more than ~1.6 cm too high closes the fingers above the
+      flange.  v3's step-independent physics (slower fingers and descent,
+      :mod:`imrisk.producers.sim`) holds a few more edge grasps than v2 (274 vs 265 of
+      the 400 fidelity detections at 1.5 cm); the study's steepest plausible lever, the
+      fingertip height (-12 points per cm between 1.5 and 2.5 cm), takes that back.
 
     What the study shows (one parameter at a time from this default, 120 interactions per
     value, seed 7): the success rate moves with the flange width (0.75 at 2.5 cm, 0.62 at
@@ -196,7 +200,7 @@ class FlangePart:
     lateral_friction: float = 0.8
     spinning_friction: float = 0.1
     grasp_u_m: float = 0.0895
-    grasp_tip_h_m: float = 0.015
+    grasp_tip_h_m: float = 0.017
 
     @property
     def housing_volume_m3(self) -> float:

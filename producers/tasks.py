@@ -10,9 +10,14 @@ second physics profile is one more line in :data:`CONFIGS`.
 Keys
     ``panda-pybullet-v1`` (retired, not served): the rim grasp of the first simulator;
     782–806 successes of 1000 against the paper's 641 (issue 16).
-    ``panda-pybullet-v2`` (default): the grasp chosen from ``imrisk bench sensitivity``
-    (see :mod:`imrisk.producers.task` and :mod:`imrisk.producers.robot_config`).
-    ``panda-pybullet-v2-fine``: the same robot and task at dt/2 (1/480 s) — the
+    ``panda-pybullet-v2`` (retired, not served): the grasp chosen from ``imrisk bench
+    sensitivity``; 636/679/646 successes of 1000 (seeds 0-2), but its dt/2 profile was
+    another robot (servo gain per step) and dt vs dt/2 agreed on 391/400 only.
+    ``panda-pybullet-v3`` (default): v2 made step-independent (servo lag, gear ERP and
+    the guard's force in seconds; fingers closing at the Franka Hand's 0.05 m/s; a 0.6 s
+    descent), fingertips 1.7 cm above the ground (see :mod:`imrisk.producers.sim`,
+    :mod:`imrisk.producers.task` and :mod:`imrisk.producers.robot_config`).
+    ``panda-pybullet-v3-fine``: the same robot and task at dt/2 (1/480 s) — the
     fidelity reference of ``tests/test_sim_fidelity.py`` and ``imrisk bench sim``.
 """
 
@@ -27,7 +32,7 @@ from .task import DEFAULT_TASK, TaskSpec
 
 __all__ = ["CONFIG_KEY", "CONFIGS", "TASKS", "config_for", "task_for"]
 
-CONFIG_KEY = "panda-pybullet-v2"
+CONFIG_KEY = "panda-pybullet-v3"
 CONFIGS: dict[str, SimConfig] = {CONFIG_KEY: SimConfig()}
 CONFIGS[CONFIG_KEY + "-fine"] = dataclasses.replace(CONFIGS[CONFIG_KEY], dt_s=CONFIGS[CONFIG_KEY].dt_s / 2)
 TASKS: dict[tuple[str, str], TaskSpec] = {(DEFAULT_TASK.object_key, DEFAULT_TASK.task_key): DEFAULT_TASK}

@@ -104,9 +104,10 @@ class World:
     """Owns the pybullet clients and bodies; low-level state accessors only."""
 
     def __init__(self, part: FlangePart, dt: float = 1 / 240, solver_iterations: int = 50,
-                 pad_width_m: float = STOCK_PAD_WIDTH_M):
+                 pad_width_m: float = STOCK_PAD_WIDTH_M, servo_kp: float = 0.1, gear_erp: float = 0.1):
         self.part_spec = part
         self.dt = dt
+        self.servo_kp = float(servo_kp)
         self.cid = pb.connect(pb.DIRECT)
         self.kin_cid = pb.connect(pb.DIRECT)
         c = self.cid
@@ -127,7 +128,7 @@ class World:
             self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1], pb.JOINT_GEAR,
             [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c,
         )
-        pb.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=c)
+        pb.changeConstraint(gear, gearRatio=-1, erp=gear_erp, maxForce=50, physicsClientId=c)
         self.part = self._make_part(part)
         # Sleeping keeps a per-body deactivation timer across resets (order dependence).
         for body in (self.robot, self.part):
@@ -224,13 +225,13 @@ class World:
     def command_arm(self, q_arm) -> None:
         pb.setJointMotorControlArray(
             self.robot, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=[float(q) for q in q_arm],
-            forces=ARM_FORCES_N_M, physicsClientId=self.cid,
+            forces=ARM_FORCES_N_M, positionGains=[self.servo_kp] * 7, physicsClientId=self.cid,
         )
 
     def command_fingers(self, target_m: float, force_n: float) -> None:
         pb.setJointMotorControlArray(
             self.robot, FINGER_JOINTS, pb.POSITION_CONTROL, targetPositions=[target_m, target_m],
-            forces=[force_n, force_n], physicsClientId=self.cid,
+            forces=[force_n, force_n], positionGains=[self.servo_kp] * 2, physicsClientId=self.cid,
         )
 
     def step(self) -> None:

@@ -48,7 +48,7 @@ __all__ = [
 
 DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
 DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
-DEFAULT_CONFIG_KEY = "panda-pybullet-v2"
+DEFAULT_CONFIG_KEY = "panda-pybullet-v3"
 
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"

@@ -122,7 +122,7 @@ def test_sigma_is_sqrt_of_the_diagonal_and_zero_variance_is_legal():
     assert d.sigma == tuple(math.sqrt(v) for v in var)
     assert d.covariance == tuple(cov)
     assert d.object_key == "brass_pump_flange_v1" and d.task_key == "pick_place_x20cm_rz90"
-    assert d.config_key == "panda-pybullet-v2" and d.frame_id == "map" and d.sensor_t_ns == 1
+    assert d.config_key == "panda-pybullet-v3" and d.frame_id == "map" and d.sensor_t_ns == 1
     encode(dataclasses.replace(d, source="ros-1", seq=1))  # the wire contract accepts it
 
 

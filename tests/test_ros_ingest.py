@@ -65,7 +65,7 @@ def test_bag_messages_become_detections_with_sqrt_diagonal_sigma(tmp_path):
         assert d.sensor_t_ns == T0 + k * 10**8  # the header stamp, not the log time
         assert before <= d.t_ns <= after  # t_ns: the wall time of the ingest (publication)
         assert d.frame_id == "rov_base" and d.perception == "ros2:/object_pose"
-        assert d.model_key == "brass_pump_flange_v1/pick_place_x20cm_rz90/panda-pybullet-v2"
+        assert d.model_key == "brass_pump_flange_v1/pick_place_x20cm_rz90/panda-pybullet-v3"
     assert sum(d.sigma[2] == 0.0 for d in got.detections) == 10
 
 

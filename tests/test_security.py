@@ -289,7 +289,7 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
             assert _wait(lambda: any(str(r.ok.key_expr) == "imrisk/@sim/sim-t1"
                                      for r in mission.session.liveliness().get("imrisk/@sim/*", timeout=2.0) if r.ok))
             det = replace(example_events(M)["detection"], object_key="brass_pump_flange_v1",
-                          task_key="pick_place_x20cm_rz90", config_key="panda-pybullet-v2")  # what the worker simulates
+                          task_key="pick_place_x20cm_rz90", config_key="panda-pybullet-v3")  # what the worker simulates
             payload = encode(det)
             rs = list(mission.session.get("imrisk/@sim/sim-t1/run", payload=payload, timeout=60.0))
             assert [r.err.payload.to_bytes() for r in rs if r.err] == []

@@ -1,5 +1,5 @@
 """The configuration registry (paper 5.4: outcomes hold per object, task and configuration)
-and the grasp envelope the v2 grasp documents (producers/task.py, FlangePart)."""
+and the grasp envelope the default grasp documents (producers/task.py, FlangePart)."""
 
 import dataclasses
 
@@ -16,8 +16,8 @@ from imrisk.schemas import ros
 from imrisk.schemas.errors import ConfigError
 
 
-def test_default_key_is_v2_and_the_ros_side_agrees():
-    assert CONFIG_KEY == "panda-pybullet-v2" and CONFIG_KEY in CONFIGS
+def test_default_key_is_v3_and_the_ros_side_agrees():
+    assert CONFIG_KEY == "panda-pybullet-v3" and CONFIG_KEY in CONFIGS
     assert ros.DEFAULT_CONFIG_KEY == CONFIG_KEY
 
 
@@ -57,7 +57,7 @@ def sim():
     (1, -0.0125, -0.0225),
     (2, -0.0125, -0.0225),  # estimate too high (part z points down): fingers close above the flange
 ])
-def test_grasp_envelope_of_the_v2_grasp(sim, axis, inside, outside):
+def test_grasp_envelope_of_the_default_grasp(sim, axis, inside, outside):
     def run(v):
         off = np.zeros(6)
         off[axis] = v

@@ -1,11 +1,10 @@
 """Physics fidelity: halving the time step must not change outcomes beyond the noise floor.
 
-The default configuration key and its ``-fine`` profile (dt/2, everything else equal) run
-the same 400 sampled Dataset-1 detections (the mission's own sampler, eq. 8-10).  Issue 16
-asks for >= 98.5 % agreement; measured 391/400 = 97.75 % (every disagreement a grasp on
-the envelope's edge that the coarse step misses and the fine step holds — see
-``producers/sim.py``), so that bar is an expected failure (strict: it fails loudly the
-day the physics reaches it) and the regression bar stays the earlier 97 %.
+The default configuration key and its ``-fine`` profile (dt/2, everything else equal: every
+duration, gain and rate of :class:`SimConfig` is in seconds, so the fine profile is the same
+robot stepped twice as often) run the same 400 sampled Dataset-1 detections (the mission's
+own sampler, eq. 8-10, seed 2024).  Issue 16 asks for >= 98.5 % agreement on 400; the
+disagreements left and their causes are listed in ``producers/sim.py``.
 """
 
 import numpy as np
@@ -23,6 +22,11 @@ def test_fine_profile_is_the_default_at_half_dt():
     assert {k: v for k, v in vars(fine).items() if k != "dt_s"} == {k: v for k, v in vars(base).items() if k != "dt_s"}
 
 
+def test_servo_gain_is_a_time_constant_not_a_per_step_fraction():
+    with Simulator() as coarse, Simulator(DEFAULT_TASK, CONFIGS[CONFIG_KEY + "-fine"]) as fine:
+        assert fine.world.servo_kp == pytest.approx(coarse.world.servo_kp / 2)  # same lag in seconds
+
+
 @pytest.fixture(scope="module")
 def outcomes():
     dets = [d.estimated_pose.as_array() for d in plan_detections(MissionPlan("fidelity", interactions=400, seed=2024))]
@@ -34,15 +38,8 @@ def outcomes():
 
 
 @pytest.mark.slow
-def test_outcomes_agree_between_dt_and_half_dt(outcomes):
+def test_outcomes_agree_to_the_issue_16_margin(outcomes):
     a, b = outcomes
     assert 0.2 < a.mean() < 0.9, "the sample must mix outcomes for agreement to mean anything"
     agreement = float(np.mean(a == b))
-    assert agreement >= 0.97, (agreement, np.flatnonzero(a != b).tolist())
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 16 bar not reached: 391/400 = 97.75 % measured at dt 1/240 vs 1/480")
-def test_outcomes_agree_to_the_issue_16_margin(outcomes):
-    a, b = outcomes
-    assert float(np.mean(a == b)) >= 0.985
+    assert agreement >= 0.985, (agreement, (np.flatnonzero(a != b) + 1).tolist())

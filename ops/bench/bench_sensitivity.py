@@ -67,9 +67,9 @@ KNOBS: tuple[Knob, ...] = (
          "edge is flush with the rim (10 cm); 9.5 cm puts 5.5 mm of pad past it (a grasp aimed at "
          "the end face)"),
     Knob("grasp_tip_h_m", "part", "fingertip height (depth = 3.5 cm - h)", "cm", 100.0,
-         (0.005, 0.010, 0.015, 0.020, 0.025),
+         (0.005, 0.010, 0.015, 0.017, 0.020, 0.025),
          "tips 5 mm above the ground (a deep grasp: clearance for a real arm's ~mm repeatability) "
-         "to 2.5 cm (1 cm of pad on the 3.5 cm flange: a shallow grasp); default 1.5 cm"),
+         "to 2.5 cm (1 cm of pad on the 3.5 cm flange: a shallow grasp); default 1.7 cm (v2: 1.5)"),
     Knob("pad_width_m", "config", "finger pad width", "mm", 1000.0,
          (0.012, 0.021, 0.030),
          "stock Franka fingertip 21 mm (collision mesh); custom/printed fingertips 12-30 mm"),
@@ -90,7 +90,7 @@ KNOBS: tuple[Knob, ...] = (
          "pre-grasp stand-off of MoveIt-style pick pipelines: 3-12 cm above the grasp"),
     Knob("descend_s", "config", "descent time (8 cm)", "s", 1.0,
          (0.15, 0.30, 0.60),
-         "0.27-1.1 m/s peak ... 0.13 m/s: Panda max Cartesian speed 1.7 m/s; MoveIt "
+         "default 0.60 s (v2: 0.30); smoothstep peak 0.8 / 0.4 / 0.2 m/s: Panda max Cartesian speed 1.7 m/s; MoveIt "
          "pick demos scale velocity to 0.1-0.5"),
     Knob("stop_force_n", "config", "descent guard", "N", 1.0,
          (5.0, 20.0, 100.0),

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import collections
 import multiprocessing as mp
+import os
 import time
 
 import numpy as np
@@ -94,12 +95,14 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.speed_n:
         speed_ests = _detections(args.seed + 1, args.speed_n)
+        load0 = os.getloadavg()[0]
         rate1, out1 = _throughput(speed_ests, 1)
         rate2, out2 = _throughput(speed_ests, 2)
         assert out1 == out2, "1- and 2-worker runs must give identical outcomes"
         steps = np.array([s for _, _, s in out1])
         print(f"throughput, {args.speed_n} interactions: 1 worker {rate1:.1f}/s, 2 workers {rate2:.1f}/s "
-              f"(ratio {rate2 / rate1:.2f}); target >= 20/s with 2 workers: {rate2 / 20:.2f} of target")
+              f"(ratio {rate2 / rate1:.2f}); target >= 20/s with 2 workers: {rate2 / 20:.2f} of target; "
+              f"1-min load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores")
         print(f"steps/interaction: mean {steps.mean():.0f}, median {np.median(steps):.0f}, "
               f"max {steps.max()} ({steps.mean() * CONFIGS[CONFIG_KEY].dt_s:.2f} s sim time at dt {CONFIGS[CONFIG_KEY].dt_s:.5f} s); "
               f"{1e3 / rate1:.1f} ms/interaction, {1e6 / rate1 / steps.mean():.0f} µs/step on one core")
