@@ -8,47 +8,33 @@ subscriber is an `Intake` (decode, validate, dedupe, gaps, dead letters — the 
 the zenoh subscriber runs); ``counters``, ``component``, ``close()`` and ``with``.
 
 Delivery: synchronous, on the publishing thread, to every subscriber whose key
-expression matches (`keys.key_matches`), in publication order, each payload once. There
-are no caches, queryables or liveliness tokens: services that need those are tested
-on real zenoh (the `integration` tests). `tests/test_bus_contract.py` runs one suite
+expression matches (`keys.key_matches`), in publication order, each payload once.
+Queryables: ``answer(key_expr, respond)`` and ``ask(key, payload)``, as the predictor's
+rank queryable uses them. There are no publisher caches (``recover=`` is accepted and
+has nothing to do) and no liveliness tokens: services that need those are tested on
+real zenoh (the `integration` tests). `tests/test_bus_contract.py` runs one suite
 over this double and the real bus.
 """
 
 from __future__ import annotations
 
 import threading
-from typing import Callable, Sequence
+from typing import Callable
 
-from .codec import encode
-from .events import Event, stamp_events
+from .events import Event
 from .intake import Counters, Intake
+from .publishing import StreamPublisher
 from .keys import check_id, event_key, key_matches
 
 __all__ = ["MemoryBus", "MemoryPublisher", "MemorySubscriber"]
 
 
-class MemoryPublisher:
-    """One stream's publisher: ``imrisk/<mission>/<kind>/<source>``, seqs from `first_seq`."""
+class MemoryPublisher(StreamPublisher):
+    """One stream's publisher: ``imrisk/<mission>/<kind>/<source>``, seqs from `first_seq`;
+    each payload is delivered on the publishing thread once its seq is taken."""
 
-    def __init__(self, bus: "MemoryBus", mission_id: str, kind: str, source: str, first_seq: int = 1):
-        self.bus, self.mission_id, self.kind, self.source = bus, mission_id, kind, source
-        self.key = event_key(mission_id, kind, source)
-        self.next_seq = first_seq
-        self._lock = threading.Lock()
-
-    def put(self, events: Event | Sequence[Event]) -> list[Event]:
-        """Stamp, encode as one payload, deliver. SchemaError: nothing sent, no seq used."""
-        return self.put_payload(events)[0]
-
-    def put_payload(self, events: Event | Sequence[Event]) -> tuple[list[Event], bytes]:
-        with self._lock:
-            stamped = stamp_events(events, kind=self.kind, mission_id=self.mission_id, source=self.source,
-                                   first_seq=self.next_seq)
-            payload = encode(stamped)
-            self.next_seq += len(stamped)
-        self.bus.counters.add(f"out.{self.kind}", len(stamped))
+    def _delivered(self, payload: bytes) -> None:
         self.bus.deliver(self.key, payload)
-        return stamped, payload
 
     def close(self) -> None:
         pass
@@ -57,9 +43,11 @@ class MemoryPublisher:
 class MemorySubscriber(Intake):
     """An `Intake` fed by the MemoryBus for every payload on a matching key."""
 
-    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw):
+    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
+                 recover: bool = False, recover_interval_s: float = 1.0, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr = bus, key_expr
+        self.recovery = None  # delivery never loses a payload: there is nothing to recover
 
     def close(self) -> None:
         self.bus.unsubscribe(self)
@@ -73,6 +61,7 @@ class MemoryBus:
         self.counters = Counters()
         self._publishers: dict[str, MemoryPublisher] = {}
         self._subscribers: list[MemorySubscriber] = []
+        self._answerers: list[tuple[str, Callable[[bytes], bytes]]] = []
         self._lock = threading.Lock()
         self._closed = False
 
@@ -105,10 +94,24 @@ class MemoryBus:
         for s in subs:
             s.feed(payload, key)
 
+    def answer(self, key_expr: str, respond: Callable[[bytes], bytes], what: str) -> None:
+        """Serve `ask` on ``key_expr`` with ``respond(payload) -> reply payload``."""
+        with self._lock:
+            self._answerers.append((key_expr, respond))
+
+    def ask(self, key: str, payload: bytes = b"") -> list[bytes]:
+        """The replies of every queryable matching ``key``, on this thread. What a responder
+        raises reaches the asker as is (on zenoh, an `ImriskError` is an error reply)."""
+        with self._lock:
+            # zenoh answers when the two expressions intersect; here one side is a plain key
+            found = [r for k, r in self._answerers if key_matches(k, key) or key_matches(key, k)]
+        return [r(payload) for r in found]
+
     def close(self) -> None:
         self._closed = True
         with self._lock:
             self._subscribers.clear()
+            self._answerers.clear()
 
     def __enter__(self) -> "MemoryBus":
         return self
