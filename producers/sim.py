@@ -59,7 +59,10 @@ Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the det
 ====  =========  ============  ==================  =========================
 seed  successes  GNB accuracy  FF / FS / SF / SS   failures
 ====  =========  ============  ==================  =========================
-@CAMPAIGN@
+0     641        0.685         157 / 201 / 113 / 527  missed 337, inaccurate 14, dropped 8
+1     680        0.725         115 / 204 / 69 / 605   missed 291, inaccurate 20, dropped 9
+2     652        0.717         166 / 181 / 101 / 550  missed 319, inaccurate 17, dropped 12
+mean  657.7      0.709         paper: 641, 0.671, 127 / 231 / 98 / 543
 ====  =========  ============  ==================  =========================
 
 v2 (retired) gave 636 / 679 / 646 and 0.685 / 0.727 / 0.710 on the same detections;
