@@ -7,14 +7,22 @@ Every boundary (bus payloads, files, CLI arguments, configs) raises a subclass o
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 __all__ = ["ImriskError", "SchemaError", "ConfigError", "StoreError", "BusError"]
 
 
 def _short(value: Any, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    """The value's repr for a one-line message: a path or a string up to 240 characters
+    whole (the end of a path is what names the file), anything longer cut in the middle."""
+    text = repr(str(value) if isinstance(value, os.PathLike) else value)
+    if isinstance(value, (str, os.PathLike)):
+        limit = 240
+    if len(text) <= limit:
+        return text
+    keep = (limit - 3) // 2
+    return text[:keep] + "..." + text[-keep:]
 
 
 class ImriskError(Exception):

@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -7,6 +8,26 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Fixtures that mean "this test opens a real zenoh endpoint or starts a process".
 INTEGRATION_FIXTURES = {"endpoint", "python_exe", "certs", "make_pki"}
+
+
+#: The unit layer's marker expression (docs/architecture.md, "Tests").
+UNIT_LAYER = "not slow and not integration"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """The unit layer runs on both cores: ``pytest -m "not slow and not integration"`` is
+    given pytest-xdist's ``-n 2`` unless ``-n`` is set, xdist is disabled, or
+    IMRISK_TEST_SERIAL=1. Only there: that layer is pure code and files, safe to split;
+    the whole suite (CI) and the integration tests stay serial, since they start
+    processes whose waits are bounded for one test at a time on 2 cores."""
+    if hasattr(config, "workerinput") or os.environ.get("IMRISK_TEST_SERIAL") == "1":
+        return None
+    if " ".join((config.option.markexpr or "").split()) != UNIT_LAYER or config.option.collectonly:
+        return None
+    if getattr(config.option, "numprocesses", "absent") is None:  # xdist present, no -n given
+        config.option.numprocesses = 2
+    return None
 
 
 def pytest_collection_modifyitems(config, items):

@@ -98,13 +98,10 @@ def test_the_same_faults_on_the_locked_down_bus_give_the_same_exactly_once_resul
                "predictor": str(files["client-predictor"]), "sim-worker-1": str(files["client-sim1"]),
                "sim-worker-2": str(files["client-sim2"]), "mission": str(files["client-mission"]),
                "probe": str(files["client-recorder"])}
-    # (2 incarnations, not 3: under TLS the predictor restarted after the first kill is still
-    # rebuilding — its recorder was killed meanwhile — when the second kill comes, so it
-    # publishes nothing; measured twice. Everything else is asserted as on plain TCP.)
-    _kill_everything(tmp_path, f"tls/127.0.0.1:{port}", endpoint, configs, min_incarnations=2)
+    _kill_everything(tmp_path, f"tls/127.0.0.1:{port}", endpoint, configs)
 
 
-def _kill_everything(tmp_path, endpoint, ref_endpoint, configs=None, min_incarnations=3):
+def _kill_everything(tmp_path, endpoint, ref_endpoint, configs=None):
     configs = configs or {}
     rng = random.Random(20261213)
     cfg = UpConfig(listen=endpoint, store=str(tmp_path / "store"), workers=2, mission=M, restart_backoff_s=0.3,
@@ -197,7 +194,12 @@ def _kill_everything(tmp_path, endpoint, ref_endpoint, configs=None, min_incarna
         for p in ps:
             assert tuple(p[f] for f in fields) == tuple(w[f] for f in fields), f"interaction {i}"
     incarnations = {p["source"] for ps in got.values() for p in ps}
-    assert len(incarnations) >= min_incarnations  # predictions came from the killed ones and their successors
+    # Predictions came from a killed predictor and from a successor: the first kill comes
+    # after 100 stored outcomes and before the mission's end (asserted above), so the first
+    # incarnation and a later one both published. How many of the later ones publish
+    # before the next kill depends on the machine's speed (a successor may still be
+    # rebuilding when it is killed: seen on TLS and under two busy loops), so it is not asserted.
+    assert len(incarnations) >= 2
     final, ref_final = _final_metrics(store, M), _final_metrics(ref_store, "m-ref")
     assert final == ref_final and final["n_outcomes"] == N
     print(f"faults={done_faults} restarts={ {c.name: c.restarts for c in sup.components} } "
