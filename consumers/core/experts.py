@@ -57,7 +57,7 @@ from imrisk.schemas.events import EXPERT_NAMES
 
 __all__ = [
     "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
-    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit",
+    "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit", "probit_predictive", "kalman_gains",
 ]
 
 LOG_FLOOR = 1e-6
@@ -80,8 +80,22 @@ def logit(p: float, clip: float = 1e-6) -> float:
     return math.log(p / (1.0 - p))
 
 
-def _log_features(xs: list[float]) -> list[float]:
-    return [math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs]
+_LOG_MEMO: tuple = ((), ())
+
+
+def _log_features(xs: Sequence[float]) -> tuple[float, ...]:
+    """``log(max(x, LOG_FLOOR))`` per feature. The last answer for a list is kept (a pure
+    function of ``xs``): ``gnb_log`` and ``lr_log`` ask it for the same sigma when predicting
+    and learning."""
+    global _LOG_MEMO
+    if type(xs) is not list:
+        return tuple([math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs])
+    memo = _LOG_MEMO
+    if memo[0] == xs:
+        return memo[1]
+    out = tuple([math.log(x if x > LOG_FLOOR else LOG_FLOOR) for x in xs])
+    _LOG_MEMO = (list(xs), out)
+    return out
 
 
 def _h(x: float) -> str:
@@ -128,21 +142,25 @@ class Standardizer:
     def add(self, x: Sequence[float]) -> None:
         self.n += 1
         n = self.n
+        mean, m2 = self.mean, self.m2
         for k in range(self.d):
-            delta = x[k] - self.mean[k]
-            self.mean[k] += delta / n
-            self.m2[k] += delta * (x[k] - self.mean[k])
+            xk = x[k]
+            delta = xk - mean[k]
+            mk = mean[k] = mean[k] + delta / n
+            m2[k] += delta * (xk - mk)
 
     def transform(self, x: Sequence[float]) -> list[float]:
-        if self.n < 2:
+        n1 = self.n - 1
+        if n1 < 1:
             return [0.0] * self.d
+        mean, m2, sqrt = self.mean, self.m2, math.sqrt
         out = []
         for k in range(self.d):
-            var = self.m2[k] / (self.n - 1)
+            var = m2[k] / n1
             if not var > 1e-24:
                 out.append(0.0)
                 continue
-            z = (x[k] - self.mean[k]) / math.sqrt(var)
+            z = (x[k] - mean[k]) / sqrt(var)
             out.append(Z_CLIP if z > Z_CLIP else (-Z_CLIP if z < -Z_CLIP else z))
         return out
 
@@ -158,6 +176,20 @@ class Standardizer:
         if len(s.mean) != s.d or len(s.m2) != s.d:
             raise ModelInputError("standardizer vectors do not match d", reason="bad_snapshot", field="mean", value=len(s.mean))
         return s
+
+
+def probit_predictive(a: float, v: float) -> float:
+    """MacKay's (1992) predictive of a logistic model with ``phi . w ~ N(a, v)``."""
+    return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
+
+
+def kalman_gains(a: float, v: float, y: bool) -> tuple[float, float]:
+    """The scalars of one Spiegelhalter & Lauritzen step at ``phi . m = a``, ``phi^T S phi = v``:
+    ``(g, c)`` with ``m <- m + g u`` and ``S <- S - c u u^T`` (``u = S phi``)."""
+    p = sigmoid(a)
+    h = p * (1.0 - p)
+    denom = 1.0 + h * v
+    return ((1.0 if y else 0.0) - p) / denom, h / denom
 
 
 class BayesLogit:
@@ -194,7 +226,7 @@ class BayesLogit:
     def predict(self, phi: Sequence[float]) -> float:
         a, v, u = self._moments(phi)
         self._last = (list(phi), a, v, u)  # a learn on the same phi reuses them (same numbers)
-        return sigmoid(a / math.sqrt(1.0 + _PI_8 * v))
+        return probit_predictive(a, v)
 
     def learn(self, phi: Sequence[float], y: bool) -> None:
         last = self._last
@@ -203,11 +235,7 @@ class BayesLogit:
         else:
             a, v, u = self._moments(phi)
         self._last = None
-        p = sigmoid(a)
-        h = p * (1.0 - p)
-        denom = 1.0 + h * v
-        g = ((1.0 if y else 0.0) - p) / denom
-        c = h / denom
+        g, c = kalman_gains(a, v, y)
         self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
         self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
         self.n += 1
@@ -304,6 +332,18 @@ class LogGNB:
     def __init__(self, *, var_floor: float = 1e-6) -> None:
         self.var_floor = float(var_floor)
         self.stats = {True: Standardizer(6), False: Standardizer(6)}
+        self._cache: dict[bool, tuple] = {}  # per class: (its Standardizer, its n, [(mean, var, log 2pi + log var)])
+
+    def _class_terms(self, y: bool, st: Standardizer) -> list[tuple[float, float, float]]:
+        c = self._cache.get(y)
+        if c is not None and c[0] is st and c[1] == st.n:
+            return c[2]
+        terms = []
+        for k in range(6):
+            var = st.m2[k] / (st.n - 1) + self.var_floor
+            terms.append((st.mean[k], var, _LOG_2PI + math.log(var)))
+        self._cache[y] = (st, st.n, terms)
+        return terms
 
     def p_one(self, xs: list[float]) -> float | None:
         st_t, st_f = self.stats[True], self.stats[False]
@@ -312,12 +352,12 @@ class LogGNB:
         z = _log_features(xs)
         total = st_t.n + st_f.n
         jll = []
-        for st in (st_t, st_f):
+        for y, st in ((True, st_t), (False, st_f)):
             s = math.log((st.n + 1) / (total + 2))
-            for k in range(6):
-                var = st.m2[k] / (st.n - 1) + self.var_floor
-                dlt = z[k] - st.mean[k]
-                s -= 0.5 * (_LOG_2PI + math.log(var) + dlt * dlt / var)
+            # s -= 0.5 * (log 2pi + log var + dlt^2 / var), the first sum cached per class
+            for zk, (mean, var, c) in zip(z, self._class_terms(y, st)):
+                dlt = zk - mean
+                s -= 0.5 * (c + dlt * dlt / var)
             jll.append(s)
         return sigmoid(jll[0] - jll[1])
 
@@ -397,7 +437,7 @@ class GNBExpert:
         return None if p is None else p[True]
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
-        self.model.learn_one(xs, y)
+        self.model.learn_xs(xs, y)
 
     def learn_one(self, sigma, success) -> None:
         self.model.learn_one(sigma, success)
