@@ -21,10 +21,12 @@ def test_default_key_is_v3_and_the_ros_side_agrees():
     assert ros.DEFAULT_CONFIG_KEY == CONFIG_KEY
 
 
-def test_retired_or_unknown_key_is_a_typed_error():
+@pytest.mark.parametrize("key", ["panda-pybullet-v1",  # another grasp
+                                 "panda-pybullet-v2"])  # step-dependent physics (servo gain per step)
+def test_retired_or_unknown_key_is_a_typed_error(key):
     with pytest.raises(ConfigError) as e:
-        config_for("panda-pybullet-v1")  # v1's outcomes came from another grasp: not served
-    assert e.value.field == "config_key" and e.value.value == "panda-pybullet-v1"
+        config_for(key)  # its outcomes came from another simulator: not served
+    assert e.value.field == "config_key" and e.value.value == key
 
 
 @pytest.mark.parametrize("field,value", [("dt_s", 0.0), ("solver_iterations", 0), ("open_width_m", 0.09),
