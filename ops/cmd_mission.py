@@ -113,22 +113,24 @@ def run(args: argparse.Namespace) -> int:
         endpoint = _bound_endpoint(bus, args.listen)
         if endpoint != args.listen or not args.json:
             print(f"mission {mission_id}: listening on {endpoint}", file=sys.stderr, flush=True)
-        recorder = Recorder(bus, store, mission_id=mission_id, compaction=CompactionPolicy()).start()
+        # its driver always announces the plan: events of this mission wait (bounded) for it
+        recorder = Recorder(bus, store, mission_id=mission_id, compaction=CompactionPolicy(), require_plan=True).start()
         history = None
         if args.resume:  # the predictor rebuilds from what this store holds, as `imrisk predictor` does
             from imrisk.schemas.transport.history import fetch_history
             history = lambda kind: fetch_history(bus, mission_id, kind, timeout_s=10.0)  # noqa: E731
         predictor = PredictorService(bus, mission_id=mission_id, protocol=args.protocol, policies=policies,
                                      default_policy=default_policy, hold_alert_s=args.hold_alert,
-                                     hold_timeout_s=args.hold_timeout, history=history).start()
+                                     hold_timeout_s=args.hold_timeout, history=history, require_plan=True).start()
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
-            procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
                                    resume=bool(args.resume), deadline_s=args.deadline_s)
+            driver.announce()  # before the workers start: from now on the mission's bounds hold
+            procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
             predictor.wait_idle(60)
@@ -143,6 +145,9 @@ def run(args: argparse.Namespace) -> int:
             recorder.close()
         summary.update(_models_summary(predictor.core.metrics_event(k, mission_id) for k in predictor.core.models))
         summary["predictor"] = dict(predictor.core.counts)
+        # events of interactions the plan did not announce: held, then dead-lettered
+        summary["unannounced"] = {"recorder": recorder.intake.counters["rejects.unannounced"],
+                                  "predictor": sum(s.counters["rejects.unannounced"] for s in predictor.subscribers)}
         summary["store"] = str(store)
     if args.json:
         print(json.dumps(summary))

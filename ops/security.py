@@ -179,15 +179,15 @@ ROLES: dict[str, list[Grant]] = {
                     tuple(k for w in _own(ME) for k in (_sim(w), _sim(w) + "/mission/*")))],  # bound to a mission
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
     # rebuilds from history
-    "predictor": _read("detection", "outcome") + _publish_own("prediction", "metrics", "alert") + _health()
-                 + _serve(*RANK) + _history("prediction", "detection", "outcome"),
+    "predictor": _read("detection", "outcome", "plan") + _publish_own("prediction", "metrics", "alert") + _health()
+                 + _serve(*RANK) + _history("prediction", "detection", "outcome", "plan"),
     # the recorder: reads every event (live and from every cache), serves history (replies
     # under imrisk/<m>/history/<kind>/<source>/<first seq>), publishes what it rejects
     "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health() + _serve(*HISTORY_SERVED)
                 + _publish_own("deadletter") + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
-    # the mission driver: publishes detections (its own sources), hands tasks to workers,
+    # the mission driver: publishes its plan and detections (its own sources), hands tasks to workers,
     # follows predictions and metrics, finds workers, reads history (`--resume`)
-    "mission": _publish_own("detection") + _health() + _ask(sim_run_key())
+    "mission": _publish_own("detection", "plan") + _health() + _ask(sim_run_key())
                + _read("prediction", "metrics", "outcome")
                + _history("detection", "outcome", "prediction")
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),

@@ -23,6 +23,11 @@ outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
 (``waiting: no worker answered for 42 s``), shown on the progress bar and logged every
 10 s.
 
+**Plan.** Before its first Detection the driver announces the mission's `Plan`
+(`announce`): interactions 1 … N, detections from ``plan.source``. The recorder and the
+predictor hold and then dead-letter (``unannounced``) what it does not announce, so a flood
+of valid-looking events for other ids or from other sources changes nothing of the mission.
+
 **Resume** (``resume=True``, ``imrisk mission run --resume``): the driver first reads
 the mission's stored detections and outcomes (the recorder's history), then runs only
 what has no outcome: a stored detection is handed to a worker again as it is stored (not
@@ -44,8 +49,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from imrisk.schemas import Detection, Outcome, Pose, decode_one, encode, mission_events
-from imrisk.schemas.transport.bus import Bus
+from imrisk.schemas import Detection, Outcome, Plan, Pose, decode_one, encode, mission_events
+from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import SIM_SCOPES, SIM_TOKENS, check_id, parse_sim_token, sim_run_key
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
@@ -141,6 +146,23 @@ class MissionDriver:
         self._known: set[str] = set()
         self._dead: set[str] = set()
         self.foreign: set[str] = set()  # workers seen bound to another mission (never asked)
+        self._announced: Plan | None = None
+
+    # ------------------------------------------------------------------ plan
+    def announce(self) -> Plan:
+        """Publish the mission's `Plan` (interactions 1 … N, detections from the plan's
+        source) under ``imrisk/<mission>/plan/<component>-<6 hex>``, once per driver;
+        `run` calls it first. Consumers that know it hold, then dead-letter, events of
+        interactions it does not announce (`schemas.plans`). A resumed driver announces
+        the same plan again, which changes nothing."""
+        if self._announced is None:
+            src = incarnation_id(self.bus.component)
+            (self._announced,) = self.bus.publisher(self.plan.mission_id, "plan", src).put(
+                Plan(mission_id=self.plan.mission_id, interactions=self.plan.interactions,
+                     detection_sources=self.plan.source))
+            log.info("announced %s: interactions 1..%d, detections from %s", self.plan.mission_id,
+                     self.plan.interactions, self.plan.source)
+        return self._announced
 
     # ------------------------------------------------------------------ workers
     def workers(self) -> list[str]:
@@ -238,6 +260,7 @@ class MissionDriver:
     def run(self) -> dict:
         plan = self.plan
         t0 = time.perf_counter()
+        self.announce()
         if plan.protocol == "live":
             self.bus.subscribe(mission_events(plan.mission_id, "prediction"),
                                lambda ev, key: self._predicted[ev.interaction_id].set())

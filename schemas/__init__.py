@@ -9,6 +9,6 @@ from .codec import MEDIA_TYPE, SUPPORTED_VERSIONS, arrow_schema, check_covarianc
 from .errors import BusError, ConfigError, ImriskError, SchemaError, StoreError
 from .events import (
     EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, Alert, DeadLetter, Detection, Event, Gap,
-    Metrics, Outcome, Pose, Prediction, Trajectory, now_ns,
+    Metrics, Outcome, Plan, Pose, Prediction, Trajectory, now_ns,
 )
 from .keys import EVENT_KINDS, EventKey, check_id, event_key, health_key, history_key, mission_events, parse_event_key, rank_key

@@ -153,15 +153,23 @@ PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
     + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
     + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")))
 
+# Version 2 only (issue #18): a mission's announced plan. ``detection_sources`` is a
+# comma-separated list of key chunks ("" = any source).
+PAYLOAD_V2["plan"] = (_scalar("interactions", U64), _scalar("detection_sources", STR, check="id_list"))
+
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
     (k, ver): ENVELOPE + v for ver, payload in _BY_VERSION.items() for k, v in payload.items()}
-_PARTS: dict[str, tuple[Part, ...]] = {k: _PARTS_V[(k, SCHEMA_VERSION)] for k in PAYLOAD}
+_PARTS: dict[str, tuple[Part, ...]] = {k: _PARTS_V[(k, SCHEMA_VERSION)] for k in PAYLOAD_V2}
 _SCHEMAS: dict[str, pa.Schema] = {}
 
 
 def _parts(kind: str, version: int = SCHEMA_VERSION) -> tuple[Part, ...]:
-    return _PARTS_V[(kind, version)]
+    parts = _PARTS_V.get((kind, version))
+    if parts is None:
+        raise SchemaError(f"kind {kind} has no version {version}", reason="unknown_version",
+                          field="imrisk.schema_version", value=version)
+    return parts
 
 
 def arrow_schema(kind: str, version: int = SCHEMA_VERSION) -> pa.Schema:
@@ -311,6 +319,9 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
             raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=v)
     elif check == "id" and not _ID.match(v):
         raise SchemaError("must be 1-64 chars of [A-Za-z0-9._-]", reason="bad_key", field=name, value=v)
+    elif check == "id_list" and v and (len(v) > 65 * 64 or not all(_ID.match(x) for x in v.split(","))):
+        raise SchemaError("must be up to 64 comma-separated ids of 1-64 chars of [A-Za-z0-9._-]", reason="bad_key",
+                          field=name, value=v[:200])
     elif check == "cov":
         check_covariance(v)
     elif check == "failure_mode" and v not in FAILURE_MODES:

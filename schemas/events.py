@@ -34,7 +34,8 @@ SCHEMA_VERSION = 2
 experts' probabilities and weights, ``aggregation`` and ``ood_conformal_p``, and its
 ``p_success``/``p_failure`` are the published aggregate (issue #14); DeadLetter keeps a
 bounded payload prefix plus the payload's length and SHA-256. Version-1 payloads and
-segments still decode (the new fields are null)."""
+segments still decode (the new fields are null). ``plan`` (`Plan`) is a kind of version 2
+only (issue #18)."""
 
 #: The experts behind a Prediction's published probability, in column order
 #: (``p_success_<name>``, ``weight_<name>``); see ``consumers/core/experts.py``.
@@ -45,7 +46,7 @@ JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 __all__ = [
     "SCHEMA_VERSION", "EXPERT_NAMES", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
     "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
-    "EVENT_TYPES", "now_ns", "stamp_events",
+    "Plan", "EVENT_TYPES", "now_ns", "stamp_events",
 ]
 
 
@@ -295,8 +296,31 @@ class Gap(Event):
     received_seq: int
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Plan(Event):
+    """What a mission driver announces before its first Detection (schema v2, issue #18).
+
+    ``interactions``: the mission's interaction ids are 1 … ``interactions``;
+    ``detection_sources``: the comma-separated sources its Detections come from ("" =
+    any source). Consumers that know a mission's plan hold a Detection, Prediction,
+    Outcome or Trajectory with an id above it, or a Detection from another source, and
+    dead-letter it as ``unannounced`` (`plans.Plans`). Several plans of one mission
+    combine (the largest ``interactions``, the union of the sources), so a resumed driver
+    announcing again changes nothing. ``interaction_id`` is 0.
+    """
+
+    KIND: ClassVar[str] = "plan"
+
+    interactions: int
+    detection_sources: str = ""
+
+    @property
+    def sources(self) -> frozenset[str]:
+        return frozenset(s for s in self.detection_sources.split(",") if s)
+
+
 EVENT_TYPES: dict[str, type[Event]] = {
-    c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap)
+    c.KIND: c for c in (Detection, Prediction, Outcome, Trajectory, Metrics, Alert, DeadLetter, Gap, Plan)
 }
 
 

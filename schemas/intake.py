@@ -15,17 +15,20 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import replace
 from typing import Callable, Iterable
 
 from .codec import decode
 from .errors import SchemaError
-from .events import Alert, DeadLetter, Detection, Event, Gap
+from .events import Alert, DeadLetter, Detection, Event, Gap, Plan
 from .keys import mission_of_key, parse_event_key
+from .plans import UNANNOUNCED, Plans
 
 log = logging.getLogger("imrisk.intake")
 
 __all__ = ["SeqTracker", "SeqRanges", "Counters", "Intake", "Admission", "stream_of", "stream_of_key",
-           "MAX_SEQ_JUMP", "MAX_MISSING_RANGES", "DEAD_LETTER_PREFIX_BYTES", "dead_letter"]
+           "MAX_SEQ_JUMP", "MAX_MISSING_RANGES", "DEAD_LETTER_PREFIX_BYTES", "dead_letter", "HOLD_UNANNOUNCED_S",
+           "MAX_HELD_UNANNOUNCED"]
 
 
 def stream_of(ev: Event) -> str:
@@ -50,6 +53,10 @@ MAX_SEQ_JUMP = 2**24
 MAX_MISSING_RANGES = 4096
 #: Payload bytes a DeadLetter keeps (with the full length and SHA-256 of the payload).
 DEAD_LETTER_PREFIX_BYTES = 256
+#: How long an unannounced event is held for a plan that would announce it, and how many
+#: (per intake) are held at most; beyond either it is dead-lettered ``unannounced``.
+HOLD_UNANNOUNCED_S = 10.0
+MAX_HELD_UNANNOUNCED = 1000
 
 
 class SeqRanges:
@@ -334,6 +341,15 @@ class Intake:
     - **One detection per interaction**: a Detection for a (mission, interaction) that
       already has one from another source is a ``conflict`` (its seq counts as seen), for
       the last ``claims_window`` interactions.
+    - **Announced interactions** (`plans.Plans`, shared by the intakes of one consumer
+      through ``plans``): once a mission's `Plan` is known, an event of one interaction
+      beyond it (an id above ``interactions``, a Detection from a source it does not
+      name) is *held*: not delivered, its seq counted as seen, it claims no interaction.
+      A plan that announces it releases it (delivered then); otherwise, after
+      ``hold_unannounced_s`` (checked on every payload and on `expire_held`) or when more
+      than ``max_held`` (events) or ``max_held_bytes`` are held (oldest first), it is an
+      ``unannounced`` DeadLetter plus one Alert per mission per ``alert_every_s``.
+      Accepted Plans are learned here before they are delivered.
     - DeadLetters keep a bounded payload prefix (`dead_letter`); the in-memory list
       ``dead_letters`` holds at most ``keep_dead_letters`` of them and
       ``keep_dead_letter_bytes`` bytes of prefixes.
@@ -345,7 +361,9 @@ class Intake:
                  tracker: SeqTracker | None = None, dedupe: bool = True, keep_dead_letters: int = 1000,
                  keep_dead_letter_bytes: int = 1024 * 1024, admission: Admission | None = None,
                  conflict_window: int = 65_536, claims_window: int = 100_000, alert_every_s: float = 10.0,
-                 keep_gaps: int = 1000):
+                 keep_gaps: int = 1000, plans: Plans | None = None, hold_unannounced_s: float = HOLD_UNANNOUNCED_S,
+                 max_held: int = MAX_HELD_UNANNOUNCED, max_held_bytes: int = 16 * 1024 * 1024,
+                 clock: Callable[[], float] = time.monotonic):
         self.component = component
         self.queue: queue.Queue = queue.Queue()
         self.handler = handler or (lambda ev, key: self.queue.put((ev, key)))
@@ -364,6 +382,13 @@ class Intake:
         self._alerted = _Lru(10_000)  # (reason, stream) -> monotonic time of the last alert
         self.alert_every_s = alert_every_s
         self._lock = threading.Lock()
+        self.plans = plans if plans is not None else Plans()
+        self.plans.listeners.append(self._release)
+        self.hold_unannounced_s, self.max_held, self.max_held_bytes = hold_unannounced_s, max_held, max_held_bytes
+        self.clock = clock
+        # held unannounced events, oldest first: (since, event, key, its DeadLetter-to-be, bytes, why)
+        self._held: collections.deque[tuple] = collections.deque()
+        self._held_bytes = 0
 
     def feed(self, payload: bytes, key: str) -> list[Event]:
         """Process one payload as if it arrived on `key`; returns the accepted events."""
@@ -409,10 +434,18 @@ class Intake:
         accepted: list[Event] = []
         problems: list[tuple[Event, SchemaError]] = []
         gaps: list[Gap] = []
+        evicted: list[tuple[Event, DeadLetter]] = []
+        share = max(1, len(payload) // len(events))  # held bytes per event of this payload
+        if self._held:
+            self.expire_held()
         with self._lock:
             for e in events:
                 if not self.dedupe:
-                    accepted.append(e)
+                    why = self.plans.unannounced(e)
+                    if why is not None:
+                        evicted += self._hold(e, payload, key, why, share)
+                    else:
+                        accepted.append(e)
                     continue
                 stream = stream_of(e)
                 ok, gap, verdict = self.tracker.offer(stream, e.seq)
@@ -439,15 +472,14 @@ class Intake:
                         self.counters.add("duplicates")
                     continue
                 self._digests.put((stream, e.seq), digest)
-                if isinstance(e, Detection):
-                    claim = (e.mission_id, e.interaction_id)
-                    owner = self._claims.get(claim)
-                    if owner is not None and owner != e.source:
-                        problems.append((e, SchemaError(
-                            f"interaction {e.interaction_id} already has a detection from {owner}",
-                            reason="conflict", field="source", value=e.source)))
-                        continue
-                    self._claims.put(claim, e.source)
+                why = self.plans.unannounced(e)
+                if why is not None:
+                    evicted += self._hold(e, payload, key, why, share)
+                    continue
+                err = self._claim(e)
+                if err is not None:
+                    problems.append((e, err))
+                    continue
                 accepted.append(e)
         for g in gaps:
             if self.on_gap:
@@ -457,10 +489,104 @@ class Intake:
                 self.counters.add("conflicts")
             self._reject(payload, key, err)
             self._alert(e.mission_id, stream_of(e), err)
+        self._dead_letter_unannounced(evicted)
+        for e in accepted:
+            if isinstance(e, Plan):
+                self.plans.add(e)  # may release what this and sibling intakes held
         for e in accepted:
             self.counters.add(f"in.{e.KIND}")
             self.handler(e, key)
         return accepted, bool(problems)
+
+    def _claim(self, e: Event) -> SchemaError | None:
+        """One detection per (mission, interaction): a second source's is a conflict. Under the lock."""
+        if not isinstance(e, Detection):
+            return None
+        claim = (e.mission_id, e.interaction_id)
+        owner = self._claims.get(claim)
+        if owner is not None and owner != e.source:
+            return SchemaError(f"interaction {e.interaction_id} already has a detection from {owner}",
+                               reason="conflict", field="source", value=e.source)
+        self._claims.put(claim, e.source)
+        return None
+
+    # ------------------------------------------------------------------ unannounced events
+    def _hold(self, e: Event, payload: bytes, key: str, why: str, nbytes: int) -> list[tuple]:
+        """Hold `e` (under the lock); → the oldest held events pushed out by the bounds."""
+        field = "source" if why.startswith("source") else "interaction_id"
+        err = SchemaError(why, reason=UNANNOUNCED, field=field, value=e.source if field == "source" else e.interaction_id)
+        self._held.append((self.clock(), e, key, dead_letter(payload, key, err, self.component), nbytes,
+                           (why, err.field, err.value)))
+        self._held_bytes += nbytes
+        self.counters.add("unannounced.held")
+        out = []
+        while self._held and (len(self._held) > self.max_held or self._held_bytes > self.max_held_bytes):
+            _, old, _, dl, n, err = self._held.popleft()
+            self._held_bytes -= n
+            self.counters.add("unannounced.evicted")
+            out.append((old, dl, err))
+        return out
+
+    @property
+    def held(self) -> int:
+        """Unannounced events held right now (waiting for a plan that would announce them)."""
+        return len(self._held)
+
+    def expire_held(self, *, force: bool = False) -> int:
+        """Dead-letter the unannounced events held longer than ``hold_unannounced_s`` (all
+        of them with ``force``, e.g. at close); → how many."""
+        now = self.clock()
+        try:
+            if not force and now - self._held[0][0] < self.hold_unannounced_s:
+                return 0  # nothing due (read without the lock: the lock below decides)
+        except IndexError:
+            return 0
+        out = []
+        with self._lock:
+            while self._held and (force or now - self._held[0][0] >= self.hold_unannounced_s):
+                _, e, _, dl, n, err = self._held.popleft()
+                self._held_bytes -= n
+                out.append((e, dl, err))
+        self._dead_letter_unannounced(out)
+        return len(out)
+
+    def _release(self, mission_id: str) -> None:
+        """A plan of `mission_id` widened: deliver what it now announces."""
+        ready: list[tuple[Event, str]] = []
+        problems: list[tuple[Event, DeadLetter, SchemaError]] = []
+        with self._lock:
+            keep: collections.deque = collections.deque()
+            for item in self._held:
+                _, e, key, dl, n, _ = item
+                if e.mission_id != mission_id or self.plans.unannounced(e) is not None:
+                    keep.append(item)
+                    continue
+                self._held_bytes -= n
+                err = self._claim(e)
+                if err is not None:
+                    problems.append((e, dl, err))
+                else:
+                    ready.append((e, key))
+            self._held = keep
+        for e, dl, err in problems:
+            self.counters.add("conflicts")
+            self._reject(b"", dl.key_expr, err, dl=replace(dl, reason=err.reason, field_name=str(err.field),
+                                                           value=repr(err.value)[:256], message=str(err)[:1024]))
+            self._alert(e.mission_id, stream_of(e), err)
+        for e, key in ready:
+            self.counters.add("unannounced.released")
+            self.counters.add(f"in.{e.KIND}")
+            self.handler(e, key)
+
+    def _dead_letter_unannounced(self, items: list[tuple]) -> None:
+        for e, dl, (why, field, value) in items:
+            self._reject(b"", dl.key_expr, SchemaError(why, reason=UNANNOUNCED, field=field, value=value), dl=dl)
+        if items:  # one Alert per mission per alert_every_s, naming the latest and the total so far
+            e, dl, (why, field, value) = items[-1]
+            n = self.counters[f"rejects.{UNANNOUNCED}"]
+            self._alert(e.mission_id, stream_of(e), SchemaError(f"{why} ({n} unannounced so far)",
+                                                                reason=UNANNOUNCED, field=field, value=value),
+                        rate_key=e.mission_id)
 
     def wanted(self, stream: str, first: int, last: int) -> tuple[list[tuple[int, int]], int]:
         """What of ``first..last`` (a publisher's cache of `stream`) this intake has not accepted.
@@ -486,14 +612,16 @@ class Intake:
             evicted += first - nxt
         return ranges, evicted
 
-    def _alert(self, mission_id: str, stream: str, err: SchemaError) -> None:
+    def _alert(self, mission_id: str, stream: str, err: SchemaError, rate_key: str | None = None) -> None:
+        """An Alert of kind ``err.reason``: at most one per (reason, `rate_key` or stream) per ``alert_every_s``."""
         now = time.monotonic()
+        rk = (err.reason, rate_key or stream)
         with self._lock:
-            last = self._alerted.get((err.reason, stream))
+            last = self._alerted.get(rk)
             if last is not None and now - last < self.alert_every_s:
                 self.counters.add("alerts_suppressed")
                 return
-            self._alerted.put((err.reason, stream), now)
+            self._alerted.put(rk, now)
         a = Alert(mission_id=mission_id, source=self.component, model_key="", alert_kind=err.reason,
                   message=f"{stream}: {err}"[:1024], value=float(err.value) if isinstance(err.value, int) else None)
         self.alerts.append(a)
@@ -502,14 +630,14 @@ class Intake:
         if self.on_alert:
             self.on_alert(a)
 
-    def _reject(self, payload: bytes, key: str, err: SchemaError) -> None:
+    def _reject(self, payload: bytes, key: str, err: SchemaError, dl: DeadLetter | None = None) -> None:
         self.counters.add(f"rejects.{err.reason}")
         self.counters.add("rejects")
         parts = str(key).split("/")
         if not self.admission.may_dead_letter(parts[3] if len(parts) == 4 else "?"):
             self.counters.add("dead_letters_suppressed")
             return
-        dl = dead_letter(payload, key, err, self.component)
+        dl = dl or dead_letter(payload, key, err, self.component)
         with self._lock:
             if len(self.dead_letters) == self.dead_letters.maxlen:
                 self._dl_bytes -= len(self.dead_letters[0].payload)

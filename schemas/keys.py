@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from .errors import SchemaError
 
 ROOT = "imrisk"
-EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "alert", "deadletter", "gap")
+EVENT_KINDS = ("detection", "prediction", "outcome", "trajectory", "metrics", "alert", "deadletter", "gap", "plan")
 _CHUNK = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [

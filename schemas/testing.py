@@ -8,7 +8,7 @@ from __future__ import annotations
 import socket
 
 from .vocabulary import PAPER_XI0_POSE
-from .events import Alert, DeadLetter, Detection, Gap, Metrics, Outcome, Pose, Prediction, Trajectory
+from .events import Alert, DeadLetter, Detection, Gap, Metrics, Outcome, Plan, Pose, Prediction, Trajectory
 
 XI0 = Pose(*PAPER_XI0_POSE)  # the paper's ξ₀ (roll 0, pitch −π, yaw 0)
 
@@ -50,6 +50,8 @@ def example_events(mission_id: str = "m-test", interaction_id: int = 1) -> dict[
                                  field_name="payload", value="b'xx'", message="not arrow", payload=b"xx"),
         "gap": Gap(mission_id=mission_id, source="example-1", seq=1, observed_source="perception-1", observed_kind="detection",
                    expected_seq=3, received_seq=5),
+        "plan": Plan(mission_id=mission_id, source="example-1", seq=1, interactions=300,
+                     detection_sources="perception-1"),
     }
 
 

@@ -82,7 +82,7 @@ T = TypeVar("T")
 
 VIEW_OF_KIND = {"detection": "detections", "prediction": "predictions", "outcome": "outcomes",
                 "trajectory": "trajectories", "metrics": "metrics", "alert": "alerts",
-                "deadletter": "deadletters", "gap": "gaps"}
+                "deadletter": "deadletters", "gap": "gaps", "plan": "plans"}
 
 _SIGMA = ", ".join(f"d.{n}" for n in SIGMA_NAMES)
 INTERACTIONS_SQL = f"""

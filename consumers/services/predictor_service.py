@@ -26,6 +26,13 @@ the interaction the held detections wait for.
 ``lag_ms``: publication (the event's ``t_ns``, UTC wall time) → folded, of the last live
 event: pipeline lag only (a sensor's own stamp is ``sensor_t_ns`` and never enters it).
 
+Plans (issue #18): the service follows ``imrisk/<mission>/plan/*`` (and folds the
+stored plans first on a rebuild); its detection and outcome subscribers share those
+`plans.Plans`, so an event of an interaction its mission did not announce is held in the
+subscriber (bounded: `intake.MAX_HELD_UNANNOUNCED`) and dropped as ``unannounced`` after
+`intake.HOLD_UNANNOUNCED_S`, with an Alert: the core never holds it, and `wait_idle` does
+not wait for it. ``require_plan``: a mission's events wait (bounded) for its plan.
+
 Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Detections
 (alternatives) is answered with their Predictions, best P(success) first (paper 5.3).
 """
@@ -43,6 +50,7 @@ import zenoh
 from imrisk.schemas import Detection, Event, Prediction, SchemaError, decode, encode, mission_events
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
+from imrisk.schemas.plans import Plans
 
 from imrisk.consumers.core.decision import CostPolicy, rank_alternatives
 from imrisk.consumers.core.predictor import DEFAULT_POLICY, HOLD_TIMEOUT, PredictorCore
@@ -60,7 +68,8 @@ class PredictorService:
                  policies: Mapping[str, CostPolicy] | None = None, default_policy: CostPolicy = DEFAULT_POLICY,
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
-                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns):
+                 hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
+                 require_plan: bool = False):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -70,6 +79,7 @@ class PredictorService:
         self.history = history
         self.source = source or incarnation_id("predictor")
         self.recover = recover
+        self.plans = Plans(require_plan=require_plan)
         self._q: queue.Queue = queue.Queue()
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
@@ -77,15 +87,21 @@ class PredictorService:
         self._busy = threading.Event()
         self.subscribers = []
         self.published = 0
+        self.counts_unannounced = 0  # history events left out of the rebuild: beyond their plan
         self.last_event_ns = 0
         self.lag_ms = 0.0  # publish → folded, of the last event (event time vs. wall clock)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "PredictorService":
+        # the mission plans first: detections/outcomes they do not announce are held by the
+        # subscribers (bounded) and dead-lettered there, never reaching the core
+        self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "plan"), lambda ev, key: None,
+                                                   recover=self.recover,
+                                                   plans=self.plans))
         for kind in ("detection", "outcome"):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
                                                        lambda ev, key: self._q.put(ev), recover=self.recover,
-                                                       on_alert=self._integrity_alert))
+                                                       on_alert=self._integrity_alert, plans=self.plans))
         # hold decisions made by another predictor (or replayed from a recording) are folded
         # too, so a replay to the bus reproduces the predictions they shaped
         self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, "alert"), self._on_alert,
@@ -106,10 +122,15 @@ class PredictorService:
         n = 0
         out: list[Event] = []
         by_mission: dict[str, dict[str, list[Event]]] = {}
+        for ev in self.history("plan"):
+            self.plans.add(ev)
         for kind in REBUILD_KINDS:
             for ev in self.history(kind):
                 if kind == "alert" and ev.alert_kind != HOLD_TIMEOUT:
                     continue  # only the hold decisions change what the core learns
+                if self.plans.get(ev.mission_id) is not None and self.plans.unannounced(ev) is not None:
+                    self.counts_unannounced += 1  # stored before its mission's plan was known
+                    continue
                 by_mission.setdefault(ev.mission_id, {}).setdefault(kind, []).append(ev)
         with self._lock:
             # Mission after mission, in the order they started (first detection), each with
@@ -139,6 +160,8 @@ class PredictorService:
         while not self._stop.is_set():
             if time.monotonic() - last_tick >= self.tick_s:
                 last_tick = time.monotonic()
+                for sub in self.subscribers:
+                    sub.expire_held()  # unannounced events held past their time: dead-lettered
                 try:
                     with self._lock:
                         out = self.core.on_tick(self.clock())
@@ -193,6 +216,8 @@ class PredictorService:
             for k, v in s.counters.snapshot().items():
                 c[k] = c.get(k, 0) + v
         c["published"] = self.published
+        c["unannounced_held"] = sum(s.held for s in self.subscribers)
+        c["unannounced_history"] = self.counts_unannounced
         c["queue"] = self._q.qsize()
         c["lag_ms"] = round(self.lag_ms, 3)
         with self._lock:

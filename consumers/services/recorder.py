@@ -10,7 +10,11 @@
    recording (`mcap_log`), log time = receive time; of a rejected payload only its
    first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
    length and SHA-256), so a flood of big rejects costs the recording next to nothing;
-3. rejected payloads become `DeadLetter` events, seq gaps `Gap` events and integrity
+3. events of an interaction its mission's `Plan` did not announce (an id above it, a
+   Detection from another source) are held, then dead-lettered ``unannounced``
+   (`intake.Intake`, `plans.Plans`; the plans are read back from the store at start;
+   ``require_plan``: hold a mission's events until its plan comes);
+4. rejected payloads become `DeadLetter` events, seq gaps `Gap` events and integrity
    violations (``seq_jump``, ``conflict``) `Alert` events too, stored under their own
    kinds with ``source`` = the bus component (seq continued from the store across
    restarts). Each DeadLetter is also **published** at once on
@@ -73,9 +77,11 @@ from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admiss
 from imrisk.schemas.keys import check_id, deadletter_key, mission_events, mission_of_key
 from imrisk.storage.compaction import CompactionPolicy, compact_store
 from imrisk.consumers.services.history_server import HistoryServer
-from imrisk.storage.layout import SegmentRef
+from imrisk.schemas.codec import from_table
+from imrisk.schemas.plans import Plans
+from imrisk.storage.layout import SegmentRef, list_segments
 from imrisk.storage.mcap_log import McapLog, open_next_recording
-from imrisk.storage.segments import SegmentWriter, seed_tracker
+from imrisk.storage.segments import SegmentWriter, read_segment, seed_tracker
 
 log = logging.getLogger("imrisk.recorder")
 
@@ -105,8 +111,9 @@ class Recorder:
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
-                 admission: Admission | None = None):
+                 admission: Admission | None = None, require_plan: bool = False):
         self.bus, self.store = bus, Path(store)
+        self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms = flush_events, flush_ms
@@ -159,7 +166,8 @@ class Recorder:
                 self.counters.add("poisoned_streams")
         self.counters.add("seeded_streams", len(coverage))
         self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
-                             on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission)
+                             on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission,
+                             plans=self._seed_plans())
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
         if self.compaction is not None and self.compaction.every_s > 0:
@@ -178,6 +186,17 @@ class Recorder:
         log.info("recording %s to %s (seeded %d streams)", mission_events(self.mission_id), self.store, len(coverage))
         return self
 
+    def _seed_plans(self) -> Plans:
+        """The plans this store holds (a restarted recorder judges the flood as before)."""
+        plans = Plans(require_plan=self.require_plan)
+        for ref in list_segments(self.store, "plan", self.mission_id):
+            try:
+                for ev in from_table(read_segment(ref.path, "plan"), "plan"):
+                    plans.add(ev)
+            except (ImriskError, OSError) as err:  # a damaged segment: `imrisk check` reports it
+                log.warning("cannot read plan segment %s: %s", ref.path, err)
+        return plans
+
     def close(self) -> None:
         if self._closed or not self._started:
             return
@@ -190,6 +209,7 @@ class Recorder:
                 pass
         if self._drain is not None:
             self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
+        self.intake.expire_held(force=True)  # what no plan announced by now is dead-lettered
         if self._dl_thread is not None:  # the dead letters still queued are published and stored
             self._dl_queue.put(None)
             self._dl_thread.join(timeout=30)
@@ -400,6 +420,7 @@ class Recorder:
             self._wake.wait(tick_s)
             self._wake.clear()
             try:
+                self.intake.expire_held()
                 self._stored(self.writer.flush(due_only=True))
                 if self.mcap_enabled and (time.monotonic() - last_mcap) * 1000.0 >= self.mcap_flush_ms:
                     self._flush_mcaps()
@@ -423,6 +444,7 @@ class Recorder:
         out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
         out.update(self.counters.snapshot())
         out["pending"] = self.writer.pending() if self.writer else 0
+        out["unannounced_held"] = self.intake.held if self.intake else 0
         if self.recovery is not None:
             out.update(self.recovery.stats())
         return out
