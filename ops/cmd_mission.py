@@ -133,7 +133,9 @@ def run(args: argparse.Namespace) -> int:
             procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver.wait_for_workers(max(1, args.workers))
             summary = driver.run()
-            predictor.wait_idle(60)
+            t_idle = time.monotonic()
+            summary["predictor_idle"] = predictor.wait_idle(60)  # False: it still held something after 60 s
+            summary["idle_wait_s"] = round(time.monotonic() - t_idle, 3)
             predictor.close(final_metrics=True)
             time.sleep(0.2)
             recorder.flush()

@@ -80,8 +80,8 @@ _PREFIX_LENS: set[int] = set()
 def _prefixes() -> dict[bytes, tuple[str, int, pa.Schema]]:
     """The schema message `encode` writes for each (kind, supported version), as bytes."""
     if not _PREFIX:
-        for kind in codec.PAYLOAD:
-            for v in SUPPORTED_VERSIONS:
+        for kind, v in codec._PARTS_V:  # every (kind, version) the contract has
+            if v in SUPPORTED_VERSIONS:
                 schema = arrow_schema(kind, v)
                 sink = pa.BufferOutputStream()
                 pa.ipc.new_stream(sink, schema).close()

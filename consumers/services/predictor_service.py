@@ -150,6 +150,8 @@ class PredictorService:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        for sub in self.subscribers:
+            sub.expire_held(force=True)  # what no plan announced by now is dropped, counted
         if final_metrics:
             with self._lock:
                 self._publish(self.core.flush_metrics(final=True))

@@ -335,19 +335,24 @@ class Recorder:
     def _publish_dead_letter(self, dl: DeadLetter) -> None:
         """Publish the dead letter (seq continued from the store), then store it; its
         stream is marked seen, so neither the echo nor a cache recovery stores it twice."""
+        k = (dl.mission_id, dl.KIND)
+        key = deadletter_key(dl.mission_id, self.component)
         with self._own_lock:
-            k = (dl.mission_id, dl.KIND)
-            key = deadletter_key(dl.mission_id, self.component)
             self._own_keys.add(key)
-            pub = self.bus.publisher(dl.mission_id, dl.KIND, self.component, first_seq=self._own_seq.get(k, 0) + 1)
-            try:
-                (stamped,) = pub.put(dl)
-                self.counters.add("deadletters.published")
-            except ImriskError as err:  # cannot happen for a DeadLetter we built; never lose it
-                log.error("dead letter not published: %s", err)
-                self.counters.add("deadletters.unpublished")
-                stamped = replace(dl, source=self.component, seq=pub.next_seq)
-                pub.next_seq += 1
+            first = self._own_seq.get(k, 0) + 1
+        # Only this thread publishes dead letters, so the put needs no lock: holding
+        # `_own_lock` across it deadlocked (the put waits for this recorder's own full
+        # receive channel while the receive thread waits for the lock to store an Alert).
+        pub = self.bus.publisher(dl.mission_id, dl.KIND, self.component, first_seq=first)
+        try:
+            (stamped,) = pub.put(dl)
+            self.counters.add("deadletters.published")
+        except ImriskError as err:  # cannot happen for a DeadLetter we built; never lose it
+            log.error("dead letter not published: %s", err)
+            self.counters.add("deadletters.unpublished")
+            stamped = replace(dl, source=self.component, seq=pub.next_seq)
+            pub.next_seq += 1
+        with self._own_lock:
             self._own_seq[k] = stamped.seq
             self.intake.tracker.offer(stream_of(stamped), stamped.seq)
         self.counters.add("own.deadletter")

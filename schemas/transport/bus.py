@@ -64,6 +64,23 @@ def incarnation_id(name: str) -> str:
     return check_id("source", f"{name[:57]}-{uuid.uuid4().hex[:6]}")
 
 
+def _json(cfg: zenoh.Config, key: str):
+    try:
+        return json.loads(cfg.get_json(key))
+    except Exception:
+        return None
+
+
+def _user_of(cfg: zenoh.Config) -> str | None:
+    u = _json(cfg, "transport/auth/usrpwd/user")
+    return u if isinstance(u, str) else None
+
+
+def _dials(cfg: zenoh.Config) -> bool:
+    """A peer or client that has endpoints to connect to (a router listens: never alone)."""
+    return _json(cfg, "mode") in ("peer", "client") and bool(_json(cfg, "connect/endpoints"))
+
+
 def _check_endpoint(ep: str) -> str:
     if not isinstance(ep, str) or "/" not in ep or not ep.split("/", 1)[1]:
         raise BusError("an endpoint looks like tcp/127.0.0.1:7447", reason="bad_endpoint", field="endpoint", value=ep)
@@ -338,15 +355,52 @@ class Bus:
         self._closeables: list = []
         self._publishers: dict[str, EventPublisher] = {}
         self._closed = False
+        self.identity: str | None = None  # the usrpwd user this session logged in as, if any
+        self.link_error: str | None = None  # why it had no link right after opening (`open`)
 
     @classmethod
-    def open(cls, config: BusConfig | None = None, component: str = "imrisk") -> "Bus":
-        cfg = (config or BusConfig()).to_zenoh()
+    def open(cls, config: BusConfig | None = None, component: str = "imrisk", *,
+             link_wait_s: float = 1.0, require_link: bool = False) -> "Bus":
+        """Open a session. A peer or client with ``connect`` endpoints that has no link
+        to any router or peer after `link_wait_s` (a peer "opens" even when the router
+        refuses its credentials; zenoh reports neither) is logged as a warning naming its
+        user and endpoints, and stays in `link_error` (health shows it as ``no_link``);
+        with `require_link` it raises BusError(reason="no_link") instead."""
+        config = config or BusConfig()
+        cfg = config.to_zenoh()
         try:
             session = zenoh.open(cfg)
         except Exception as exc:
             raise BusError(f"zenoh.open failed: {exc}", reason="open_failed", field="config", value=str(config)) from None
-        return cls(session, component)
+        bus = cls(session, component)
+        bus.identity = _user_of(cfg)
+        if _dials(cfg):
+            bus.link_error = bus._wait_link(link_wait_s, _json(cfg, "connect/endpoints") or [])
+            if bus.link_error and require_link:
+                bus.close()
+                raise BusError(bus.link_error, reason="no_link", field="connect", value=_json(cfg, "connect/endpoints"))
+        return bus
+
+    def links(self) -> tuple[int, int]:
+        """(routers, peers) this session is connected to right now."""
+        info = self.session.info
+        return len(list(info.routers_zid())), len(list(info.peers_zid()))
+
+    def _wait_link(self, wait_s: float, endpoints) -> str | None:
+        import time
+        end = time.monotonic() + wait_s
+        while True:
+            if any(self.links()):
+                return None
+            if time.monotonic() >= end:
+                break
+            time.sleep(0.02)
+        why = (f"session {self.session.zid()} ({self.component}, user {self.identity or '-'}) reaches no router or "
+               f"peer of {list(endpoints)}: refused credentials, a refused certificate or a router that is down "
+               "(zenoh reports none of these to a peer)")
+        log.warning("%s", why)
+        self.counters.add("no_link")
+        return why
 
     def locators(self, timeout_s: float = 2.0) -> list[str]:
         """The endpoints this session listens on, as bound (``tcp/127.0.0.1:0`` → the port

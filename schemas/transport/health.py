@@ -29,8 +29,9 @@ class HealthPublisher:
 
     def snapshot(self) -> dict:
         """Counters plus the session's links: ``routers`` and ``peers`` it is connected to,
-        and ``errors`` (e.g. ``no_link``: connected to no router and no peer — a refused
-        login or a cut link: zenoh itself reports neither to the application)."""
+        and ``errors`` (e.g. ``no_link: …`` naming the session's user and zid: connected to
+        no router and no peer — a refused login or a cut link: zenoh itself reports neither
+        to the application)."""
         out = {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
                "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters(), "errors": []}
         try:
@@ -38,7 +39,9 @@ class HealthPublisher:
             out["routers"] = len(list(info.routers_zid()))
             out["peers"] = len(list(info.peers_zid()))
             if out["routers"] == 0 and out["peers"] == 0:
-                out["errors"].append("no_link")
+                who = getattr(self.bus, "identity", None)
+                out["errors"].append(f"no_link: no router and no peer (user {who or '-'}, "
+                                     f"session {self.bus.session.zid()})")
         except Exception:  # a closing session
             pass
         return out

@@ -16,6 +16,14 @@ payloads behind ``imrisk/@cache/<mission>/<kind>/<source>`` (see `bus`), and a
 
 What it cannot repair: events of a publisher that is gone, or that its cache has
 dropped (counted as ``recovery.unrecoverable``).
+
+**A cache that never answers** is said out loud: a stream whose events keep arriving live
+(its seq advanced in ``unanswered_sweeps`` sweeps, 3 by default) while no head query was
+ever answered for it has no repair: its publisher serves no cache (a third-party client,
+`receive`-only tools), or an ACL refuses the recorder's query or the publisher's reply
+(zenoh tells neither side). That is counted (``recovery.unanswered``) and raised once per
+stream as an `Alert` with ``alert_kind`` ``cache_unanswered`` through the intake's
+``on_alert`` (rate-limited per mission), naming the cache key and the publishing source.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ from typing import Callable
 import zenoh
 
 from imrisk.schemas.errors import SchemaError
-from imrisk.schemas.intake import Counters, Intake, stream_of_key
+from imrisk.schemas.intake import Counters, Intake, _Lru, stream_of_key
 from imrisk.schemas.keys import cache_key, event_key_of_cache, parse_event_key
 
 log = logging.getLogger("imrisk.recovery")
@@ -37,6 +45,8 @@ __all__ = ["Recovery"]
 
 
 MAX_SEQ = 2**63 - 1
+UNANSWERED_SWEEPS = 3
+CACHE_UNANSWERED = "cache_unanswered"
 
 
 def _parse_head(raw: bytes) -> tuple[int, int]:
@@ -65,8 +75,13 @@ class Recovery:
 
     def __init__(self, session: zenoh.Session, intake: Intake, key_expr: str,
                  feed: Callable[[bytes, str], list] | None = None, *, interval_s: float = 1.0,
-                 timeout_s: float = 2.0, counters: Counters | None = None):
+                 timeout_s: float = 2.0, counters: Counters | None = None,
+                 unanswered_sweeps: int = UNANSWERED_SWEEPS):
         self.session, self.intake = session, intake
+        self.unanswered_sweeps = unanswered_sweeps
+        self._answered = _Lru(100_000)  # streams whose cache answered a head query (bounded)
+        self._silent = _Lru(100_000)  # stream -> sweeps it advanced live with no cache answer
+        self._last_next: dict[str, int] = {}
         self.pattern = cache_key(key_expr)
         self.feed = feed or intake.feed
         self.interval_s, self.timeout_s = interval_s, timeout_s
@@ -142,10 +157,38 @@ class Recovery:
             for lo, hi in ranges:
                 accepted += self._fetch(key, lo, hi)
         self._prev_last = {key: last for key, (_, last) in heads.items()}
+        self._watch_unanswered(heads)
         if accepted:
             self.counters.add("recovered", accepted)
             log.info("recovered %d events from publishers' caches", accepted)
         return accepted
+
+    def _watch_unanswered(self, heads: dict[str, tuple[int, int]]) -> None:
+        """Streams that advance live while their cache never answers (see the module docstring)."""
+        for key in heads:
+            self._answered.put(stream_of_key(parse_event_key(key)), True)
+        with self.intake._lock:
+            now = dict(self.intake.tracker.next_seq)
+        for stream, nxt in now.items():
+            prev = self._last_next.get(stream)
+            if prev is None or nxt <= prev or stream in self._answered:
+                continue
+            n = self._silent.get(stream, 0) + 1
+            self._silent.put(stream, n)
+            if n == self.unanswered_sweeps:
+                self._report_unanswered(stream)
+        self._last_next = now
+
+    def _report_unanswered(self, stream: str) -> None:
+        mission, kind, source = stream.split("/")
+        ck = cache_key(f"imrisk/{stream}")
+        self.counters.add("recovery.unanswered")
+        err = SchemaError(f"events of source {source} arrive but its cache {ck} answered no head query in "
+                          f"{self.unanswered_sweeps} sweeps: what is lost in transit cannot be repaired (a publisher "
+                          "without a cache, or an ACL refusing the query or its reply)",
+                          reason=CACHE_UNANSWERED, field="key_expr", value=ck)
+        log.warning("%s", err)
+        self.intake._alert(mission, stream, err, rate_key=mission)
 
     def _fetch(self, key: str, lo: int, hi: int) -> int:
         n = 0
