@@ -50,8 +50,8 @@ def example_events(mission_id: str = "m-test", interaction_id: int = 1) -> dict[
                                  field_name="payload", value="b'xx'", message="not arrow", payload=b"xx"),
         "gap": Gap(mission_id=mission_id, source="example-1", seq=1, observed_source="perception-1", observed_kind="detection",
                    expected_seq=3, received_seq=5),
-        "plan": Plan(mission_id=mission_id, source="example-1", seq=1, interactions=300,
-                     detection_sources="perception-1"),
+        # ids 1..1000 from any source: the other examples stay within it whatever their source
+        "plan": Plan(mission_id=mission_id, source="example-1", seq=1, interactions=1000, detection_sources=""),
     }
 
 

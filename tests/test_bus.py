@@ -46,7 +46,7 @@ def test_two_processes_exchange_every_event_type(endpoint):
         sub = bus.subscribe("imrisk/m-test/*/*", lambda ev, key: got.append((ev, key)))
         proc = subprocess.run([sys.executable, "-c", PUBLISHER, endpoint], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stderr
-        assert _wait(lambda: len(got) >= 10)
+        assert _wait(lambda: len(got) >= len(example_events()) + 2)
         time.sleep(0.2)
         kinds = {ev.KIND for ev, _ in got}
         assert kinds == set(example_events())

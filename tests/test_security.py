@@ -234,7 +234,7 @@ def test_roles_grant_only_their_own_kinds():
         return {k.split("/")[2] for g in ROLES[role] if g.flow == "ingress" and "put" in g.messages
                 for k in g.key_exprs if k.startswith("imrisk/*/")}
     assert puts("perception") == {"detection"}
-    assert puts("mission") == {"detection"}
+    assert puts("mission") == {"detection", "plan"}  # its plan before its detections
     assert puts("sim") == {"outcome", "trajectory"}
     assert puts("predictor") == {"prediction", "metrics", "alert"}
     assert puts("recorder") == {"deadletter"} and puts("vessel") == set()

@@ -1,0 +1,133 @@
+"""Denials that break a guarantee are said out loud (issue #18, item 3's last bullet),
+against the real locked-down router (`imrisk router`, TLS + mTLS + user/password + ACL,
+certificates from ops/make_certs.sh).
+
+zenoh tells neither side of an ACL denial, and a peer refused by the router still
+"opens". What imrisk can see, and now reports:
+
+- a session that dials a router and has no link after opening: `Bus.link_error` and the
+  health ``errors`` (``no_link: …`` with its user), or BusError(reason="no_link");
+- a stream whose events arrive live while its publisher's cache never answers the
+  recorder's queries (the ACL refuses the query or the reply): a ``cache_unanswered``
+  Alert naming the cache key and the source, where the same run with the full role
+  table raises none.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+
+from imrisk.ops import security
+from imrisk.ops.security import client_config, render_secure
+from imrisk.schemas import BusError
+from imrisk.schemas.testing import example_events, free_port, wait_until
+from imrisk.schemas.transport.bus import Bus, BusConfig
+from imrisk.schemas.transport.health import HealthPublisher
+
+pytestmark = pytest.mark.integration
+
+M = "m-den"
+
+
+@pytest.fixture(scope="module")
+def certs(make_pki):
+    return make_pki("router", "perception predictor recorder vessel mission")
+
+
+def _router(certs, out, roles_patch=None):
+    """Render a one-machine deployment (optionally with a role's grants replaced) and
+    start its router; → (process, endpoint, passwords)."""
+    port = free_port()
+    saved = dict(security.ROLES)
+    try:
+        if roles_patch:
+            security.ROLES.update(roles_patch)
+        files = render_secure(out, certs, "one-machine", ports={"router": port})
+    finally:
+        security.ROLES.clear()
+        security.ROLES.update(saved)
+    ep = f"tls/127.0.0.1:{port}"
+    log = out / "router.log"
+    with open(log, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "router", "--zenoh-config",
+                                 str(files["router"]), "--listen", ep], stdout=f, stderr=subprocess.STDOUT)
+    assert wait_until(lambda: "listening on " + ep in log.read_text() or proc.poll() is not None, 30)
+    assert proc.poll() is None, log.read_text()
+    return proc, ep, json.loads(files["passwords.json"].read_text())
+
+
+def _stop(proc):
+    proc.terminate()
+    assert proc.wait(timeout=15) == 0
+
+
+def _as(ep, certs, pw, user, **kw):
+    return Bus.open(client_config([ep], user=user, password=pw[user], certs=certs, cert_name=user),
+                    component=f"t-{user}", **kw)
+
+
+def test_a_peer_refused_by_the_router_opens_with_no_link_and_its_health_says_who(certs, tmp_path):
+    proc, ep, pw = _router(certs, tmp_path / "d")
+    try:
+        good = client_config([ep], user="vessel", password=pw["vessel"], certs=certs, cert_name="vessel")
+        bad = replace(good, mode="peer", extra={**good.extra, "transport/auth/usrpwd/password": "guess"})
+        with Bus.open(replace(good, mode="peer"), component="t-ok") as ok:
+            assert ok.link_error is None and ok.links()[0] == 1
+            assert HealthPublisher(ok, "t-ok", dict).snapshot()["errors"] == []
+        with Bus.open(bad, component="t-refused", link_wait_s=3.0) as refused:  # a peer "opens"...
+            assert refused.links() == (0, 0)
+            assert "user vessel" in refused.link_error and ep in refused.link_error
+            errors = HealthPublisher(refused, "t-refused", dict).snapshot()["errors"]
+            assert len(errors) == 1 and errors[0].startswith("no_link:") and "user vessel" in errors[0]
+        with pytest.raises(BusError) as err:
+            Bus.open(bad, component="t-refused", require_link=True)
+        assert err.value.reason == "no_link" and "user vessel" in str(err.value)
+    finally:
+        _stop(proc)
+
+
+def _recorder_alerts(certs, out, roles_patch=None):
+    """A perception identity publishes detections live; a real Recorder (recorder identity)
+    stores them and repairs from caches. → (stored, the recorder's alerts, its stats)."""
+    from imrisk.consumers.services.recorder import Recorder
+
+    proc, ep, pw = _router(certs, out, roles_patch)
+    det = example_events(M)["detection"]
+    try:
+        with _as(ep, certs, pw, "perception") as perc, _as(ep, certs, pw, "recorder") as rec_bus:
+            with Recorder(rec_bus, out / "store", mission_id=M, recover_interval_s=0.3, flush_ms=20) as rec:
+                time.sleep(1.0)  # the recorder's subscription reaches the perception client
+                pub = perc.publisher(M, "detection", "perception-1")
+                for i in range(1, 1000):
+                    pub.put(replace(det, interaction_id=i))
+                    time.sleep(0.1)
+                    if i >= 40 and rec.stats().get("stored", 0) >= 20:
+                        break
+                stats = rec.stats()
+                alerts = list(rec.intake.alerts)
+    finally:
+        _stop(proc)
+    return stats.get("stored", 0), alerts, stats
+
+
+def test_a_recorder_whose_cache_queries_are_refused_raises_cache_unanswered(certs, tmp_path):
+    # the perception role without the grants of its cache (serve it, be asked): the old table's gap
+    no_cache = [g for g in security.ROLES["perception"] if not all("@cache" in k for k in g.key_exprs)]
+    assert len(no_cache) < len(security.ROLES["perception"])
+    stored, alerts, stats = _recorder_alerts(certs, tmp_path / "refused", {"perception": no_cache})
+    assert stored >= 20  # the live path works: only the repair path is refused
+    found = [a for a in alerts if a.alert_kind == "cache_unanswered"]
+    assert len(found) == 1, [a.message for a in alerts]
+    assert f"imrisk/@cache/{M}/detection/perception-1" in found[0].message
+    assert "source perception-1" in found[0].message and found[0].mission_id == M
+    assert stats["recovery.unanswered"] == 1
+    # the same run under the full role table: the cache answers, nothing is raised
+    stored, alerts, stats = _recorder_alerts(certs, tmp_path / "full")
+    assert stored >= 20 and [a for a in alerts if a.alert_kind == "cache_unanswered"] == []
+    assert stats.get("recovery.unanswered", 0) == 0
