@@ -150,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
         # events of interactions the plan did not announce: held, then dead-lettered
         summary["unannounced"] = {"recorder": recorder.intake.counters["rejects.unannounced"],
                                   "predictor": sum(s.counters["rejects.unannounced"] for s in predictor.subscribers)}
+        summary["unannounced_held_peak"] = {"recorder": recorder.intake.held_peak,
+                                            "predictor": max(s.held_peak for s in predictor.subscribers)}
         summary["store"] = str(store)
     if args.json:
         print(json.dumps(summary))

@@ -389,6 +389,7 @@ class Intake:
         # held unannounced events, oldest first: (since, event, key, its DeadLetter-to-be, bytes, why)
         self._held: collections.deque[tuple] = collections.deque()
         self._held_bytes = 0
+        self.held_peak = 0  # the most unannounced events held at once
 
     def feed(self, payload: bytes, key: str) -> list[Event]:
         """Process one payload as if it arrived on `key`; returns the accepted events."""
@@ -525,6 +526,7 @@ class Intake:
             self._held_bytes -= n
             self.counters.add("unannounced.evicted")
             out.append((old, dl, err))
+        self.held_peak = max(self.held_peak, len(self._held))
         return out
 
     @property

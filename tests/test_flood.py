@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from imrisk.schemas import BusError
+from imrisk.schemas.intake import MAX_HELD_UNANNOUNCED
 from imrisk.schemas.transport.bus import Bus, BusConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -157,12 +158,13 @@ def test_a_flood_of_valid_unannounced_detections_is_dead_lettered_and_changes_no
     print(f"valid flood of {sent}: store {_du(tmp_path / 'ref') / 1e6:.1f} -> {_du(tmp_path / 'flood') / 1e6:.1f} MB, "
           f"peak RSS {ref_peak / 1024:.0f} -> {peak / 1024:.0f} MiB, wall {ref['wall_s']} -> {got['wall_s']} s, "
           f"predictor idle after {ref['idle_wait_s']} -> {got['idle_wait_s']} s, "
-          f"unannounced {got['unannounced']}, predictor {got['predictor']}")
+          f"unannounced {got['unannounced']} (held at most {got['unannounced_held_peak']}), predictor {got['predictor']}")
     assert sent == VALID_FLOOD
     assert got["interactions"] == ref["interactions"] == N
     assert got["predictor_idle"] and ref["predictor_idle"]  # the end of the mission waited for nothing
     assert got["predictor"]["detections"] == N  # the core never saw one of them
     assert got["unannounced"] == {"recorder": sent, "predictor": sent}
+    assert max(got["unannounced_held_peak"].values()) <= MAX_HELD_UNANNOUNCED  # the bounded queue
     con = connect(tmp_path / "flood")
     n = query(con, "SELECT count(*) AS d, count(DISTINCT interaction_id) AS i FROM detections").to_pylist()[0]
     assert n == {"d": N, "i": N}

@@ -127,7 +127,7 @@ def test_the_hold_is_bounded_in_events_and_alerts_once_per_mission():
     _feed(it, _plan(40))
     for i in range(41, 41 + 1000):
         _feed(it, _det(i))
-    assert it.held == 100 and it.counters["unannounced.evicted"] == 900
+    assert it.held == it.held_peak == 100 and it.counters["unannounced.evicted"] == 900
     assert it.counters["rejects.unannounced"] == 900
     assert len(alerts) == 1  # one per mission per alert_every_s, whatever the number of streams
     assert len(dls) == 50    # dead letters within the source's budget; the rest are counted
