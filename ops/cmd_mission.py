@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from imrisk.ops.procs import stop_all
 from imrisk.schemas.vocabulary import PROTOCOLS
 
 
@@ -59,6 +60,9 @@ def add_arguments(parent: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", default=None, metavar="MISSION",
                    help="continue MISSION after any outage: read what the store/history holds and run only what has "
                         "no outcome (same --interactions/--seed/--perception as the first run)")
+    p.add_argument("--wait-workers-s", type=float, default=60.0, metavar="S",
+                   help="wait up to S seconds for the simulation workers to join before the first task "
+                        "(default 60; with --workers 0, for one worker of this mission or of none)")
     p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
                    help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
                         "only makes it wait, with its status on the progress bar and in the log)")
@@ -83,6 +87,8 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError("--resume names the mission already", field="--mission-id", value=args.mission_id)
     if not args.deadline_s > 0:
         raise ConfigError("must be > 0", field="--deadline-s", value=args.deadline_s)
+    if not args.wait_workers_s > 0:
+        raise ConfigError("must be > 0", field="--wait-workers-s", value=args.wait_workers_s)
     if args.candidates_file and args.perception != "candidates":
         raise ConfigError("only with --perception candidates", field="--candidates-file", value=args.candidates_file)
 
@@ -131,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
                                    resume=bool(args.resume), deadline_s=args.deadline_s)
             driver.announce()  # before the workers start: from now on the mission's bounds hold
             procs += _spawn_workers(args.workers, endpoint, mission_id)
-            driver.wait_for_workers(max(1, args.workers))
+            driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
             summary = driver.run()
             t_idle = time.monotonic()
             summary["predictor_idle"] = predictor.wait_idle(60)  # False: it still held something after 60 s
@@ -140,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
             recorder.flush()
         finally:
-            _stop_all(procs)
+            stop_all(procs)
             if rerun is not None:
                 rerun.close()
             predictor.close(final_metrics=False)
@@ -200,16 +206,6 @@ def _spawn_workers(n: int, endpoint: str, mission_id: str, zenoh_config: str | N
                              stdout=subprocess.DEVNULL) for k in range(n)]
 
 
-def _stop_all(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-
-
 def _run_connected(args: argparse.Namespace, plan) -> int:
     """Drive on a running pipeline: its predictor predicts, its recorder stores."""
     from imrisk.producers.mission import MissionDriver
@@ -223,13 +219,13 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
                                    resume=bool(args.resume), deadline_s=args.deadline_s)
-            driver.wait_for_workers(max(1, args.workers))
+            driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
             summary = driver.run()
             end = time.monotonic() + 15
             while time.monotonic() < end and not any(m.n_outcomes >= plan.interactions for m in latest.values()):
                 time.sleep(0.1)
     finally:
-        _stop_all(procs)
+        stop_all(procs)
     summary.update(_models_summary(latest.values()))
     summary["store"] = "(the pipeline's recorder)"
     print(json.dumps(summary)) if args.json else _print_summary(summary)
