@@ -69,7 +69,7 @@ def test_the_service_publishes_exactly_what_its_core_computes():
 
 def test_a_restart_rebuilt_from_history_publishes_nothing_again_and_predicts_the_same():
     dets, outs = _events()
-    log: dict[str, list] = {"prediction": [], "detection": [], "alert": [], "outcome": []}
+    log: dict[str, list] = {"prediction": [], "detection": [], "alert": [], "outcome": [], "plan": []}
     with MemoryBus("predictor") as bus:
         for kind in log:  # what a recorder would have stored
             bus.subscribe(f"imrisk/{M}/{kind}/*", lambda ev, key: log[ev.KIND].append(ev))
