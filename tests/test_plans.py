@@ -123,15 +123,15 @@ def test_require_plan_holds_a_missions_events_until_its_plan_comes():
 def test_the_hold_is_bounded_in_events_and_alerts_once_per_mission():
     from imrisk.schemas.intake import Admission
     frozen = Clock()
-    it, got, dls, alerts, _ = _intake(max_held=100, admission=Admission(dead_letter_burst=50, clock=frozen))
+    it, got, dls, alerts, _ = _intake(max_held=50, admission=Admission(dead_letter_burst=20, clock=frozen))
     _feed(it, _plan(40))
-    for i in range(41, 41 + 1000):
+    for i in range(41, 41 + 300):
         _feed(it, _det(i))
-    assert it.held == it.held_peak == 100 and it.counters["unannounced.evicted"] == 900
-    assert it.counters["rejects.unannounced"] == 900
+    assert it.held == it.held_peak == 50 and it.counters["unannounced.evicted"] == 250
+    assert it.counters["rejects.unannounced"] == 250
     assert len(alerts) == 1  # one per mission per alert_every_s, whatever the number of streams
-    assert len(dls) == 50    # dead letters within the source's budget; the rest are counted
-    assert it.counters["dead_letters_suppressed"] == 850
+    assert len(dls) == 20    # dead letters within the source's budget; the rest are counted
+    assert it.counters["dead_letters_suppressed"] == 230
     assert len([e for e in got if e.KIND == "detection"]) == 0
 
 
