@@ -319,7 +319,7 @@ def _check_value(name: str, v: Any, check: str | None, is_float: bool) -> None:
             raise SchemaError("must be in [0, 1]", reason="out_of_range", field=name, value=v)
     elif check == "id" and not _ID.match(v):
         raise SchemaError("must be 1-64 chars of [A-Za-z0-9._-]", reason="bad_key", field=name, value=v)
-    elif check == "id_list" and v and (len(v) > 65 * 64 or not all(_ID.match(x) for x in v.split(","))):
+    elif check == "id_list" and v and (v.count(",") >= 64 or not all(_ID.match(x) for x in v.split(","))):
         raise SchemaError("must be up to 64 comma-separated ids of 1-64 chars of [A-Za-z0-9._-]", reason="bad_key",
                           field=name, value=v[:200])
     elif check == "cov":

@@ -64,6 +64,10 @@ def test_a_plan_round_trips_and_is_a_version_2_kind_only():
     with pytest.raises(SchemaError) as e:
         encode(replace(p, detection_sources="cam-1,bad/src"))
     assert e.value.reason == "bad_key" and e.value.field == "detection_sources"
+    assert decode_one(encode(replace(p, detection_sources=",".join(f"cam-{i}" for i in range(64))))).sources
+    with pytest.raises(SchemaError) as e:  # at most 64 sources
+        encode(replace(p, detection_sources=",".join(f"cam-{i}" for i in range(65))))
+    assert e.value.reason == "bad_key"
 
 
 def test_without_a_plan_everything_passes_as_before():
