@@ -36,6 +36,8 @@ def _cli(*args):
     return [sys.executable, "-m", "imrisk.ops.cli", *args]
 
 
+@pytest.mark.slow  # two CLI runs over 3000 rows, then report and sql on the store: ~12 s
+@pytest.mark.integration
 def test_the_readme_eval_commands_run_and_their_claims_hold(tmp_path):
     cmds = _readme_eval_commands()
     assert len(cmds) == 2 and "reallike" in cmds[0] and " eval " in cmds[1]
@@ -71,6 +73,7 @@ def test_the_readme_eval_commands_run_and_their_claims_hold(tmp_path):
     assert (tmp_path / "rep" / "report.md").is_file()
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_json_output_has_every_model_and_interval(tmp_path):
     f = tmp_path / "d.parquet"
     s = reallike_stream(400, 3)
@@ -88,21 +91,49 @@ def test_json_output_has_every_model_and_interval(tmp_path):
             assert lo <= hi
 
 
-@pytest.mark.parametrize("mutate,field,reason", [
+BAD_FILES = [
     (lambda t: t.set_column(2, "sigma_z_m", pa.array([-0.1] + [0.01] * 9)), "sigma_z_m", "negative_sigma"),
     (lambda t: t.set_column(0, "sigma_x_m", pa.array([0.01] * 4 + [float("nan")] + [0.01] * 5)), "sigma_x_m", "non_finite"),
     (lambda t: t.drop_columns(["sigma_yaw_rad"]), "sigma_yaw_rad", "missing_field"),
     (lambda t: t.set_column(6, "success", pa.array(["yes", "maybe"] + ["no"] * 8)), "success", "wrong_type"),
-])
-def test_bad_files_get_a_typed_error_naming_the_column(tmp_path, mutate, field, reason):
+]
+
+
+def _bad_file(tmp_path, mutate):
     t = pa.table({**{n: [0.01] * 10 for n in SIGMA_NAMES}, "success": [True, False] * 5})
     f = tmp_path / "bad.csv"
     pcsv.write_csv(mutate(t), f)
-    out = _run(_cli("eval", "--data", str(f)), tmp_path)
+    return f
+
+
+@pytest.mark.parametrize("mutate,field,reason", BAD_FILES)
+def test_bad_files_get_a_typed_error_naming_the_column(tmp_path, mutate, field, reason):
+    from imrisk.ops.cmd_eval import read_data
+    from imrisk.schemas.errors import ImriskError
+    with pytest.raises(ImriskError) as exc:
+        read_data(_bad_file(tmp_path, mutate))
+    assert exc.value.field == field and exc.value.reason == reason and field in str(exc.value)
+
+
+@pytest.mark.integration  # starts imrisk processes
+@pytest.mark.parametrize("mutate,field,reason", BAD_FILES[:1] + BAD_FILES[-1:])
+def test_the_cli_exits_2_with_the_typed_error(tmp_path, mutate, field, reason):
+    out = _run(_cli("eval", "--data", str(_bad_file(tmp_path, mutate))), tmp_path)
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert field in out.stderr and reason in out.stderr
 
 
+@pytest.mark.integration  # starts imrisk processes
 def test_a_missing_file_is_a_config_error(tmp_path):
     out = _run(_cli("eval", "--data", str(tmp_path / "nope.csv")), tmp_path)
     assert out.returncode == 2 and "--data" in out.stderr
+
+
+@pytest.mark.integration  # starts imrisk eval
+def test_bench_eval_times_the_fold_beside_the_gnb_alone(tmp_path, capsys):
+    from imrisk.ops.bench.bench_eval import main as bench_eval
+    out = tmp_path / "eval.md"
+    assert bench_eval(["--rows", "300", "--quick", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "GNB alone (assess + learn)" in text and "x the 5 s budget" in text and "load average" in text
+    assert text.strip() in out.read_text()
