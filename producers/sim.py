@@ -6,12 +6,14 @@ One interaction (:meth:`Simulator.run`)
     0. reset (deterministic, see :meth:`World.reset`): part at the true pose, arm
        *teleported* to the pre-grasp pose 8 cm above the estimated grasp (the
        free-space approach is not simulated), fingers open to ``open_width_m`` (8 cm);
-    1. guarded descent to the grasp pose (0.30 s); the descent stops when the
-       robot pushes on the ground or the part with more than ``stop_force_n``
-       (20 N) - a collision reflex, since physics alone lets fingers dig into the
+    1. guarded descent to the grasp pose (``descend_s`` 0.60 s); the descent stops
+       when the robot pushes on the ground or the part with more than ``stop_force_n``
+       (20 N) averaged over one control period (the impulse of the period / its
+       length) - a collision reflex, since physics alone lets fingers dig into the
        ground with hundreds of newtons;
-    2. close the fingers (position control to 0 with ``grip_force_n`` 40 N per
-       finger, gear-coupled), until they stop moving (<= 0.5 s);
+    2. close the fingers at ``finger_speed_m_s`` (0.05 m/s per finger, the Franka
+       Hand's speed: the position target ramps every control tick; ``grip_force_n``
+       40 N per finger, gear-coupled), until they stop moving (<= 0.9 s);
     3. lift 10 cm (0.35 s); **lift check**: both fingers touch the part and the
        part rose >= 5 cm, else ``missed_grasp`` (the gripper opens, the arm stays,
        the part settles, end);
@@ -19,7 +21,7 @@ One interaction (:meth:`Simulator.run`)
        (0.70 s) and guarded lowering (0.35 s; stops on > 20 N part-ground or
        robot-ground force); **drop check** during both: no finger touches the part
        for 3 consecutive control ticks (≈ 50 ms) -> ``dropped``;
-    5. open (0.20 s), retreat 8 cm along the hand axis (0.25 s), settle: until the
+    5. open at the same finger speed (0.20 s), retreat 8 cm along the hand axis (0.25 s), settle: until the
        part moves < 2 mm/s and < 0.02 rad/s for 3 consecutive ticks (max 1.0 s);
     6. read the part's end pose (its base pose = part frame, CoM origin), f_a.
 
@@ -32,14 +34,24 @@ way-points with a smoothstep time profile; position control (the URDF's effort
 limits) is commanded at ``control_hz`` (60 Hz: every 4 physics steps at 1/240 s).  Paths are planned
 up-front from the estimate; guarded moves freeze at the measured joint positions.
 
+Time, not steps: every duration, rate and gain is set in seconds and converted with the
+step, so that ``-fine`` (dt/2) is the same robot stepped twice as often.  pybullet's
+position control is a per-step fraction (``positionGain`` kp: each step the motor aims to
+remove kp of the position error, a first-order lag of dt/kp); at the stock kp 0.1 the
+arm lagged 42 ms at dt 1/240 but 21 ms at 1/480, so v2's fine profile was a stiffer
+robot.  The gain is now ``dt / servo_time_constant_s`` (the same 0.1 at 1/240), and so is
+the finger gear constraint's ERP; the descent guard integrates the contact impulse over
+the control period instead of reading the force of the last physics step.
+
 Determinism: no randomness inside; every episode starts from a state that does not
 depend on earlier episodes (contact manifolds cleared on reset), so the same inputs
 give bit-identical results in any order and in any process (tested).
 
-Settings (configuration key ``panda-pybullet-v2``, :class:`SimConfig`): dt = 1/240 s,
-50 solver iterations, control at 60 Hz (every 4 steps), trajectory samples at 30 Hz;
-the grasp geometry is :class:`imrisk.producers.task.FlangePart`'s, chosen with
-``imrisk bench sensitivity`` (``ops/bench/results/sensitivity.png``).
+Settings (configuration key ``panda-pybullet-v3``, :class:`SimConfig`): dt = 1/240 s,
+50 solver iterations, control at 60 Hz (every 4 steps), trajectory samples at 30 Hz,
+servo time constant 1/24 s, fingers at 0.05 m/s, descent 0.6 s; the grasp geometry is
+:class:`imrisk.producers.task.FlangePart`'s, chosen with ``imrisk bench sensitivity``
+(``ops/bench/results/sensitivity.png``: the study was run on v2).
 
 Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the detections
 ``imrisk mission run --seed S`` draws, in-process; ``ops/bench/results/campaign.md``):
@@ -47,27 +59,46 @@ Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the det
 ====  =========  ============  ==================  =========================
 seed  successes  GNB accuracy  FF / FS / SF / SS   failures
 ====  =========  ============  ==================  =========================
-0     636        0.685         159 / 204 / 110 / 525  missed 349, inaccurate 14, dropped 1
-1     679        0.727         114 / 206 / 64 / 604   missed 298, inaccurate 21, dropped 2
-2     646        0.710         171 / 182 / 107 / 538  missed 336, inaccurate 17, dropped 1
-mean  653.7      0.708         paper: 641, 0.671, 127 / 231 / 98 / 543
+0     641        0.685         157 / 201 / 113 / 527  missed 337, inaccurate 14, dropped 8
+1     680        0.725         115 / 204 / 69 / 605   missed 291, inaccurate 20, dropped 9
+2     652        0.717         166 / 181 / 101 / 550  missed 319, inaccurate 17, dropped 12
+mean  657.7      0.709         paper: 641, 0.671, 127 / 231 / 98 / 543
 ====  =========  ============  ==================  =========================
 
-``imrisk mission run --seed 0`` itself (zenoh, recorder, predictor, 2 worker processes)
-gave the same 636 successes, accuracy 0.685 and Table 1 as the in-process seed 0.
+v2 (retired) gave 636 / 679 / 646 and 0.685 / 0.727 / 0.710 on the same detections;
+``imrisk mission run --seed 0`` reproduced v2's in-process seed 0 exactly (the worker
+runs the same ``Simulator.run``); not re-run for v3.
 
-Fidelity: success/failure agreement between v2 and ``v2-fine`` (dt/2 = 1/480 s, the
-same control rate) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
-``imrisk bench sim``): 391/400 = 97.75 % — short of issue 16's 98.5 %.  All nine
-disagreements are grasps on the envelope's edge that the coarse step misses and the
-fine step holds (successes 265 vs 274): six shallow grasps (estimate 1.5-1.9 cm too
-high, 1-3 mm of flange between the pads: the part rises ~1 cm at dt and slips out) and
-three lateral ones (1.6-1.9 cm across: the pad lands on the flange's corner and the
-20 N guard trips at dt, the finger slides past at dt/2).  Tried and not kept:
-dt 1/360 with 30 iterations vs 1/720 (96.75 %: at 1/720 parts drop in transport; the
-URDF's soft finger contact, stiffness 3e4 / damping 1e3, turns into a dt-dependent
-ERP/CFM); 100 iterations at 1/240 fixes three of the nine.  ~530 steps per
-interaction (2.2 s sim time).
+Fidelity: success/failure agreement between v3 and ``v3-fine`` (dt/2 = 1/480 s, every
+other setting equal) on 400 mission detections (seed 2024; ``tests/test_sim_fidelity.py``,
+``imrisk bench sim``): 397/400 = 99.25 % (issue 16's bar: 98.5 %); successes 272 vs 271.
+v2 agreed on 391/400, every disagreement a coarse miss that the fine step held (265 vs
+274): the fine profile was a stiffer arm (the servo gain per step, above), fingers hit
+the part at ~1 m/s (4 mm per step) and the pads hit a flange corner at ~0.3 m/s, so
+the contact a step found decided shallow and lateral edge grasps.  Measured step by step
+(same 400, dt vs dt/2): servo in seconds 390/400 (265 vs 275); plus the guard on a
+period's impulse 391, plus the gear ERP in seconds 391 (265 vs 274: the arm now tracks
+alike at both steps, the edge grasps still flip); plus fingers at 0.05 m/s 393 (267 vs
+266: the one-sided bias is gone); plus the 0.6 s descent 397 (274 vs 273 at tips 1.5
+cm: +9 successes on v2, so the tips moved to 1.7 cm, the sensitivity study's steepest
+lever, to keep the campaign at the paper's rate: 397, 272 vs 271).  Not kept: a
+servo of 10 ms (kp 0.42 per step at 1/240) — 353/400, the coarse arm rings.
+The three left, all on the envelope's edge:
+
+* #68, 1.99 cm across the flange: the pad's inner edge lands 2.4 mm onto the flange's
+  top corner; at dt the guard stops the descent with the pad on the corner and the
+  fingers close above the flange (``missed_grasp``), at dt/2 the pad slides 3 mm further
+  down past the corner before the guard, and the grasp holds;
+* #159, 2.5 cm too low and 1.9 cm along the flange (the pads keep ~1 mm of flange): both
+  steps grasp the sliver; the coarse one holds it, the fine one drops it in transport;
+* #211, 1.8 cm too low: the descent's target is below the ground and its last control
+  period is not guarded (the guard is checked at the start of each period), so both
+  steps end the descent with the fingertips pressing the ground with ~115 N; at dt/2 the
+  ground's friction stalls the closing fingers at 3.4 cm (``missed_grasp``), at dt they
+  close.  A guard on the final period would remove this edge (not done: it changes the
+  campaign, see the report of this change).
+
+~650 steps per interaction (2.7 s sim time; v2: ~530).
 """
 
 from __future__ import annotations
@@ -126,7 +157,7 @@ class Simulator:
 
     LIFT_M = 0.10
     RETREAT_M = 0.08
-    CLOSE_MAX_S = 0.50
+    CLOSE_MAX_S = 0.90
     LIFT_S = 0.35
     TRANSPORT_S = 0.70
     LOWER_S = 0.35
@@ -147,8 +178,9 @@ class Simulator:
         self.grip_force_n = config.grip_force_n
         self.finger_open_m = 0.5 * config.open_width_m
         self.record_every = max(1, int(math.floor(1.0 / (config.trajectory_hz * self.dt) + 1e-9)))
+        kp = self.dt / config.servo_time_constant_s  # per-step gain of the same lag in seconds
         self.world = World(task.part, dt=self.dt, solver_iterations=config.solver_iterations,
-                           pad_width_m=config.pad_width_m)
+                           pad_width_m=config.pad_width_m, servo_kp=kp, gear_erp=kp)
         self.T_part_grasp = task.part.grasp_in_body(FINGER_TIP_TO_GRASP_TARGET_M)
         self._nominal = self._nominal_plan()
 
@@ -175,24 +207,53 @@ class Simulator:
         self._obj.append(self.world.part_pose())
 
     def _move(self, q_to, duration_s: float, guard=None, watch=None) -> bool:
-        """Interpolate the arm to ``q_to``; return False if ``guard()`` stopped it."""
+        """Interpolate the arm to ``q_to``; return False if the guard stopped it.
+
+        ``guard()`` reads contact forces (N, a tuple) after every physics step; the move
+        stops at a control tick when any of them, averaged over the control period just
+        past (the impulse a force sensor integrates over one reflex cycle, divided by the
+        period), exceeds ``stop_force_n``.
+        """
         w = self.world
         q_from = w.joint_state()[0][:7]
         q_to = np.asarray(q_to, dtype=float)
         n = max(1, int(round(duration_s / self.dt)))
+        ce = self.control_every
+        impulse = None
         for i in range(n):
-            if i % self.control_every == 0:
-                if guard is not None and i > 0 and guard():
+            if i % ce == 0:
+                if impulse is not None and max(impulse) / ce > self.stop_force_n:
                     w.command_arm(w.joint_state()[0][:7])
-                    for _ in range(self.control_every):
+                    for _ in range(ce):
                         self._step()
                     return False
+                impulse = None
                 if watch is not None and i > 0 and watch():
                     return True
-                s = _smoothstep(min(1.0, (i + self.control_every) / n))
+                s = _smoothstep(min(1.0, (i + ce) / n))
                 w.command_arm(q_from + s * (q_to - q_from))
             self._step()
+            if guard is not None:
+                f = guard()
+                impulse = f if impulse is None else tuple(a + b for a, b in zip(impulse, f))
         return True
+
+    def _fingers(self, target_m: float, max_s: float, stop_when_stalled: bool = False) -> None:
+        """Move both fingers towards ``target_m`` at ``finger_speed_m_s`` (the finger
+        target ramps at every control tick; position control with ``grip_force_n``), for
+        at most ``max_s``; with ``stop_when_stalled`` end once both fingers stopped
+        (blocked by the part, or closed) — checked from 0.05 s on."""
+        w = self.world
+        x0 = float(w.joint_state()[0][7:].mean())
+        ce, v = self.control_every, self.config.finger_speed_m_s
+        n, n_min = int(round(max_s / self.dt)), int(round(0.05 / self.dt))
+        for i in range(n):
+            if i % ce == 0:
+                if stop_when_stalled and i >= n_min and float(np.abs(w.joint_state()[1][7:]).max()) < 1e-3:
+                    return
+                reach = v * (i + ce) * self.dt
+                w.command_fingers(x0 + float(np.clip(target_m - x0, -reach, reach)), self.grip_force_n)
+            self._step()
 
     def _wait(self, max_s: float, done, min_s: float = 0.0) -> None:
         n = int(round(max_s / self.dt))
@@ -246,13 +307,11 @@ class Simulator:
         w.reset(plan["pre"], self.finger_open_m, true_pose)
         self._record()
 
-        f_stop = self.stop_force_n
         # 1. guarded descent
         self._move(plan["grasp"], self.config.descend_s,
-                   guard=lambda: w.robot_ground_n() > f_stop or w.robot_part_n() > f_stop)
+                   guard=lambda: (w.robot_ground_n(), w.robot_part_n()))
         # 2. close
-        w.command_fingers(0.0, self.grip_force_n)
-        self._wait(self.CLOSE_MAX_S, lambda: float(np.abs(w.joint_state()[1][7:]).max()) < 1e-3, min_s=0.05)
+        self._fingers(0.0, self.CLOSE_MAX_S, stop_when_stalled=True)
         # 3. lift + check
         self._move(plan["lift"], self.LIFT_S)
         left, right = w.finger_contact_n()
@@ -270,11 +329,10 @@ class Simulator:
             # 4. transport + guarded lowering, watching for a drop
             if self._move(plan["above"], self.TRANSPORT_S, watch=no_contact) and lost[0] < 3:
                 self._move(plan["place"], self.LOWER_S, watch=no_contact,
-                           guard=lambda: w.part_ground_n() > f_stop + 0.0 or w.robot_ground_n() > f_stop)
+                           guard=lambda: (w.part_ground_n(), w.robot_ground_n()))
             dropped = lost[0] >= 3
         # 5. release, retreat, settle
-        w.command_fingers(self.finger_open_m, self.grip_force_n)
-        self._wait(self.OPEN_S, lambda: False)
+        self._fingers(self.finger_open_m, self.OPEN_S)
         if lifted and not dropped:
             self._move(plan["retreat"], self.RETREAT_S)
 

@@ -80,7 +80,7 @@ _PREFIX_LENS: set[int] = set()
 def _prefixes() -> dict[bytes, tuple[str, int, pa.Schema]]:
     """The schema message `encode` writes for each (kind, supported version), as bytes."""
     if not _PREFIX:
-        for kind, v in codec._PARTS_V:
+        for kind, v in codec._PARTS_V:  # every (kind, version) the contract has
             if v in SUPPORTED_VERSIONS:
                 schema = arrow_schema(kind, v)
                 sink = pa.BufferOutputStream()

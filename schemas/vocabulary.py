@@ -16,7 +16,7 @@ __all__ = [
 #: every command that names one; the registry (producers/tasks.py) serves these.
 DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
 DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
-DEFAULT_CONFIG_KEY = "panda-pybullet-v2"
+DEFAULT_CONFIG_KEY = "panda-pybullet-v3"
 
 #: σ, the six standard deviations of the pose estimate, in the order every model sees them
 #: (units in the names: metres for x y z, radians for roll pitch yaw; paper eq. 2).
