@@ -334,6 +334,7 @@ class Twin(Event):
     reason: str = ""
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Plan(Event):
     """What a mission driver announces before its first Detection (schema v2, issue #18).
 
