@@ -65,7 +65,7 @@ from imrisk.schemas.keys import (
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
 from .perception import detection_from_candidates, generate_candidates, load_candidates, perfect, sample_detection
-from .tasks import CONFIG_KEY
+from .registry import CONFIG_KEY
 from .task import DEFAULT_TASK, TaskSpec
 
 log = logging.getLogger("imrisk.mission")

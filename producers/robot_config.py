@@ -2,7 +2,7 @@
 
 Outcomes learned under one configuration do not transfer to another (paper 5.4), so
 each :class:`SimConfig` is registered under a configuration key in
-:mod:`imrisk.producers.tasks` and a Detection names the key it is for.  What belongs
+:mod:`imrisk.producers.registry` and a Detection names the key it is for.  What belongs
 to the *object and task* (the part's geometry, its friction, where on the flange it is
 grasped) lives in :class:`imrisk.producers.task.FlangePart`; what belongs to the robot
 and the simulator lives here.

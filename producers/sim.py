@@ -113,7 +113,7 @@ from imrisk.schemas.vocabulary import SIM_FAILURE_MODES
 
 from .task import DEFAULT_TASK, TaskSpec, compose, tilt_from_upright_rad
 from .robot_config import SimConfig
-from .tasks import CONFIG_KEY, CONFIGS
+from .registry import CONFIG_KEY, CONFIGS
 from .world import FINGER_TIP_TO_GRASP_TARGET_M, HOME_Q, World
 
 __all__ = ["DEFAULT_CONFIG", "FAILURE_MODES", "SimResult", "Simulator"]

@@ -13,7 +13,7 @@ Limits, by construction:
   answer itself: the estimate carries the actual offset); it knows only sigma and the task;
 * it assumes the offset is unbiased and Gaussian with the reported sigma: a precise but
   biased estimate (Dataset 2) looks safe to it; the OOD tests are what flag that case;
-* it exists only for tasks and configurations in ``producers/tasks.py``; any other gives
+* it exists only for tasks and configurations in ``producers/registry.py``; any other gives
   a Twin with status ``unavailable``.
 
 Determinism: the offsets come from ``numpy.random.default_rng(seed)`` with

@@ -40,7 +40,7 @@ from imrisk.schemas.errors import ConfigError, ImriskError, SchemaError
 from imrisk.schemas.keys import check_id, parse_twin_parameters, sim_run_key, sim_scope_token, sim_token, sim_twin_key
 
 from .sim import SimResult, Simulator
-from .tasks import config_for, task_for
+from .registry import config_for, task_for
 from .twin import run_twin, unavailable_twin
 
 log = logging.getLogger("imrisk.sim-worker")

@@ -13,7 +13,7 @@ __all__ = [
 ]
 
 #: The model key of the simulated task (object / task / configuration), the default of
-#: every command that names one; the registry (producers/tasks.py) serves these.
+#: every command that names one; the registry (producers/registry.py) serves these.
 DEFAULT_OBJECT_KEY = "brass_pump_flange_v1"
 DEFAULT_TASK_KEY = "pick_place_x20cm_rz90"
 DEFAULT_CONFIG_KEY = "panda-pybullet-v3"

@@ -10,7 +10,7 @@ import pytest
 from imrisk.producers.robot_config import PANDA_STOCK_PAD_WIDTH_M, SimConfig
 from imrisk.producers.sim import Simulator
 from imrisk.producers.task import DEFAULT_TASK, XI0, compose, pose_from_xyzrpy
-from imrisk.producers.tasks import CONFIG_KEY, CONFIGS, config_for
+from imrisk.producers.registry import CONFIG_KEY, CONFIGS, config_for
 from imrisk.producers.world import FINGER_JOINTS
 from imrisk.schemas import ros
 from imrisk.schemas.errors import ConfigError

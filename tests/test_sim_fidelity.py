@@ -13,7 +13,7 @@ import pytest
 from imrisk.producers.mission import MissionPlan, plan_detections
 from imrisk.producers.sim import Simulator
 from imrisk.producers.task import DEFAULT_TASK
-from imrisk.producers.tasks import CONFIG_KEY, CONFIGS
+from imrisk.producers.registry import CONFIG_KEY, CONFIGS
 
 
 def test_fine_profile_is_the_default_at_half_dt():

@@ -29,7 +29,7 @@ PAPER = dict(successes=641, n=1000, accuracy_k=670, accuracy_n=999, confusion={"
 
 def campaign(seed: int, n: int, pool, progress=None) -> dict:
     from imrisk.producers.task import DEFAULT_TASK
-    from imrisk.producers.tasks import CONFIG_KEY, CONFIGS
+    from imrisk.producers.registry import CONFIG_KEY, CONFIGS
     task, config = DEFAULT_TASK, CONFIGS[CONFIG_KEY]
     ests, sigmas = _detections(task, n, seed)
     jobs = [(("campaign", seed), ests[i:i + 25], task.start_pose, (task, config)) for i in range(0, n, 25)]

@@ -85,7 +85,7 @@ def simulate(M: int, R: int, seed: int = 2024, procs: int = 2) -> dict:
     if bar:
         bar.close()
     outcomes = np.array([row for part in results for row in part], dtype=bool)
-    from imrisk.producers.tasks import CONFIG_KEY
+    from imrisk.producers.registry import CONFIG_KEY
     return {"sigma": sigma, "outcomes": outcomes, "seconds": time.perf_counter() - t0, "config": CONFIG_KEY}
 
 

@@ -3,7 +3,7 @@
 The paper fixes the task (ξ₀, ⁰T_d, f_a with 5 cm and 10 cm/rad) and says the Panda
 grasps the part "by its extended flange"; it does not give the geometry that decides how
 much estimation offset a grasp tolerates.  This bench varies each free parameter of the
-grasp one at a time around the default (:data:`imrisk.producers.tasks.CONFIG_KEY`),
+grasp one at a time around the default (:data:`imrisk.producers.registry.CONFIG_KEY`),
 over a physically plausible range (the reason for each range is next to it in
 :data:`KNOBS`), and reports for every value, on the *same* sampled detections (the
 mission's own sampler, eq. 8-10, ``plan_detections`` with a fixed seed):
@@ -105,7 +105,7 @@ KNOBS: tuple[Knob, ...] = (
 def _point(knob: Knob | None, value: float | None):
     """(task, config) for one point: the defaults with one field replaced."""
     from imrisk.producers.task import DEFAULT_TASK
-    from imrisk.producers.tasks import CONFIG_KEY, CONFIGS
+    from imrisk.producers.registry import CONFIG_KEY, CONFIGS
     task, config = DEFAULT_TASK, CONFIGS[CONFIG_KEY]
     if knob is None:
         return task, config
@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         args.n, suffix = 40, "-quick"
         knobs = tuple(dataclasses.replace(k, values=(k.values[0], k.values[len(k.values) // 2], k.values[-1]))
                       for k in knobs)
-    from imrisk.producers.tasks import CONFIG_KEY
+    from imrisk.producers.registry import CONFIG_KEY
     t0 = time.perf_counter()
     rows = sweep(knobs, args.n, args.seed, args.workers, progress=not args.no_progress)
     wall = time.perf_counter() - t0

@@ -26,7 +26,7 @@ from imrisk.producers.mission import MissionPlan, plan_detections
 from imrisk.producers.perception import sample_detection
 from imrisk.producers.sim import FAILURE_MODES, Simulator
 from imrisk.producers.task import DEFAULT_TASK, XI0, relative, xyzrpy_from_pose
-from imrisk.producers.tasks import CONFIG_KEY, CONFIGS
+from imrisk.producers.registry import CONFIG_KEY, CONFIGS
 
 PAPER_SUCCESS = 641
 PAPER_N = 1000
