@@ -28,7 +28,7 @@ CLI = [sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--interactions
        "--workers", "2", "--json", "--no-progress"]
 
 
-def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undisturbedpredictions_by_interaction(tmp_path, endpoint):
+def test_a_killed_mission_resumes_and_every_interaction_is_stored_once_with_undisturbed_predictions(tmp_path, endpoint):
     ref = subprocess.run([*CLI, "--store", str(tmp_path / "ref"), "--mission-id", "m-ref", "--listen", endpoint],
                          capture_output=True, text=True, timeout=600)
     assert ref.returncode == 0, ref.stderr[-2000:]

@@ -98,7 +98,7 @@ def reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize("case", ["waits", "fails_then_resumes"])
-def test_a_partition_ends_with_every_interaction_once_and_undisturbedpredictions_by_interaction(link, reference, tmp_path, case):
+def test_a_partition_ends_with_every_interaction_once_and_undisturbed_predictions(link, reference, tmp_path, case):
     store, m = tmp_path / "store", f"m-part-{case.replace('_', '-')}"
     deadline = PARTITION_S * 4 if case == "waits" else PARTITION_S / 2
     args = [*MISSION, "--workers", "0", "--store", str(store), "--mission-id", m, "--listen", link["ep"],
