@@ -51,7 +51,7 @@ Settings (configuration key ``panda-pybullet-v3``, :class:`SimConfig`): dt = 1/2
 50 solver iterations, control at 60 Hz (every 4 steps), trajectory samples at 30 Hz,
 servo time constant 1/24 s, fingers at 0.05 m/s, descent 0.6 s; the grasp geometry is
 :class:`imrisk.producers.task.FlangePart`'s, chosen with ``imrisk bench sensitivity``
-(``ops/bench/results/sensitivity.png``: the study was run on v2).
+(``ops/bench/results/sensitivity.png``: the study re-run on v3, n = 200 per point).
 
 Campaign (``imrisk bench campaign``: 1000 sampled interactions per seed, the detections
 ``imrisk mission run --seed S`` draws, in-process; ``ops/bench/results/campaign.md``):
