@@ -185,7 +185,7 @@ class PredictorCore:
         detection it releases is predicted."""
         if not self.twin:
             return []
-        ms = self.missions.setdefault(tw.mission_id, MissionState())
+        ms = self._mission(tw.mission_id)
         iid = tw.interaction_id
         if iid in ms.twins:
             self.counts["duplicate_twins"] += 1
@@ -193,14 +193,18 @@ class PredictorCore:
         ms.twins[iid] = tw
         self.counts["twins"] += 1
         if self.protocol == "live":
-            out: list[Event] = []
             det = ms.detections.get(iid)
-            if det is not None and iid not in ms.predicted:
-                out += self._predict(ms, det, replaying)
-                if iid in ms.outcomes and iid not in ms.learned:
-                    out += self._learn(ms, iid, replaying)
-            return out
+            return self._release_live(ms, det, replaying) if det is not None else []
         return self._advance(ms, replaying)
+
+    def _release_live(self, ms: MissionState, det: Detection, replaying: bool) -> list[Event]:
+        """Live protocol, a detection free to go (its twin, if one is wanted, is folded):
+        predict it unless done, and learn its outcome if that has come."""
+        iid = det.interaction_id
+        out = self._predict(ms, det, replaying) if iid not in ms.predicted else []
+        if iid in ms.outcomes and iid not in ms.learned:
+            out += self._learn(ms, iid, replaying)
+        return out
 
     def _waits_for_twin(self, ms: MissionState, iid: int) -> bool:
         return self.twin and iid not in ms.twins
@@ -218,10 +222,7 @@ class PredictorCore:
         if self.protocol == "live":
             if self._waits_for_twin(ms, iid):
                 return out
-            if iid not in ms.predicted:
-                out += self._predict(ms, det, replaying)
-            if iid in ms.outcomes and iid not in ms.learned:
-                out += self._learn(ms, iid, replaying)
+            out += self._release_live(ms, det, replaying)
         elif iid <= ms.learned_through:  # its turn was given up before it came: predict it now
             self.counts["late_detections"] += 1
             out += self._predict(ms, det, replaying)
