@@ -28,7 +28,7 @@ log = logging.getLogger("imrisk.intake")
 
 __all__ = ["SeqTracker", "SeqRanges", "Counters", "Intake", "Admission", "stream_of", "stream_of_key",
            "MAX_SEQ_JUMP", "MAX_MISSING_RANGES", "DEAD_LETTER_PREFIX_BYTES", "dead_letter", "HOLD_UNANNOUNCED_S",
-           "MAX_HELD_UNANNOUNCED"]
+           "MAX_HELD_UNANNOUNCED", "envelope_error"]
 
 
 def stream_of(ev: Event) -> str:
@@ -236,6 +236,16 @@ def dead_letter(payload: bytes, key: str, err: SchemaError, component: str) -> D
                       payload_sha256=hashlib.sha256(payload).hexdigest())
 
 
+def envelope_error(events: list[Event], key) -> SchemaError | None:
+    """The ``key_mismatch`` of the first event whose mission or source is not its key's
+    (`keys.EventKey`), or None."""
+    for e in events:
+        if e.source != key.source or e.mission_id != key.mission_id:
+            return SchemaError(f"envelope says {e.mission_id}/{e.source}, key says {key.mission_id}/{key.source}",
+                               reason="key_mismatch", field="source", value=e.source)
+    return None
+
+
 class _Bucket:
     __slots__ = ("tokens", "t")
 
@@ -408,30 +418,44 @@ class Intake:
             self.counters.add(f"dropped.{verdict}")
         return verdict
 
+    def _door(self, key: str, nbytes: int, admitted: bool) -> str | None:
+        """`admit`, or with ``admitted`` (counted by `admit` already) only the size limit."""
+        if admitted:
+            return "too_large" if nbytes > self.admission.max_payload_bytes else None
+        return self.admit(key, nbytes)
+
+    def _refused(self, payload: bytes, key: str, verdict: str) -> None:
+        """What the door refused: a ``too_large`` payload is dead-lettered (its prefix),
+        an ``over_rate`` one only counted (by `admit`)."""
+        if verdict == "too_large":
+            self._reject(payload, key, SchemaError(
+                f"payload of {len(payload)} bytes is over the limit of {self.admission.max_payload_bytes}",
+                reason="too_large", field="payload", value=len(payload)))
+
     def ingest(self, payload: bytes, key: str, *, admitted: bool = False) -> tuple[list[Event], bool]:
         """As `feed`, → (accepted events, whether the payload was rejected or dropped
         whole or in part) so a recorder can keep only the prefix of what was rejected.
         ``admitted``: `admit` already let it in."""
-        if admitted:  # counted by `admit` already
-            verdict = "too_large" if len(payload) > self.admission.max_payload_bytes else None
-        else:
-            verdict = self.admit(key, len(payload))
+        verdict = self._door(key, len(payload), admitted)
         if verdict is not None:
-            if verdict == "too_large":
-                self._reject(payload, key, SchemaError(
-                    f"payload of {len(payload)} bytes is over the limit of {self.admission.max_payload_bytes}",
-                    reason="too_large", field="payload", value=len(payload)))
+            self._refused(payload, key, verdict)
             return [], True
         try:
             k = parse_event_key(key)
             events = decode(payload, expect_kind=k.kind)
-            for e in events:
-                if e.source != k.source or e.mission_id != k.mission_id:
-                    raise SchemaError(f"envelope says {e.mission_id}/{e.source}, key says {k.mission_id}/{k.source}",
-                                      reason="key_mismatch", field="source", value=e.source)
+            err = envelope_error(events, k)
+            if err is not None:
+                raise err
         except SchemaError as err:
             self._reject(payload, key, err)
             return [], True
+        return self._take(events, payload, key)
+
+    def _take(self, events: list[Event], payload: bytes, key: str, deliver: bool = True) -> tuple[list[Event], bool]:
+        """The bookkeeping of one decoded payload whose envelope matches its key (dedupe,
+        gaps, seq window, conflicts, claims, plan holds), then its accepted events to the
+        handler (``deliver=False``: counted, not handed over: `batch_intake.feed_many`
+        returns them as rows). Shared by `ingest` and `feed_many`, so both keep one state."""
         accepted: list[Event] = []
         problems: list[tuple[Event, SchemaError]] = []
         gaps: list[Gap] = []
@@ -496,7 +520,8 @@ class Intake:
                 self.plans.add(e)  # may release what this and sibling intakes held
         for e in accepted:
             self.counters.add(f"in.{e.KIND}")
-            self.handler(e, key)
+            if deliver:
+                self.handler(e, key)
         return accepted, bool(problems)
 
     def _claim(self, e: Event) -> SchemaError | None:

@@ -1,0 +1,227 @@
+"""`feed_many` leaves an Intake exactly as `feed` one by one does, and accepts the same events.
+
+Mixed corpora — valid single- and multi-row payloads, fuzz mutations, bad and misrouted
+keys, duplicates, conflicting duplicates, gaps, seq jumps, a second detection source for
+one interaction, payloads over the size and rate budgets, dead letters over their budget,
+unannounced events then a plan that announces them (released) or not (evicted, expired),
+``require_plan`` — go through two fresh intakes, one payload at a time and in batches;
+after every batch their whole state is compared field by field, and so is everything their
+callbacks saw, in order (event times of the intake's own DeadLetters/Gaps/Alerts aside).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import fields, is_dataclass, replace
+
+import pytest
+
+from imrisk.schemas import encode
+from imrisk.schemas.batch_intake import feed_many
+from imrisk.schemas.codec import from_table
+from imrisk.schemas.intake import Admission, Intake, SeqTracker
+from imrisk.schemas.plans import Plans
+from imrisk.schemas.testing import example_events
+
+from fuzz_support import FAMILIES, mutate
+
+MISSIONS = ("m1", "m2")
+KINDS = ("detection", "outcome", "prediction", "metrics", "alert")
+
+
+class Clock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _z(x):
+    """A value with the t_ns of every event in it zeroed (the intake stamps its own events now)."""
+    if is_dataclass(x) and hasattr(x, "t_ns"):
+        return replace(x, t_ns=0)
+    if isinstance(x, tuple):
+        return tuple(_z(v) for v in x)
+    return x
+
+
+def _intake(clock: Clock, *, require_plan: bool, alert_every_s: float):
+    log: list = []
+    it = Intake(lambda e, k: log.append(("event", e, k)), component="rec",
+                on_reject=lambda dl: log.append(("dead", _z(dl))), on_gap=lambda g: log.append(("gap", _z(g))),
+                on_alert=lambda a: log.append(("alert", _z(a))), tracker=SeqTracker(max_jump=40),
+                admission=Admission(max_payload_bytes=9000, bytes_per_s=60_000, burst_bytes=120_000,
+                                    dead_letters_per_s=3, dead_letter_burst=8, max_sources=6, clock=clock),
+                conflict_window=50, claims_window=40, alert_every_s=alert_every_s, keep_gaps=30,
+                keep_dead_letters=25, keep_dead_letter_bytes=4000, plans=Plans(require_plan=require_plan),
+                hold_unannounced_s=3.0, max_held=6, max_held_bytes=30_000, clock=clock)
+    return it, log
+
+
+def _state(it: Intake) -> dict:
+    buckets = lambda t: [(s, b.tokens, b.t) for s, b in t.items()]  # noqa: E731
+    return {
+        "counters": it.counters.snapshot(),
+        "next_seq": dict(it.tracker.next_seq),
+        "missing": {s: list(r) for s, r in it.tracker.missing.items()},
+        "forgotten": it.tracker.forgotten,
+        "gaps": [_z(g) for g in it.gaps],
+        "dead_letters": [_z(d) for d in it.dead_letters],
+        "dl_bytes": it._dl_bytes,
+        "alerts": [_z(a) for a in it.alerts],
+        "alerted": list(it._alerted),
+        "digests": list(it._digests.items()),
+        "claims": list(it._claims.items()),
+        "held": [(since, e, key, _z(dl), n, why) for since, e, key, dl, n, why in it._held],
+        "held_bytes": it._held_bytes,
+        "held_peak": it.held_peak,
+        "plans": dict(it.plans._plans),
+        "admission.bytes": buckets(it.admission._bytes),
+        "admission.dls": buckets(it.admission._dls),
+    }
+
+
+class Corpus:
+    """Batches of (payload, key): every case of the module docstring, shuffled in time."""
+
+    def __init__(self, seed: int):
+        self.rng = random.Random(seed)
+        self.ex = example_events()
+        self.next: dict[tuple, int] = {}
+        self.sent: list[tuple[bytes, str]] = []  # valid payloads, to send again
+        self.made: dict[tuple, object] = {}  # (mission, kind, source, seq) -> event sent
+
+    def _event(self, mission, kind, source, seq):
+        rng = self.rng
+        iid = rng.randint(1, 14) if kind in ("detection", "outcome", "prediction") else 0
+        ev = replace(self.ex[kind], mission_id=mission, source=source, seq=seq, t_ns=10**18 + rng.randrange(10**9))
+        if iid:
+            ev = replace(ev, interaction_id=iid)
+        if kind == "detection":
+            ev = replace(ev, sigma=tuple(round(rng.random() * 0.05, 6) for _ in range(6)))
+        return ev
+
+    def valid(self, kind=None) -> tuple[bytes, str]:
+        rng = self.rng
+        kind = kind or rng.choice(KINDS)
+        mission, source = rng.choice(MISSIONS), rng.choice(("s1", "s2", "s3"))
+        stream = (mission, kind, source)
+        nxt = self.next.get(stream, 1)
+        n = rng.choice((1, 1, 1, 2, 3))
+        r = rng.random()
+        if r < 0.04:
+            seq = nxt + rng.randint(41, 10**6)  # beyond the seq window (max_jump 40): rejected
+        else:
+            seq = nxt + (rng.randint(1, 4) if r < 0.14 else 0)  # sometimes a gap
+            self.next[stream] = seq + n
+        evs = [self._event(mission, kind, source, seq + i) for i in range(n)]
+        for e in evs:
+            self.made[(mission, kind, source, e.seq)] = e
+        item = (encode(evs), f"imrisk/{mission}/{kind}/{source}")
+        self.sent.append(item)
+        return item
+
+    def item(self) -> tuple[bytes, str]:
+        rng = self.rng
+        r = rng.random()
+        if r < 0.45:
+            return self.valid()
+        if r < 0.52 and self.sent:
+            return rng.choice(self.sent)  # a duplicate, byte for byte
+        if r < 0.58 and self.made:  # the same (stream, seq) with another event: a conflict
+            (mission, kind, source, seq), ev = rng.choice(list(self.made.items()))
+            other = replace(ev, t_ns=ev.t_ns + 1)
+            return encode(other), f"imrisk/{mission}/{kind}/{source}"
+        if r < 0.66:  # a plan, announcing few or many interactions, any source or one
+            mission = rng.choice(MISSIONS)
+            srcs = rng.choice(("", "s1", "s1,s2"))
+            seq = self.next.get((mission, "plan", "driver"), 1)
+            self.next[(mission, "plan", "driver")] = seq + 1
+            plan = replace(self.ex["plan"], mission_id=mission, source="driver", seq=seq,
+                           interactions=rng.randint(2, 12), detection_sources=srcs)
+            return encode(plan), f"imrisk/{mission}/plan/driver"
+        if r < 0.80:  # malformed
+            kind = rng.choice(KINDS)
+            good = encode(self.ex[kind])
+            return mutate(rng, rng.choice(FAMILIES), kind, good), f"imrisk/{rng.choice(MISSIONS)}/{kind}/s1"
+        if r < 0.86:  # a bad key, a misrouted payload, an envelope that is not its key's
+            p, key = self.valid()
+            m, k, s = key.split("/")[1:]
+            return p, rng.choice([f"imrisk/{m}/{k}", f"imrisk/{m}/bogus/{s}", f"imrisk/{m}/outcome/{s}"
+                                  if k != "outcome" else f"imrisk/{m}/alert/{s}", f"imrisk/{m}/{k}/other",
+                                  f"imrisk/m9/{k}/{s}", "imrisk//x/y", f"imrisk/{m}/{k}/{s}/extra"])
+        if r < 0.90:  # over the size limit (9000 B): refused unread
+            return rng.randbytes(rng.randint(9001, 12000)), f"imrisk/{rng.choice(MISSIONS)}/detection/s{rng.randint(1, 3)}"
+        if r < 0.95:  # a second source's detection for an interaction another source claimed
+            return self.valid("detection")
+        return self.valid("outcome")
+
+    def batches(self, n: int) -> list[list[tuple[bytes, str]]]:
+        return [[self.item() for _ in range(self.rng.choice((1, 2, 7, 30, 64)))] for _ in range(n)]
+
+
+def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, admitted: bool = False):
+    corpus = Corpus(seed)
+    batches = corpus.batches(30)
+    steps = [corpus.rng.choice((0.0, 0.0, 0.5, 1.0, 4.0)) for _ in batches]
+    ca, cb = Clock(), Clock()
+    a, log_a = _intake(ca, require_plan=require_plan, alert_every_s=alert_every_s)
+    b, log_b = _intake(cb, require_plan=require_plan, alert_every_s=alert_every_s)
+    for batch, step in zip(batches, steps):
+        ca.t += step
+        cb.t += step
+        accepted_a, rejected_a, first_a, released_a = [], [], [], []
+        for payload, key in batch:
+            n0 = len(log_a)
+            if admitted and a.admit(key, len(payload)) == "over_rate":
+                continue  # refused by the receive callback: never fed
+            acc, rej = a.ingest(payload, key, admitted=admitted)
+            calls = [x for x in log_a[n0:] if x[0] == "event"]
+            released_a += calls[:len(calls) - len(acc)]  # a plan's releases come before its payload's events
+            accepted_a += [(e, key) for e in acc]
+            rejected_a.append(rej)
+            first_a.append(acc[0].t_ns if acc else None)
+        n0 = len(log_b)
+        items = [(p, k) for p, k in batch if not admitted or b.admit(k, len(p)) != "over_rate"]
+        fed = feed_many(b, items, admitted=admitted, deliver=deliver)
+        assert fed.rejected == rejected_a
+        assert fed.first_t_ns == first_a
+        assert fed.events == accepted_a
+        # the tables hold exactly the accepted rows, per kind, in arrival order
+        for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
+            assert from_table(fed.tables[kind], kind) == [e for e, _ in accepted_a if e.KIND == kind]
+        if deliver:
+            assert log_b == log_a
+        else:
+            assert [x for x in log_b[n0:] if x[0] == "event"] == released_a
+            assert [x for x in log_b if x[0] != "event"] == [x for x in log_a if x[0] != "event"]
+        assert _state(b) == _state(a)
+    c = a.counters.snapshot()
+    names = ("unannounced.held", "unannounced.released", "unannounced.evicted", "conflicts", "rejects.seq_jump",
+             "rejects.too_large", "dropped.over_rate", "dead_letters_suppressed", "rejects.key_mismatch", "gaps",
+             "duplicates")
+    return {n: c.get(n, 0) for n in names}
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("deliver", [False, True])
+def test_feed_many_equals_feed_one_by_one(seed, deliver):
+    seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=deliver)
+    # the corpus reached every rule it is meant to exercise
+    assert all(v > 0 for v in seen.values()), seen
+
+
+def test_feed_many_equals_feed_with_require_plan_and_every_alert():
+    seen = _run(7, require_plan=True, alert_every_s=0.0, deliver=False)
+    assert seen["unannounced.held"] and seen["unannounced.released"] and seen["unannounced.evicted"], seen
+
+
+def test_feed_many_of_admitted_payloads_equals_ingest_admitted():
+    _run(11, require_plan=False, alert_every_s=1e9, deliver=False, admitted=True)
+
+
+def test_feed_many_of_nothing():
+    it, log = _intake(Clock(), require_plan=False, alert_every_s=1.0)
+    fed = feed_many(it, [])
+    assert fed.events == [] and fed.tables == {} and log == [] and it.counters.snapshot() == {}
