@@ -26,6 +26,7 @@ No zenoh, no files: pure, like the rest of the contract.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -77,17 +78,27 @@ _PREFIX: dict[bytes, tuple[str, int, pa.Schema]] = {}
 _PREFIX_LENS: set[int] = set()
 
 
+_PREFIX_LOCK = threading.Lock()
+
+
 def _prefixes() -> dict[bytes, tuple[str, int, pa.Schema]]:
-    """The schema message `encode` writes for each (kind, supported version), as bytes."""
+    """The schema message `encode` writes for each (kind, supported version), as bytes.
+
+    Built once, whole, under a lock: a thread must never see it half filled (a decoding
+    thread and a publishing thread start together; a partial table made `encode` fail)."""
     if not _PREFIX:
-        for kind, v in codec._PARTS_V:  # every (kind, version) the contract has
-            if v in SUPPORTED_VERSIONS:
-                schema = arrow_schema(kind, v)
-                sink = pa.BufferOutputStream()
-                pa.ipc.new_stream(sink, schema).close()
-                raw = sink.getvalue().to_pybytes()[:-8]  # minus the end-of-stream marker
-                _PREFIX[raw] = (kind, v, schema)
-        _PREFIX_LENS.update(len(p) for p in _PREFIX)
+        with _PREFIX_LOCK:
+            if not _PREFIX:
+                built = {}
+                for kind, v in codec._PARTS_V:  # every (kind, version) the contract has
+                    if v in SUPPORTED_VERSIONS:
+                        schema = arrow_schema(kind, v)
+                        sink = pa.BufferOutputStream()
+                        pa.ipc.new_stream(sink, schema).close()
+                        raw = sink.getvalue().to_pybytes()[:-8]  # minus the end-of-stream marker
+                        built[raw] = (kind, v, schema)
+                _PREFIX_LENS.update(len(p) for p in built)  # lengths first: readers check them first
+                _PREFIX.update(built)
     return _PREFIX
 
 

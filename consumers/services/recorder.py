@@ -61,6 +61,7 @@ Guarantees:
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -71,6 +72,7 @@ from typing import Callable
 
 import pyarrow as pa
 
+from imrisk.schemas.batch_intake import Fed, feed_many
 from imrisk.schemas.errors import ImriskError
 from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
 from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
@@ -111,7 +113,8 @@ class Recorder:
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
-                 admission: Admission | None = None, require_plan: bool = False):
+                 admission: Admission | None = None, require_plan: bool = False, batch_max: int = 256,
+                 inbox_max: int = 8192):
         self.bus, self.store = bus, Path(store)
         self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
@@ -142,6 +145,16 @@ class Recorder:
         self._drain = None
         self._dl_queue: queue.Queue = queue.Queue(maxsize=1000)
         self._dl_thread: threading.Thread | None = None
+        # received payloads wait here for the ingest thread, which takes up to batch_max at
+        # once through feed_many (columnar decode, Arrow rows into the segment writer); a
+        # full inbox holds the receive thread, whose bounded channel then makes zenoh wait:
+        # a recorder that falls behind slows its BLOCK publishers instead of growing
+        self.batch_max, self.inbox_max = batch_max, inbox_max
+        self._inbox: collections.deque[tuple[bytes, str, int]] = collections.deque()
+        self._inbox_cv = threading.Condition()
+        self._ingest_lock = threading.Lock()  # one batch at a time, in arrival order
+        self._ingest_stop = False
+        self._ingester: threading.Thread | None = None
         self._started = self._closed = False
         # samples zenoh still delivers after undeclare (measured: hundreds under load) must
         # not be accepted after the final flush: close stops accepting, then waits for the
@@ -170,6 +183,8 @@ class Recorder:
                              plans=self._seed_plans())
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
+        self._ingester = threading.Thread(target=self._ingest_loop, name="recorder-ingest", daemon=True)
+        self._ingester.start()
         if self.compaction is not None and self.compaction.every_s > 0:
             self._compactor = threading.Thread(target=self._compact_loop, name="recorder-compact", daemon=True)
             self._compactor.start()
@@ -208,7 +223,13 @@ class Recorder:
             except Exception:
                 pass
         if self._drain is not None:
-            self._drain.join(timeout=10)  # the channel's last samples are recorded, then flushed below
+            self._drain.join(timeout=10)  # the channel's last samples are in the inbox
+        with self._inbox_cv:  # the ingest thread records what the inbox holds, then ends
+            self._ingest_stop = True
+            self._inbox_cv.notify_all()
+        if self._ingester is not None:
+            self._ingester.join(timeout=60)
+        self._take_inbox()  # anything left (a join that timed out)
         self.intake.expire_held(force=True)  # what no plan announced by now is dead-lettered
         if self._dl_thread is not None:  # the dead letters still queued are published and stored
             self._dl_queue.put(None)
@@ -257,31 +278,85 @@ class Recorder:
                     self._gate.notify_all()
 
     def _record_sample(self, sample) -> None:
+        """The receive thread: the door (`Intake.admit`: an over-rate payload is dropped
+        before any copy), then into the inbox; a full inbox makes this thread wait."""
         key = str(sample.key_expr)
         try:
-            if self.intake.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy, counted
+            if self.intake.admit(key, len(sample.payload)) == "over_rate":
                 return
-            self._ingest(sample.payload.to_bytes(), key, admitted=True)
-        except Exception:  # never kill zenoh's thread
-            log.exception("recording %s failed", key)
+            item = (sample.payload.to_bytes(), key, time.time_ns())
+        except Exception:  # never kill the receive thread
+            log.exception("receiving %s failed", key)
             self.counters.add("errors")
+            return
+        with self._inbox_cv:
+            while len(self._inbox) >= self.inbox_max and not self._ingest_stop:
+                self.counters.add("inbox_full_waits")
+                self._inbox_cv.wait(0.05)
+            self._inbox.append(item)
+            self._inbox_cv.notify_all()
 
-    def _ingest(self, payload: bytes, key: str, admitted: bool = False) -> list[Event]:
-        """One payload received live or recovered: into the Intake and the raw recording."""
+    def _ingest_loop(self) -> None:
+        while True:
+            with self._inbox_cv:
+                while not self._inbox and not self._ingest_stop:
+                    self._inbox_cv.wait(0.1)
+                if not self._inbox and self._ingest_stop:
+                    return
+            try:
+                self._take_inbox(once=True)
+            except Exception:  # never end ingestion; what failed is counted
+                log.exception("recording a batch failed")
+                self.counters.add("errors")
+
+    def _take_inbox(self, once: bool = False) -> None:
+        """Ingest what the inbox holds (one batch with ``once``), in arrival order."""
+        with self._ingest_lock:
+            while True:
+                with self._inbox_cv:
+                    n = min(self.batch_max, len(self._inbox))
+                    batch = [self._inbox.popleft() for _ in range(n)]
+                    if n:
+                        self._inbox_cv.notify_all()
+                if not batch:
+                    return
+                self._ingest_many(batch)
+                if once:
+                    return
+
+    def _ingest_many(self, batch: list[tuple[bytes, str, int]]) -> Fed:
+        """Admitted payloads, received live or recovered: through the Intake (`feed_many`:
+        exactly `Intake.ingest` one by one) into the segment writer as Arrow rows, and each
+        as received into the raw recording (of a rejected one, its prefix only)."""
+        batch = [x for x in batch if x[1] not in self._own_keys]  # our own dead letters' echo: stored when made
+        if not batch:
+            return Fed()
+        self.counters.add("received", len(batch))
+        fed = feed_many(self.intake, [(p, k) for p, k, _ in batch], admitted=True)
+        full = False
+        for kind, table in fed.tables.items():
+            full |= self.writer.add_table(kind, table)
+        if full:
+            self._wake.set()
+        if self.mcap_enabled:
+            for (payload, key, t_recv), rejected, t_pub in zip(batch, fed.rejected, fed.first_t_ns):
+                if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:
+                    payload = payload[:DEAD_LETTER_PREFIX_BYTES]  # the DeadLetter holds its length and hash
+                    self.counters.add("mcap.truncated_rejects")
+                self._record_raw(key, payload, t_recv, t_pub if t_pub is not None else _publish_time(payload))
+        return fed
+
+    def _ingest(self, payload: bytes, key: str) -> list[Event]:
+        """One payload recovered from a cache (`Recovery`'s feed): after what the inbox
+        already holds, through the same path; → the accepted events."""
         if key in self._own_keys:  # our own dead letters coming back: stored when made
             return []
-        self.counters.add("received")
-        t_recv = time.time_ns()
-        if not admitted and self.intake.admit(key, len(payload)) == "over_rate":
+        if self.intake.admit(key, len(payload)) == "over_rate":
             return []
-        accepted, rejected = self.intake.ingest(payload, key, admitted=True)
-        if self.mcap_enabled:
-            t_pub = accepted[0].t_ns if accepted else None
-            if rejected and len(payload) > DEAD_LETTER_PREFIX_BYTES:
-                payload = payload[:DEAD_LETTER_PREFIX_BYTES]  # the DeadLetter holds its length and hash
-                self.counters.add("mcap.truncated_rejects")
-            self._record_raw(key, payload, t_recv, t_pub if t_pub is not None else _publish_time(payload))
-        return accepted
+        self._take_inbox()
+        with self._ingest_lock:
+            fed = self._ingest_many([(payload, key, time.time_ns())])
+        return [e for e, _ in fed.events]
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
         mission = mission_of_key(key)
@@ -410,6 +485,7 @@ class Recorder:
                 self.counters.add("compaction.errors")
 
     def _flush_for(self, kind: str, mission_id: str) -> None:
+        self._take_inbox()  # what was received before the history query is in the answer
         self._stored(self.writer.flush(kind=kind, mission_id=mission_id))
 
     def _flush_mcaps(self) -> None:
@@ -439,6 +515,7 @@ class Recorder:
         """Write everything accepted so far; returns the segments now durable."""
         if not self._started:
             return []
+        self._take_inbox()
         refs = self.writer.flush()
         self._stored(refs)
         if self.mcap_enabled:
@@ -449,6 +526,7 @@ class Recorder:
         out = {f"intake.{k}": v for k, v in (self.intake.counters.snapshot() if self.intake else {}).items()}
         out.update(self.counters.snapshot())
         out["pending"] = self.writer.pending() if self.writer else 0
+        out["inbox"] = len(self._inbox)
         out["unannounced_held"] = self.intake.held if self.intake else 0
         if self.recovery is not None:
             out.update(self.recovery.stats())
