@@ -75,6 +75,7 @@ class Decoded:
 # ----------------------------------------------------------------------------- read
 
 _PREFIX: dict[bytes, tuple[str, int, pa.Schema]] = {}
+_EOS = b"\xff\xff\xff\xff\x00\x00\x00\x00"  # an IPC stream's end-of-stream marker
 _PREFIX_LENS: set[int] = set()
 
 
@@ -115,6 +116,7 @@ def _read_fast(payload) -> tuple[str, int, list[pa.RecordBatch]] | None:
     if hit is None:
         return None
     kind, version, schema = hit
+    size = len(buf)
     try:
         reader = pa.BufferReader(pa.py_buffer(buf))
         reader.seek(n)
@@ -126,12 +128,16 @@ def _read_fast(payload) -> tuple[str, int, list[pa.RecordBatch]] | None:
             b = pa.ipc.read_record_batch(msg, schema)
             b.validate(full=True)
             batches.append(b)
+            at = reader.tell()
+            if at == size or (at == size - 8 and buf[at:] == _EOS):
+                break  # the common end, found without raising
     except EOFError:  # read_message at the end-of-stream marker or the end of the buffer
-        pass
+        if reader.tell() != size:
+            return None  # trailing bytes: codec says what they are
     except Exception:
         return None
-    if reader.tell() != len(buf) or not batches or sum(b.num_rows for b in batches) == 0:
-        return None  # trailing bytes, or an empty stream: codec says what it is
+    if not batches or sum(b.num_rows for b in batches) == 0:
+        return None  # an empty stream: codec says what it is
     return kind, version, batches
 
 
@@ -384,7 +390,6 @@ def decode_many(payloads: Sequence, expect_kinds: Sequence[str | None] | None = 
 
 # ----------------------------------------------------------------------------- encode
 
-_EOS = b"\xff\xff\xff\xff\x00\x00\x00\x00"
 _ENCODED_PREFIX: dict[str, bytes] = {}
 ROW_CHECK_BELOW = 32  # rows: below this codec's row checks are cheaper than a columnar pass
 

@@ -5,7 +5,7 @@ It offers what services use of `imrisk.schemas.transport.bus.Bus` for events:
 ``publisher(mission, kind, source, first_seq)`` whose ``put(events)`` stamps source, seq
 and mission and sends one wire payload; ``subscribe(key_expr, handler)`` whose
 subscriber is an `Intake` (decode, validate, dedupe, gaps, dead letters — the very code
-the zenoh subscriber runs); ``counters``, ``component``, ``close()`` and ``with``.
+the zenoh subscriber runs; with ``inbox=`` it hands admitted payloads over instead); ``counters``, ``component``, ``close()`` and ``with``.
 
 Delivery: synchronous, on the publishing thread, to every subscriber whose key
 expression matches (`keys.key_matches`), in publication order, each payload once.
@@ -44,10 +44,19 @@ class MemorySubscriber(Intake):
     """An `Intake` fed by the MemoryBus for every payload on a matching key."""
 
     def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
-                 recover: bool = False, recover_interval_s: float = 1.0, **kw):
+                 recover: bool = False, recover_interval_s: float = 1.0,
+                 inbox: Callable[[Intake, bytes, str], None] | None = None, **kw):
         super().__init__(handler, component=bus.component, **kw)
-        self.bus, self.key_expr = bus, key_expr
+        self.bus, self.key_expr, self.inbox = bus, key_expr, inbox
         self.recovery = None  # delivery never loses a payload: there is nothing to recover
+
+    def receive(self, payload: bytes, key: str) -> None:
+        """A payload on a matching key: ingested, or admitted and handed to ``inbox`` (as
+        the zenoh `EventSubscriber` does)."""
+        if self.inbox is None:
+            self.feed(payload, key)
+        elif self.admit(key, len(payload)) != "over_rate":
+            self.inbox(self, payload, key)
 
     def close(self) -> None:
         self.bus.unsubscribe(self)
@@ -92,7 +101,7 @@ class MemoryBus:
         with self._lock:
             subs = [s for s in self._subscribers if key_matches(s.key_expr, key)]
         for s in subs:
-            s.feed(payload, key)
+            s.receive(payload, key)
 
     def answer(self, key_expr: str, respond: Callable[[bytes], bytes], what: str) -> None:
         """Serve `ask` on ``key_expr`` with ``respond(payload) -> reply payload``."""

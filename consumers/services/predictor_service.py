@@ -4,6 +4,12 @@ Subscribes to Detections and Outcomes of one mission (or all), folds them on ONE
 thread through `PredictorCore` (so the model sees events in one well-defined order),
 and publishes Predictions, Alerts and Metrics as ``imrisk/<mission>/<kind>/<source>``.
 
+Batches (issue #17): the subscribers' receive threads only admit a payload and put it in
+one bounded inbox (arrival order); the fold thread takes up to ``batch_max`` payloads,
+feeds them through their subscribers' intakes (`batch_intake.feed_many`: exactly
+`Intake.ingest` one by one, columnar decode), folds the events in arrival order and
+publishes each stream's output of the batch as one multi-row payload (schemas/README.md).
+
 Live events it missed (down, or a router restarting) are fetched from the publishers'
 caches (``recover=True``, see `schemas.recovery`); the core learns each once.
 
@@ -44,13 +50,15 @@ Also declares ``imrisk/<mission>/rank``: a query whose payload holds several Det
 
 from __future__ import annotations
 
+import collections
 import logging
-import queue
 import threading
 import time
 from typing import Callable, Iterable, Mapping
 
 from imrisk.schemas import Detection, Event, Prediction, decode, encode, mission_events
+from imrisk.schemas.batch_intake import feed_many
+from imrisk.schemas.intake import Intake
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
 from imrisk.schemas.plans import Plans
@@ -73,7 +81,7 @@ class PredictorService:
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
                  hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
-                 require_plan: bool = False, twin: bool = False):
+                 require_plan: bool = False, twin: bool = False, batch_max: int = 256, inbox_max: int = 8192):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -86,7 +94,13 @@ class PredictorService:
         self.source = source or incarnation_id("predictor")
         self.recover = recover
         self.plans = Plans(require_plan=require_plan)
-        self._q: queue.Queue = queue.Queue()
+        # payloads as received, (subscriber, payload, key), in arrival order: the fold thread
+        # takes up to batch_max at once through feed_many; a full inbox holds the receive
+        # thread, whose bounded channel then makes zenoh wait (BLOCK publishers slow down)
+        self.batch_max, self.inbox_max = batch_max, inbox_max
+        self._inbox: collections.deque[tuple[Intake, bytes, str]] = collections.deque()
+        self._ready: collections.deque[Event] = collections.deque()  # events handed over one by one
+        self._cv = threading.Condition()
         self._lock = threading.Lock()  # guards the core (fold thread vs rank queries)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -105,8 +119,8 @@ class PredictorService:
                                                    recover=self.recover,
                                                    plans=self.plans))
         for kind in ("detection", "outcome") + (("twin",) if self.core.twin else ()):
-            self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind),
-                                                       lambda ev, key: self._q.put(ev), recover=self.recover,
+            self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind), self._deliver,
+                                                       inbox=self._receive, recover=self.recover,
                                                        on_alert=self._integrity_alert, plans=self.plans))
         # hold decisions made by another predictor (or replayed from a recording) are folded
         # too, so a replay to the bus reproduces the predictions they shaped
@@ -121,7 +135,22 @@ class PredictorService:
 
     def _on_alert(self, ev, key: str) -> None:
         if ev.alert_kind == HOLD_TIMEOUT and ev.source != self.source:
-            self._q.put(ev)
+            self._deliver(ev, key)
+
+    def _deliver(self, ev: Event, key: str) -> None:
+        """An event handed over by an intake (recovered from a cache, released by a plan)
+        or an alert to fold: folded after what the fold thread has taken already."""
+        with self._cv:
+            self._ready.append(ev)
+            self._cv.notify_all()
+
+    def _receive(self, intake: Intake, payload: bytes, key: str) -> None:
+        """A subscriber's admitted payload, into the inbox (waits while it is full)."""
+        with self._cv:
+            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
+                self._cv.wait(0.05)
+            self._inbox.append((intake, payload, key))
+            self._cv.notify_all()
 
     def _rebuild(self) -> None:
         t0 = time.perf_counter()
@@ -154,6 +183,8 @@ class PredictorService:
 
     def close(self, final_metrics: bool = True) -> None:
         self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=10)
         for sub in self.subscribers:
@@ -176,24 +207,58 @@ class PredictorService:
                     self._publish(out)
                 except Exception:
                     log.exception("tick failed")
-            try:
-                ev = self._q.get(timeout=min(0.05, self.tick_s))
-            except queue.Empty:
-                self._busy.clear()
+            with self._cv:
+                if not self._inbox and not self._ready:
+                    self._busy.clear()
+                    self._cv.wait(min(0.05, self.tick_s))
+                ready = [self._ready.popleft() for _ in range(len(self._ready))]
+                items = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
+                if items:
+                    self._cv.notify_all()
+                if ready or items:
+                    self._busy.set()
+            if not ready and not items:
                 if time.monotonic() - last_flush >= self.metrics_interval_s:
                     with self._lock:
                         self._publish(self.core.flush_metrics())
                     last_flush = time.monotonic()
                 continue
-            self._busy.set()
+            events = ready + self._take(items)
+            out: list[Event] = []
+            with self._lock:
+                for ev in events:
+                    try:
+                        out += self.core.on_event(ev)
+                    except Exception:  # one bad event must not stop the predictor
+                        log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
             try:
-                with self._lock:
-                    out = self.core.on_event(ev)
                 self._publish(out)
-            except Exception:  # one bad event must not stop the predictor
-                log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
-            self.last_event_ns = time.time_ns()
-            self.lag_ms = max(0.0, (self.last_event_ns - ev.t_ns) / 1e6)
+            except Exception:
+                log.exception("publishing %d events failed", len(out))
+            if events:
+                self.last_event_ns = time.time_ns()
+                self.lag_ms = max(0.0, (self.last_event_ns - events[-1].t_ns) / 1e6)
+
+    def _take(self, items: list[tuple[Intake, bytes, str]]) -> list[Event]:
+        """Received payloads through their subscribers' intakes (`feed_many`: exactly
+        `Intake.ingest` one by one, each intake's payloads in order) → the accepted events
+        in arrival order."""
+        per: list[list] = [[] for _ in items]
+        groups: dict[int, tuple[Intake, list[int]]] = {}
+        for i, (intake, _, _) in enumerate(items):
+            groups.setdefault(id(intake), (intake, []))[1].append(i)
+        for intake, idx in groups.values():
+            try:
+                fed = feed_many(intake, [items[i][1:] for i in idx], admitted=True)
+            except Exception:  # a bug in the intake must not stop the predictor; counted
+                log.exception("intake failed on %d payloads", len(idx))
+                intake.counters.add("intake_errors")
+                continue
+            pos = 0
+            for i, n in zip(idx, fed.accepted):
+                per[i] = fed.events[pos:pos + n]
+                pos += n
+        return [e for evs in per for e, _ in evs]
 
     def _integrity_alert(self, alert) -> None:
         """An input stream broke its integrity (``seq_jump``, ``conflict``): say so on the bus."""
@@ -203,15 +268,21 @@ class PredictorService:
             log.exception("cannot publish %s alert", alert.alert_kind)
 
     def _publish(self, events: list[Event]) -> None:
+        """Each stream's events (in order) as one multi-row payload (schemas/README.md)."""
+        streams: dict[tuple[str, str], list[Event]] = {}
         for ev in events:
-            self.bus.publisher(ev.mission_id, ev.KIND, self.source).put(ev)
-            self.published += 1
+            streams.setdefault((ev.mission_id, ev.KIND), []).append(ev)
+        for (mission, kind), evs in streams.items():
+            self.bus.publisher(mission, kind, self.source).put(evs)
+            self.published += len(evs)
 
     def wait_idle(self, timeout_s: float = 30.0) -> bool:
         """Block until the queue is drained and the core holds nothing it could act on."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            if self._q.empty() and not self._busy.is_set():
+            with self._cv:
+                empty = not self._inbox and not self._ready
+            if empty and not self._busy.is_set():
                 with self._lock:
                     if self.core.idle():
                         return True
@@ -226,7 +297,7 @@ class PredictorService:
         c["published"] = self.published
         c["unannounced_held"] = sum(s.held for s in self.subscribers)
         c["unannounced_history"] = self.counts_unannounced
-        c["queue"] = self._q.qsize()
+        c["queue"] = len(self._inbox) + len(self._ready)
         c["lag_ms"] = round(self.lag_ms, 3)
         with self._lock:
             holds = self.core.holds()

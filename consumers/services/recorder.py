@@ -5,7 +5,11 @@
 
 1. feeds it through an `Intake` (decode, validate, key match, dedupe by stream);
    accepted events are buffered per (kind, mission, source) and written as Parquet
-   segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms;
+   segments (`segments`) every ``flush_events`` events or ``flush_ms`` ms. zenoh's
+   receive thread only admits the payload and puts it in a bounded inbox; one ingest
+   thread takes up to ``batch_max`` payloads at once through `batch_intake.feed_many`
+   (exactly `Intake.ingest` one by one, columnar decode) and appends the accepted rows to
+   the segment writer as Arrow tables;
 2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
    recording (`mcap_log`), log time = receive time; of a rejected payload only its
    first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the

@@ -261,12 +261,17 @@ class EventSubscriber(Intake):
     with ``handler=None`` events go to ``self.queue`` (``(event, key_expr)`` tuples) so a
     consumer can fold them on one thread. ``recover=True`` also runs a `Recovery`
     (every ``recover_interval_s``) that fetches missed events from the publishers' caches.
+    ``inbox(subscriber, payload, key_expr)``: received payloads are admitted (`Intake.admit`)
+    and handed to it instead of being ingested here, for a consumer that feeds them in
+    batches (`batch_intake.feed_many(subscriber, ..., admitted=True)`); recovered ones are
+    still ingested (through ``handler``).
     """
 
     def __init__(self, bus: "Bus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
-                 recover: bool = False, recover_interval_s: float = 1.0, **kw):
+                 recover: bool = False, recover_interval_s: float = 1.0,
+                 inbox: Callable[[Intake, bytes, str], None] | None = None, **kw):
         super().__init__(handler, component=bus.component, **kw)
-        self.bus, self.key_expr = bus, key_expr
+        self.bus, self.key_expr, self.inbox = bus, key_expr, inbox
         self._sub, self._drain = receive(bus.session, key_expr, self._on_sample, name=f"sub {key_expr}")
         self.recovery = None
         if recover:
@@ -278,7 +283,10 @@ class EventSubscriber(Intake):
         try:
             if self.admit(key, len(sample.payload)) == "over_rate":  # dropped before any copy
                 return
-            self.ingest(sample.payload.to_bytes(), key, admitted=True)
+            if self.inbox is not None:
+                self.inbox(self, sample.payload.to_bytes(), key)
+            else:
+                self.ingest(sample.payload.to_bytes(), key, admitted=True)
         except Exception:  # a handler bug must not kill zenoh's thread silently
             log.exception("handler failed for %s", key)
             self.counters.add("handler_errors")

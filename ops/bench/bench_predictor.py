@@ -1,0 +1,188 @@
+"""Predictor throughput on one core: interactions per CPU-second, batched vs one event at a time.
+
+In one process, a backlog of ``--n`` interactions (a Detection and its Outcome each, as
+pre-encoded payloads; live protocol) is handed to the predictor as zenoh's callback
+would hand it, and the clock runs until every Prediction is published (encoded, cached,
+put on a zenoh session with no subscriber):
+
+- ``one_by_one`` (the baseline: the pre-#17 path): each payload through `Intake.feed`
+  (`codec.decode`), each event through `PredictorCore.on_event`, each output event
+  encoded by `codec.encode` and published as its own payload;
+- ``batched`` (`PredictorService` now): payloads queued, the fold thread takes up to 256
+  at a time through `feed_many` (columnar), folds them in the same order and publishes
+  each stream's output as one payload (`columnar.encode`).
+
+- ``core_only``: `PredictorCore.on_event` alone over events decoded beforehand (the
+  ceiling the model and its bookkeeping set, whatever the codec does).
+
+Both fold the same events in the same order, so the published probabilities must be
+equal bit for bit: checked (p_success, p_failure, p_success_calibrated, ood_score,
+expected_cost, model_version per interaction) before any figure is printed.
+
+    python -m imrisk.ops.bench.bench_predictor [--n 5000] [--quick] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+
+M = "m-pbench"
+FIELDS = ("p_success", "p_failure", "p_success_calibrated", "ood_score", "expected_cost", "model_version", "status")
+
+
+def _payloads(n: int, seed: int = 0) -> list[tuple[bytes, str]]:
+    from imrisk.schemas import encode
+    from imrisk.schemas.keys import event_key
+    from imrisk.schemas.testing import example_events
+    from imrisk.schemas.vocabulary import S_EQ8
+
+    ex = example_events(M)
+    rng = np.random.default_rng(seed)
+    sig = np.abs(rng.normal(0, 1, (n, 6))) * np.array(S_EQ8)
+    out = []
+    dk, ok = event_key(M, "detection", "cam-1"), event_key(M, "outcome", "sim-1")
+    for i in range(1, n + 1):
+        d = replace(ex["detection"], source="cam-1", seq=i, interaction_id=i, covariance=None,
+                    sigma=tuple(float(x) for x in sig[i - 1]))
+        o = replace(ex["outcome"], source="sim-1", seq=i, interaction_id=i, success=bool(sig[i - 1].sum() < 0.12))
+        out += [(encode(d), dk), (encode(o), ok)]
+    return out
+
+
+class _Sink:
+    """Captures what a publisher puts (to compare), instead of a subscriber."""
+
+    def __init__(self):
+        self.preds: dict[int, tuple] = {}
+
+    def take(self, payload: bytes) -> None:
+        from imrisk.schemas import decode
+        for e in decode(payload):
+            if e.KIND == "prediction":
+                self.preds[e.interaction_id] = tuple(getattr(e, f) for f in FIELDS)
+
+
+def one_by_one(items, bus, sink: _Sink) -> dict:
+    import zenoh
+
+    from imrisk.consumers.core.predictor import PredictorCore
+    from imrisk.schemas import codec
+    from imrisk.schemas.intake import Intake
+    from imrisk.schemas.transport.bus import PayloadCache
+
+    core = PredictorCore("live", metrics_every=10**9)
+    intake = Intake(lambda ev, key: None, component="bench")
+    pubs: dict = {}
+    seqs: dict = {}
+    caches: dict = {}
+    sent = []
+    n_int = len(items) // 2
+    c0, t0 = time.process_time(), time.perf_counter()
+    for payload, key in items:
+        for ev in intake.feed(payload, key):
+            for out in core.on_event(ev):
+                k = f"imrisk/{out.mission_id}/{out.KIND}/gnb-bench"
+                p = pubs.get(k)
+                if p is None:
+                    p = pubs[k] = bus.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+                    caches[k] = PayloadCache()
+                s = seqs[k] = seqs.get(k, 0) + 1
+                data = codec.encode(replace(out, source="gnb-bench", seq=s))
+                caches[k].add(s, s, data)
+                p.put(data)
+                sent.append(data)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    for d in sent:
+        sink.take(d)
+    for p in pubs.values():
+        p.undeclare()
+    return {"interactions": n_int, "cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
+            "interactions_per_cpu_s": round(n_int / cpu), "payloads_published": len(sent)}
+
+
+def batched(items, bus, sink: _Sink) -> dict:
+    from imrisk.consumers.services.predictor_service import PredictorService
+
+    svc = PredictorService(bus, mission_id=M, protocol="live", metrics_every=10**9, recover=False,
+                           source="gnb-bench", metrics_interval_s=10**9)
+    sent = []
+    orig = svc._publish
+
+    def capture(events):
+        before = {k: len(p.cache._items) for k, p in bus._publishers.items()}
+        orig(events)
+        for k, p in bus._publishers.items():
+            sent.extend(x[2] for x in list(p.cache._items)[before.get(k, 0):])
+    svc._publish = capture
+    n_int = len(items) // 2
+    c0, t0 = time.process_time(), time.perf_counter()
+    svc.start()
+    subs = {s.key_expr.split("/")[2]: s for s in svc.subscribers}
+    with svc._cv:  # the backlog, as the subscribers' receive threads queue it (admitted)
+        for payload, key in items:
+            sub = subs[key.split("/")[2]]
+            sub.admit(key, len(payload))
+            svc._inbox.append((sub, payload, key))
+        svc._cv.notify_all()
+    while svc.core.counts["predicted"] < n_int or svc._inbox or svc._busy.is_set():
+        time.sleep(0.001)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    svc.close(final_metrics=False)
+    for d in sent:
+        sink.take(d)
+    return {"interactions": n_int, "cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
+            "interactions_per_cpu_s": round(n_int / cpu), "payloads_published": len(sent)}
+
+
+def core_only(items) -> dict:
+    """The ceiling: PredictorCore.on_event alone over events decoded beforehand."""
+    from imrisk.consumers.core.predictor import PredictorCore
+    from imrisk.schemas import decode
+
+    evs = [e for p, _ in items for e in decode(p)]
+    core = PredictorCore("live", metrics_every=10**9)
+    c0 = time.process_time()
+    for ev in evs:
+        core.on_event(ev)
+    cpu = time.process_time() - c0
+    n_int = len(items) // 2
+    return {"interactions": n_int, "cpu_s": round(cpu, 3), "interactions_per_cpu_s": round(n_int / cpu)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_predictor", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=5000, help="interactions (default 5000)")
+    ap.add_argument("--quick", action="store_true", help="--n 1500")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    n = 1500 if args.quick else args.n
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+
+    items = _payloads(n)
+    res: dict = {"n": n}
+    sinks = {"one_by_one": _Sink(), "batched": _Sink()}
+    with Bus.open(BusConfig(), component="pbench") as bus:
+        res["one_by_one"] = one_by_one(items, bus, sinks["one_by_one"])
+    with Bus.open(BusConfig(), component="pbench") as bus:
+        res["batched"] = batched(items, bus, sinks["batched"])
+    res["core_only"] = core_only(items)
+    a, b = sinks["one_by_one"].preds, sinks["batched"].preds
+    res["predictions_equal_bit_for_bit"] = len(a) == n and a == b
+    res["speedup_cpu"] = round(res["one_by_one"]["cpu_s"] / res["batched"]["cpu_s"], 2)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k in ("one_by_one", "batched", "core_only"):
+            print(f"{k:11s} {json.dumps(res[k])}")
+        print(f"published probabilities equal bit for bit: {res['predictions_equal_bit_for_bit']}; "
+              f"CPU speed-up {res['speedup_cpu']}x")
+    return 0 if res["predictions_equal_bit_for_bit"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
