@@ -35,19 +35,25 @@ from typing import Sequence
 import numpy as np
 import pyarrow as pa
 
+from .codec import decode
 from .columnar import decode_many, events_of
 from .errors import SchemaError
 from .events import Event
 from .intake import Intake, envelope_error
 from .keys import EventKey, parse_event_key
 
-__all__ = ["Fed", "feed_many"]
+__all__ = ["Fed", "feed_many", "COLUMNAR_FROM"]
+
+#: Payloads in a batch from which the columnar decode is cheaper than `codec` one by one
+#: (measured: 1 payload 400 µs columnar vs 180 µs codec; 4 payloads 114 µs each; 64 62 µs).
+COLUMNAR_FROM = 3
 
 
 @dataclass
 class Fed:
     """The outcome of one `feed_many` call; the lists have one entry per item."""
 
+    columnar: bool = True  # decoded columnar: `tables` holds the accepted rows (else only `events` does)
     tables: dict[str, pa.Table] = field(default_factory=dict)  # kind → accepted rows, arrival order
     events: list[tuple[Event, str]] = field(default_factory=list)  # (event, key) accepted, arrival order
     accepted: list[int] = field(default_factory=list)  # rows accepted of each item
@@ -77,10 +83,13 @@ def _key(key: str) -> EventKey | SchemaError:
 
 
 def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: bool = False,
-              deliver: bool = False) -> Fed:
+              deliver: bool = False, columnar_from: int = COLUMNAR_FROM) -> Fed:
     """Feed ``items`` through `intake` as `Intake.ingest` would one by one (see the module
     docstring). ``admitted``: every item already passed `Intake.admit` (a receive callback
-    called it), so only the size limit is applied here."""
+    called it), so only the size limit is applied here. Fewer than ``columnar_from``
+    payloads to decode are decoded one by one by `codec` (a columnar pass has a fixed cost
+    per batch); then ``Fed.columnar`` is False and ``Fed.tables`` empty: the rows are in
+    ``Fed.events`` only."""
     fed = Fed()
     doors = [intake._door(key, len(p), admitted) for p, key in items]
     parsed: list[EventKey | SchemaError | None] = [None] * len(items)
@@ -90,39 +99,52 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             parsed[i] = k = _key(key)
             if isinstance(k, EventKey):
                 idx.append(i)
-    dec = decode_many([items[i][0] for i in idx], [parsed[i].kind for i in idx])
-    verdicts = dict(zip(idx, dec.verdicts))
-    made = {kind: events_of(t, kind) for kind, t in dec.tables.items()}
-    keep = {kind: np.zeros(t.num_rows, dtype=bool) for kind, t in dec.tables.items()}
+    fed.columnar = len(idx) >= columnar_from
+    if fed.columnar:
+        dec = decode_many([items[i][0] for i in idx], [parsed[i].kind for i in idx])
+        verdicts = dict(zip(idx, dec.verdicts))
+        made = {kind: events_of(t, kind) for kind, t in dec.tables.items()}
+        keep = {kind: np.zeros(t.num_rows, dtype=bool) for kind, t in dec.tables.items()}
     for i, (payload, key) in enumerate(items):
         if doors[i] is not None:
             intake._refused(payload, key, doors[i])
             fed._none()
             continue
         k = parsed[i]
-        v = verdicts.get(i)
-        err = k if isinstance(k, SchemaError) else v.error
-        evs = None
+        evs = v = None
+        if isinstance(k, SchemaError):
+            err = k
+        elif fed.columnar:
+            v = verdicts[i]
+            err = v.error
+            if err is None:
+                evs = made[v.kind][v.offset:v.offset + v.rows]
+        else:  # a few payloads: codec alone is cheaper than a columnar pass (same verdicts)
+            try:
+                evs, err = decode(payload, expect_kind=k.kind), None
+            except SchemaError as e:
+                err = e
         if err is None:
-            evs = made[v.kind][v.offset:v.offset + v.rows]
             err = envelope_error(evs, k)
         if err is not None:
             intake._reject(payload, key, err)
             fed._none()
             continue
         acc, problems = intake._take(evs, payload, key, deliver)
-        mask, j = keep[v.kind], 0
-        for e in acc:  # acc is a subsequence of evs (the same objects)
-            while evs[j] is not e:
+        if v is not None:
+            mask, j = keep[v.kind], 0
+            for e in acc:  # acc is a subsequence of evs (the same objects)
+                while evs[j] is not e:
+                    j += 1
+                mask[v.offset + j] = True
                 j += 1
-            mask[v.offset + j] = True
-            j += 1
         fed.events.extend((e, key) for e in acc)
         fed.accepted.append(len(acc))
         fed.rejected.append(problems)
         fed.first_t_ns.append(acc[0].t_ns if acc else None)
-    for kind, t in dec.tables.items():
-        m = keep[kind]
-        if m.any():
-            fed.tables[kind] = t if m.all() else t.filter(pa.array(m))
+    if fed.columnar:
+        for kind, t in dec.tables.items():
+            m = keep[kind]
+            if m.any():
+                fed.tables[kind] = t if m.all() else t.filter(pa.array(m))
     return fed

@@ -161,13 +161,15 @@ class Corpus:
         return [[self.item() for _ in range(self.rng.choice((1, 2, 7, 30, 64)))] for _ in range(n)]
 
 
-def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, admitted: bool = False):
+def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, admitted: bool = False,
+         columnar_from: int = 1):
     corpus = Corpus(seed)
     batches = corpus.batches(30)
     steps = [corpus.rng.choice((0.0, 0.0, 0.5, 1.0, 4.0)) for _ in batches]
     ca, cb = Clock(), Clock()
     a, log_a = _intake(ca, require_plan=require_plan, alert_every_s=alert_every_s)
     b, log_b = _intake(cb, require_plan=require_plan, alert_every_s=alert_every_s)
+    columnar_batches = 0
     for batch, step in zip(batches, steps):
         ca.t += step
         cb.t += step
@@ -184,13 +186,17 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
             first_a.append(acc[0].t_ns if acc else None)
         n0 = len(log_b)
         items = [(p, k) for p, k in batch if not admitted or b.admit(k, len(p)) != "over_rate"]
-        fed = feed_many(b, items, admitted=admitted, deliver=deliver)
+        fed = feed_many(b, items, admitted=admitted, deliver=deliver, columnar_from=columnar_from)
         assert fed.rejected == rejected_a
         assert fed.first_t_ns == first_a
         assert fed.events == accepted_a
         # the tables hold exactly the accepted rows, per kind, in arrival order
-        for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
-            assert from_table(fed.tables[kind], kind) == [e for e, _ in accepted_a if e.KIND == kind]
+        if fed.columnar:
+            for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
+                assert from_table(fed.tables[kind], kind) == [e for e, _ in accepted_a if e.KIND == kind]
+        else:
+            assert fed.tables == {}
+        columnar_batches += fed.columnar
         if deliver:
             assert log_b == log_a
         else:
@@ -201,7 +207,7 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
     names = ("unannounced.held", "unannounced.released", "unannounced.evicted", "conflicts", "rejects.seq_jump",
              "rejects.too_large", "dropped.over_rate", "dead_letters_suppressed", "rejects.key_mismatch", "gaps",
              "duplicates")
-    return {n: c.get(n, 0) for n in names}
+    return {n: c.get(n, 0) for n in names} | {"columnar_batches": columnar_batches}
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -219,6 +225,12 @@ def test_feed_many_equals_feed_with_require_plan_and_every_alert():
 
 def test_feed_many_of_admitted_payloads_equals_ingest_admitted():
     _run(11, require_plan=False, alert_every_s=1e9, deliver=False, admitted=True)
+
+
+@pytest.mark.parametrize("columnar_from", [3, 10**9])
+def test_small_batches_decoded_by_codec_leave_the_same_state(columnar_from):
+    seen = _run(5, require_plan=False, alert_every_s=1e9, deliver=False, columnar_from=columnar_from)
+    assert (seen["columnar_batches"] > 0) == (columnar_from == 3)
 
 
 def test_feed_many_of_nothing():

@@ -50,6 +50,7 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
     import pyarrow.parquet as pq
 
     from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.intake import Admission
     from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.codec import to_table
     from imrisk.schemas.testing import example_events, loopback_endpoint
@@ -59,7 +60,10 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
     store = Path(tempfile.mkdtemp(prefix="bench-store-"))
     first = []
     with Bus.open(BusConfig(listen=(ep,)), component="recorder") as bus:
-        rec = Recorder(bus, store, flush_events=flush_events, flush_ms=flush_ms)
+        # one source sends everything here: the default per-source budget (8 MiB/s, about
+        # 2200 Detections/s) would drop the excess as over_rate; this measures the recorder
+        rec = Recorder(bus, store, flush_events=flush_events, flush_ms=flush_ms,
+                       admission=Admission(bytes_per_s=float(1 << 40), burst_bytes=float(1 << 40)))
         rec.start()
         orig = rec._on_sample
 
@@ -96,7 +100,8 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
     bare_s = time.perf_counter() - t0
     return {"events": n, "flush_events": flush_events, "flush_ms": flush_ms,
             "stored_rows": stored["n"], "stored_distinct": stored["d"], "lost": n - stored["d"],
-            "gaps": st.get("intake.gaps", 0), "segments": st.get("segments"),
+            "gaps": st.get("intake.gaps", 0), "dropped_over_rate": st.get("intake.dropped.over_rate", 0),
+            "segments": st.get("segments"),
             "publisher_s": round(pub_s, 3), "recorder_s": round(rec_s, 3),
             "recorder_events_per_s": round(n / rec_s), "bare_pyarrow_s": round(bare_s, 3),
             "bare_pyarrow_events_per_s": round(n / bare_s), "ratio_recorder_to_bare": round(bare_s / rec_s, 3),
