@@ -220,6 +220,158 @@ def figure(sim: dict, res: dict, path: str) -> None:
     plt.close(fig)
 
 
+SERIES = {"published_twin": "published, with the twin", "twin_expert": "twin expert alone",
+          "twin_beta11": "plain (k + 1)/(K + 2), no learned prior", "published_cold": "published, cold (no twin)",
+          "gnb": "paper's GNB"}
+BAR_TWIN = 0.85  # issue #14: with the twin (K = 32), skill >= 0.85 from interaction 1
+
+
+def _pooled(runs: list[dict], B: int = 2000) -> dict:
+    """Skill of each series over every seed's scored interactions together, against the
+    oracle the runs were scored on, with a 95 % bootstrap over interactions (seeds kept apart:
+    each seed is resampled within itself)."""
+    oracle = runs[0]["oracle_figures"]
+    bc, bo = oracle["constant_brier"], oracle["oracle_brier"]
+    rng = np.random.default_rng(0)
+    out = {}
+    for name in SERIES:
+        se_all, boots = [], []
+        for run in runs:
+            sim, res = run["sim"], run["skill"]
+            d = int(res["scored"].split("-")[0]) - 1
+            y = np.array([r["success"] for r in sim["rows"]], float)[d:]
+            p = run["_probs"][name][d:]
+            se = (p - y) ** 2
+            se_all.append(se)
+            boots.append(se[rng.integers(0, len(se), (B, len(se)))].sum(axis=1))
+        n = sum(len(x) for x in se_all)
+        b = float(np.concatenate(se_all).mean())
+        bb = np.sum(boots, axis=0) / n
+        sk = (bc - bb) / (bc - bo)
+        out[name] = {"brier": b, "skill": (bc - b) / (bc - bo),
+                     "ci95": [float(np.percentile(sk, 2.5)), float(np.percentile(sk, 97.5))], "n": n}
+    return out
+
+
+def summarize(paths: list[str], results: str | None) -> int:
+    """The twin's skill per seed and pooled, from finished ``--out`` files."""
+    runs = []
+    for path in paths:
+        run = json.loads(Path(path).read_text())
+        if run.get("oracle_figures") is None or "constant_brier" not in run["oracle_figures"]:
+            raise SystemExit(f"{path}: no oracle figures (run it with --oracle FILE)")
+        sim = run["sim"]
+        evs = events(sim)
+        pt, _ = fold(evs, True)
+        pc, _ = fold(evs, False)
+        get = (lambda ps, a: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps]))
+        k = np.array([r["n_success"] for r in sim["rows"]], float)
+        K = np.array([r["n_sims"] for r in sim["rows"]], float)
+        run["_probs"] = {"published_twin": get(pt, "p_success"), "twin_expert": get(pt, "p_success_twin"),
+                         "published_cold": get(pc, "p_success"), "gnb": get(pc, "p_success_gnb"),
+                         "twin_beta11": (k + 1) / (K + 2)}
+        runs.append(run)
+    o = runs[0]["oracle_figures"]
+    if any(r["oracle_figures"]["oracle_brier"] != o["oracle_brier"] for r in runs):
+        raise SystemExit("the runs were scored against different oracles")
+    pooled = _pooled(runs)
+    seeds = [r["sim"]["seed"] for r in runs]
+    lines = ["# imrisk bench twin", "",
+             f"`python -m imrisk.ops.bench.bench_twin --n {runs[0]['sim']['n']} --k {runs[0]['sim']['k']} --seed S "
+             f"--procs 2 --oracle ORACLE.json` for mission seeds {', '.join(map(str, seeds))}, then "
+             f"`--summary` of the {len(runs)} outputs (this table, `twin.png`). The detections are those of "
+             f"`imrisk mission run --seed S` (eq. 8-10). Oracle: {runs[0]['oracle']}: constant Brier "
+             f"{o['constant_brier']:.4f}, oracle Brier {o['oracle_brier']:.4f} "
+             f"[{o['oracle_brier_ci95'][0]:.4f}, {o['oracle_brier_ci95'][1]:.4f}] (M = {o['M']}, R = {o['R']}).", "",
+             "Cost per interaction (in-process pybullet, no bus; same run, same detections):", "",
+             "| seed | plain (s) | twin K = 32 (s) | twin / plain | sims/s per process | fold µs twin / cold | load avg |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        c, f = r["cost"], r["skill"]["fold_us_per_interaction"]
+        lines.append(f"| {r['sim']['seed']} | {c['plain_s_per_interaction']:.3f} | {c['twin_s_per_interaction']:.2f} | "
+                     f"{c['twin_over_plain']:.1f}x | {c['sims_per_s_one_process']:.1f} | {f['twin']:.0f} / {f['cold']:.0f} | "
+                     f"{(r['load_avg'] or [float('nan')])[0]:.1f} |")
+    lines += ["", f"Skill captured over interactions 101-{runs[0]['sim']['n']}, (Brier_const - Brier) / "
+              "(Brier_const - Brier_oracle), against the bench oracle; 95 % bootstrap over the scored "
+              f"interactions. Bar: published with the twin >= {BAR_TWIN}.", "",
+              "| series | " + " | ".join(f"seed {s}" for s in seeds) + " | pooled | pooled 95 % |",
+              "|---|" + "---:|" * len(seeds) + "---:|---|"]
+    for name, label in SERIES.items():
+        cells = []
+        for r in runs:
+            m = r["skill"]["models"][name]
+            cells.append(f"{m['skill_oracle']:.3f} [{m['skill_oracle_ci95_outcomes'][0]:.2f}, "
+                         f"{m['skill_oracle_ci95_outcomes'][1]:.2f}]")
+        pm = pooled[name]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | **{pm['skill']:.3f}** | "
+                     f"[{pm['ci95'][0]:.3f}, {pm['ci95'][1]:.3f}] |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if results:
+        d = Path(results)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "twin.md").write_text(text)
+        (d / "twin.json").write_text(json.dumps({"pooled": pooled, "seeds": seeds, "oracle_figures": o,
+                                                 "runs": [{"cost": r["cost"], "skill": r["skill"], "load_avg": r["load_avg"],
+                                                           "seed": r["sim"]["seed"]} for r in runs]}, indent=1))
+        _summary_figure(runs, pooled, d / "twin.png")
+        print(f"wrote {d / 'twin.md'}, {d / 'twin.json'} and {d / 'twin.png'}")
+    return 0
+
+
+def _summary_figure(runs: list[dict], pooled: dict, path: Path) -> None:
+    """Left: running Brier of each series, averaged over the seeds, beside the constant and
+    the oracle. Right: skill per seed and pooled with 95 % intervals, and the bar."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    o = runs[0]["oracle_figures"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.8), dpi=110, gridspec_kw={"width_ratios": [3, 2]})
+    n = min(len(r["sim"]["rows"]) for r in runs)
+    i = np.arange(1, n + 1)
+    for name, label in SERIES.items():
+        curves = []
+        for r in runs:
+            y = np.array([x["success"] for x in r["sim"]["rows"]], float)[:n]
+            curves.append(np.cumsum((r["_probs"][name][:n] - y) ** 2) / i)
+        a1.plot(i, np.mean(curves, axis=0), lw=1.3, label=label)
+    a1.axhline(o["constant_brier"], color="k", ls=":", lw=1, label=f"constant (bench oracle) {o['constant_brier']:.3f}")
+    a1.axhline(o["oracle_brier"], color="k", ls="--", lw=1, label=f"oracle E[p(1-p)] {o['oracle_brier']:.3f}")
+    a1.set_ylim(o["oracle_brier"] - 0.05, o["constant_brier"] + 0.08)
+    a1.set_xlabel("interaction")
+    a1.set_ylabel(f"running Brier 1 … i, mean of {len(runs)} seeds")
+    a1.set_title(f"physics twin K = {runs[0]['sim']['k']}: running Brier")
+    a1.legend(fontsize=7.5, loc="upper right")
+    names = list(SERIES)
+    w = 0.8 / (len(runs) + 1)
+    for j, r in enumerate(runs + [None]):
+        xs, ys, lo, hi = [], [], [], []
+        for q, name in enumerate(names):
+            if r is None:
+                m = pooled[name]
+                v, c = m["skill"], m["ci95"]
+            else:
+                m = r["skill"]["models"][name]
+                v, c = m["skill_oracle"], m["skill_oracle_ci95_outcomes"]
+            xs.append(q + (j - len(runs) / 2) * w)
+            ys.append(v)
+            lo.append(v - c[0])
+            hi.append(c[1] - v)
+        a2.errorbar(xs, ys, yerr=[lo, hi], fmt="o" if r is not None else "s", ms=4 if r is not None else 6,
+                    capsize=2, label=f"seed {r['sim']['seed']}" if r is not None else "pooled")
+    a2.axhline(BAR_TWIN, color="tab:red", ls="--", lw=1, label=f"bar {BAR_TWIN} (published, twin)")
+    a2.axhline(0, color="k", lw=0.6)
+    a2.set_xticks(range(len(names)))
+    a2.set_xticklabels(["published\n+ twin", "twin\nexpert", "(k+1)/\n(K+2)", "published\ncold", "paper\nGNB"],
+                       fontsize=8)
+    a2.set_ylabel("skill over 101-N (95 % bootstrap)")
+    a2.set_title("skill captured of what σ allows")
+    a2.legend(fontsize=7.5)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m imrisk.ops.bench.bench_twin")
     p.add_argument("--quick", action="store_true", help="200 interactions, K = 16")
@@ -231,7 +383,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="bench-twin.json")
     p.add_argument("--from", dest="from_file", default=None,
                    help="refold the simulations of an earlier --out (or its .partial.jsonl checkpoint)")
+    p.add_argument("--summary", nargs="+", default=None, metavar="FILE",
+                   help="no simulation: the table over several seeds' --out files (scored against their "
+                        "--oracle), each seed and pooled, to --results")
+    p.add_argument("--results", default=None, metavar="DIR",
+                   help="with --summary: write DIR/twin.md and DIR/twin.png")
     a = p.parse_args(argv)
+    if a.summary:
+        return summarize(a.summary, a.results)
     from imrisk.ops.cmd_report import _read_oracle
     oracle = _read_oracle(a.oracle) if a.oracle else None
     if a.from_file:
