@@ -6,7 +6,9 @@ import json
 
 import numpy as np
 
-from imrisk.ops.bench.bench_oracle import main, oracle_figures, paired_skill, skill_streams
+import pytest
+
+from imrisk.ops.bench.bench_oracle import BARS, main, oracle_figures, paired_skill, skill_streams, stream_spread
 from imrisk.schemas.vocabulary import S_EQ8
 
 
@@ -46,7 +48,7 @@ def test_main_reuses_simulations_from_a_file(tmp_path):
     src = tmp_path / "sims.json"
     src.write_text(json.dumps({"sigma": sigma.tolist(), "outcomes": outcomes.astype(int).tolist(), "seconds": 1.0}))
     out = tmp_path / "oracle.json"
-    assert main(["--from", str(src), "--out", str(out)]) == 0
+    assert main(["--from", str(src), "--out", str(out), "--streams", "3"]) == 0
     d = json.loads(out.read_text())
     assert d["M"] == 400 and d["R"] == 2 and len(d["skill"]) == 6 and 0 < d["oracle_brier"] < d["constant_brier"]
 
@@ -72,9 +74,28 @@ def test_main_pools_the_simulations_of_several_files(tmp_path):
         f.write_text(json.dumps({"sigma": sigma.tolist(), "outcomes": outcomes.astype(int).tolist(), "seconds": 2.0}))
         files.append(str(f))
     out = tmp_path / "oracle.json"
-    assert main(["--from", *files, "--out", str(out), "--results", str(tmp_path / "res")]) == 0
+    assert main(["--from", *files, "--out", str(out), "--results", str(tmp_path / "res"), "--streams", "4"]) == 0
     d = json.loads(out.read_text())
     assert d["M"] == 600 and d["seconds"] == 4.0
     assert all("skill_published_paired_ci95" in r for r in d["skill"])
     assert (tmp_path / "res" / "oracle.png").stat().st_size > 0
-    assert "| seed | start |" in (tmp_path / "res" / "oracle.md").read_text()
+    md = (tmp_path / "res" / "oracle.md").read_text()
+    assert "| seed | start |" in md and "## Over 4 streams" in md
+    assert len(d["skill"]) == 6  # the per-seed table: seeds 0-2, cold and warm
+    assert d["streams"]["warm"]["skill_published"]["n"] == 4
+
+
+def test_the_spread_over_streams_is_their_mean_and_t_interval():
+    rows = [{"mode": m, "seed": i, "skill_published": v, "skill_published_paired": v - 0.1, "skill_gnb": 0.5,
+             "skill_gnb_paired": 0.4} for m in ("cold", "warm") for i, v in enumerate((0.6, 0.8, 1.0, 0.9))]
+    s = stream_spread(rows)["cold"]["skill_published"]
+    assert s["n"] == 4 and s["mean"] == pytest.approx(0.825) and s["below_bar"] == 1  # 0.6 < 0.7
+    half = 3.182446305284263 * np.std([0.6, 0.8, 1.0, 0.9], ddof=1) / 2  # t(0.975, 3) * sd / sqrt(4)
+    assert s["mean_ci95"] == pytest.approx([0.825 - half, 0.825 + half])
+    assert stream_spread(rows)["warm"]["skill_published"]["below_bar"] == 2 and BARS["warm"] == 0.85
+
+
+def test_fewer_than_three_streams_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--from", "x.json", "--streams", "2", "--out", str(tmp_path / "o.json")])
+    assert "--streams must be >= 3, got 2" in capsys.readouterr().err

@@ -189,7 +189,12 @@ def main(argv=None) -> int:
                    help="reuse the simulations of earlier --out files (several: their σ are pooled; same R)")
     p.add_argument("--results", default=None, metavar="DIR",
                    help="also write DIR/oracle.md (the table) and DIR/oracle.png (skill per seed with intervals)")
+    p.add_argument("--streams", type=int, default=20,
+                   help="streams (seeds 0 … N-1) scored cold and warm for the mean skill and its spread; the "
+                        "table lists seeds 0-2 one by one (default 20, at least 3)")
     a = p.parse_args(argv)
+    if a.streams < 3:
+        p.error(f"--streams must be >= 3, got {a.streams}")
     if a.R < 2:
         p.error("--R must be >= 2 (the unbiased estimate needs two outcomes per σ)")
     if a.from_files:
@@ -207,9 +212,13 @@ def main(argv=None) -> int:
         sim = simulate(M, a.R, a.seed, a.procs)
     fig = oracle_figures(sim["outcomes"])
     n = min(1000, sim["outcomes"].shape[0] // 2)
-    rows = skill_streams(sim["sigma"], sim["outcomes"], fig, n, discard=min(100, n // 10))
+    every = skill_streams(sim["sigma"], sim["outcomes"], fig, n, seeds=tuple(range(a.streams)),
+                          discard=min(100, n // 10))
+    rows = [r for r in every if r["seed"] < 3]
+    spread = stream_spread(every)
     out = {**fig, "seconds": sim["seconds"], "sims": int(sim["outcomes"].size), "seed": a.seed, "config": sim["config"],
-           "skill": rows, "sigma": sim["sigma"].tolist(), "outcomes": sim["outcomes"].astype(int).tolist()}
+           "skill": rows, "streams": spread, "sigma": sim["sigma"].tolist(),
+           "outcomes": sim["outcomes"].astype(int).tolist()}
     Path(a.out).write_text(json.dumps(out))
     lo, hi = fig["oracle_accuracy_bounds"]
     print(f"oracle ({fig['M']} σ × {fig['R']} offsets, {out['sims']} simulations in {sim['seconds']:.0f} s): "
@@ -237,17 +246,65 @@ def main(argv=None) -> int:
         print(f"  {mode}: published {min(s):.3f}-{max(s):.3f} (stream {min(ss):.3f}-{max(ss):.3f}, paired "
               f"{min(sp):.3f}-{max(sp):.3f}), GNB {min(g):.3f}-{max(g):.3f} "
               f"(ratio of means {np.mean(s) / np.mean(g) if np.mean(g) else math.nan:.2f}x)")
+    print(f"over {a.streams} streams (seeds 0-{a.streams - 1}; each draws {2 * n} of the {fig['M']} σ):")
+    for line in spread_lines(spread):
+        print("  " + line)
     print(f"wrote {a.out}")
     if a.results:
         d = Path(a.results)
         d.mkdir(parents=True, exist_ok=True)
-        (d / "oracle.md").write_text(table(out, rows))
-        plot(out, rows, d / "oracle.png")
+        (d / "oracle.md").write_text(table(out, rows) + "\n" + spread_table(spread, fig, n))
+        plot(out, rows, d / "oracle.png", spread)
         print(f"wrote {d / 'oracle.md'}, {d / 'oracle.png'}")
     return 0
 
 
 BARS = {"cold": 0.7, "warm": 0.85}  # issue #14's targets over interactions 101-1000
+SPREAD_KEYS = {"skill_published": "published (bench)", "skill_published_paired": "published (paired)",
+               "skill_gnb": "paper's GNB (bench)", "skill_gnb_paired": "paper's GNB (paired)"}
+
+
+def stream_spread(rows: list[dict]) -> dict:
+    """Per mode and skill figure over every stream: mean, standard deviation, the t 95 % interval
+    of the mean, min, max and how many streams fall below the bar, with every value."""
+    from scipy import stats
+    out: dict = {}
+    for mode in ("cold", "warm"):
+        rs = [r for r in rows if r["mode"] == mode]
+        out[mode] = {}
+        for key in SPREAD_KEYS:
+            v = np.array([r[key] for r in rs], dtype=float)
+            half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+            out[mode][key] = {"n": len(v), "mean": float(v.mean()), "sd": float(v.std(ddof=1)),
+                              "mean_ci95": [float(v.mean()) - half, float(v.mean()) + half], "min": float(v.min()),
+                              "max": float(v.max()), "below_bar": int((v < BARS[mode]).sum()), "values": v.tolist()}
+    return out
+
+
+def spread_lines(spread: dict) -> list[str]:
+    lines = []
+    for mode, figs in spread.items():
+        for key, label in SPREAD_KEYS.items():
+            m = figs[key]
+            lines.append(f"{mode} {label:<22} mean {m['mean']:.3f} [{m['mean_ci95'][0]:.3f}, {m['mean_ci95'][1]:.3f}] "
+                         f"sd {m['sd']:.3f}, {m['min']:.3f}-{m['max']:.3f}, {m['below_bar']}/{m['n']} below {BARS[mode]}")
+    return lines
+
+
+def spread_table(spread: dict, fig: dict, n: int) -> str:
+    k = spread["cold"]["skill_published"]["n"]
+    lines = [f"## Over {k} streams", "",
+             f"Seeds 0-{k - 1}, each stream {n} distinct σ of the {fig['M']} with one of their outcomes (warm: "
+             f"{n} more before it), so streams share σ and the interval of the mean is somewhat narrow. One "
+             "900-outcome stream fixes skill only to about its standard deviation below.", "",
+             "| start | figure | mean | 95 % of the mean | sd | min-max | below the bar |",
+             "|---|---|---:|---|---:|---|---:|"]
+    for mode, figs in spread.items():
+        for key, label in SPREAD_KEYS.items():
+            m = figs[key]
+            lines.append(f"| {mode} | {label} | {m['mean']:.3f} | [{m['mean_ci95'][0]:.3f}, {m['mean_ci95'][1]:.3f}] | "
+                         f"{m['sd']:.3f} | {m['min']:.2f}-{m['max']:.2f} | {m['below_bar']}/{m['n']} (bar {BARS[mode]}) |")
+    return "\n".join(lines) + "\n"
 
 
 def table(fig: dict, rows: list[dict]) -> str:
@@ -275,12 +332,27 @@ def table(fig: dict, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(fig: dict, rows: list[dict], path: Path) -> None:
-    """Skill per seed, cold and warm, published beside the paper's GNB, with both intervals and the bars."""
+def plot(fig: dict, rows: list[dict], path: Path, spread: dict | None = None) -> None:
+    """Skill per seed, cold and warm, published beside the paper's GNB, with both intervals and
+    the bars; with ``spread``, a third panel: every stream's skill and the mean with its interval."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig_, axes = plt.subplots(1, 2, figsize=(10, 4.4), sharey=True)
+    fig_, axes = plt.subplots(1, 3 if spread else 2, figsize=(15 if spread else 10, 4.4), sharey=True)
+    if spread:
+        ax = axes[2]
+        for j, mode in enumerate(("cold", "warm")):
+            for q, (key, color) in enumerate((("skill_published", "tab:blue"), ("skill_gnb", "tab:gray"))):
+                m = spread[mode][key]
+                x0 = 2 * j + 0.5 * q
+                jit = np.linspace(-0.12, 0.12, m["n"])
+                ax.plot(x0 + jit, m["values"], ".", color=color, alpha=0.6)
+                ax.errorbar([x0 + 0.2], [m["mean"]], yerr=[[m["mean"] - m["mean_ci95"][0]], [m["mean_ci95"][1] - m["mean"]]],
+                            fmt="D", color="k", capsize=3, ms=4)
+            ax.hlines(BARS[mode], 2 * j - 0.25, 2 * j + 0.85, color="tab:red", ls="--", lw=1)
+        ax.set_xticks([0, 0.5, 2, 2.5], ["cold\npublished", "cold\nGNB", "warm\npublished", "warm\nGNB"])
+        ax.set_title(f"{spread['cold']['skill_published']['n']} streams: each (dots), mean ± 95 % (black)")
+        axes = axes[:2]
     for ax, mode in zip(axes, ("cold", "warm")):
         rs = [r for r in rows if r["mode"] == mode]
         x = np.arange(len(rs))
