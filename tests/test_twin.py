@@ -239,3 +239,32 @@ def test_bench_twin_scores_a_run_stopped_early_from_its_contiguous_prefix(tmp_pa
     ck.write_text("\n".join(json.dumps(x) for x in [{"n": 10, "k": 4, "seed": 0, "procs": 2, "mission_id": "b"}] + rows))
     sim = load_sim(str(ck))
     assert sim["n"] == 4 and [r["interaction_id"] for r in sim["rows"]] == [1, 2, 3, 4] and sim["stopped_early"]
+
+
+def test_bench_twin_summary_pools_the_seeds_and_refuses_runs_on_different_oracles(tmp_path):
+    """``--summary``: the table of finished runs, each seed and pooled. One run pooled with
+    itself has that run's Brier; runs scored on different oracles are not pooled."""
+    import json
+    from imrisk.ops.bench.bench_twin import main as bench_twin
+    rng = np.random.default_rng(3)
+    oracle = tmp_path / "oracle.json"
+    oracle.write_text(json.dumps({"M": 40, "R": 2, "success": 0.6, "constant_brier": 0.24, "constant_brier_ci95": [0.2, 0.28],
+                                  "oracle_brier": 0.18, "oracle_brier_ci95": [0.15, 0.21]}))
+    ck = tmp_path / "s.json.partial.jsonl"
+    rows = [{"interaction_id": i, "success": bool(rng.random() < 0.6), "failure_mode": None, "plain_s": 0.1,
+             "n_success": int(rng.integers(0, 5)), "n_sims": 4, "seed": i, "twin_s": 0.4, "twin_outcomes": [1, 0, 1, 1]}
+            for i in range(1, 41)]
+    ck.write_text("\n".join(json.dumps(x) for x in [{"n": 40, "k": 4, "seed": 5, "procs": 1, "mission_id": "b"}] + rows))
+    run = tmp_path / "s.json"
+    assert bench_twin(["--from", str(ck), "--oracle", str(oracle), "--out", str(run)]) == 0
+    assert bench_twin(["--summary", str(run), str(run), "--results", str(tmp_path / "res")]) == 0
+    one = json.loads(run.read_text())["skill"]["models"]["published_twin"]
+    pooled = json.loads((tmp_path / "res" / "twin.json").read_text())["pooled"]["published_twin"]
+    assert pooled["brier"] == pytest.approx(one["brier"]) and pooled["n"] == 2 * 36
+    assert "| published, with the twin |" in (tmp_path / "res" / "twin.md").read_text()
+    assert (tmp_path / "res" / "twin.png").stat().st_size > 0
+    other = json.loads(run.read_text())
+    other["oracle_figures"]["oracle_brier"] = 0.17
+    (tmp_path / "o.json").write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="different oracles"):
+        bench_twin(["--summary", str(run), str(tmp_path / "o.json")])

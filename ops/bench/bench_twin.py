@@ -291,10 +291,11 @@ def summarize(paths: list[str], results: str | None) -> int:
         lines.append(f"| {r['sim']['seed']} | {c['plain_s_per_interaction']:.3f} | {c['twin_s_per_interaction']:.2f} | "
                      f"{c['twin_over_plain']:.1f}x | {c['sims_per_s_one_process']:.1f} | {f['twin']:.0f} / {f['cold']:.0f} | "
                      f"{(r['load_avg'] or [float('nan')])[0]:.1f} |")
-    lines += ["", f"Skill captured over interactions 101-{runs[0]['sim']['n']}, (Brier_const - Brier) / "
+    lines += ["", "Skill captured over the scored interactions (101-N), (Brier_const - Brier) / "
               "(Brier_const - Brier_oracle), against the bench oracle; 95 % bootstrap over the scored "
               f"interactions. Bar: published with the twin >= {BAR_TWIN}.", "",
-              "| series | " + " | ".join(f"seed {s}" for s in seeds) + " | pooled | pooled 95 % |",
+              "| series | " + " | ".join(f"seed {r['sim']['seed']} ({r['skill']['scored']})" for r in runs)
+              + " | pooled | pooled 95 % |",
               "|---|" + "---:|" * len(seeds) + "---:|---|"]
     for name, label in SERIES.items():
         cells = []
