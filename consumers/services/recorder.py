@@ -118,7 +118,7 @@ class Recorder:
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
                  admission: Admission | None = None, require_plan: bool = False, batch_max: int = 256,
-                 inbox_max: int = 8192):
+                 inbox_max: int = 8192, write_threads: int = 4):
         self.bus, self.store = bus, Path(store)
         self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
@@ -154,6 +154,9 @@ class Recorder:
         # full inbox holds the receive thread, whose bounded channel then makes zenoh wait:
         # a recorder that falls behind slows its BLOCK publishers instead of growing
         self.batch_max, self.inbox_max = batch_max, inbox_max
+        # many streams due at once (a farm: hundreds of tiny segments per flush) are written
+        # from this many threads, whose fsyncs share the journal commits (`SegmentWriter`)
+        self.write_threads = write_threads
         self._inbox: collections.deque[tuple[bytes, str, int]] = collections.deque()
         self._inbox_cv = threading.Condition()
         self._ingest_lock = threading.Lock()  # one batch at a time, in arrival order
@@ -172,7 +175,8 @@ class Recorder:
         if self._started:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
-        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms)
+        self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms,
+                                    write_threads=self.write_threads)
         tracker = SeqTracker(max_jump=self.max_seq_jump)
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():
@@ -248,6 +252,7 @@ class Recorder:
             self._flusher.join(timeout=30)
         try:
             self.flush()
+            self.writer.close()
         finally:
             with self._mcap_lock:
                 for m in self._mcaps.values():
