@@ -27,6 +27,7 @@ from fuzz_support import FAMILIES, mutate
 
 MISSIONS = ("m1", "m2")
 KINDS = ("detection", "outcome", "prediction", "metrics", "alert")
+PLANNER = "mission-1"  # a mission driver's source (the one plans are trusted from)
 
 
 class Clock:
@@ -136,11 +137,11 @@ class Corpus:
         if r < 0.66:  # a plan, announcing few or many interactions, any source or one
             mission = rng.choice(MISSIONS)
             srcs = rng.choice(("", "s1", "s1,s2"))
-            seq = self.next.get((mission, "plan", "driver"), 1)
-            self.next[(mission, "plan", "driver")] = seq + 1
-            plan = replace(self.ex["plan"], mission_id=mission, source="driver", seq=seq,
+            seq = self.next.get((mission, "plan", PLANNER), 1)
+            self.next[(mission, "plan", PLANNER)] = seq + 1
+            plan = replace(self.ex["plan"], mission_id=mission, source=PLANNER, seq=seq,
                            interactions=rng.randint(2, 12), detection_sources=srcs)
-            return encode(plan), f"imrisk/{mission}/plan/driver"
+            return encode(plan), f"imrisk/{mission}/plan/{PLANNER}"
         if r < 0.80:  # malformed
             kind = rng.choice(KINDS)
             good = encode(self.ex[kind])
@@ -214,8 +215,8 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
 @pytest.mark.parametrize("deliver", [False, True])
 def test_feed_many_equals_feed_one_by_one(seed, deliver):
     seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=deliver)
-    # the corpus reached every rule it is meant to exercise
-    assert all(v > 0 for v in seen.values()), seen
+    # the corpus reached every rule it is meant to exercise (releases: with require_plan below)
+    assert all(v > 0 for k, v in seen.items() if k != "unannounced.released"), seen
 
 
 def test_feed_many_equals_feed_with_require_plan_and_every_alert():
