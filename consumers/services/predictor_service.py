@@ -81,7 +81,8 @@ class PredictorService:
                  metrics_every: int = 100, metrics_interval_s: float = 1.0, history: HistoryFn | None = None,
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
                  hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
-                 require_plan: bool = False, twin: bool = False, batch_max: int = 256, inbox_max: int = 8192):
+                 require_plan: bool = False, twin: bool = False, batch_max: int = 256, inbox_max: int = 8192,
+                 inbox_max_bytes: int = 4 * 1024 * 1024):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -97,7 +98,8 @@ class PredictorService:
         # payloads as received, (subscriber, payload, key), in arrival order: the fold thread
         # takes up to batch_max at once through feed_many; a full inbox holds the receive
         # thread, whose bounded channel then makes zenoh wait (BLOCK publishers slow down)
-        self.batch_max, self.inbox_max = batch_max, inbox_max
+        self.batch_max, self.inbox_max, self.inbox_max_bytes = batch_max, inbox_max, inbox_max_bytes
+        self._inbox_bytes = 0  # bounded in bytes too: big payloads wait in zenoh's channel
         self._inbox: collections.deque[tuple[Intake, bytes, str]] = collections.deque()
         self._ready: collections.deque[Event] = collections.deque()  # events handed over one by one
         self._cv = threading.Condition()
@@ -147,9 +149,11 @@ class PredictorService:
     def _receive(self, intake: Intake, payload: bytes, key: str) -> None:
         """A subscriber's admitted payload, into the inbox (waits while it is full)."""
         with self._cv:
-            while len(self._inbox) >= self.inbox_max and not self._stop.is_set():
+            while self._inbox and (len(self._inbox) >= self.inbox_max or self._inbox_bytes >= self.inbox_max_bytes) \
+                    and not self._stop.is_set():
                 self._cv.wait(0.05)
             self._inbox.append((intake, payload, key))
+            self._inbox_bytes += len(payload)
             self._cv.notify_all()
 
     def _rebuild(self) -> None:
@@ -214,6 +218,7 @@ class PredictorService:
                 ready = [self._ready.popleft() for _ in range(len(self._ready))]
                 items = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
                 if items:
+                    self._inbox_bytes -= sum(len(p) for _, p, _ in items)
                     self._cv.notify_all()
                 if ready or items:
                     self._busy.set()

@@ -118,7 +118,7 @@ class Recorder:
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
                  admission: Admission | None = None, require_plan: bool = False, batch_max: int = 256,
-                 inbox_max: int = 8192, write_threads: int = 4):
+                 inbox_max: int = 8192, inbox_max_bytes: int = 4 * 1024 * 1024, write_threads: int = 4):
         self.bus, self.store = bus, Path(store)
         self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
@@ -153,7 +153,10 @@ class Recorder:
         # once through feed_many (columnar decode, Arrow rows into the segment writer); a
         # full inbox holds the receive thread, whose bounded channel then makes zenoh wait:
         # a recorder that falls behind slows its BLOCK publishers instead of growing
-        self.batch_max, self.inbox_max = batch_max, inbox_max
+        # (at most inbox_max payloads and inbox_max_bytes bytes: a flood of big payloads
+        # waits in zenoh's bounded channel, not in this process's memory)
+        self.batch_max, self.inbox_max, self.inbox_max_bytes = batch_max, inbox_max, inbox_max_bytes
+        self._inbox_bytes = 0
         # many streams due at once (a farm: hundreds of tiny segments per flush) are written
         # from this many threads, whose fsyncs share the journal commits (`SegmentWriter`)
         self.write_threads = write_threads
@@ -299,10 +302,12 @@ class Recorder:
             self.counters.add("errors")
             return
         with self._inbox_cv:
-            while len(self._inbox) >= self.inbox_max and not self._ingest_stop:
+            while self._inbox and (len(self._inbox) >= self.inbox_max or self._inbox_bytes >= self.inbox_max_bytes) \
+                    and not self._ingest_stop:
                 self.counters.add("inbox_full_waits")
                 self._inbox_cv.wait(0.05)
             self._inbox.append(item)
+            self._inbox_bytes += len(item[0])
             self._inbox_cv.notify_all()
 
     def _ingest_loop(self) -> None:
@@ -326,6 +331,7 @@ class Recorder:
                     n = min(self.batch_max, len(self._inbox))
                     batch = [self._inbox.popleft() for _ in range(n)]
                     if n:
+                        self._inbox_bytes -= sum(len(x[0]) for x in batch)
                         self._inbox_cv.notify_all()
                 if not batch:
                     return

@@ -128,6 +128,7 @@ def batched(items, bus, sink: _Sink) -> dict:
             sub = subs[key.split("/")[2]]
             sub.admit(key, len(payload))
             svc._inbox.append((sub, payload, key))
+            svc._inbox_bytes += len(payload)
         svc._cv.notify_all()
     while svc.core.counts["predicted"] < n_int or svc._inbox or svc._busy.is_set():
         time.sleep(0.001)
