@@ -10,7 +10,8 @@ after waiting up to ``--wait-s`` for a subscriber (the predictor or the recorder
 Identity: by default every run publishes as a new source ``<reported-by>-<6 hex>`` with
 seq 1, so runs never collide (the incarnation convention of schemas/README.md). With
 ``--source`` the stream is yours: give ``--seq``, or the next seq is taken from the
-recorder's history of that source (1 + the last stored).
+recorder's history of that source (1 + the last stored; a history that does not end —
+refused, no recorder — is an error, exit 2, never taken as "nothing stored").
 
 Exit codes: 0 published (and, with ``--confirm``, seen stored by a recorder), 1 nobody
 subscribed or the recorder did not confirm in time, 2 bad arguments (typed error naming
@@ -72,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas import encode
     from imrisk.schemas.keys import check_id
     from imrisk.schemas.transport.bus import LOOPBACK, Bus, incarnation_id
+    from imrisk.schemas.errors import StoreError
     from imrisk.schemas.transport.history import fetch_history
 
     from .busargs import bus_config
@@ -101,13 +103,19 @@ def run(args: argparse.Namespace) -> int:
               f"on {pub.key} seq {sent.seq}")
         if args.confirm:
             end = time.monotonic() + max(args.wait_s, 1.0)
+            why = ""
             while time.monotonic() < end:
-                if any(e.seq == sent.seq for e in fetch_history(bus, args.mission, "outcome", since=sent.seq - 1,
-                                                                source=source, timeout_s=2)):
+                try:
+                    stored = fetch_history(bus, args.mission, "outcome", since=sent.seq - 1, source=source, timeout_s=2)
+                except StoreError as err:  # no end of history: refused, no recorder, too slow (never "not stored")
+                    if err.reason != "history_unanswered":
+                        raise
+                    why, stored = f" ({err})", []
+                if any(e.seq == sent.seq for e in stored):
                     print("stored by the recorder")
                     return 0
                 time.sleep(0.2)
-            print("imrisk outcome: no recorder confirmed it in time", file=sys.stderr)
+            print(f"imrisk outcome: no recorder confirmed it in time{why}", file=sys.stderr)
             return 1
         time.sleep(0.2)  # let it leave before the session closes
     return 0

@@ -5,9 +5,11 @@ Layout (see schemas/README.md):
     imrisk/<mission>/<kind>/<source>         events (kind: detection, prediction, outcome, ...)
     imrisk/<mission>/history/<kind>          recorder's history queryable (?since=<seq>;format=json|arrow)
     imrisk/<mission>/history/<kind>/<source>/<first_seq>   its replies to a ``/**`` query
+    imrisk/<mission>/history/<kind>[/<source>]/~end/<server>   the last reply: end of history
     imrisk/<mission>/rank                    predictor queryable: rank alternatives
     imrisk/@health/<component>               component health and counters
     imrisk/@cache/<mission>/<kind>/<source>  a publisher's recent payloads (?head, ?from=&to=)
+    imrisk/@ack/<mission>/<kind>/<source>    a recorder's acknowledgement of a stream (what it stored)
     imrisk/@history/<mission|all>/<server>   liveliness: a history queryable serves that mission
     imrisk/@sim/<worker>                     liveliness: a simulation worker
     imrisk/@sim/<worker>/mission/<mission>   liveliness: it serves only that mission (none: any)
@@ -34,10 +36,13 @@ __all__ = [
     "sim_scope_token", "parse_sim_token", "SIM_TOKENS", "SIM_SCOPES", "key_matches", "kind_of_key", "mission_of_key",
     "ROOT", "EVENT_KINDS", "EventKey", "check_id", "event_key", "parse_event_key",
     "mission_events", "history_key", "rank_key", "source_pattern", "sim_token", "sim_run_key", "health_key", "CACHE_ROOT", "cache_key",
-    "event_key_of_cache", "history_token", "history_tokens", "sim_twin_key", "parse_twin_parameters", "TWIN_MAX_SIMS",
+    "event_key_of_cache", "ACK_ROOT", "ack_key", "event_key_of_ack", "history_end_key", "is_history_end_key",
+    "HISTORY_END", "history_token", "history_tokens", "sim_twin_key", "parse_twin_parameters", "TWIN_MAX_SIMS",
 ]
 
 CACHE_ROOT = f"{ROOT}/@cache"
+ACK_ROOT = f"{ROOT}/@ack"
+HISTORY_END = "~end"  # never an id chunk (`~` is not in [A-Za-z0-9._-]) nor a seq
 
 
 def check_id(field: str, value: object) -> str:
@@ -113,6 +118,26 @@ def history_reply_key(mission_id: str, kind: str, source: str, first_seq: int) -
     """The key of one history reply: the events of one source from `first_seq` on."""
     return (f"{ROOT}/{check_id('mission_id', mission_id)}/history/{_check_kind(kind)}/"
             f"{check_id('source', source)}/{int(first_seq)}")
+
+
+def history_end_key(query_key: str, server: str) -> str | None:
+    """Where a history server sends its last reply (the end of history) to a query on
+    `query_key`: the key up to its trailing ``/**``, then ``/~end/<server>`` (a ``*``
+    mission chunk becomes ``~all``), e.g. ``imrisk/m-1/history/outcome/~end/recorder-ab12cd``.
+    None for a query without a trailing ``/**``: its one reply, on the query's own key, is
+    the end."""
+    parts = str(query_key).split("/")
+    if len(parts) < 5 or parts[-1] != "**":
+        return None
+    if parts[1] == "*":
+        parts[1] = "~all"
+    return "/".join(parts[:-1] + [HISTORY_END, check_id("server", server)])
+
+
+def is_history_end_key(key: str) -> bool:
+    """True for a key built by `history_end_key`."""
+    parts = str(key).split("/")
+    return len(parts) >= 6 and parts[-2] == HISTORY_END and parts[2] == "history"
 
 
 def deadletter_key(mission_id: str, source: str) -> str:
@@ -192,6 +217,24 @@ def event_key_of_cache(key: str) -> str:
     return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
 
 
+def ack_key(event_key_expr: str) -> str:
+    """`imrisk/<m>/<k>/<s>` (or a pattern of it, as for `cache_key`) → where recorders
+    acknowledge that stream: ``imrisk/@ack/<m>/<k>/<s>``. ``@ack`` is verbatim: no event
+    wildcard (``imrisk/*/*/*``) ever matches it."""
+    parts = str(event_key_expr).split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        raise SchemaError("expected imrisk/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=event_key_expr)
+    return f"{ACK_ROOT}/{'/'.join(parts[1:])}"
+
+
+def event_key_of_ack(key: str) -> str:
+    """The event key an ack key stands for (validated), or SchemaError naming it."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or f"{parts[0]}/{parts[1]}" != ACK_ROOT:
+        raise SchemaError("expected imrisk/@ack/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
+    return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
+
+
 def history_token(mission_id: str | None, server: str) -> str:
     """Liveliness token a history server holds: it serves `mission_id` (None: all missions)."""
     m = "all" if mission_id is None else check_id("mission_id", mission_id)
@@ -215,6 +258,7 @@ class HistoryQuery:
     since: int
     source: str | None
     fmt: str  # "json" | "arrow"
+    end: bool = False  # ``end=1``: a ``…/**`` answer ends with a reply on `history_end_key`
 
 
 HISTORY_FORMATS = ("json", "arrow")
@@ -226,8 +270,10 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> HistoryQuery:
     Keys: ``imrisk/<mission>/history/<kind>`` (one reply), ``…/<kind>/**`` (one reply per
     batch on `history_reply_key`), ``…/<kind>/<source>`` and ``…/<kind>/<source>/**`` (one
     source). Parameters: ``since`` (seq, default 0), ``source`` (the same as the key's),
-    ``format`` (``json``, the default, or ``arrow``). ``<mission>`` may be ``*``: every
-    mission the server holds; then ``since`` must be 0 (seqs count per mission)."""
+    ``format`` (``json``, the default, or ``arrow``), ``end`` (``1``: end a ``…/**`` answer
+    with a reply on `history_end_key`; ``0``, the default, for older clients). ``<mission>``
+    may be ``*``: every mission the server holds; then ``since`` must be 0 (seqs count per
+    mission)."""
     parts = str(key_expr).split("/")
     if not 4 <= len(parts) <= 6 or parts[0] != ROOT or parts[2] != "history":
         raise SchemaError("expected imrisk/<mission>/history/<kind>[/<source>][/**]", reason="bad_key",
@@ -263,7 +309,10 @@ def parse_history_query(key_expr: str, params: dict[str, str]) -> HistoryQuery:
     if mission is None and since:
         raise SchemaError("since needs one mission (seqs count per mission)", reason="out_of_range", field="since",
                           value=raw)
-    return HistoryQuery(mission, kind, since, source, fmt)
+    end = params.get("end") or "0"
+    if end not in ("0", "1"):
+        raise SchemaError("must be 0 or 1", reason="out_of_range", field="end", value=end)
+    return HistoryQuery(mission, kind, since, source, fmt, end == "1")
 
 
 # ----------------------------------------------------------------------------- simulation workers

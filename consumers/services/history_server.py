@@ -7,6 +7,14 @@ Every well-formed query gets its data, or an error reply naming the parameter at
 replies are only ever sent on keys that intersect the query (a plain
 ``imrisk/<m>/history/<kind>`` gets one reply on exactly that key), so no reply is refused
 by zenoh and no query logs a traceback.
+
+Every answer **ends explicitly** (issue #18): a ``…/**`` query with ``end=1`` (what
+`fetch_history` asks; older clients do not, and get no end reply) gets as its last reply one
+on `keys.history_end_key` (``…/~end/<server>``) with no events (an empty Arrow table, or
+no JSON lines) and the attachment ``{"history_end": <events sent>}``; a plain query's one
+reply is sent even when nothing is stored and carries the same attachment. So "nothing
+stored" (an end, 0 events) and "no answer" (a refused query or reply, no server, a
+timeout: no end) are told apart by the client (`history.fetch_history`).
 """
 
 from __future__ import annotations
@@ -21,9 +29,10 @@ from typing import Callable
 import pyarrow as pa
 import zenoh
 
-from imrisk.schemas.codec import MEDIA_TYPE
-from imrisk.schemas.keys import history_pattern, history_reply_key, history_token, parse_history_query
+from imrisk.schemas.codec import MEDIA_TYPE, arrow_schema
+from imrisk.schemas.keys import history_end_key, history_pattern, history_reply_key, history_token, parse_history_query
 from imrisk.schemas.transport.bus import answer_query
+from imrisk.schemas.transport.history import end_attachment
 from imrisk.storage.history import encode_table, stored_events_tables, stored_missions
 
 log = logging.getLogger("imrisk.history")
@@ -60,7 +69,8 @@ class HistoryServer:
         self.mission_id = mission_id
         self.queries = 0
         self._q = bus.declare(bus.session.declare_queryable(self.key, self._on_query, complete=True))
-        self.token_key = history_token(mission_id, f"{bus.component}-{uuid.uuid4().hex[:6]}")
+        self.server_id = f"{bus.component[:57]}-{uuid.uuid4().hex[:6]}"
+        self.token_key = history_token(mission_id, self.server_id)
         self._token = bus.declare(bus.session.liveliness().declare_token(self.token_key))
 
     def _on_query(self, query) -> None:
@@ -68,7 +78,7 @@ class HistoryServer:
         answer_query(query, self._answer, "history")
 
     def _answer(self, query) -> None:
-        params = {k: v for k in ("since", "source", "format") if (v := query.parameters.get(k)) is not None}
+        params = {k: v for k in ("since", "source", "format", "end") if (v := query.parameters.get(k)) is not None}
         q = parse_history_query(str(query.key_expr), params)
         mission = q.mission_id if q.mission_id is not None else self.mission_id
         qkey = zenoh.KeyExpr(str(query.key_expr))
@@ -88,8 +98,14 @@ class HistoryServer:
                     else:
                         combined.append(batch)
                 n += table.num_rows
-        if combined:  # a plain `…/history/<kind>`: one reply on the query's own key, in stream order
-            query.reply(str(query.key_expr), render(pa.concat_tables(combined)), encoding=encoding)
+        end = history_end_key(str(query.key_expr), self.server_id)
+        if combined or end is None:  # a plain `…/history/<kind>`: one reply on the query's own key, in
+            # stream order, sent even when empty (then it is the end: the attachment says so)
+            table = pa.concat_tables(combined) if combined else arrow_schema(q.kind).empty_table()
+            query.reply(str(query.key_expr), render(table), encoding=encoding,
+                        attachment=end_attachment(n) if end is None else None)
+        if end is not None and q.end:  # the explicit end: no events, the count sent
+            query.reply(end, render(arrow_schema(q.kind).empty_table()), encoding=encoding, attachment=end_attachment(n))
         log.debug("history %s since=%s: %d events", query.key_expr, q.since, n)
 
     def close(self) -> None:

@@ -9,7 +9,9 @@ caches (``recover=True``, see `schemas.recovery`); the core learns each once.
 
 Start-up: subscriptions are declared first (live events queue up), then the history
 (predictions, detections, outcomes — from the recorder's history queryable, or any
-callable; of one mission, or of every mission) is folded with ``replaying=True``,
+callable; of one mission, or of every mission) is folded with ``replaying=True``
+(a history that does not end — refused by an ACL, no server — is a ``history_unanswered``
+Alert and a StoreError from `start`, never an empty rebuild),
 mission after mission in the order they started, then the queue is drained. Events seen in
 both are learned once (the core is idempotent per interaction), so nothing arriving
 during the catch-up is missed or double-learned.
@@ -50,7 +52,9 @@ import threading
 import time
 from typing import Callable, Iterable, Mapping
 
-from imrisk.schemas import Detection, Event, Prediction, decode, encode, mission_events
+from imrisk.schemas import Alert, Detection, Event, Prediction, decode, encode, mission_events
+from imrisk.schemas.errors import StoreError
+from imrisk.schemas.transport.history import HISTORY_INCOMPLETE, HISTORY_UNANSWERED
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.keys import rank_key
 from imrisk.schemas.plans import Plans
@@ -94,6 +98,7 @@ class PredictorService:
         self.subscribers = []
         self.published = 0
         self.counts_unannounced = 0  # history events left out of the rebuild: beyond their plan
+        self.history_errors = 0  # histories that did not end (the rebuild failed, alerted)
         self.last_event_ns = 0
         self.lag_ms = 0.0  # publish → folded, of the last event (event time vs. wall clock)
 
@@ -128,10 +133,10 @@ class PredictorService:
         n = 0
         out: list[Event] = []
         by_mission: dict[str, dict[str, list[Event]]] = {}
-        for ev in self.history("plan"):
+        for ev in self._history("plan"):
             self.plans.add(ev)
         for kind in self.rebuild_kinds:
-            for ev in self.history(kind):
+            for ev in self._history(kind):
                 if kind == "alert" and ev.alert_kind != HOLD_TIMEOUT:
                     continue  # only the hold decisions change what the core learns
                 if self.plans.get(ev.mission_id) is not None and self.plans.unannounced(ev) is not None:
@@ -151,6 +156,19 @@ class PredictorService:
         self._publish(out)
         log.info("rebuilt from %d history events in %.2fs (%d learned)", n, time.perf_counter() - t0,
                  self.core.counts["learned"])
+
+    def _history(self, kind: str) -> Iterable[Event]:
+        """One kind's history; a history that did not end (refused, no server, too slow:
+        `history.fetch_history`) is never taken as empty: a ``history_unanswered`` (or
+        ``history_incomplete``) Alert naming the key is published, and the error raised."""
+        try:
+            return list(self.history(kind))
+        except StoreError as err:
+            if err.reason in (HISTORY_UNANSWERED, HISTORY_INCOMPLETE):
+                self.history_errors += 1
+                self._integrity_alert(Alert(mission_id=self.mission_id or "unknown", source=self.source, model_key="",
+                                            alert_kind=err.reason, message=f"rebuild of {kind}s: {err}"[:1024]))
+            raise
 
     def close(self, final_metrics: bool = True) -> None:
         self._stop.set()
@@ -226,6 +244,7 @@ class PredictorService:
         c["published"] = self.published
         c["unannounced_held"] = sum(s.held for s in self.subscribers)
         c["unannounced_history"] = self.counts_unannounced
+        c["history_unanswered"] = self.history_errors
         c["queue"] = self._q.qsize()
         c["lag_ms"] = round(self.lag_ms, 3)
         with self._lock:
