@@ -131,3 +131,54 @@ def test_a_recorder_whose_cache_queries_are_refused_raises_cache_unanswered(cert
     stored, alerts, stats = _recorder_alerts(certs, tmp_path / "full")
     assert stored >= 20 and [a for a in alerts if a.alert_kind == "cache_unanswered"] == []
     assert stats.get("recovery.unanswered", 0) == 0
+
+
+def _without_history(role: str) -> list:
+    """The role's grants minus every history grant (asking, replies, server tokens)."""
+    return [g for g in security.ROLES[role] if not any("history" in k for k in g.key_exprs)]
+
+
+def test_a_refused_history_is_an_error_and_an_alert_never_an_empty_history(certs, tmp_path):
+    """A history the ACL refuses does not end: `fetch_history` raises ``history_unanswered``
+    naming the key, and a predictor rebuilding from it publishes a ``history_unanswered``
+    Alert and does not start. An allowed history with nothing stored is "empty, ended"."""
+    from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.errors import StoreError
+    from imrisk.schemas.transport.history import fetch_history
+
+    proc, ep, pw = _router(certs, tmp_path / "d", {"predictor": _without_history("predictor")})
+    det = example_events(M)["detection"]
+    try:
+        with _as(ep, certs, pw, "recorder") as rec_bus, _as(ep, certs, pw, "perception") as perc, \
+                _as(ep, certs, pw, "mission") as miss, _as(ep, certs, pw, "predictor") as pred, \
+                _as(ep, certs, pw, "vessel") as vessel:
+            with Recorder(rec_bus, tmp_path / "store", mission_id=M, flush_ms=20):
+                time.sleep(1.0)
+                pub = perc.publisher(M, "detection", "perception-1")
+                for i in range(1, 6):
+                    pub.put(replace(det, interaction_id=i))
+                # allowed: the mission identity reads detections (5) and outcomes (none stored: empty, ended)
+                assert wait_until(lambda: len(fetch_history(miss, M, "detection", timeout_s=5)) == 5, 20)
+                assert fetch_history(miss, M, "outcome", timeout_s=5) == []
+                # refused by the ACL (the vessel may ask only for predictions): an error naming the key
+                with pytest.raises(StoreError) as err:
+                    fetch_history(vessel, M, "detection", timeout_s=3)
+                assert err.value.reason == "history_unanswered"
+                assert err.value.value == f"imrisk/{M}/history/detection/**" and "not an empty history" in str(err.value)
+                assert vessel.counters["history_unanswered"] == 1
+                # a predictor whose role lost its history grants: an Alert (the vessel reads alerts), no start
+                alerts = []
+                # (recover: a fresh publisher's first put may beat the subscription; its cache repairs it)
+                vessel.subscribe(f"imrisk/{M}/alert/*", lambda ev, key: alerts.append(ev), recover=True)
+                time.sleep(1.0)
+                svc = PredictorService(pred, mission_id=M, history=lambda kind: fetch_history(pred, M, kind, timeout_s=3))
+                with pytest.raises(StoreError) as err:
+                    svc.start()
+                assert err.value.reason == "history_unanswered" and err.value.value == f"imrisk/{M}/history/plan/**"
+                assert wait_until(lambda: alerts, 20)
+                (a,) = alerts
+                assert a.alert_kind == "history_unanswered" and f"imrisk/{M}/history/plan/**" in a.message
+                assert svc.counters()["history_unanswered"] == 1
+    finally:
+        _stop(proc)

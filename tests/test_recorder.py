@@ -370,3 +370,18 @@ def test_close_under_load_stores_every_event_it_accepted(tmp_path, buses):
     assert st["pending"] == 0 and st.get("errors", 0) == 0, st
     n = query(connect(tmp_path, dedupe=False), "SELECT count(*) AS n FROM detections").to_pylist()[0]["n"]
     assert n == st["intake.in.detection"], "every accepted event is stored"
+
+
+def test_an_empty_history_ends_and_no_server_is_not_an_empty_history(tmp_path, buses):
+    a, b = buses
+    with pytest.raises(StoreError) as e:  # nobody serves history: no end, an error naming the key
+        fetch_history(b, "m-1", "detection", timeout_s=2)
+    assert e.value.reason == "history_unanswered" and e.value.value == "imrisk/m-1/history/detection/**"
+    with Recorder(a, tmp_path):
+        time.sleep(0.5)
+        assert fetch_history(b, "m-1", "detection", timeout_s=5) == []  # empty, ended
+        ends = [r.ok for r in b.session.get("imrisk/m-1/history/detection/**?end=1", timeout=5)]
+        assert [str(s.key_expr).rsplit("/", 2)[1] for s in ends] == ["~end"]
+        assert ends[0].attachment.to_bytes() == b'{"history_end": 0}' and ends[0].payload.to_bytes() == b""
+        (plain,) = list(b.session.get("imrisk/m-1/history/detection", timeout=5))  # z_get: one reply, even empty
+        assert plain.ok.payload.to_bytes() == b"" and plain.ok.attachment.to_bytes() == b'{"history_end": 0}'
