@@ -66,6 +66,10 @@ def add_arguments(parent: argparse.ArgumentParser) -> None:
     p.add_argument("--deadline-s", type=float, default=600.0, metavar="S",
                    help="a task with no outcome for S seconds fails the mission (default 600: a shorter partition "
                         "only makes it wait, with its status on the progress bar and in the log)")
+    p.add_argument("--ack-deadline", type=float, default=30.0, metavar="S",
+                   help="detections and the plan that no recorder acknowledges within S seconds (a put the router "
+                        "dropped, e.g. refused by an ACL; no recorder) raise an `unacknowledged` Alert naming the key "
+                        "and seqs, shown on the progress bar and in the summary (default 30; 0: off)")
     p.add_argument("--twin", type=int, default=0, metavar="K",
                    help="physics twin (off by default, 0): before each task a worker runs K simulations with offsets "
                         "drawn from N(0, sigma^2) and the predictor adds their Beta-smoothed success fraction as an "
@@ -93,6 +97,8 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError("--resume names the mission already", field="--mission-id", value=args.mission_id)
     if not args.deadline_s > 0:
         raise ConfigError("must be > 0", field="--deadline-s", value=args.deadline_s)
+    if not (args.ack_deadline >= 0 and args.ack_deadline < float("inf")):
+        raise ConfigError("must be a number of seconds >= 0 (0: off)", field="--ack-deadline", value=args.ack_deadline)
     if not args.wait_workers_s > 0:
         raise ConfigError("must be > 0", field="--wait-workers-s", value=args.wait_workers_s)
     if args.candidates_file and args.perception != "candidates":
@@ -142,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
             rerun = attach_live(bus, mission_id, args.rerun)
         try:
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
-                                   resume=bool(args.resume), deadline_s=args.deadline_s)
+                                   resume=bool(args.resume), deadline_s=args.deadline_s,
+                                   ack_deadline_s=args.ack_deadline or None)
             driver.announce()  # before the workers start: from now on the mission's bounds hold
             procs += _spawn_workers(args.workers, endpoint, mission_id)
             driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
@@ -226,7 +233,8 @@ def _run_connected(args: argparse.Namespace, plan) -> int:
         with Bus.open(cfg, component="mission") as bus:
             bus.subscribe(f"imrisk/{plan.mission_id}/metrics/*", lambda ev, key: latest.__setitem__(ev.model_key, ev))
             driver = MissionDriver(bus, plan, progress=not args.no_progress and not args.json,
-                                   resume=bool(args.resume), deadline_s=args.deadline_s)
+                                   resume=bool(args.resume), deadline_s=args.deadline_s,
+                                   ack_deadline_s=args.ack_deadline or None)
             driver.wait_for_workers(max(1, args.workers), timeout_s=args.wait_workers_s)
             summary = driver.run()
             end = time.monotonic() + 15

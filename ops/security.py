@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from imrisk.schemas.errors import BusError
-from imrisk.schemas.keys import (cache_key, health_key, history_key, history_pattern, history_token, mission_events,
+from imrisk.schemas.keys import (ack_key, cache_key, health_key, history_key, history_pattern, history_token, mission_events,
                                  rank_key, sim_run_key, sim_token, source_pattern)
 from imrisk.schemas.transport.bus import BusConfig
 
@@ -93,7 +93,8 @@ HISTORY_SERVED = (history_pattern(None),)  # imrisk/*/history/**: queries and th
 RANK = (rank_key(None),)
 ALL_EVENTS = (mission_events(None, None),)
 ALL_CACHES = (cache_key(mission_events(None, None)),)
-ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**")
+ACKS = (ack_key(mission_events(None, None)),)  # imrisk/@ack/*/*/*: the recorders' acknowledgements
+ROUTED = ("imrisk/**", "imrisk/@sim/**", "imrisk/@health/**", "imrisk/@cache/**", "imrisk/@history/**", "imrisk/@ack/**")
 # (`**` does not match `@` chunks)
 
 
@@ -126,9 +127,14 @@ def _publish_own(*kinds: str) -> list[Grant]:
     forwarded may be wide (``imrisk/@cache/*/*/*?head`` of a recorder): a query carries no
     data, and ACL checks a forwarded query's key by inclusion in the grant."""
     own = tuple(k for src in _own(ME) for k in _events(*kinds, source=src))
-    own_caches = tuple(cache_key(k) for k in own)
-    return _publish(*own) + [Grant(("declare_queryable", "reply"), "ingress", own_caches),
-                             Grant(("query",), "egress", ALL_CACHES)]
+    return _publish(*own) + _serve_own(own) + [Grant(("query",), "egress", ALL_CACHES)]
+
+
+def _serve_own(own: tuple[str, ...]) -> list[Grant]:
+    """For the identity's own streams `own`: serve their caches, and follow the recorders'
+    acknowledgements of them (`transport.acks`: a put the router drops is seen)."""
+    return [Grant(("declare_queryable", "reply"), "ingress", tuple(cache_key(k) for k in own))] + \
+        _subscribe(*(ack_key(k) for k in own))
 
 
 def _subscribe(*keys: str) -> list[Grant]:
@@ -184,10 +190,11 @@ ROLES: dict[str, list[Grant]] = {
     # the recorder: reads every event (live and from every cache), serves history (replies
     # under imrisk/<m>/history/<kind>/<source>/<first seq>), publishes what it rejects
     "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health() + _serve(*HISTORY_SERVED)
-                + _publish_own("deadletter") + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)],
+                + _publish_own("deadletter") + [Grant(("liveliness_token",), "ingress", HISTORY_TOKEN)]
+                + _publish(*ACKS),  # acknowledges what it stored, on the publishers' ack keys
     # the mission driver: publishes its plan and detections (its own sources), hands tasks to workers,
     # follows predictions and metrics, finds workers, reads history (`--resume`)
-    "mission": _publish_own("detection", "plan") + _health() + _ask(sim_run_key())
+    "mission": _publish_own("detection", "plan", "alert") + _health() + _ask(sim_run_key())
                + _read("prediction", "metrics", "outcome")
                + _history("detection", "outcome", "prediction")
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),
@@ -271,8 +278,7 @@ def acl_config(identities: Sequence[Identity], router_names: Sequence[str] = (),
                         for k in g.key_exprs if k.endswith("/" + ME)]
             extra = tuple(k[: -len(ME)] + src for src in ident.sources for k in own_puts)
             if extra:
-                grants += _publish(*extra) + [Grant(("declare_queryable", "reply"), "ingress",
-                                                    tuple(cache_key(k) for k in extra))]
+                grants += _publish(*extra) + _serve_own(extra)
             for n, g in enumerate(grants):
                 rid = f"{role}-{user}-{n}"
                 rules.append({"id": rid, "messages": list(g.messages), "flows": [g.flow],

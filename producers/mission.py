@@ -35,6 +35,15 @@ outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
 predictor hold and then dead-letter (``unannounced``) what it does not announce, so a flood
 of valid-looking events for other ids or from other sources changes nothing of the mission.
 
+**Acknowledgements** (``ack_deadline_s``, default 30 s; ``None`` turns them off): the
+driver watches its plan and detection streams against the recorders' acks
+(`transport.acks.AckWatch`). Puts that no recorder acknowledges within the deadline (a
+put the router dropped while a subscriber matched, e.g. an ACL refusal; no recorder on the
+bus) raise an ``unacknowledged`` Alert naming the key and the seq range, published on
+the driver's alert stream and logged; `status` and the progress bar show it, and the
+summary lists what was still unacknowledged at the end (``unacknowledged``, after
+waiting up to 5 s for the last acks).
+
 **Resume** (``resume=True``, ``imrisk mission run --resume``): the driver first reads
 the mission's stored detections and outcomes (the recorder's history), then runs only
 what has no outcome: a stored detection is handed to a worker again as it is stored (not
@@ -57,6 +66,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from imrisk.schemas import Detection, Outcome, Plan, Pose, decode_one, encode, mission_events
+from imrisk.schemas.transport.acks import ACK_DEADLINE_S, AckWatch
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import (
@@ -138,9 +148,15 @@ class MissionDriver:
 
     def __init__(self, bus: Bus, plan: MissionPlan, *, progress: bool = True, task_timeout_s: float = 60.0,
                  prediction_timeout_s: float = 30.0, deadline_s: float = 600.0, resume: bool = False,
-                 history_timeout_s: float = 10.0, on_outcome: Callable[[Outcome], None] | None = None):
+                 history_timeout_s: float = 10.0, on_outcome: Callable[[Outcome], None] | None = None,
+                 ack_deadline_s: float | None = ACK_DEADLINE_S):
         if not deadline_s > 0:
             raise ConfigError("must be > 0", field="deadline_s", value=deadline_s)
+        if ack_deadline_s is not None and not ack_deadline_s > 0:
+            raise ConfigError("must be > 0 (None: off)", field="ack_deadline_s", value=ack_deadline_s)
+        self.ack_deadline_s = ack_deadline_s
+        self.acks: AckWatch | None = None
+        self.ack_alerts: list = []
         self.bus, self.plan = bus, plan
         self.progress = progress
         self.task_timeout_s = task_timeout_s
@@ -171,13 +187,42 @@ class MissionDriver:
         interactions it does not announce (`schemas.plans`). A resumed driver announces
         the same plan again, which changes nothing."""
         if self._announced is None:
-            src = incarnation_id(self.bus.component)
-            (self._announced,) = self.bus.publisher(self.plan.mission_id, "plan", src).put(
+            src = self._src = incarnation_id(self.bus.component)
+            (self._announced,) = self._watched(self.bus.publisher(self.plan.mission_id, "plan", src)).put(
                 Plan(mission_id=self.plan.mission_id, interactions=self.plan.interactions,
                      detection_sources=self.plan.source))
             log.info("announced %s: interactions 1..%d, detections from %s", self.plan.mission_id,
                      self.plan.interactions, self.plan.source)
         return self._announced
+
+    # ------------------------------------------------------------------ acknowledgements
+    def _watched(self, pub):
+        """`pub`, its puts compared with the recorders' acks (when acks are on)."""
+        if self.ack_deadline_s is None:
+            return pub
+        if self.acks is None:
+            from imrisk.schemas.transport.acks import AckWatch
+            self.acks = AckWatch(self.bus, deadline_s=self.ack_deadline_s, on_alert=self._unacknowledged)
+        return self.acks.watch(pub)
+
+    def _unacknowledged(self, alert) -> None:
+        """Puts no recorder acknowledged in time: say so on the bus, the bar and the log."""
+        self.ack_alerts.append(alert)
+        self.status = f"unacknowledged: {alert.message.split(' were ')[0]}"
+        if self._bar is not None:
+            self._bar.set_postfix_str(self.status)
+        try:
+            self.bus.publisher(alert.mission_id, "alert", self._src).put(alert)
+        except Exception:  # the alert is logged and in the summary even if the bus refuses it
+            log.exception("unacknowledged alert not published")
+
+    def _ack_summary(self) -> dict:
+        if self.acks is None:
+            return {}
+        self.acks.wait(min(self.ack_deadline_s, 5.0))  # the last detections' acks are on their way
+        out = {"unacknowledged": self.acks.status(), "unacknowledged_alerts": len(self.ack_alerts)}
+        self.acks.close()
+        return out
 
     # ------------------------------------------------------------------ workers
     def workers(self) -> list[str]:
@@ -297,7 +342,7 @@ class MissionDriver:
         self._refresh_slots()
         if not self._known:
             raise BusError("no simulation worker on the bus", reason="no_workers", field="workers", value=0)
-        pub = self.bus.publisher(plan.mission_id, "detection", plan.source)
+        pub = self._watched(self.bus.publisher(plan.mission_id, "detection", plan.source))
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -369,7 +414,7 @@ class MissionDriver:
                 "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight,
                 **({"twin": {"k": plan.twin_k, "twins": self.twins, "twin_s": round(self.twin_s, 3)}}
                    if plan.twin_k else {}),
-                **({"resumed": dict(self.resumed)} if self.resume else {})}
+                **({"resumed": dict(self.resumed)} if self.resume else {}), **self._ack_summary()}
 
     def _stored(self) -> tuple[dict[int, Detection], set[int]]:
         """What the store holds of this mission (from history): its detections by

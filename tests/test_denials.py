@@ -182,3 +182,57 @@ def test_a_refused_history_is_an_error_and_an_alert_never_an_empty_history(certs
                 assert svc.counters()["history_unanswered"] == 1
     finally:
         _stop(proc)
+
+
+def _acknowledged(certs, out, roles_patch=None, n=5, source="perception-1"):
+    """A perception identity puts `n` detections watched against the recorders' acks
+    (deadline 3 s) while a real Recorder (recorder identity) subscribes to them.
+    → (the watch's alerts, its status, pending seqs, stored by the recorder, the publisher
+    matched a subscriber)."""
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.schemas.transport.acks import AckWatch
+
+    proc, ep, pw = _router(certs, out, roles_patch)
+    det = example_events(M)["detection"]
+    try:
+        with _as(ep, certs, pw, "perception") as perc, _as(ep, certs, pw, "recorder") as rec_bus:
+            with Recorder(rec_bus, out / "store", mission_id=M, flush_ms=20) as rec:
+                alerts = []
+                watch = AckWatch(perc, deadline_s=3.0, on_alert=alerts.append, check_s=0.2)
+                pub = watch.watch(perc.publisher(M, "detection", source))
+                matched = wait_until(lambda: pub._pub.matching_status.matching, 20)  # zenoh: "someone listens"
+                time.sleep(0.5)  # the perception's ack subscription reaches the router
+                for i in range(1, n + 1):
+                    pub.put(replace(det, interaction_id=i))
+                assert wait_until(lambda: alerts or watch.pending() == 0, 60)
+                status, pending = watch.status(), watch.pending()
+                stored = rec.stats().get("stored", 0)
+                watch.close()
+    finally:
+        _stop(proc)
+    return alerts, status, pending, stored, matched
+
+
+def test_a_put_the_router_drops_while_a_subscriber_matches_is_unacknowledged(certs, tmp_path):
+    """zenoh's publisher sees a matching subscriber (the recorder) and the router drops the
+    put (the ACL lost the perception's detection grants: its puts and its cache; the
+    acks of its stream it may still read): without acks nothing says so. With them the
+    publisher raises ``unacknowledged`` naming the key and the seqs."""
+    key = f"imrisk/{M}/detection/perception-1"
+    no_put = [g for g in security.ROLES["perception"]
+              if not (g.flow == "ingress" and ("put" in g.messages or "reply" in g.messages)
+                      and any("/detection/" in k for k in g.key_exprs))]
+    assert len(no_put) == len(security.ROLES["perception"]) - 2
+    alerts, status, pending, stored, matched = _acknowledged(certs, tmp_path / "refused", {"perception": no_put})
+    assert matched and stored == 0 and pending == 5
+    (a,) = alerts
+    assert a.alert_kind == "unacknowledged" and a.mission_id == M and a.value == 1.0
+    assert a.message.startswith(f"{key}: seqs 1..5 ") and "not acknowledged" in a.message
+    assert list(status) == [key] and status[key].startswith("seqs 1..5 unacknowledged")
+    # the full role table: a source that is not the identity's own is dropped the same way
+    alerts, status, pending, stored, matched = _acknowledged(certs, tmp_path / "foreign", source="cam-2")
+    assert matched and stored == 0 and [a.alert_kind for a in alerts] == ["unacknowledged"]
+    assert alerts[0].message.startswith(f"imrisk/{M}/detection/cam-2: seqs 1..5 ")
+    # ... and its own source: every put acknowledged, nothing raised
+    alerts, status, pending, stored, matched = _acknowledged(certs, tmp_path / "full")
+    assert matched and stored == 5 and pending == 0 and alerts == [] and status == {}

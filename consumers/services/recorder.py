@@ -41,6 +41,11 @@ Guarantees:
   they hold and fetches what the store lacks: events published while the recorder was
   down, lost in its buffer by a kill, or dropped while a router restarted, are stored
   once their publisher still has them (``recover_interval_s``, default 1 s).
+- **Acknowledgements** (``acks=True``, the default; issue #18): once a flush has made a
+  stream's events durable, the recorder puts an ack on ``imrisk/@ack/<mission>/<kind>/<source>``
+  (the highest seq stored, the ranges below it not received; repeated every second for
+  30 s), so a publisher can tell a put the router dropped from one that arrived
+  (`transport.acks`).
 - **History** is served while recording (`history.HistoryServer`): the buffers of the
   asked kind and mission are flushed before the store is read.
 - **Compaction** (with ``compaction=CompactionPolicy(...)``; the CLI's default): a
@@ -111,8 +116,9 @@ class Recorder:
                  mcap_flush_ms: float = 1000.0, serve_history: bool = True, recover: bool = True,
                  recover_interval_s: float = 1.0, on_stored: Callable[[list[SegmentRef]], None] | None = None,
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
-                 admission: Admission | None = None, require_plan: bool = False):
+                 admission: Admission | None = None, require_plan: bool = False, acks: bool = True):
         self.bus, self.store = bus, Path(store)
+        self.acks_enabled, self.acks = acks, None
         self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
@@ -168,6 +174,11 @@ class Recorder:
         self.intake = Intake(self._accept, component=self.component, on_reject=self._on_reject,
                              on_gap=self._on_gap, on_alert=self._on_alert, tracker=tracker, admission=self.admission,
                              plans=self._seed_plans())
+        if self.acks_enabled:
+            from imrisk.schemas.transport.acks import Acknowledger
+            self.acks = Acknowledger(self.bus.session, self._missing, skip_source=self.component, counters=self.counters)
+            for stream, nxt in tracker.next_seq.items():  # what the store holds: acknowledged again for a while
+                self.acks.seed(stream, nxt - 1)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
         if self.compaction is not None and self.compaction.every_s > 0:
@@ -372,6 +383,8 @@ class Recorder:
                 self._dirty.update((r.kind, r.mission_id) for r in refs)
             self.counters.add("stored", sum(r.rows for r in refs))
             self.counters.add("segments", len(refs))
+            if self.acks is not None:
+                self.acks.stored(refs)
             if self.on_stored:
                 try:
                     self.on_stored(refs)
@@ -409,6 +422,12 @@ class Recorder:
                 log.exception("compaction pass failed")
                 self.counters.add("compaction.errors")
 
+    def _missing(self, stream: str) -> list[tuple[int, int]]:
+        """The stream's missing seq ranges (for its ack)."""
+        with self.intake._lock:
+            m = self.intake.tracker.missing.get(stream)
+            return list(m) if m else []
+
     def _flush_for(self, kind: str, mission_id: str) -> None:
         self._stored(self.writer.flush(kind=kind, mission_id=mission_id))
 
@@ -427,6 +446,8 @@ class Recorder:
             try:
                 self.intake.expire_held()
                 self._stored(self.writer.flush(due_only=True))
+                if self.acks is not None:
+                    self.acks.tick()
                 if self.mcap_enabled and (time.monotonic() - last_mcap) * 1000.0 >= self.mcap_flush_ms:
                     self._flush_mcaps()
                     last_mcap = time.monotonic()

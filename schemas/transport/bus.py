@@ -224,11 +224,14 @@ class EventPublisher(StreamPublisher):
             self.key, encoding=zenoh.Encoding(MEDIA_TYPE),
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
         self._cache_q = bus.session.declare_queryable(self.cache_key, self._on_cache_query) if cache_bytes > 0 else None
+        self.on_sent: Callable[[int, int], None] | None = None  # (first, last seq) after each put (`acks.AckWatch`)
 
     def _send(self, first_seq: int, n: int, payload: bytes) -> None:
         self.cache.add(first_seq, first_seq + n - 1, payload)
         self.bus._trim_caches()
         self._pub.put(payload)
+        if self.on_sent is not None:
+            self.on_sent(first_seq, first_seq + n - 1)
 
     def _on_cache_query(self, query) -> None:
         answer_query(query, self._answer_cache, "cache")
