@@ -272,4 +272,6 @@ def _print_summary(s: dict) -> None:
             print(f"model {key}: prequential accuracy {m['accuracy']:.1%} over {m['n_predicted']} predictions "
                   f"(paper: 67%); confusion FF {c['FF']} FS {c['FS']} SF {c['SF']} SS {c['SS']} "
                   f"(paper: 127 231 98 543); Brier {m['brier']:.3f}")
+    for key, what in (s.get("unacknowledged") or {}).items():  # puts no recorder acknowledged
+        print(f"UNACKNOWLEDGED {key}: {what} (dropped at the router, or no recorder stored them)")
     print(f"store: {s['store']}  — next: imrisk report --store {s['store']} --mission {s['mission_id']}")

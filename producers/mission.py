@@ -220,7 +220,7 @@ class MissionDriver:
         if self.acks is None:
             return {}
         self.acks.wait(min(self.ack_deadline_s, 5.0))  # the last detections' acks are on their way
-        out = {"unacknowledged": self.acks.status(), "unacknowledged_alerts": len(self.ack_alerts)}
+        out = {"unacknowledged": self.acks.status(older_than_s=0), "unacknowledged_alerts": len(self.ack_alerts)}
         self.acks.close()
         return out
 

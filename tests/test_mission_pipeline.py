@@ -38,7 +38,8 @@ def test_a_few_interactions_flow_detection_prediction_outcome(endpoint):
         svc = PredictorService(bus, mission_id="m-e2e").start()
         procs = start_workers(endpoint, 2)
         try:
-            driver = MissionDriver(bus, MissionPlan("m-e2e", interactions=12, seed=3, in_flight=2), progress=False)
+            driver = MissionDriver(bus, MissionPlan("m-e2e", interactions=12, seed=3, in_flight=2), progress=False,
+                                   ack_deadline_s=None)  # no recorder here: nothing would acknowledge
             driver.wait_for_workers(2)
             summary = driver.run()
             assert svc.wait_idle(20)
@@ -90,6 +91,7 @@ def test_mission_run_cli_stores_the_mission_and_streams_it_to_rerun(tmp_path, en
     for k in ("mission_id", "interactions", "successes", "failure_modes", "wall_s", "interactions_per_s"):
         assert k in summary
     assert summary["interactions"] == 6
+    assert summary["unacknowledged"] == {} and summary["unacknowledged_alerts"] == 0  # the recorder acked every put
     con = connect(tmp_path / "s")
     n, npred, nout = con.sql("SELECT count(*), count(prediction_status), count(success) FROM interactions").fetchall()[0]
     assert (n, npred, nout) == (6, 6, 6)

@@ -234,10 +234,14 @@ def test_roles_grant_only_their_own_kinds():
         return {k.split("/")[2] for g in ROLES[role] if g.flow == "ingress" and "put" in g.messages
                 for k in g.key_exprs if k.startswith("imrisk/*/")}
     assert puts("perception") == {"detection"}
-    assert puts("mission") == {"detection", "plan"}  # its plan before its detections
+    assert puts("mission") == {"detection", "plan", "alert"}  # its plan before its detections; `unacknowledged`
     assert puts("sim") == {"outcome", "trajectory"}
     assert puts("predictor") == {"prediction", "metrics", "alert"}
     assert puts("recorder") == {"deadletter"} and puts("vessel") == set()
+    # acknowledgements (issue #18): only a recorder says what was stored; a publisher reads its own streams' acks
+    ack_puts = {r for r in ROLES if any(g.flow == "ingress" and "put" in g.messages and k.startswith("imrisk/@ack/")
+                                        for g in ROLES[r] for k in g.key_exprs)}
+    assert ack_puts == {"recorder", "routers"}  # routers forward everything between them
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] in ("declare_subscriber", "put", "query", "reply") and x[1] != "egress"
             or x[0] in ("put", "reply") and x[1] == "egress"}

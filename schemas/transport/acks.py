@@ -183,10 +183,11 @@ class AckWatch:
                     log.exception("on_alert failed")
         return out
 
-    def status(self) -> dict[str, str]:
-        """key → what of it is overdue now (e.g. ``"seqs 1..5 unacknowledged for 31 s"``)."""
+    def status(self, older_than_s: float | None = None) -> dict[str, str]:
+        """key → what of it was put more than `older_than_s` (default: the deadline) ago and
+        is not acknowledged (e.g. ``"seqs 1..5 unacknowledged for 31 s"``)."""
         with self._lock:
-            due = self.ledger.overdue(self.clock(), self.deadline_s)
+            due = self.ledger.overdue(self.clock(), self.deadline_s if older_than_s is None else older_than_s)
         return {self._streams[s]: f"seqs {lo}..{hi} unacknowledged for {age:.0f} s" for s, (lo, hi, age) in due.items()}
 
     def pending(self) -> int:
