@@ -10,8 +10,9 @@ durable, and a publisher (`transport.acks.AckWatch`) keeps an `AckLedger` of wha
 and raises ``unacknowledged`` when a put has no ack after a deadline.
 
 The ack payload is UTF-8 JSON ``{"last": H, "missing": [[a, b], ...]}``: every seq ≤ H of
-the stream was received and judged by the recorder (stored durably, or dead-lettered
-with a DeadLetter the publisher can read) except the inclusive ranges in ``missing``
+the stream was received by the recorder (stored durably, or rejected with a DeadLetter
+the publisher can read after its seq was read; a payload rejected before its seq could be
+read stays missing) except the inclusive ranges in ``missing``
 (at most `MAX_ACK_RANGES`; a recorder missing more ranges acknowledges only up to below
 the first range it could not list).
 """
