@@ -39,6 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="physics twin expert (off by default): hold each detection until its Twin event (K "
                         "simulations a sim worker ran, asked by `imrisk mission run --connect ... --twin K`) is "
                         "folded, and add the twin to the experts")
+    p.add_argument("--require-plan", action="store_true",
+                   help="hold every mission's detections and outcomes (bounded: 1000 events / 16 MiB, 10 s) until "
+                        "its Plan comes from the mission driver (source mission[-*]); what no plan announces never "
+                        "reaches the model (default: missions without a plan are predicted as before)")
     add_hold_arguments(p)
     add_bus_args(p)
 
@@ -104,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,
                                history=history, source=args.source, hold_alert_s=args.hold_alert,
-                               hold_timeout_s=args.hold_timeout, twin=args.twin).start()
+                               hold_timeout_s=args.hold_timeout, twin=args.twin,
+                               require_plan=args.require_plan).start()
         health = HealthPublisher(bus, "predictor", svc.counters).start()
         print(f"predictor {svc.source} ready ({svc.core.counts['learned']} outcomes rebuilt)", flush=True)
         stop.wait()

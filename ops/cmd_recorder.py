@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="a stream's seq may move at most N ahead; beyond: a seq_jump DeadLetter + Alert (default 2**24)")
     g.add_argument("--max-payload-bytes", type=int, default=None, metavar="N",
                    help="payloads over N bytes are dropped unread and counted (default 4 MiB)")
+    g.add_argument("--require-plan", action="store_true",
+                   help="hold every mission's events (bounded: 1000 events / 16 MiB, 10 s) until its Plan comes from "
+                        "the mission driver (source mission[-*]), then judge them by it; what no plan announces is "
+                        "dead-lettered `unannounced` (default: streams without a plan are stored as before)")
     g = parser.add_argument_group("compaction (small segments merged while recording and at exit)")
     add_compaction_args(g, prefix="compact-", min_files=8, every_s=30.0)
     g.add_argument("--no-compact", action="store_true", help="never compact (imrisk compact can do it later)")
@@ -98,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
                            compaction=compaction, max_seq_jump=args.max_seq_jump or MAX_SEQ_JUMP,
-                           admission=admission)
+                           admission=admission, require_plan=args.require_plan)
             rec.start()
             from imrisk.schemas.transport.health import HealthPublisher
             health = HealthPublisher(bus, "recorder", rec.stats).start()

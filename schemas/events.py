@@ -342,9 +342,9 @@ class Plan(Event):
     ``detection_sources``: the comma-separated sources its Detections come from ("" =
     any source). Consumers that know a mission's plan hold a Detection, Prediction,
     Outcome or Trajectory with an id above it, or a Detection from another source, and
-    dead-letter it as ``unannounced`` (`plans.Plans`). Several plans of one mission
-    combine (the largest ``interactions``, the union of the sources), so a resumed driver
-    announcing again changes nothing. ``interaction_id`` is 0.
+    dead-letter it as ``unannounced`` (`plans.Plans`). A mission has one plan, from the
+    driver's source (``mission[-*]``): the same plan again (a resumed driver) changes
+    nothing, a different one is a ``conflict``. ``interaction_id`` is 0.
     """
 
     KIND: ClassVar[str] = "plan"

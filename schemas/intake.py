@@ -349,7 +349,8 @@ class Intake:
       ``hold_unannounced_s`` (checked on every payload and on `expire_held`) or when more
       than ``max_held`` (events) or ``max_held_bytes`` are held (oldest first), it is an
       ``unannounced`` DeadLetter plus one Alert per mission per ``alert_every_s``.
-      Accepted Plans are learned here before they are delivered.
+      Accepted Plans are learned here before they are delivered; a second, different plan
+      of a mission, or one from a source that is not the driver's, is a ``conflict``.
     - DeadLetters keep a bounded payload prefix (`dead_letter`); the in-memory list
       ``dead_letters`` holds at most ``keep_dead_letters`` of them and
       ``keep_dead_letter_bytes`` bytes of prefixes.
@@ -500,7 +501,10 @@ class Intake:
         return accepted, bool(problems)
 
     def _claim(self, e: Event) -> SchemaError | None:
-        """One detection per (mission, interaction): a second source's is a conflict. Under the lock."""
+        """One detection per (mission, interaction): a second source's is a conflict; one
+        plan per mission, from the driver (`Plans.check`). Under the lock."""
+        if isinstance(e, Plan):
+            return self.plans.check(e)
         if not isinstance(e, Detection):
             return None
         claim = (e.mission_id, e.interaction_id)
@@ -553,7 +557,7 @@ class Intake:
         return len(out)
 
     def _release(self, mission_id: str) -> None:
-        """A plan of `mission_id` widened: deliver what it now announces."""
+        """The plan of `mission_id` was learned: deliver what it announces of what was held."""
         ready: list[tuple[Event, str]] = []
         problems: list[tuple[Event, DeadLetter, SchemaError]] = []
         with self._lock:

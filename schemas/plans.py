@@ -6,15 +6,21 @@ belongs to one interaction (detection, prediction, outcome, trajectory):
 
 - a mission with a plan: an event whose ``interaction_id`` is above the plan's
   ``interactions``, or a Detection from a source the plan does not name, is
-  **unannounced** — the intake holds it (bounded) in case a wider plan arrives, then
-  dead-letters it with reason ``unannounced``;
+  **unannounced** — the intake holds it (bounded), then dead-letters it with reason
+  ``unannounced``;
 - a mission without a plan: everything passes, as before plans existed (``imrisk eval``,
   ROS ingest, third-party clients) — unless ``require_plan`` is set (the embedded
   ``imrisk mission run``, whose driver always announces): then its events are held until
   its plan comes, and dead-lettered ``unannounced`` if none comes in time.
 
-Several plans of one mission combine: the largest ``interactions`` and the union of the
-sources (any plan naming no source: any source). Pure code: no zenoh, no clock.
+**One plan per mission, from the driver** (issue #18). A plan is trusted only from a
+source of the mission driver's identity: ``mission`` or ``mission-<anything>``
+(`PLAN_SOURCES`; the driver publishes as ``mission-<6 hex>``, and under the ACL only
+the ``mission`` user may put plans). The first trusted plan of a mission is its plan; the
+same plan again (a resumed driver re-announcing) changes nothing; a plan that differs, or
+one from another source, is a ``conflict`` (`check`: the intake dead-letters it with an
+Alert) and changes nothing, so nobody can widen a mission's bounds after the fact.
+Pure code: no zenoh, no clock.
 """
 
 from __future__ import annotations
@@ -22,9 +28,13 @@ from __future__ import annotations
 import threading
 from typing import Callable
 
+from .errors import SchemaError
 from .events import Detection, Event, Plan
 
-__all__ = ["Plans", "INTERACTION_KINDS", "UNANNOUNCED"]
+__all__ = ["Plans", "INTERACTION_KINDS", "UNANNOUNCED", "PLAN_SOURCES"]
+
+#: The identities whose plans are trusted: a source ``U`` or ``U-<anything>`` for U listed.
+PLAN_SOURCES = ("mission",)
 
 #: Kinds whose events are about one interaction, and so must be within the plan.
 INTERACTION_KINDS = frozenset({"detection", "prediction", "outcome", "trajectory"})
@@ -34,31 +44,43 @@ UNANNOUNCED = "unannounced"
 class Plans:
     """The announced plan per mission (at most ``max_missions``, oldest forgotten).
 
-    ``listeners`` are called with the mission id after a plan widened what it announces
-    (an `Intake` then releases what it held for that mission).
+    ``listeners`` are called with the mission id when its plan is learned (an `Intake`
+    then releases what it held for that mission waiting for it).
     """
 
-    def __init__(self, *, require_plan: bool = False, max_missions: int = 10_000):
+    def __init__(self, *, require_plan: bool = False, max_missions: int = 10_000,
+                 plan_sources: tuple[str, ...] = PLAN_SOURCES):
         self.require_plan = require_plan
+        self.plan_sources = tuple(plan_sources)
         self.max_missions = max_missions
         self._plans: dict[str, tuple[int, frozenset[str] | None]] = {}  # None: any source
         self._lock = threading.Lock()
         self.listeners: list[Callable[[str], None]] = []
 
-    def add(self, plan: Plan) -> bool:
-        """Learn `plan`; True if it announced more than was known (listeners are told)."""
-        srcs = plan.sources or None
+    def check(self, plan: Plan) -> SchemaError | None:
+        """None if `plan` may be learned (trusted, and the mission's first or the same again),
+        else the ``conflict`` it is."""
+        if not any(plan.source == u or plan.source.startswith(u + "-") for u in self.plan_sources):
+            return SchemaError(f"plans are trusted only from {', '.join(u + '[-*]' for u in self.plan_sources)} "
+                               "(the mission driver)", reason="conflict", field="source", value=plan.source)
         with self._lock:
             old = self._plans.get(plan.mission_id)
-            if old is None:
-                new = (plan.interactions, srcs)
-            else:
-                n, have = old
-                new = (max(n, plan.interactions), None if have is None or srcs is None else have | srcs)
-            if new == old:
+        if old is not None and old != (plan.interactions, plan.sources or None):
+            n, srcs = old
+            return SchemaError(f"mission {plan.mission_id} already has a plan (interactions 1..{n}, detections from "
+                               f"{', '.join(sorted(srcs)) if srcs else 'any source'}): a second, different one changes "
+                               "nothing", reason="conflict", field="interactions", value=plan.interactions)
+        return None
+
+    def add(self, plan: Plan) -> bool:
+        """Learn `plan` if `check` allows it; True if it is new (listeners are told: an
+        intake releases what it held for that mission)."""
+        if self.check(plan) is not None:
+            return False
+        with self._lock:
+            if plan.mission_id in self._plans:
                 return False
-            self._plans.pop(plan.mission_id, None)
-            self._plans[plan.mission_id] = new
+            self._plans[plan.mission_id] = (plan.interactions, plan.sources or None)
             while len(self._plans) > self.max_missions:
                 self._plans.pop(next(iter(self._plans)))
         for f in list(self.listeners):

@@ -53,3 +53,14 @@ def test_predictor_protocol_and_replay_speed_are_explained(capsys):
 def test_check_and_status_once_help(capsys):
     assert "--quarantine" in _help(capsys, "check")
     assert "'healthy'" in _help(capsys, "status")
+
+
+@pytest.mark.parametrize("command", ["recorder", "predictor"])
+def test_require_plan_is_offered_and_says_whose_plan_counts(command, capsys):
+    text = _help(capsys, command)
+    assert "--require-plan" in text and "until its Plan comes from the mission driver (source mission[-*])" in text
+
+
+def test_mission_run_explains_the_ack_deadline(capsys):
+    text = _help(capsys, "mission", "run")
+    assert "--ack-deadline" in text and "unacknowledged" in text and "(default 30; 0: off)" in text

@@ -2,8 +2,9 @@
 
 A mission's `Plan` bounds what belongs to it: events of interactions above its count, or
 Detections from sources it does not name, are held (bounded), then dead-lettered
-``unannounced`` with an Alert; a wider plan releases them; a mission without a plan is
-judged as before plans existed.
+``unannounced`` with an Alert; the plan releases what was held before it came; a second,
+different plan (or one not from the driver) is a ``conflict``; a mission without a plan
+is judged as before plans existed.
 """
 
 from __future__ import annotations
@@ -99,16 +100,34 @@ def test_ids_beyond_the_plan_and_unknown_sources_are_held_then_dead_lettered_una
     assert it.held == 0 and it.counters["duplicates"] == 1
 
 
-def test_a_wider_plan_releases_what_it_now_announces():
-    it, got, dls, _, _ = _intake()
+def test_a_second_different_plan_is_a_conflict_and_widens_nothing():
+    it, got, dls, alerts, clock = _intake()
     _feed(it, _plan(40))
     _feed(it, _det(41))
-    _feed(it, _det(90))
-    _feed(it, _plan(60, seq=2))
-    assert [e.interaction_id for e in got if e.KIND == "detection"] == [41] and it.held == 1
-    _feed(it, _plan(40, sources="perception-1,cam-2", seq=3))  # union of sources, the larger count stays
-    assert it.plans.get(M) == (60, frozenset({"perception-1", "cam-2"}))
-    assert dls == [] and it.counters["unannounced.released"] == 1
+    _feed(it, _plan(40, seq=2))  # the same plan again (a resumed driver): nothing changes, nothing rejected
+    assert dls == [] and it.held == 1
+    _feed(it, _plan(10**6, sources="", seq=3))  # wider: every id, any source
+    assert it.plans.get(M) == (40, frozenset({"perception-1"})) and it.held == 1
+    assert [d.reason for d in dls] == ["conflict"] and dls[0].field_name == "interactions"
+    assert dls[0].value == repr(10**6) and "already has a plan" in dls[0].message
+    assert [a.alert_kind for a in alerts] == ["conflict"] and it.counters["conflicts"] == 1
+    clock.t = 100.0
+    it.expire_held()  # interaction 41 stays unannounced
+    assert [d.reason for d in dls] == ["conflict", "unannounced"]
+    assert [e.KIND for e in got] == ["plan", "plan"]  # the first and its repeat; never the conflicting one
+
+
+def test_a_plan_from_a_source_that_is_not_the_drivers_is_a_conflict():
+    it, got, dls, _, _ = _intake(plans=Plans(require_plan=True))
+    forged = replace(_plan(10**6, sources=""), source="cam-2")
+    _feed(it, forged)
+    assert it.plans.get(M) is None and [d.reason for d in dls] == ["conflict"]
+    assert dls[0].field_name == "source" and dls[0].value == repr("cam-2") and "mission[-*]" in dls[0].message
+    _feed(it, _det(1))
+    assert it.held == 1  # still waiting for the driver's plan
+    _feed(it, replace(_plan(40), source="mission"))  # the driver's identity itself
+    assert it.plans.get(M) == (40, frozenset({"perception-1"})) and it.held == 0
+    assert Plans(plan_sources=("driver",)).check(_plan()).reason == "conflict"  # another driver identity
 
 
 def test_require_plan_holds_a_missions_events_until_its_plan_comes():
@@ -140,13 +159,47 @@ def test_the_hold_is_bounded_in_events_and_alerts_once_per_mission():
 
 
 def test_plans_shared_by_two_intakes_release_in_both():
-    plans = Plans()
+    plans = Plans(require_plan=True)
     a, got_a, *_ = _intake(plans=plans)
     b, got_b, *_ = _intake(plans=plans)
-    plans.add(_plan(10))
     _feed(a, _det(11))
     oc = replace(example_events(M, 11)["outcome"], source="sim-1", seq=1)
     _feed(b, oc)
     assert a.held == b.held == 1
-    plans.add(_plan(20, seq=2))
+    plans.add(_plan(20))
     assert [e.interaction_id for e in got_a] == [11] and [e.interaction_id for e in got_b] == [11]
+
+
+@pytest.mark.integration
+def test_a_standalone_recorder_with_require_plan_holds_a_mission_until_its_plan(tmp_path, endpoint):
+    """`imrisk recorder --require-plan` (a real process): a detection of a mission with no
+    plan yet is held (its health says so, its history is "empty, ended"); the driver's plan
+    releases it into the store."""
+    import json
+    import subprocess
+    import sys
+
+    from imrisk.schemas.testing import wait_until
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+    from imrisk.schemas.transport.history import fetch_history
+
+    proc = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--store", str(tmp_path / "s"),
+                             "--require-plan", "--listen", endpoint, "--mode", "peer"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert json.loads(proc.stdout.readline())["event"] == "ready"
+        with Bus.open(BusConfig(connect=(endpoint,)), component="t-client") as bus:
+            health = []
+            bus.session.declare_subscriber("imrisk/@health/recorder",
+                                           lambda s: health.append(json.loads(s.payload.to_bytes())["counters"]))
+            pub = bus.publisher(M, "detection", "perception-1")
+            assert wait_until(lambda: pub._pub.matching_status.matching, 20)
+            pub.put(_det(1))
+            assert wait_until(lambda: health and health[-1].get("unannounced_held") == 1, 30)
+            assert fetch_history(bus, M, "detection", timeout_s=5) == []  # held, not stored
+            bus.publisher(M, "plan", "mission-abc123").put(_plan(40))  # the driver's source: trusted
+            assert wait_until(lambda: len(fetch_history(bus, M, "detection", timeout_s=5)) == 1, 30)
+            assert health[-1].get("intake.rejects.unannounced", 0) == 0
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=30) == 0
