@@ -121,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
     in_flight = args.in_flight if args.in_flight is not None else max(1, args.workers)
     plan = MissionPlan(mission_id, interactions=args.interactions, seed=args.seed, perception=args.perception,
                        in_flight=in_flight, protocol=args.protocol, candidates_file=args.candidates_file,
-                       twin_k=args.twin)
+                       twin_k=args.twin,
+                       # its own workers' outcomes only (with --workers 0: whichever workers are on the bus)
+                       outcome_sources=_worker_prefix(mission_id) if args.workers > 0 else "")
     default_policy, policies = load_policies(args.policy)
     store = Path(args.store)
     procs: list[subprocess.Popen] = []
@@ -213,11 +215,17 @@ def _bound_endpoint(bus, listen: str) -> str:
     raise BusError("could not read the port the router bound", reason="no_locator", field="--listen", value=listen)
 
 
+def _worker_prefix(mission_id: str) -> str:
+    """What the sources of the workers `_spawn_workers` starts begin with (`incarnation_id`
+    keeps the first 57 characters of ``<mission>-sim<k>``): the plan's ``outcome_sources``."""
+    return f"{mission_id}-sim"[:57]
+
+
 def _spawn_workers(n: int, endpoint: str, mission_id: str, zenoh_config: str | None = None) -> list[subprocess.Popen]:
     """K workers bound to this mission (they serve no other)."""
     zc = ["--zenoh-config", zenoh_config] if zenoh_config else []
     return [subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "sim-worker", "--connect", endpoint,
-                              "--id", f"{mission_id}-sim{k + 1}", "--mission", mission_id] + zc,
+                              "--id", f"{_worker_prefix(mission_id)}{k + 1}", "--mission", mission_id] + zc,
                              stdout=subprocess.DEVNULL) for k in range(n)]
 
 

@@ -31,7 +31,9 @@ outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
 10 s.
 
 **Plan.** Before its first Detection the driver announces the mission's `Plan`
-(`announce`): interactions 1 … N, detections from ``plan.source``. The recorder and the
+(`announce`): interactions 1 … N, detections from ``plan.source``, outcomes from sources
+starting with ``plan.outcome_sources`` (the workers `imrisk mission run --workers N`
+starts: ``<mission>-sim``; "" = any worker). The recorder and the
 predictor hold and then dead-letter (``unannounced``) what it does not announce, so a flood
 of valid-looking events for other ids or from other sources changes nothing of the mission.
 
@@ -97,6 +99,7 @@ class MissionPlan:
     candidates_file: str | None = None
     source: str = "perception-1"
     twin_k: int = 0  # physics twin: simulations per detection before its task (0 = off)
+    outcome_sources: str = ""  # source prefixes of the workers whose outcomes count ("" = any worker)
 
     def __post_init__(self):
         check_id("mission_id", self.mission_id)
@@ -190,7 +193,7 @@ class MissionDriver:
             src = self._src = incarnation_id(self.bus.component)
             (self._announced,) = self._watched(self.bus.publisher(self.plan.mission_id, "plan", src)).put(
                 Plan(mission_id=self.plan.mission_id, interactions=self.plan.interactions,
-                     detection_sources=self.plan.source))
+                     detection_sources=self.plan.source, outcome_sources=self.plan.outcome_sources or None))
             log.info("announced %s: interactions 1..%d, detections from %s", self.plan.mission_id,
                      self.plan.interactions, self.plan.source)
         return self._announced

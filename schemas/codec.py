@@ -165,10 +165,13 @@ PAYLOAD_V2["twin"] = (
     _scalar("status", STR, check="twin_status"), _scalar("n_sims", U32), _scalar("n_success", U32),
     _scalar("seed", U64), _scalar("sim_s", F64, True, "nonneg"), _scalar("worker", STR), _scalar("reason", STR),
 )
-OPTIONAL_TAIL: dict[tuple[str, int], int] = {("prediction", 2): 2}
 # Version 2 only (issue #18): a mission's announced plan. ``detection_sources`` is a
-# comma-separated list of key chunks ("" = any source).
-PAYLOAD_V2["plan"] = (_scalar("interactions", U64), _scalar("detection_sources", STR, check="id_list"))
+# comma-separated list of key chunks ("" = any source); ``outcome_sources`` (nullable, the
+# last column: a plan written before it reads it as null = any) the comma-separated source
+# prefixes its Outcomes and Trajectories come from.
+PAYLOAD_V2["plan"] = (_scalar("interactions", U64), _scalar("detection_sources", STR, check="id_list"),
+                      _scalar("outcome_sources", STR, True, check="id_list"))
+OPTIONAL_TAIL: dict[tuple[str, int], int] = {("prediction", 2): 2, ("plan", 2): 1}
 
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {

@@ -344,17 +344,26 @@ class Plan(Event):
     Outcome or Trajectory with an id above it, or a Detection from another source, and
     dead-letter it as ``unannounced`` (`plans.Plans`). A mission has one plan, from the
     driver's source (``mission[-*]``): the same plan again (a resumed driver) changes
-    nothing, a different one is a ``conflict``. ``interaction_id`` is 0.
+    nothing, a different one is a ``conflict``. ``outcome_sources`` (None or "" = any):
+    comma-separated source *prefixes*; an Outcome or Trajectory whose source starts with
+    none of them is unannounced too (the workers a driver starts, e.g. ``m-1-sim`` for
+    ``m-1-sim1-3fa2c1``). ``interaction_id`` is 0.
     """
 
     KIND: ClassVar[str] = "plan"
 
     interactions: int
     detection_sources: str = ""
+    outcome_sources: str | None = None
 
     @property
     def sources(self) -> frozenset[str]:
         return frozenset(s for s in self.detection_sources.split(",") if s)
+
+    @property
+    def outcome_prefixes(self) -> frozenset[str]:
+        """The source prefixes an Outcome or Trajectory must start with (empty: any source)."""
+        return frozenset(s for s in (self.outcome_sources or "").split(",") if s)
 
 
 EVENT_TYPES: dict[str, type[Event]] = {

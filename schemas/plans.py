@@ -5,7 +5,8 @@ A mission driver publishes a `Plan` before its first Detection (``imrisk/<m>/pla
 belongs to one interaction (detection, prediction, outcome, trajectory):
 
 - a mission with a plan: an event whose ``interaction_id`` is above the plan's
-  ``interactions``, or a Detection from a source the plan does not name, is
+  ``interactions``, a Detection from a source the plan does not name, or an Outcome or
+  Trajectory whose source starts with none of the plan's ``outcome_sources``, is
   **unannounced** — the intake holds it (bounded), then dead-letters it with reason
   ``unannounced``;
 - a mission without a plan: everything passes, as before plans existed (``imrisk eval``,
@@ -53,7 +54,8 @@ class Plans:
         self.require_plan = require_plan
         self.plan_sources = tuple(plan_sources)
         self.max_missions = max_missions
-        self._plans: dict[str, tuple[int, frozenset[str] | None]] = {}  # None: any source
+        # mission -> (interactions, detection sources, outcome source prefixes); None: any source
+        self._plans: dict[str, tuple[int, frozenset[str] | None, frozenset[str] | None]] = {}
         self._lock = threading.Lock()
         self.listeners: list[Callable[[str], None]] = []
 
@@ -65,8 +67,8 @@ class Plans:
                                "(the mission driver)", reason="conflict", field="source", value=plan.source)
         with self._lock:
             old = self._plans.get(plan.mission_id)
-        if old is not None and old != (plan.interactions, plan.sources or None):
-            n, srcs = old
+        if old is not None and old != _bounds(plan):
+            n, srcs, _ = old
             return SchemaError(f"mission {plan.mission_id} already has a plan (interactions 1..{n}, detections from "
                                f"{', '.join(sorted(srcs)) if srcs else 'any source'}): a second, different one changes "
                                "nothing", reason="conflict", field="interactions", value=plan.interactions)
@@ -80,7 +82,7 @@ class Plans:
         with self._lock:
             if plan.mission_id in self._plans:
                 return False
-            self._plans[plan.mission_id] = (plan.interactions, plan.sources or None)
+            self._plans[plan.mission_id] = _bounds(plan)
             while len(self._plans) > self.max_missions:
                 self._plans.pop(next(iter(self._plans)))
         for f in list(self.listeners):
@@ -88,9 +90,16 @@ class Plans:
         return True
 
     def get(self, mission_id: str) -> tuple[int, frozenset[str] | None] | None:
-        """(interactions, sources or None for any) announced for `mission_id`, or None."""
+        """(interactions, detection sources or None for any) announced for `mission_id`, or None."""
         with self._lock:
-            return self._plans.get(mission_id)
+            p = self._plans.get(mission_id)
+        return None if p is None else p[:2]
+
+    def outcome_prefixes(self, mission_id: str) -> frozenset[str] | None:
+        """The outcome source prefixes announced for `mission_id` (None: any, or no plan)."""
+        with self._lock:
+            p = self._plans.get(mission_id)
+        return None if p is None else p[2]
 
     def __len__(self) -> int:
         return len(self._plans)
@@ -107,4 +116,13 @@ class Plans:
             return f"interaction {ev.interaction_id} is beyond the {n} the mission announced"
         if isinstance(ev, Detection) and srcs is not None and ev.source not in srcs:
             return f"source {ev.source} is not one the mission announced ({', '.join(sorted(srcs))})"
+        if ev.KIND in ("outcome", "trajectory"):
+            prefixes = self.outcome_prefixes(ev.mission_id)
+            if prefixes is not None and not any(ev.source.startswith(x) for x in prefixes):
+                return (f"source {ev.source} starts with none of the outcome sources the mission announced "
+                        f"({', '.join(sorted(prefixes))})")
         return None
+
+
+def _bounds(plan: Plan) -> tuple[int, frozenset[str] | None, frozenset[str] | None]:
+    return plan.interactions, plan.sources or None, plan.outcome_prefixes or None

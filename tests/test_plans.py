@@ -158,6 +158,43 @@ def test_the_hold_is_bounded_in_events_and_alerts_once_per_mission():
     assert len([e for e in got if e.KIND == "detection"]) == 0
 
 
+def test_outcomes_from_sources_the_plan_does_not_name_are_unannounced():
+    it, got, dls, alerts, clock = _intake()
+    _feed(it, replace(_plan(40), outcome_sources="m-test-sim"))
+    ours = replace(example_events(M, 3)["outcome"], source="m-test-sim1-a1b2c3", seq=1)
+    forged = replace(example_events(M, 3)["outcome"], source="cam-2", seq=1)
+    tr = replace(example_events(M, 4)["trajectory"], source="cam-2", seq=1)
+    for ev in (ours, forged, tr):
+        _feed(it, ev)
+    assert [e.source for e in got if e.KIND == "outcome"] == ["m-test-sim1-a1b2c3"] and it.held == 2
+    clock.t = 100.0
+    it.expire_held()
+    assert [(d.reason, d.field_name) for d in dls] == [("unannounced", "source")] * 2
+    assert "none of the outcome sources the mission announced (m-test-sim)" in dls[0].message
+    # a plan naming none (the default, and every plan written before the field) lets any worker through
+    it2, got2, *_ = _intake()
+    _feed(it2, _plan(40))
+    _feed(it2, forged)
+    assert [e.source for e in got2 if e.KIND == "outcome"] == ["cam-2"]
+
+
+def test_a_plan_written_before_outcome_sources_reads_them_as_any():
+    import pyarrow as pa
+    from imrisk.schemas.codec import from_table
+    assert decode_one(encode(replace(_plan(40), outcome_sources="m-test-sim"))).outcome_prefixes == {"m-test-sim"}
+    full = arrow_schema("plan")
+    assert full.names[-1] == "outcome_sources"
+    older = pa.schema(list(full)[:-1], metadata=full.metadata)  # a v2 plan from before the column
+    row = {"source": "mission-1", "seq": 1, "mission_id": M, "interaction_id": 0, "t_ns": 1, "schema_version": 2,
+           "interactions": 40, "detection_sources": "perception-1"}
+    table = pa.Table.from_pylist([row], schema=older)
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, older) as w:
+        w.write_table(table)
+    for back in (decode_one(sink.getvalue().to_pybytes()), from_table(table, "plan")[0]):  # wire, store
+        assert back.outcome_sources is None and back.outcome_prefixes == frozenset() and back.interactions == 40
+
+
 def test_plans_shared_by_two_intakes_release_in_both():
     plans = Plans(require_plan=True)
     a, got_a, *_ = _intake(plans=plans)
