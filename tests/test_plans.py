@@ -9,6 +9,7 @@ is judged as before plans existed.
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import pytest
@@ -240,3 +241,49 @@ def test_a_standalone_recorder_with_require_plan_holds_a_mission_until_its_plan(
     finally:
         proc.terminate()
         assert proc.wait(timeout=30) == 0
+
+
+@pytest.mark.integration
+def test_forged_outcomes_of_a_mission_that_names_its_workers_are_never_stored(tmp_path, endpoint):
+    """`imrisk mission run --workers 1` announces its worker's source prefix: Outcomes for
+    its interactions from any other source (published during the mission, valid in every
+    field) are dead-lettered ``unannounced`` by its recorder and predictor; every stored
+    outcome is its worker's."""
+    import json
+    import subprocess
+    import sys
+
+    from imrisk.schemas import BusError
+    from imrisk.schemas.transport.bus import Bus, BusConfig
+    from imrisk.storage import connect, query
+
+    m, n = "m-forged", 8
+    proc = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "mission", "run", "--store", str(tmp_path / "s"),
+                             "--interactions", str(n), "--workers", "1", "--mission-id", m, "--listen", endpoint,
+                             "--json", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    forged = [replace(example_events(m, i)["outcome"], success=False, failure_mode="dropped") for i in range(1, n + 1)]
+    bus = None
+    for _ in range(120):  # the mission's router comes up
+        try:
+            bus = Bus.open(BusConfig(mode="client", connect=(endpoint,)), component="attacker", require_link=True)
+            break
+        except BusError:
+            time.sleep(0.25)
+    assert bus is not None, "the mission's router never came up"
+    with bus:
+        pub = bus.publisher(m, "outcome", "attack-1")
+        for _ in range(200):
+            if pub._pub.matching_status.matching:
+                break
+            time.sleep(0.05)
+        pub.put(forged)  # cached too: recovery finds them if the live put raced the subscriptions
+        out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["interactions"] == n
+    assert summary["unannounced"] == {"recorder": n, "predictor": n}
+    rows = query(connect(tmp_path / "s"), "SELECT source, count(*) AS k FROM outcomes GROUP BY source").to_pylist()
+    assert len(rows) == 1 and rows[0]["source"].startswith(f"{m}-sim1-") and rows[0]["k"] == n
+    dls = query(connect(tmp_path / "s"), "SELECT count(*) AS k FROM deadletters WHERE reason = 'unannounced' "
+                                          "AND key_expr = 'imrisk/m-forged/outcome/attack-1'").to_pylist()
+    assert dls == [{"k": n}]
