@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from imrisk.consumers.services.predictor_service import TWIN_REBUILD_KINDS
 from imrisk.schemas.errors import BusError
 from imrisk.schemas.keys import (ack_key, cache_key, health_key, history_key, history_pattern, history_token, mission_events,
                                  rank_key, sim_run_key, sim_token, source_pattern)
@@ -89,6 +90,10 @@ def _sim(worker: str) -> str:
     return sim_token().replace("*", worker)
 
 
+# what a predictor rebuilds from: the plans first, then `TWIN_REBUILD_KINDS` (a superset of
+# `REBUILD_KINDS`); its history grants follow from that list (a refused kind is a
+# `history_unanswered` at start, no longer a silently empty rebuild)
+PREDICTOR_REBUILD = ("plan",) + TWIN_REBUILD_KINDS
 HISTORY_SERVED = (history_pattern(None),)  # imrisk/*/history/**: queries and their replies
 RANK = (rank_key(None),)
 ALL_EVENTS = (mission_events(None, None),)
@@ -186,7 +191,7 @@ ROLES: dict[str, list[Grant]] = {
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
     # rebuilds from history
     "predictor": _read("detection", "outcome", "plan") + _publish_own("prediction", "metrics", "alert") + _health()
-                 + _serve(*RANK) + _history("prediction", "detection", "outcome", "plan"),
+                 + _serve(*RANK) + _history(*PREDICTOR_REBUILD),
     # the recorder: reads every event (live and from every cache), serves history (replies
     # under imrisk/<m>/history/<kind>/<source>/<first seq>), publishes what it rejects
     "recorder": _subscribe(*ALL_EVENTS) + _ask(*ALL_CACHES) + _health() + _serve(*HISTORY_SERVED)

@@ -228,6 +228,15 @@ def test_a_vessel_identity_reads_predictions_and_history_and_nothing_else(deploy
     assert got_by_pred == []
 
 
+def test_the_predictor_may_ask_the_history_of_every_kind_it_rebuilds_from():
+    """Before history answers ended (issue #18) a refused kind (the hold decisions in
+    `alert`) rebuilt as empty, silently; now it stops the predictor: the table must cover it."""
+    from imrisk.consumers.services.predictor_service import REBUILD_KINDS, TWIN_REBUILD_KINDS
+    asked = {k.split("/")[3] for g in ROLES["predictor"] if g.flow == "ingress" and "query" in g.messages
+             for k in g.key_exprs if "/history/" in k}
+    assert {"plan", *REBUILD_KINDS, *TWIN_REBUILD_KINDS} <= asked
+
+
 def test_roles_grant_only_their_own_kinds():
     """The ACL table itself: who may put which event kind (ingress puts)."""
     def puts(role):
