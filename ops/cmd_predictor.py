@@ -17,6 +17,8 @@ import threading
 
 from imrisk.schemas.vocabulary import PROTOCOLS
 
+HISTORY_ATTEMPTS = 3  # a history that does not end is asked for again, with twice the timeout, this often
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from .busargs import add_bus_args
@@ -30,7 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="FILE", help="decision policy JSON (consequence cost, thresholds)")
     p.add_argument("--metrics-every", type=int, default=100, help="publish Metrics every N learned outcomes (default 100)")
     p.add_argument("--no-history", action="store_true", help="start empty instead of rebuilding from the recorder's history")
-    p.add_argument("--history-timeout", type=float, default=5.0, help="seconds to wait for history replies (default 5)")
+    p.add_argument("--history-timeout", type=float, default=5.0,
+                   help="seconds to wait for the end of each history answer (default 5; asked up to 3 times, the "
+                        "timeout doubling; a history that never ends — refused by the ACL, too slow — stops the "
+                        "predictor with a history_unanswered Alert, it is never taken as empty)")
     p.add_argument("--history-wait", type=float, default=None, metavar="S",
                    help="seconds to wait for a recorder serving the mission's history before giving up "
                         "with an error (default: wait as long as it takes)")
@@ -70,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from imrisk.schemas.transport.health import HealthPublisher
     from imrisk.consumers.services.predictor_service import PredictorService
     from imrisk.schemas.transport.bus import LOOPBACK, Bus
-    from imrisk.schemas.errors import ConfigError
+    from imrisk.schemas.errors import ConfigError, StoreError
     from imrisk.schemas.keys import check_id
     from imrisk.schemas.transport.history import fetch_history, wait_for_history_server
 
@@ -104,7 +109,15 @@ def run(args: argparse.Namespace) -> int:
                         f"predictor: waiting {s:.0f}s for a recorder serving {whose} history "
                         "(--no-history starts empty)", flush=True))
                     waited = True
-                return fetch_history(bus, args.mission, kind, timeout_s=args.history_timeout)
+                timeout_s = args.history_timeout
+                for attempt in range(HISTORY_ATTEMPTS):  # no end of history: too slow, or refused
+                    try:
+                        return fetch_history(bus, args.mission, kind, timeout_s=timeout_s)
+                    except StoreError as err:
+                        if err.reason != "history_unanswered" or attempt == HISTORY_ATTEMPTS - 1:
+                            raise  # never taken as an empty history: the predictor does not start
+                        timeout_s *= 2
+                        print(f"predictor: {err}; asking again with {timeout_s:g} s", flush=True)
         svc = PredictorService(bus, mission_id=args.mission, protocol=args.protocol, policies=policies,
                                default_policy=default_policy, metrics_every=args.metrics_every,
                                history=history, source=args.source, hold_alert_s=args.hold_alert,
