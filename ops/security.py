@@ -201,6 +201,7 @@ ROLES: dict[str, list[Grant]] = {
     # follows predictions and metrics, finds workers, reads history (`--resume`)
     "mission": _publish_own("detection", "plan", "alert") + _health() + _ask(sim_run_key())
                + _read("prediction", "metrics", "outcome")
+               + _subscribe(ack_key(source_pattern("outcome")))  # was each outcome a worker returned stored?
                + _history("detection", "outcome", "prediction")
                + [Grant(("liveliness_query", "declare_liveliness_subscriber"), "ingress", SIM_TOKEN),
                   Grant(("liveliness_token", "reply"), "egress", SIM_TOKEN)],

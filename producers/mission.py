@@ -44,7 +44,10 @@ put the router dropped while a subscriber matched, e.g. an ACL refusal; no recor
 bus) raise an ``unacknowledged`` Alert naming the key and the seq range, published on
 the driver's alert stream and logged; `status` and the progress bar show it, and the
 summary lists what was still unacknowledged at the end (``unacknowledged``, after
-waiting up to 5 s for the last acks).
+waiting up to 5 s for the last acks). The driver also expects an ack of every Outcome a
+worker returned to it: a task whose outcome no recorder acknowledged by the end (its worker
+published it while the recorder was down and died before the recorder could fetch it
+from its cache) runs once more on a live worker (``outcomes_rerun_unstored``).
 
 **Resume** (``resume=True``, ``imrisk mission run --resume``): the driver first reads
 the mission's stored detections and outcomes (the recorder's history), then runs only
@@ -72,7 +75,7 @@ from imrisk.schemas.transport.acks import ACK_DEADLINE_S, AckWatch
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import (
-    SIM_SCOPES, SIM_TOKENS, TWIN_MAX_SIMS, check_id, parse_sim_token, sim_run_key, sim_twin_key,
+    SIM_SCOPES, SIM_TOKENS, TWIN_MAX_SIMS, check_id, event_key, parse_sim_token, sim_run_key, sim_twin_key,
 )
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
@@ -160,6 +163,8 @@ class MissionDriver:
         self.ack_deadline_s = ack_deadline_s
         self.acks: AckWatch | None = None
         self.ack_alerts: list = []
+        self._tasks: dict[int, tuple[Detection, bytes]] = {}  # interaction -> what was handed to a worker
+        self.reruns_unstored = 0
         self.bus, self.plan = bus, plan
         self.progress = progress
         self.task_timeout_s = task_timeout_s
@@ -219,11 +224,39 @@ class MissionDriver:
         except Exception:  # the alert is logged and in the summary even if the bus refuses it
             log.exception("unacknowledged alert not published")
 
+    def _rerun_unstored(self) -> int:
+        """Tasks whose Outcome no recorder acknowledged within the ack deadline (its worker
+        published it while the recorder was away, then died before the recorder could fetch
+        it from its cache: the only copy was the reply to the driver) run once more, on a
+        live worker, so every interaction's outcome is stored (the `outcomes` view keeps the
+        first stored per interaction). Not on a bus where nothing acknowledges anything (no
+        recorder): the `unacknowledged` alerts say so. → tasks run again."""
+        if self.acks is None:
+            return 0
+        self.acks.wait(self.ack_deadline_s)
+        if not self.bus.counters["acks.received"]:
+            return 0
+
+        def key(oc: Outcome) -> str:
+            return event_key(self.plan.mission_id, "outcome", oc.source)
+        with self._lock:
+            lost = sorted(i for i, oc in self.outcomes.items() if i in self._tasks and not self.acks.acked(key(oc), oc.seq))
+        for i in lost:
+            det, payload = self._tasks[i]
+            log.warning("interaction %d: its outcome was never stored (no recorder acknowledged it); running it again", i)
+            oc = self._on_a_worker(det, lambda w, t: self._ask(w, payload, t), self.task_timeout_s)
+            with self._lock:
+                self.acks.forget(key(self.outcomes[i]), self.outcomes[i].seq)
+                self.outcomes[i] = oc
+            self.acks.expect(key(oc), oc.seq)
+        return len(lost)
+
     def _ack_summary(self) -> dict:
         if self.acks is None:
             return {}
         self.acks.wait(min(self.ack_deadline_s, 5.0))  # the last detections' acks are on their way
-        out = {"unacknowledged": self.acks.status(older_than_s=0), "unacknowledged_alerts": len(self.ack_alerts)}
+        out = {"unacknowledged": self.acks.status(older_than_s=0), "unacknowledged_alerts": len(self.ack_alerts),
+               "outcomes_rerun_unstored": self.reruns_unstored}
         self.acks.close()
         return out
 
@@ -369,6 +402,8 @@ class MissionDriver:
                 successes += oc.success
                 modes[oc.failure_mode] += 1
                 n = len(self.outcomes)
+            if self.acks is not None:  # the worker published it: a recorder should acknowledge it
+                self.acks.expect(event_key(plan.mission_id, "outcome", oc.source), oc.seq)
             if self.on_outcome:
                 self.on_outcome(oc)
             if bar is not None:
@@ -399,6 +434,7 @@ class MissionDriver:
                     payload = encode(det)
                 else:
                     (det,), payload = pub.put_payload(det)
+                self._tasks[det.interaction_id] = (det, payload)
                 fut = pool.submit(self._execute, det, payload)
                 fut.add_done_callback(lambda f, d=det: done(f, d))
         if bar is not None:
@@ -406,6 +442,7 @@ class MissionDriver:
         if errors:
             self.status = "failed"
             raise errors[0]
+        self.reruns_unstored = self._rerun_unstored()
         self.status = "done"
         wall = time.perf_counter() - t0
         return {"mission_id": plan.mission_id, "interactions": len(self.outcomes), "successes": successes,

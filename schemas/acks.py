@@ -124,6 +124,21 @@ class AckLedger:
         else:
             del self._pending[stream]
 
+    def forget(self, stream: str, seq: int) -> None:
+        """Stop waiting for `seq` of `stream` (superseded: the driver ran its task again)."""
+        out = []
+        for lo, hi, t in self._pending.get(stream, ()):
+            parts = ((lo, seq - 1), (seq + 1, hi)) if lo <= seq <= hi else ((lo, hi),)
+            out += [[a, b, t] for a, b in parts if a <= b]
+        if out:
+            self._pending[stream] = out
+        else:
+            self._pending.pop(stream, None)
+
+    def is_pending(self, stream: str, seq: int) -> bool:
+        """True if `seq` of `stream` was put (`sent`) and is not acknowledged yet."""
+        return any(lo <= seq <= hi for lo, hi, _ in self._pending.get(stream, ()))
+
     def pending(self, stream: str | None = None) -> int:
         """Seqs not acknowledged (of one stream, or of all)."""
         streams = [stream] if stream is not None else list(self._pending)

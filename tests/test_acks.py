@@ -78,3 +78,14 @@ def test_ack_keys_mirror_event_keys_outside_the_event_space():
     assert event_key_of_ack("imrisk/@ack/m-1/detection/cam-1") == "imrisk/m-1/detection/cam-1"
     with pytest.raises(SchemaError):
         event_key_of_ack("imrisk/@cache/m-1/detection/cam-1")
+
+
+def test_a_superseded_put_is_forgotten_and_pending_is_exact():
+    led = AckLedger()
+    led.sent(S, 1, 5, t=0.0)
+    assert led.is_pending(S, 3) and not led.is_pending(S, 6)
+    led.forget(S, 3)
+    assert not led.is_pending(S, 3) and led.pending(S) == 4
+    for seq in (1, 2, 4, 5):
+        led.forget(S, seq)
+    assert led.pending() == 0 and led.overdue(100.0, 1.0) == {}

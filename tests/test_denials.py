@@ -10,7 +10,10 @@ zenoh tells neither side of an ACL denial, and a peer refused by the router stil
 - a stream whose events arrive live while its publisher's cache never answers the
   recorder's queries (the ACL refuses the query or the reply): a ``cache_unanswered``
   Alert naming the cache key and the source, where the same run with the full role
-  table raises none.
+  table raises none;
+- a refused history (no end of history: ``history_unanswered``), a put the router drops
+  while a subscriber matches (no ack: ``unacknowledged``), and (on plain TCP) an outcome
+  a worker returned but no recorder stored, which the driver runs again.
 """
 
 from __future__ import annotations
@@ -236,3 +239,41 @@ def test_a_put_the_router_drops_while_a_subscriber_matches_is_unacknowledged(cer
     # ... and its own source: every put acknowledged, nothing raised
     alerts, status, pending, stored, matched = _acknowledged(certs, tmp_path / "full")
     assert matched and stored == 5 and pending == 0 and alerts == [] and status == {}
+
+
+def test_an_outcome_no_recorder_acknowledged_is_run_again(tmp_path, endpoint):
+    """A worker returns an Outcome to the driver but its own put never reaches the recorder
+    (it died before the recorder could fetch it from its cache; here: it never publishes
+    interaction 2's first outcome). The driver expects an ack of every outcome it was
+    given, and at the end runs that task again: every interaction's outcome is stored."""
+    import zenoh
+
+    from imrisk.consumers.services.recorder import Recorder
+    from imrisk.producers.mission import MissionDriver, MissionPlan
+    from imrisk.schemas import decode_one, encode
+    from imrisk.schemas.keys import sim_run_key, sim_token
+    from imrisk.schemas.transport.history import fetch_history
+
+    m = "m-lost"
+    asked = []
+    with Bus.open(BusConfig(mode="router", listen=(endpoint,)), component="mission") as bus, \
+            Bus.open(BusConfig(connect=(endpoint,)), component="w1") as wbus:
+        def run_task(query):
+            det = decode_one(query.payload.to_bytes(), expect_kind="detection")
+            asked.append(det.interaction_id)
+            oc = replace(example_events(m, det.interaction_id)["outcome"], mission_id=m)
+            if det.interaction_id == 2 and asked.count(2) == 1:  # returned, never published
+                oc = replace(oc, source="w1-a1b2c3", seq=99)
+            else:
+                (oc,) = wbus.publisher(m, "outcome", "w1-a1b2c3").put(oc)
+            query.reply(query.key_expr, encode(oc))
+        wbus.declare(wbus.session.declare_queryable(sim_run_key("w1"), run_task))
+        wbus.declare(wbus.session.liveliness().declare_token(sim_token("w1")))
+        with Recorder(bus, tmp_path / "s", mission_id=m, flush_ms=20):
+            driver = MissionDriver(bus, MissionPlan(m, interactions=4, in_flight=1), progress=False, ack_deadline_s=3.0)
+            driver.wait_for_workers(1)
+            summary = driver.run()
+            stored = fetch_history(bus, m, "outcome", timeout_s=5)
+    assert asked == [1, 2, 3, 4, 2]  # interaction 2 ran again, once
+    assert summary["outcomes_rerun_unstored"] == 1 and summary["unacknowledged"] == {}
+    assert sorted(o.interaction_id for o in stored) == [1, 2, 3, 4]

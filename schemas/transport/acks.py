@@ -133,14 +133,36 @@ class AckWatch:
 
     def watch(self, pub):
         """Follow the acks of an `EventPublisher`'s stream (before its first put); → `pub`."""
-        stream = pub.key.split("/", 1)[1]
-        with self._lock:
-            if stream in self._streams:
-                return pub
-            self._streams[stream] = pub.key
-        self.bus.declare(self.bus.session.declare_subscriber(ack_key(pub.key), lambda s: self._on_ack(stream, s)))
+        stream = self._follow(pub.key)
         pub.on_sent = lambda lo, hi: self._sent(stream, lo, hi)
         return pub
+
+    def expect(self, key: str, seq: int) -> None:
+        """Expect a recorder to acknowledge `seq` of another publisher's stream `key` (an
+        Outcome a worker returned to the driver and published itself)."""
+        self._sent(self._follow(key), seq, seq)
+
+    def acked(self, key: str, seq: int) -> bool:
+        """False while `seq` of `key` was put or expected and is not acknowledged."""
+        with self._lock:
+            return not self.ledger.is_pending(key.split("/", 1)[1], seq)
+
+    def forget(self, key: str, seq: int) -> None:
+        """Stop expecting `seq` of `key` (its task ran again: the new outcome is expected)."""
+        stream = key.split("/", 1)[1]
+        with self._lock:
+            self.ledger.forget(stream, seq)
+            if not self.ledger.pending(stream):
+                self._alerted.discard(stream)
+
+    def _follow(self, key: str) -> str:
+        stream = key.split("/", 1)[1]
+        with self._lock:
+            if stream in self._streams:
+                return stream
+            self._streams[stream] = key
+        self.bus.declare(self.bus.session.declare_subscriber(ack_key(key), lambda s: self._on_ack(stream, s)))
+        return stream
 
     def _sent(self, stream: str, lo: int, hi: int) -> None:
         with self._lock:
