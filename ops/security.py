@@ -41,7 +41,7 @@ from typing import Iterable, Mapping, Sequence
 from imrisk.consumers.services.predictor_service import TWIN_REBUILD_KINDS
 from imrisk.schemas.errors import BusError
 from imrisk.schemas.keys import (ack_key, cache_key, health_key, history_key, history_pattern, history_token, mission_events,
-                                 rank_key, sim_run_key, sim_token, source_pattern)
+                                 rank_key, sim_run_key, sim_token, sim_twin_key, source_pattern)
 from imrisk.schemas.transport.bus import BusConfig
 
 __all__ = [
@@ -182,15 +182,15 @@ ROLES: dict[str, list[Grant]] = {
     # perception producers: Detections under their own sources, and their health
     "perception": _publish_own("detection") + _health()
                   + _subscribe(*_events("deadletter")),  # it sees its own rejections
-    # a simulation / evaluation worker: its own Outcome + Trajectory streams, its own task
-    # queryable and liveliness token
-    "sim": _publish_own("outcome", "trajectory") + _health()
-           + _serve(*(_sim(w) + sim_run_key()[len(sim_token()):] for w in _own(ME)))
+    # a simulation / evaluation worker: its own Outcome + Trajectory (+ Twin) streams, its own task
+    # queryable and liveliness token, and the physics twin it runs for a detection (issue #14)
+    "sim": _publish_own("outcome", "trajectory", "twin") + _health()
+           + _serve(*(_sim(w) + key()[len(sim_token()):] for w in _own(ME) for key in (sim_run_key, sim_twin_key)))
            + [Grant(("liveliness_token",), "ingress",
                     tuple(k for w in _own(ME) for k in (_sim(w), _sim(w) + "/mission/*")))],  # bound to a mission
     # the predictor: reads detections/outcomes, writes predictions/metrics/alerts, ranks,
     # rebuilds from history
-    "predictor": _read("detection", "outcome", "plan") + _publish_own("prediction", "metrics", "alert") + _health()
+    "predictor": _read("detection", "outcome", "plan", "twin") + _publish_own("prediction", "metrics", "alert") + _health()
                  + _serve(*RANK) + _history(*PREDICTOR_REBUILD),
     # the recorder: reads every event (live and from every cache), serves history (replies
     # under imrisk/<m>/history/<kind>/<source>/<first seq>), publishes what it rejects
@@ -199,7 +199,7 @@ ROLES: dict[str, list[Grant]] = {
                 + _publish(*ACKS),  # acknowledges what it stored, on the publishers' ack keys
     # the mission driver: publishes its plan and detections (its own sources), hands tasks to workers,
     # follows predictions and metrics, finds workers, reads history (`--resume`)
-    "mission": _publish_own("detection", "plan", "alert") + _health() + _ask(sim_run_key())
+    "mission": _publish_own("detection", "plan", "alert") + _health() + _ask(sim_run_key(), sim_twin_key())
                + _read("prediction", "metrics", "outcome")
                + _subscribe(ack_key(source_pattern("outcome")))  # was each outcome a worker returned stored?
                + _history("detection", "outcome", "prediction")

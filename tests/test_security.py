@@ -244,7 +244,7 @@ def test_roles_grant_only_their_own_kinds():
                 for k in g.key_exprs if k.startswith("imrisk/*/")}
     assert puts("perception") == {"detection"}
     assert puts("mission") == {"detection", "plan", "alert"}  # its plan before its detections; `unacknowledged`
-    assert puts("sim") == {"outcome", "trajectory"}
+    assert puts("sim") == {"outcome", "trajectory", "twin"}  # the physics twin (issue #14) too
     assert puts("predictor") == {"prediction", "metrics", "alert"}
     assert puts("recorder") == {"deadletter"} and puts("vessel") == set()
     # acknowledgements (issue #18): only a recorder says what was stored; a publisher reads its own streams' acks
@@ -284,7 +284,8 @@ def test_roles_grant_only_their_own_kinds():
 def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
     """`imrisk sim-worker` with the rendered client config: the mission identity hands it a
     task, its Outcome and Trajectory reach the recorder identity — the role table fits the
-    worker's real keys (queryable, liveliness token, outcome/trajectory puts)."""
+    worker's real keys (queryable, liveliness token, outcome/trajectory puts) — and its
+    physics twin reaches the recorder and the predictor identities."""
     from dataclasses import replace
 
     from imrisk.schemas import decode_one, encode
@@ -304,6 +305,17 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
             det = replace(example_events(M)["detection"], object_key="brass_pump_flange_v1",
                           task_key="pick_place_x20cm_rz90", config_key="panda-pybullet-v3")  # what the worker simulates
             payload = encode(det)
+            # the physics twin (issue #14) under the ACL: asked by the mission, run and published by
+            # the worker, stored by the recorder, folded by the predictor
+            with _as(d, "predictor") as pred:
+                twins = []
+                pred.subscribe(f"imrisk/{M}/twin/*", lambda ev, key: twins.append(ev))
+                rs = list(mission.session.get("imrisk/@sim/sim-t1/twin?k=2", payload=payload, timeout=60.0))
+                assert [r.err.payload.to_bytes() for r in rs if r.err] == []
+                (tw,) = [decode_one(r.ok.payload.to_bytes(), expect_kind="twin") for r in rs if r.ok]
+                assert tw.n_sims == 2 and tw.status == "ok" and tw.worker == "sim-t1"
+                assert _wait(lambda: len(twins) == 1 and twins[0].n_success == tw.n_success)
+                assert _wait(lambda: any(k.startswith(f"imrisk/{M}/twin/sim-t1-") for k in seen))
             rs = list(mission.session.get("imrisk/@sim/sim-t1/run", payload=payload, timeout=60.0))
             assert [r.err.payload.to_bytes() for r in rs if r.err] == []
             replies = [r.ok.payload.to_bytes() for r in rs if r.ok]
