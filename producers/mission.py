@@ -31,9 +31,23 @@ outcome for ``deadline_s`` (default 10 min). Meanwhile `status` says so
 10 s.
 
 **Plan.** Before its first Detection the driver announces the mission's `Plan`
-(`announce`): interactions 1 … N, detections from ``plan.source``. The recorder and the
+(`announce`): interactions 1 … N, detections from ``plan.source``, outcomes from sources
+starting with ``plan.outcome_sources`` (the workers `imrisk mission run --workers N`
+starts: ``<mission>-sim``; "" = any worker). The recorder and the
 predictor hold and then dead-letter (``unannounced``) what it does not announce, so a flood
 of valid-looking events for other ids or from other sources changes nothing of the mission.
+
+**Acknowledgements** (``ack_deadline_s``, default 30 s; ``None`` turns them off): the
+driver watches its plan and detection streams against the recorders' acks
+(`transport.acks.AckWatch`). Puts that no recorder acknowledges within the deadline (a
+put the router dropped while a subscriber matched, e.g. an ACL refusal; no recorder on the
+bus) raise an ``unacknowledged`` Alert naming the key and the seq range, published on
+the driver's alert stream and logged; `status` and the progress bar show it, and the
+summary lists what was still unacknowledged at the end (``unacknowledged``, after
+waiting up to 5 s for the last acks). The driver also expects an ack of every Outcome a
+worker returned to it: a task whose outcome no recorder acknowledged by the end (its worker
+published it while the recorder was down and died before the recorder could fetch it
+from its cache) runs once more on a live worker (``outcomes_rerun_unstored``).
 
 **Resume** (``resume=True``, ``imrisk mission run --resume``): the driver first reads
 the mission's stored detections and outcomes (the recorder's history), then runs only
@@ -57,10 +71,11 @@ from typing import Callable, Iterator
 import numpy as np
 
 from imrisk.schemas import Detection, Outcome, Plan, Pose, decode_one, encode, mission_events
+from imrisk.schemas.transport.acks import ACK_DEADLINE_S, AckWatch
 from imrisk.schemas.transport.bus import Bus, incarnation_id
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.keys import (
-    SIM_SCOPES, SIM_TOKENS, TWIN_MAX_SIMS, check_id, parse_sim_token, sim_run_key, sim_twin_key,
+    SIM_SCOPES, SIM_TOKENS, TWIN_MAX_SIMS, check_id, event_key, parse_sim_token, sim_run_key, sim_twin_key,
 )
 from imrisk.schemas.vocabulary import PERCEPTIONS, PROTOCOLS
 
@@ -87,6 +102,7 @@ class MissionPlan:
     candidates_file: str | None = None
     source: str = "perception-1"
     twin_k: int = 0  # physics twin: simulations per detection before its task (0 = off)
+    outcome_sources: str = ""  # source prefixes of the workers whose outcomes count ("" = any worker)
 
     def __post_init__(self):
         check_id("mission_id", self.mission_id)
@@ -138,9 +154,17 @@ class MissionDriver:
 
     def __init__(self, bus: Bus, plan: MissionPlan, *, progress: bool = True, task_timeout_s: float = 60.0,
                  prediction_timeout_s: float = 30.0, deadline_s: float = 600.0, resume: bool = False,
-                 history_timeout_s: float = 10.0, on_outcome: Callable[[Outcome], None] | None = None):
+                 history_timeout_s: float = 10.0, on_outcome: Callable[[Outcome], None] | None = None,
+                 ack_deadline_s: float | None = ACK_DEADLINE_S):
         if not deadline_s > 0:
             raise ConfigError("must be > 0", field="deadline_s", value=deadline_s)
+        if ack_deadline_s is not None and not ack_deadline_s > 0:
+            raise ConfigError("must be > 0 (None: off)", field="ack_deadline_s", value=ack_deadline_s)
+        self.ack_deadline_s = ack_deadline_s
+        self.acks: AckWatch | None = None
+        self.ack_alerts: list = []
+        self._tasks: dict[int, tuple[Detection, bytes]] = {}  # interaction -> what was handed to a worker
+        self.reruns_unstored = 0
         self.bus, self.plan = bus, plan
         self.progress = progress
         self.task_timeout_s = task_timeout_s
@@ -171,13 +195,70 @@ class MissionDriver:
         interactions it does not announce (`schemas.plans`). A resumed driver announces
         the same plan again, which changes nothing."""
         if self._announced is None:
-            src = incarnation_id(self.bus.component)
-            (self._announced,) = self.bus.publisher(self.plan.mission_id, "plan", src).put(
+            src = self._src = incarnation_id(self.bus.component)
+            (self._announced,) = self._watched(self.bus.publisher(self.plan.mission_id, "plan", src)).put(
                 Plan(mission_id=self.plan.mission_id, interactions=self.plan.interactions,
-                     detection_sources=self.plan.source))
+                     detection_sources=self.plan.source, outcome_sources=self.plan.outcome_sources or None))
             log.info("announced %s: interactions 1..%d, detections from %s", self.plan.mission_id,
                      self.plan.interactions, self.plan.source)
         return self._announced
+
+    # ------------------------------------------------------------------ acknowledgements
+    def _watched(self, pub):
+        """`pub`, its puts compared with the recorders' acks (when acks are on)."""
+        if self.ack_deadline_s is None:
+            return pub
+        if self.acks is None:
+            from imrisk.schemas.transport.acks import AckWatch
+            self.acks = AckWatch(self.bus, deadline_s=self.ack_deadline_s, on_alert=self._unacknowledged)
+        return self.acks.watch(pub)
+
+    def _unacknowledged(self, alert) -> None:
+        """Puts no recorder acknowledged in time: say so on the bus, the bar and the log."""
+        self.ack_alerts.append(alert)
+        self.status = f"unacknowledged: {alert.message.split(' were ')[0]}"
+        if self._bar is not None:
+            self._bar.set_postfix_str(self.status)
+        try:
+            self.bus.publisher(alert.mission_id, "alert", self._src).put(alert)
+        except Exception:  # the alert is logged and in the summary even if the bus refuses it
+            log.exception("unacknowledged alert not published")
+
+    def _rerun_unstored(self) -> int:
+        """Tasks whose Outcome no recorder acknowledged within the ack deadline (its worker
+        published it while the recorder was away, then died before the recorder could fetch
+        it from its cache: the only copy was the reply to the driver) run once more, on a
+        live worker, so every interaction's outcome is stored (the `outcomes` view keeps the
+        first stored per interaction). Not on a bus where nothing acknowledges anything (no
+        recorder): the `unacknowledged` alerts say so. → tasks run again."""
+        if self.acks is None:
+            return 0
+        self.acks.wait(self.ack_deadline_s)
+        if not self.bus.counters["acks.received"]:
+            return 0
+
+        def key(oc: Outcome) -> str:
+            return event_key(self.plan.mission_id, "outcome", oc.source)
+        with self._lock:
+            lost = sorted(i for i, oc in self.outcomes.items() if i in self._tasks and not self.acks.acked(key(oc), oc.seq))
+        for i in lost:
+            det, payload = self._tasks[i]
+            log.warning("interaction %d: its outcome was never stored (no recorder acknowledged it); running it again", i)
+            oc = self._on_a_worker(det, lambda w, t: self._ask(w, payload, t), self.task_timeout_s)
+            with self._lock:
+                self.acks.forget(key(self.outcomes[i]), self.outcomes[i].seq)
+                self.outcomes[i] = oc
+            self.acks.expect(key(oc), oc.seq)
+        return len(lost)
+
+    def _ack_summary(self) -> dict:
+        if self.acks is None:
+            return {}
+        self.acks.wait(min(self.ack_deadline_s, 5.0))  # the last detections' acks are on their way
+        out = {"unacknowledged": self.acks.status(older_than_s=0), "unacknowledged_alerts": len(self.ack_alerts),
+               "outcomes_rerun_unstored": self.reruns_unstored}
+        self.acks.close()
+        return out
 
     # ------------------------------------------------------------------ workers
     def workers(self) -> list[str]:
@@ -297,7 +378,7 @@ class MissionDriver:
         self._refresh_slots()
         if not self._known:
             raise BusError("no simulation worker on the bus", reason="no_workers", field="workers", value=0)
-        pub = self.bus.publisher(plan.mission_id, "detection", plan.source)
+        pub = self._watched(self.bus.publisher(plan.mission_id, "detection", plan.source))
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -321,6 +402,8 @@ class MissionDriver:
                 successes += oc.success
                 modes[oc.failure_mode] += 1
                 n = len(self.outcomes)
+            if self.acks is not None:  # the worker published it: a recorder should acknowledge it
+                self.acks.expect(event_key(plan.mission_id, "outcome", oc.source), oc.seq)
             if self.on_outcome:
                 self.on_outcome(oc)
             if bar is not None:
@@ -351,6 +434,7 @@ class MissionDriver:
                     payload = encode(det)
                 else:
                     (det,), payload = pub.put_payload(det)
+                self._tasks[det.interaction_id] = (det, payload)
                 fut = pool.submit(self._execute, det, payload)
                 fut.add_done_callback(lambda f, d=det: done(f, d))
         if bar is not None:
@@ -358,6 +442,7 @@ class MissionDriver:
         if errors:
             self.status = "failed"
             raise errors[0]
+        self.reruns_unstored = self._rerun_unstored()
         self.status = "done"
         wall = time.perf_counter() - t0
         return {"mission_id": plan.mission_id, "interactions": len(self.outcomes), "successes": successes,
@@ -369,7 +454,7 @@ class MissionDriver:
                 "protocol": plan.protocol, "seed": plan.seed, "in_flight": plan.in_flight,
                 **({"twin": {"k": plan.twin_k, "twins": self.twins, "twin_s": round(self.twin_s, 3)}}
                    if plan.twin_k else {}),
-                **({"resumed": dict(self.resumed)} if self.resume else {})}
+                **({"resumed": dict(self.resumed)} if self.resume else {}), **self._ack_summary()}
 
     def _stored(self) -> tuple[dict[int, Detection], set[int]]:
         """What the store holds of this mission (from history): its detections by

@@ -228,16 +228,29 @@ def test_a_vessel_identity_reads_predictions_and_history_and_nothing_else(deploy
     assert got_by_pred == []
 
 
+def test_the_predictor_may_ask_the_history_of_every_kind_it_rebuilds_from():
+    """Before history answers ended (issue #18) a refused kind (the hold decisions in
+    `alert`) rebuilt as empty, silently; now it stops the predictor: the table must cover it."""
+    from imrisk.consumers.services.predictor_service import REBUILD_KINDS, TWIN_REBUILD_KINDS
+    asked = {k.split("/")[3] for g in ROLES["predictor"] if g.flow == "ingress" and "query" in g.messages
+             for k in g.key_exprs if "/history/" in k}
+    assert {"plan", *REBUILD_KINDS, *TWIN_REBUILD_KINDS} <= asked
+
+
 def test_roles_grant_only_their_own_kinds():
     """The ACL table itself: who may put which event kind (ingress puts)."""
     def puts(role):
         return {k.split("/")[2] for g in ROLES[role] if g.flow == "ingress" and "put" in g.messages
                 for k in g.key_exprs if k.startswith("imrisk/*/")}
     assert puts("perception") == {"detection"}
-    assert puts("mission") == {"detection", "plan"}  # its plan before its detections
-    assert puts("sim") == {"outcome", "trajectory"}
+    assert puts("mission") == {"detection", "plan", "alert"}  # its plan before its detections; `unacknowledged`
+    assert puts("sim") == {"outcome", "trajectory", "twin"}  # the physics twin (issue #14) too
     assert puts("predictor") == {"prediction", "metrics", "alert"}
     assert puts("recorder") == {"deadletter"} and puts("vessel") == set()
+    # acknowledgements (issue #18): only a recorder says what was stored; a publisher reads its own streams' acks
+    ack_puts = {r for r in ROLES if any(g.flow == "ingress" and "put" in g.messages and k.startswith("imrisk/@ack/")
+                                        for g in ROLES[r] for k in g.key_exprs)}
+    assert ack_puts == {"recorder", "routers"}  # routers forward everything between them
     vessel = {(m, g.flow, k) for g in ROLES["vessel"] for m in g.messages for k in g.key_exprs}
     data = {x for x in vessel if x[0] in ("declare_subscriber", "put", "query", "reply") and x[1] != "egress"
             or x[0] in ("put", "reply") and x[1] == "egress"}
@@ -271,7 +284,8 @@ def test_roles_grant_only_their_own_kinds():
 def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
     """`imrisk sim-worker` with the rendered client config: the mission identity hands it a
     task, its Outcome and Trajectory reach the recorder identity — the role table fits the
-    worker's real keys (queryable, liveliness token, outcome/trajectory puts)."""
+    worker's real keys (queryable, liveliness token, outcome/trajectory puts) — and its
+    physics twin reaches the recorder and the predictor identities."""
     from dataclasses import replace
 
     from imrisk.schemas import decode_one, encode
@@ -291,6 +305,17 @@ def test_the_real_sim_worker_command_works_under_the_sim_identity(deployment):
             det = replace(example_events(M)["detection"], object_key="brass_pump_flange_v1",
                           task_key="pick_place_x20cm_rz90", config_key="panda-pybullet-v3")  # what the worker simulates
             payload = encode(det)
+            # the physics twin (issue #14) under the ACL: asked by the mission, run and published by
+            # the worker, stored by the recorder, folded by the predictor
+            with _as(d, "predictor") as pred:
+                twins = []
+                pred.subscribe(f"imrisk/{M}/twin/*", lambda ev, key: twins.append(ev))
+                rs = list(mission.session.get("imrisk/@sim/sim-t1/twin?k=2", payload=payload, timeout=60.0))
+                assert [r.err.payload.to_bytes() for r in rs if r.err] == []
+                (tw,) = [decode_one(r.ok.payload.to_bytes(), expect_kind="twin") for r in rs if r.ok]
+                assert tw.n_sims == 2 and tw.status == "ok" and tw.worker == "sim-t1"
+                assert _wait(lambda: len(twins) == 1 and twins[0].n_success == tw.n_success)
+                assert _wait(lambda: any(k.startswith(f"imrisk/{M}/twin/sim-t1-") for k in seen))
             rs = list(mission.session.get("imrisk/@sim/sim-t1/run", payload=payload, timeout=60.0))
             assert [r.err.payload.to_bytes() for r in rs if r.err] == []
             replies = [r.ok.payload.to_bytes() for r in rs if r.ok]
