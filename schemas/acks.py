@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
-from .errors import SchemaError
+from .errors import SchemaError, json_object
 
 __all__ = ["Ack", "encode_ack", "parse_ack", "AckLedger", "MAX_ACK_RANGES", "MAX_PENDING_RANGES", "UNACKNOWLEDGED"]
 
@@ -62,12 +62,7 @@ def _seq(v, field: str) -> int:
 
 def parse_ack(raw: bytes) -> Ack:
     """An ack payload → `Ack`, or SchemaError(reason="bad_ack") naming the field and value."""
-    try:
-        doc = json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
-        raise SchemaError("not JSON", reason="bad_ack", field="ack", value=bytes(raw[:32])) from None
-    if not isinstance(doc, dict):
-        raise SchemaError("must be a JSON object", reason="bad_ack", field="ack", value=type(doc).__name__)
+    doc = json_object(raw, reason="bad_ack", field="ack")
     last = _seq(doc.get("last"), "last")
     missing = doc.get("missing", [])
     if not isinstance(missing, list) or len(missing) > MAX_ACK_RANGES:

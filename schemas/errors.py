@@ -7,10 +7,11 @@ Every boundary (bus payloads, files, CLI arguments, configs) raises a subclass o
 
 from __future__ import annotations
 
+import json
 import os
 from typing import Any
 
-__all__ = ["ImriskError", "SchemaError", "ConfigError", "StoreError", "BusError"]
+__all__ = ["ImriskError", "SchemaError", "ConfigError", "StoreError", "BusError", "json_object"]
 
 
 def _short(value: Any, limit: int = 80) -> str:
@@ -74,3 +75,15 @@ class BusError(ImriskError):
     """The zenoh bus cannot be opened or used as configured."""
 
     reason = "bus"
+
+
+def json_object(raw: bytes, *, reason: str, field: str) -> dict:
+    """A small JSON control payload (a cache head, an ack) → its object, or SchemaError
+    with `reason` naming `field` and the first bytes (not JSON) or the type (not an object)."""
+    try:
+        doc = json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        raise SchemaError("not JSON", reason=reason, field=field, value=bytes(raw[:32])) from None
+    if not isinstance(doc, dict):
+        raise SchemaError("must be a JSON object", reason=reason, field=field, value=type(doc).__name__)
+    return doc

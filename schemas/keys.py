@@ -197,42 +197,43 @@ def health_key(component: str | None = None) -> str:
     return f"{ROOT}/@health/" + ("*" if component is None else check_id("component", component))
 
 
-def cache_key(event_key_expr: str) -> str:
-    """`imrisk/<m>/<k>/<s>` (or a pattern of it) → the publishers' cache `imrisk/@cache/<m>/<k>/<s>`.
-
-    ``@cache`` is a verbatim chunk: no wildcard of the event space (``imrisk/*/...``)
-    ever matches it, so caches and events never mix.
-    """
+def _beside(root: str, event_key_expr: str) -> str:
+    """`imrisk/<m>/<k>/<s>` (or a pattern of it) → ``<root>/<m>/<k>/<s>``, a verbatim space
+    beside the events (``@cache``, ``@ack``): no wildcard of the event space
+    (``imrisk/*/...``) ever matches it, so the two never mix."""
     parts = str(event_key_expr).split("/")
     if len(parts) != 4 or parts[0] != ROOT:
         raise SchemaError("expected imrisk/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=event_key_expr)
-    return f"{CACHE_ROOT}/{'/'.join(parts[1:])}"
+    return f"{root}/{'/'.join(parts[1:])}"
+
+
+def _event_key_beside(root: str, key: str) -> str:
+    """The event key that ``<root>/<m>/<k>/<s>`` stands for (validated), or SchemaError naming it."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or f"{parts[0]}/{parts[1]}" != root:
+        raise SchemaError(f"expected {root}/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
+    return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
+
+
+def cache_key(event_key_expr: str) -> str:
+    """`imrisk/<m>/<k>/<s>` (or a pattern of it) → the publishers' cache `imrisk/@cache/<m>/<k>/<s>`."""
+    return _beside(CACHE_ROOT, event_key_expr)
 
 
 def event_key_of_cache(key: str) -> str:
     """The event key a cache key stands for (validated)."""
-    parts = str(key).split("/")
-    if len(parts) != 5 or f"{parts[0]}/{parts[1]}" != CACHE_ROOT:
-        raise SchemaError("expected imrisk/@cache/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
-    return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
+    return _event_key_beside(CACHE_ROOT, key)
 
 
 def ack_key(event_key_expr: str) -> str:
     """`imrisk/<m>/<k>/<s>` (or a pattern of it, as for `cache_key`) → where recorders
-    acknowledge that stream: ``imrisk/@ack/<m>/<k>/<s>``. ``@ack`` is verbatim: no event
-    wildcard (``imrisk/*/*/*``) ever matches it."""
-    parts = str(event_key_expr).split("/")
-    if len(parts) != 4 or parts[0] != ROOT:
-        raise SchemaError("expected imrisk/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=event_key_expr)
-    return f"{ACK_ROOT}/{'/'.join(parts[1:])}"
+    acknowledge that stream: ``imrisk/@ack/<m>/<k>/<s>``."""
+    return _beside(ACK_ROOT, event_key_expr)
 
 
 def event_key_of_ack(key: str) -> str:
     """The event key an ack key stands for (validated), or SchemaError naming it."""
-    parts = str(key).split("/")
-    if len(parts) != 5 or f"{parts[0]}/{parts[1]}" != ACK_ROOT:
-        raise SchemaError("expected imrisk/@ack/<mission>/<kind>/<source>", reason="bad_key", field="key_expr", value=key)
-    return str(parse_event_key(f"{ROOT}/{'/'.join(parts[2:])}"))
+    return _event_key_beside(ACK_ROOT, key)
 
 
 def history_token(mission_id: str | None, server: str) -> str:

@@ -89,3 +89,12 @@ def test_a_superseded_put_is_forgotten_and_pending_is_exact():
     for seq in (1, 2, 4, 5):
         led.forget(S, seq)
     assert led.pending() == 0 and led.overdue(100.0, 1.0) == {}
+
+
+@pytest.mark.parametrize("raw, message", [(b"\xff{", "not JSON"), (b"[1, 2]", "must be a JSON object")])
+def test_acks_and_cache_heads_reject_what_is_not_a_json_object_naming_their_field(raw, message):
+    from imrisk.schemas.transport.recovery import _parse_head
+    for parse, reason, field in ((parse_ack, "bad_ack", "ack"), (_parse_head, "bad_head", "head")):
+        with pytest.raises(SchemaError) as e:
+            parse(raw)
+        assert (e.value.reason, e.value.field) == (reason, field) and message in str(e.value)

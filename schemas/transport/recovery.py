@@ -28,14 +28,13 @@ stream as an `Alert` with ``alert_kind`` ``cache_unanswered`` through the intake
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 from typing import Callable
 
 import zenoh
 
-from imrisk.schemas.errors import SchemaError
+from imrisk.schemas.errors import SchemaError, json_object
 from imrisk.schemas.intake import Counters, Intake, _Lru, stream_of_key
 from imrisk.schemas.keys import cache_key, event_key_of_cache, parse_event_key
 
@@ -51,12 +50,7 @@ CACHE_UNANSWERED = "cache_unanswered"
 
 def _parse_head(raw: bytes) -> tuple[int, int]:
     """A cache head ``{"first": a, "last": b}`` with ``1 <= a <= b`` → (a, b), else SchemaError."""
-    try:
-        h = json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
-        raise SchemaError("not JSON", reason="bad_head", field="head", value=bytes(raw[:32])) from None
-    if not isinstance(h, dict):
-        raise SchemaError("must be a JSON object", reason="bad_head", field="head", value=type(h).__name__)
+    h = json_object(raw, reason="bad_head", field="head")
     for name in ("first", "last"):
         v = h.get(name)
         if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_SEQ:
