@@ -21,7 +21,8 @@ PUBLISHER = textwrap.dedent("""
     from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import example_events
     bus = Bus.open(BusConfig(connect=(sys.argv[1],)), component="pub")
-    pubs = {k: bus.publisher("m-test", k, "remote-1") for k in example_events()}
+    # a plan is trusted only from the mission driver's sources (mission[-*], issue #18)
+    pubs = {k: bus.publisher("m-test", k, "mission-1" if k == "plan" else "remote-1") for k in example_events()}
     time.sleep(1.0)  # let the subscription propagate
     for kind, ev in example_events().items():
         pubs[kind].put(ev)
@@ -51,7 +52,7 @@ def test_two_processes_exchange_every_event_type(endpoint):
         kinds = {ev.KIND for ev, _ in got}
         assert kinds == set(example_events())
         for ev, key in got:
-            assert key == f"imrisk/m-test/{ev.KIND}/remote-1"
+            assert key == f"imrisk/m-test/{ev.KIND}/{'mission-1' if ev.KIND == 'plan' else 'remote-1'}"
             want = example_events()[ev.KIND]
             # payload unchanged; the publisher stamped the envelope
             assert ev.__class__ == want.__class__
