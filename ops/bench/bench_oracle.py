@@ -140,7 +140,8 @@ def paired_skill(p: np.ndarray, Y: np.ndarray, c: float, B: int = 2000, seed: in
 def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int, seeds=(0, 1, 2),
                   discard: int = 100) -> list[dict]:
     """Cold and warm prequential runs of the real PredictorCore on streams from the pairs."""
-    from imrisk.ops.cmd_eval import events_of, fold_core
+    from imrisk.ops.bench.common import probabilities
+    from imrisk.ops.cmd_eval import fold_core
     M, R = outcomes.shape
     pq = outcomes.sum(axis=1) * (R - outcomes.sum(axis=1)) / (R * (R - 1))
     bc = figures["constant_brier"]
@@ -164,7 +165,7 @@ def skill_streams(sigma: np.ndarray, outcomes: np.ndarray, figures: dict, n: int
                    "stream_oracle_brier": b_stream}
             lo, hi = figures["oracle_brier_ci95"]
             for name, attr in (("published", "p_success"), ("gnb", "p_success_gnb")):
-                p = np.array([getattr(x, attr) if getattr(x, attr) is not None else 0.5 for x in preds])[discard:]
+                p = probabilities(preds, attr)[discard:]
                 b = float(np.mean((p - y) ** 2))
                 row[f"brier_{name}"] = b
                 row[f"skill_{name}"] = (bc - b) / (bc - b_oracle)

@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from imrisk.ops.bench.common import probabilities
+
 
 def _detections(n: int, seed: int, mission_id: str):
     from imrisk.producers.mission import MissionPlan, plan_detections
@@ -143,11 +145,6 @@ def fold(evs, twin: bool) -> tuple[list, float]:
     return preds, (time.perf_counter() - t0) / max(1, len(evs))
 
 
-def _brier(preds, attr: str, y: np.ndarray) -> float:
-    p = np.array([v if (v := getattr(x, attr)) is not None else 0.5 for x in preds])
-    return float(np.mean((p - y) ** 2))
-
-
 def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> dict:
     rows = sim["rows"]
     evs = events(sim)
@@ -163,13 +160,12 @@ def score(sim: dict, oracle: dict | None, discard: int = 100, B: int = 2000) -> 
               "published_cold": (preds_cold, "p_success"), "gnb": (preds_cold, "p_success_gnb")}
     rng = np.random.default_rng(0)
     idx = rng.integers(0, len(y), (B, len(y)))
-    probs = {name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])[discard:]
-             for name, (ps, a) in series.items()}
-    probs["twin_beta11"] = (k + 1) / (K + 2)  # the plain Beta(1, 1)-smoothed fraction, no learned prior
     kk = np.array([r["n_success"] for r in rows], float)
     KK = np.array([r["n_sims"] for r in rows], float)
-    res["_probs_all"] = {**{name: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps])
-                            for name, (ps, a) in series.items()}, "twin_beta11": (kk + 1) / (KK + 2)}
+    # every interaction's probability per series (the figure's running Brier); scored: 101-N
+    res["_probs_all"] = {**{name: probabilities(ps, a) for name, (ps, a) in series.items()},
+                         "twin_beta11": (kk + 1) / (KK + 2)}  # the plain Beta(1, 1)-smoothed fraction, no learned prior
+    probs = {name: p[discard:] for name, p in res["_probs_all"].items()}
     # stream constant: the base rate of the scored outcomes; stream oracle: from the twins
     bc_stream_b = y[idx].mean(axis=1) * (1 - y[idx].mean(axis=1))
     bo_stream_b = pq[idx].mean(axis=1)
@@ -260,16 +256,8 @@ def summarize(paths: list[str], results: str | None) -> int:
         run = json.loads(Path(path).read_text())
         if run.get("oracle_figures") is None or "constant_brier" not in run["oracle_figures"]:
             raise SystemExit(f"{path}: no oracle figures (run it with --oracle FILE)")
-        sim = run["sim"]
-        evs = events(sim)
-        pt, _ = fold(evs, True)
-        pc, _ = fold(evs, False)
-        get = (lambda ps, a: np.array([v if (v := getattr(x, a)) is not None else 0.5 for x in ps]))
-        k = np.array([r["n_success"] for r in sim["rows"]], float)
-        K = np.array([r["n_sims"] for r in sim["rows"]], float)
-        run["_probs"] = {"published_twin": get(pt, "p_success"), "twin_expert": get(pt, "p_success_twin"),
-                         "published_cold": get(pc, "p_success"), "gnb": get(pc, "p_success_gnb"),
-                         "twin_beta11": (k + 1) / (K + 2)}
+        discard = int(run["skill"]["scored"].split("-")[0]) - 1
+        run["_probs"] = score(run["sim"], run["oracle_figures"], discard)["_probs_all"]  # refolded, not stored
         runs.append(run)
     o = runs[0]["oracle_figures"]
     if any(r["oracle_figures"]["oracle_brier"] != o["oracle_brier"] for r in runs):

@@ -1,4 +1,4 @@
-"""What several benchmarks share: open-loop pacing and percentiles."""
+"""What several benchmarks share: open-loop pacing, percentiles, and a series of published probabilities."""
 
 from __future__ import annotations
 
@@ -29,3 +29,9 @@ def pct(xs, q: float, scale: float = 1e3, ndigits: int | None = 3) -> float | No
         return None
     v = float(np.percentile(np.asarray(xs) * scale, q))
     return round(v, ndigits) if ndigits is not None else v
+
+
+def probabilities(preds, attr: str) -> np.ndarray:
+    """``attr`` (``p_success``, ``p_success_gnb``, …) of each Prediction as an array; 0.5
+    where it is None (an expert that has not answered yet)."""
+    return np.array([v if (v := getattr(x, attr)) is not None else 0.5 for x in preds])
