@@ -187,11 +187,8 @@ class PredictorCore:
             return []
         ms = self._mission(tw.mission_id)
         iid = tw.interaction_id
-        if iid in ms.twins:
-            self.counts["duplicate_twins"] += 1
+        if not self._first(ms.twins, tw, "twins"):
             return []
-        ms.twins[iid] = tw
-        self.counts["twins"] += 1
         if self.protocol == "live":
             det = ms.detections.get(iid)
             return self._release_live(ms, det, replaying) if det is not None else []
@@ -206,17 +203,24 @@ class PredictorCore:
             out += self._learn(ms, iid, replaying)
         return out
 
+    def _first(self, seen: dict, ev: Event, counter: str) -> bool:
+        """Keep the first event per interaction in ``seen`` and count it (``counter``);
+        a repeat is counted ``duplicate_<counter>`` and changes nothing. → kept."""
+        if ev.interaction_id in seen:
+            self.counts["duplicate_" + counter] += 1
+            return False
+        seen[ev.interaction_id] = ev
+        self.counts[counter] += 1
+        return True
+
     def _waits_for_twin(self, ms: MissionState, iid: int) -> bool:
         return self.twin and iid not in ms.twins
 
     def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
         ms = self._mission(det.mission_id)
         iid = det.interaction_id
-        if iid in ms.detections:
-            self.counts["duplicate_detections"] += 1
+        if not self._first(ms.detections, det, "detections"):
             return []
-        ms.detections[iid] = det
-        self.counts["detections"] += 1
         self._model_state(det.model_key).missions.add(det.mission_id)
         out: list[Event] = []
         if self.protocol == "live":
@@ -236,11 +240,8 @@ class PredictorCore:
     def on_outcome(self, oc: Outcome, *, replaying: bool = False) -> list[Event]:
         ms = self._mission(oc.mission_id)
         iid = oc.interaction_id
-        if iid in ms.outcomes:
-            self.counts["duplicate_outcomes"] += 1
+        if not self._first(ms.outcomes, oc, "outcomes"):
             return []
-        ms.outcomes[iid] = oc
-        self.counts["outcomes"] += 1
         if iid not in ms.learned and _given_up(ms, iid) is not None:  # too late: later ones were predicted without it
             self.counts["late_outcomes"] += 1
             return []
