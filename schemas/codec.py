@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from .errors import SchemaError
 from .events import (
-    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, TWIN_EXPERT, TWIN_STATUSES, Event, Pose,
+    EVENT_TYPES, EXPERT_NAMES, JOINTS, POSE_NAMES, SCHEMA_VERSION, SIGMA_NAMES, TOL_EXPERT, TWIN_EXPERT, TWIN_STATUSES, Event, Pose,
 )
 from .vocabulary import FAILURE_MODES
 
@@ -145,12 +145,15 @@ PAYLOAD_V2["outcome"] = (
 PAYLOAD_V2["deadletter"] = PAYLOAD["deadletter"] + (_scalar("payload_bytes", U64, True),
                                                     _scalar("payload_sha256", STR, True))
 
+# the experts whose columns version 2 began with (EXPERT_NAMES lists them first)
+_FIRST_EXPERTS = ("gnb", "gnb_log", "lr", "lr_log", "base")
+assert EXPERT_NAMES[:len(_FIRST_EXPERTS)] == _FIRST_EXPERTS
 # Version 2 (issue #14): the Prediction's experts and their weights; ``p_success`` /
 # ``p_failure`` became the published (aggregated) probability, ``p_success_gnb`` is the
 # paper's GNB (what ``p_success`` was in version 1).
 PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
-    tuple(_scalar(f"p_success_{e}", F64, True, "prob") for e in EXPERT_NAMES)
-    + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in EXPERT_NAMES)
+    tuple(_scalar(f"p_success_{e}", F64, True, "prob") for e in _FIRST_EXPERTS)
+    + tuple(_scalar(f"weight_{e}", F64, True, "prob") for e in _FIRST_EXPERTS)
     + (_scalar("aggregation", STR, True), _scalar("ood_conformal_p", F64, True, "prob")))
 
 
@@ -160,6 +163,10 @@ PAYLOAD_V2["prediction"] = PAYLOAD["prediction"] + (
 # accepted (``OPTIONAL_TAIL``): they read as null, as a missing column does in the store.
 PAYLOAD_V2["prediction"] = PAYLOAD_V2["prediction"] + (
     _scalar(f"p_success_{TWIN_EXPERT}", F64, True, "prob"), _scalar(f"weight_{TWIN_EXPERT}", F64, True, "prob"))
+# Version 2, the grasp-tolerance expert (issue #14): its two columns after the twin's, the
+# last of a Prediction; a Prediction written before them is accepted the same way.
+PAYLOAD_V2["prediction"] = PAYLOAD_V2["prediction"] + (
+    _scalar(f"p_success_{TOL_EXPERT}", F64, True, "prob"), _scalar(f"weight_{TOL_EXPERT}", F64, True, "prob"))
 PAYLOAD_V2["twin"] = (
     _scalar("detection_source", STR, check="id"), _scalar("detection_seq", U64), _scalar("model_key", STR),
     _scalar("status", STR, check="twin_status"), _scalar("n_sims", U32), _scalar("n_success", U32),
@@ -171,7 +178,9 @@ PAYLOAD_V2["twin"] = (
 # prefixes its Outcomes and Trajectories come from.
 PAYLOAD_V2["plan"] = (_scalar("interactions", U64), _scalar("detection_sources", STR, check="id_list"),
                       _scalar("outcome_sources", STR, True, check="id_list"))
-OPTIONAL_TAIL: dict[tuple[str, int], int] = {("prediction", 2): 2, ("plan", 2): 1}
+#: (kind, version) -> how many last columns a payload may lack, each count one era of the
+#: schema: a Prediction from before the tolerance expert lacks 2, from before the twin 4.
+OPTIONAL_TAIL: dict[tuple[str, int], tuple[int, ...]] = {("prediction", 2): (2, 4), ("plan", 2): (1,)}
 
 _BY_VERSION = {1: PAYLOAD, 2: PAYLOAD_V2}
 _PARTS_V: dict[tuple[str, int], tuple[Part, ...]] = {
@@ -426,10 +435,9 @@ def _check_schema(schema: pa.Schema, kind: str, version: int) -> None:
     want = arrow_schema(kind, version)
     if schema.equals(want, check_metadata=False):
         return
-    tail = OPTIONAL_TAIL.get((kind, version), 0)
-    if tail and len(schema) == len(want) - tail and schema.equals(
-            pa.schema(list(want)[:-tail]), check_metadata=False):
-        return  # written before its optional last columns: they read as null
+    for tail in OPTIONAL_TAIL.get((kind, version), ()):
+        if len(schema) == len(want) - tail and schema.equals(pa.schema(list(want)[:-tail]), check_metadata=False):
+            return  # written before its optional last columns: they read as null
     have = {f.name: f for f in schema}
     for f in want:
         g = have.get(f.name)

@@ -39,9 +39,14 @@ only (issue #18)."""
 
 #: The experts behind a Prediction's published probability, in column order
 #: (``p_success_<name>``, ``weight_<name>``); see ``consumers/core/experts.py``.
-EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base")
+#: The first five have had their columns since version 2 began; ``tol`` (the grasp-tolerance
+#: model) was added later, and its two columns come at the very end of a Prediction.
+EXPERT_NAMES: tuple[str, ...] = ("gnb", "gnb_log", "lr", "lr_log", "base", "tol")
+#: The grasp-tolerance expert (``consumers/core/experts.py`` ``ToleranceExpert``).
+TOL_EXPERT = "tol"
 #: The optional physics twin expert (``mission run --twin K``): its columns
-#: ``p_success_twin``, ``weight_twin`` come last in a version-2 Prediction.
+#: ``p_success_twin``, ``weight_twin`` follow the first five experts' in a version-2
+#: Prediction, before ``tol``'s.
 TWIN_EXPERT = "twin"
 #: Twin statuses: ``ok`` (``n_sims`` simulations ran), ``unavailable`` (the simulator does
 #: not know the task or configuration: no probability, the prediction goes ahead without it).
@@ -50,7 +55,7 @@ TWIN_STATUSES: tuple[str, ...] = ("ok", "unavailable")
 JOINTS = 9  # Panda: 7 arm joints + 2 fingers
 
 __all__ = [
-    "SCHEMA_VERSION", "EXPERT_NAMES", "TWIN_EXPERT", "TWIN_STATUSES", "Twin", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
+    "SCHEMA_VERSION", "EXPERT_NAMES", "TOL_EXPERT", "TWIN_EXPERT", "TWIN_STATUSES", "Twin", "SIGMA_NAMES", "POSE_NAMES", "JOINTS", "Pose", "Event",
     "Detection", "Prediction", "Outcome", "Trajectory", "Metrics", "Alert", "DeadLetter", "Gap",
     "Plan", "EVENT_TYPES", "now_ns", "stamp_events",
 ]
@@ -151,7 +156,8 @@ class Prediction(Event):
     ``weight_<e>``: its weight in the aggregate (``aggregation`` names the rule);
     ``ood_conformal_p``: the conformal p-value of the joint OOD score (null until defined).
     ``p_success_twin``/``weight_twin``: the physics twin expert (the predictor runs with
-    ``--twin``), null otherwise.
+    ``--twin``), null otherwise. ``p_success_tol``/``weight_tol``: the grasp-tolerance
+    expert (the last two columns; null in predictions written before it).
     Version-1 events decode with these fields null.
     """
 
@@ -185,6 +191,8 @@ class Prediction(Event):
     ood_conformal_p: float | None = None
     p_success_twin: float | None = None
     weight_twin: float | None = None
+    p_success_tol: float | None = None
+    weight_tol: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -105,7 +105,7 @@ SELECT d.mission_id, d.interaction_id, d.object_key, d.task_key, d.config_key, d
        coalesce(p.p_success_gnb, CASE WHEN p.schema_version = 1 THEN p.p_success END) AS p_success_gnb,
        p.p_success_gnb_log, p.p_success_lr, p.p_success_lr_log, p.p_success_base,
        p.weight_gnb, p.weight_gnb_log, p.weight_lr, p.weight_lr_log, p.weight_base, p.aggregation,
-       p.ood_conformal_p, p.p_success_twin, p.weight_twin,
+       p.ood_conformal_p, p.p_success_twin, p.weight_twin, p.p_success_tol, p.weight_tol,
        p.t_ns AS prediction_t_ns,
        o.success, o.failure_mode, o.fa_distance_m,
        o.true_x_m, o.true_y_m, o.true_z_m, o.true_qx, o.true_qy, o.true_qz, o.true_qw,

@@ -1,6 +1,6 @@
 """Every learner of the experts and the aggregate follows one protocol (river's checks).
 
-Parametrised over every learner (the five experts and the ensemble under each
+Parametrised over every learner (the six experts and the ensemble under each
 aggregation): inputs never mutated, a refused input leaves the state unchanged, the state
 round-trips (through JSON) to identical predictions and identical further learning, and
 a replay of the same outcomes equals the live fold bit for bit.
@@ -17,7 +17,7 @@ from river import naive_bayes
 
 from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble
 from imrisk.consumers.core.experts import (
-    BaseRate, GNBExpert, Learner, LogGNB, LogisticExpert, expert_from_state,
+    BaseRate, GNBExpert, Learner, LogGNB, LogisticExpert, ToleranceExpert, expert_from_state,
 )
 from imrisk.consumers.core.model import FEATURES, ModelInputError
 from imrisk.producers.reallike import reallike_stream
@@ -32,6 +32,7 @@ FACTORIES = {
     "lr": lambda: LogisticExpert(log_sigma=False),
     "lr_log": lambda: LogisticExpert(log_sigma=True),
     "base": lambda: BaseRate(),
+    "tol": lambda: ToleranceExpert(),
     **{f"ensemble-{a}": (lambda a=a: Ensemble(aggregation=a)) for a in AGGREGATIONS},
 }
 

@@ -4,8 +4,9 @@ The speed work on the fold (issue #14: ``imrisk eval`` on 10k rows in < 5 s) mus
 move a single published bit. ``tests/golden_predictions.json`` holds, per stream, the
 SHA-256 of every Prediction field it names (floats as ``float.hex``; the envelope's
 wall-clock ``t_ns`` left out; fields added to the schema later are not held) per block of
-250 interactions, recorded from main at 6c731ed before any
-change. The streams cover what the fast paths touch: correlated log-normal sigma with
+250 interactions, first recorded from main at 6c731ed before the speed work, and
+re-recorded once since, when the grasp-tolerance expert ``tol`` joined the mixture (its
+published numbers changed by design; the paper's ``gnb`` columns did not). The streams cover what the fast paths touch: correlated log-normal sigma with
 exact zeros (the log floor), eq.-8 sigma with a burst of the paper's Dataset 2 (tight,
 biased: both OOD tests and the conformal withheld references), two model keys
 interleaved, the three aggregations, and a warm start (a second mission on the same key).

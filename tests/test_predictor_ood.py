@@ -68,7 +68,7 @@ def test_dataset2_predictions_are_flagged_by_the_precision_test_and_re_observed(
         assert p.ood_score > norm.isf(1e-3)  # the precision p-value on the normal scale
     # the paper's 4.3: the GNB alone calls most of them safe (all six of its Dataset 2
     # entries failed, four were predicted successful); only the flag stops "proceed"
-    assert np.mean([p.p_failure < core.default_policy.proceed_below for p in p2.values()]) > 0.5
+    assert np.mean([1.0 - p.p_success_gnb < core.default_policy.proceed_below for p in p2.values()]) > 0.5
     alerts = {a.interaction_id: a for a in out if isinstance(a, Alert) and a.mission_id == "m-dataset2"}
     assert set(alerts) == set(p2)
     assert all(a.alert_kind == "ood" and "precision test" in a.message and a.value == p2[i].ood_score

@@ -17,6 +17,7 @@ import pytest
 from imrisk.consumers.core.metrics import expected_calibration_error
 from imrisk.ops.cmd_eval import decision_shares, events_of, fold
 from imrisk.producers.reallike import reallike_stream
+from imrisk.schemas.events import EXPERT_NAMES
 
 
 def _run(n, seed, failure_rate):
@@ -79,7 +80,7 @@ def test_decisions_on_the_published_probability_fail_less_often_after_proceed_th
 def test_every_prediction_carries_each_expert_and_weights_that_sum_to_one(stream):
     _, preds = stream
     for p in preds[10:]:
-        w = [p.weight_gnb, p.weight_gnb_log, p.weight_lr, p.weight_lr_log, p.weight_base]
+        w = [getattr(p, f"weight_{e}") for e in EXPERT_NAMES]
         assert all(x is not None for x in w) and abs(sum(w) - 1.0) < 1e-9
         assert p.aggregation == "mixture"
         assert abs(p.p_success + p.p_failure - 1.0) < 1e-12

@@ -95,7 +95,7 @@ def test_twin_expert_state_round_trips_to_identical_predictions():
     for det, tw, oc, _ in stream(40):
         e.learn_xs(list(det.sigma), oc.success, twin=(tw.n_success, tw.n_sims))
     f = Ensemble.from_state(e.to_state())
-    assert f.names == e.names == ("gnb", "gnb_log", "lr", "lr_log", "base", "twin")
+    assert f.names == e.names == ("gnb", "gnb_log", "lr", "lr_log", "base", "tol", "twin")
     assert f.assess_xs(xs, twin=(20, 32)) == e.assess_xs(xs, twin=(20, 32))
 
 
@@ -119,8 +119,9 @@ def test_a_detection_is_held_until_its_twin_and_then_published_from_interaction_
     pr = p[1]
     assert (pr.status, pr.model_version) == ("ok", 0)  # usable before any outcome
     assert pr.p_success_twin == (tw.n_success + 1) / (tw.n_sims + 2) and pr.p_success is not None
-    # the mixture's prior: half its mass on the twin; base, lr, lr_log share the rest at interaction 1
-    assert pr.weight_twin == pytest.approx(5 / 8, abs=1e-12)
+    # the mixture's prior: log weight ln 6 on the twin (half the mass of all seven); at
+    # interaction 1 only base, lr and lr_log are awake beside it, at log weight 0 each
+    assert pr.weight_twin == pytest.approx(6 / 9, abs=1e-12)
     # an unavailable twin (a task the simulator does not know) releases the detection without
     # it: what the learned experts say alone (one outcome learned: one class, no probability)
     un = replace(tw2, status="unavailable", n_sims=0, n_success=0, reason="unknown_config")
@@ -204,23 +205,27 @@ def test_twin_round_trips_and_bad_twins_are_rejected_with_the_field_and_value():
     assert e.value.reason == "unknown_version"  # a version-2 kind
 
 
-def test_a_v2_prediction_written_before_the_twin_columns_still_decodes():
+def _without_last(pred, n):
     import pyarrow as pa
-    pred = example_events()["prediction"]
     full = pa.ipc.open_stream(encode(pred)).read_all()
-    old = full.select(full.column_names[:-2]).replace_schema_metadata(full.schema.metadata)
+    old = full.select(full.column_names[:-n]).replace_schema_metadata(full.schema.metadata)
     sink = pa.BufferOutputStream()
     with pa.ipc.new_stream(sink, old.schema) as w:
         w.write_table(old)
-    back = decode_one(sink.getvalue().to_pybytes())
-    assert back == pred and back.p_success_twin is None
-    partial = full.select(full.column_names[:-1]).replace_schema_metadata(full.schema.metadata)
-    sink = pa.BufferOutputStream()
-    with pa.ipc.new_stream(sink, partial.schema) as w:
-        w.write_table(partial)
-    with pytest.raises(SchemaError) as e:  # only the whole tail may be absent
-        decode_one(sink.getvalue().to_pybytes())
-    assert (e.value.reason, e.value.field) == ("missing_field", "weight_twin")
+    return sink.getvalue().to_pybytes()
+
+
+def test_a_v2_prediction_written_before_the_twin_columns_still_decodes():
+    pred = example_events()["prediction"]
+    # before the tolerance expert (2 columns), and before the twin too (4 columns)
+    for n in (2, 4):
+        back = decode_one(_without_last(pred, n))
+        assert back == pred and back.p_success_tol is None and back.weight_tol is None
+    assert decode_one(_without_last(pred, 4)).p_success_twin is None
+    for n, field in ((1, "weight_tol"), (3, "weight_twin")):  # only a whole era's tail may be absent
+        with pytest.raises(SchemaError) as e:
+            decode_one(_without_last(pred, n))
+        assert (e.value.reason, e.value.field) == ("missing_field", field)
 
 
 @pytest.mark.parametrize("params", ["", "k=0", "k=1025", "k=-3", "k=abc", "n=4"])

@@ -20,7 +20,7 @@ with learning rate 1 under log loss: ``w_k ∝ Π_t p_{k,t}(y_t)``, ``p = Σ_k w
 Log loss is 1-mixable, so for every sequence and every expert k
 (Cesa-Bianchi & Lugosi 2006, Prop. 3.1 / Thm 3.2)::
 
-    Σ_t logloss(p_t, y_t) <= Σ_t logloss(p_{k,t}, y_t) + ln K      (K = 5 experts; 6 with the twin)
+    Σ_t logloss(p_t, y_t) <= Σ_t logloss(p_{k,t}, y_t) + ln K      (K = 6 experts; 7 with the twin)
 
 An expert that cannot answer yet "sleeps": its log weight moves by the mixture's own log
 likelihood (the specialists construction of Freund et al. 1997), which keeps the bound
@@ -48,7 +48,7 @@ from typing import Any, Sequence
 from imrisk.consumers.core.experts import (
     EXPERT_NAMES, BayesLogit, TwinExpert, expert_from_state, kalman_gains, logit, make_experts, probit_predictive,
 )
-from imrisk.schemas.events import TWIN_EXPERT
+from imrisk.schemas.events import TOL_EXPERT, TWIN_EXPERT
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 
 __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
@@ -61,8 +61,11 @@ P_CLIP = 1e-6  # calibrated and published probabilities stay in [P_CLIP, 1 - P_C
 # `lr_log` uncalibrated as well raised the real-like streams' worst ECE from 0.025 to
 # 0.037 (target 0.03; ops/bench/bench_experts.py), so `lr_log` keeps its calibrator.
 # The physics twin (``twin=True``) is not recalibrated either: its empirical-Bayes Beta
-# prior already is its calibration (ops/bench/bench_twin.py).
-_UNCALIBRATED = ("base", "lr", TWIN_EXPERT)
+# prior already is its calibration (ops/bench/bench_twin.py). Nor the grasp-tolerance model
+# ``tol``: uncalibrated it captured 0.859 / 0.931 of the skill (cold / warm, mean of 20
+# oracle streams) against 0.853 / 0.923 with a Platt layer, and on the 20 real-like streams
+# both had the same worst ECE (0.025) and Brier excess over the truth (0.003).
+_UNCALIBRATED = ("base", "lr", TWIN_EXPERT, TOL_EXPERT)
 
 
 def _clip(p: float) -> float:
@@ -142,7 +145,7 @@ class Ensemble:
     :meth:`assess_xs` and :meth:`learn_xs` (``None``: no twin for it, the expert sleeps).
     The mixture's prior puts half its mass on the twin (it answers from the first
     interaction, the others need outcomes): the regret bound becomes ``ln 2`` against the
-    twin and ``ln 10`` against each other expert, instead of ``ln 6`` for all.
+    twin and ``ln 12`` against each other expert, instead of ``ln 7`` for all.
     """
 
     FORMAT = "imrisk.consumers.core.aggregate.Ensemble"

@@ -36,6 +36,13 @@ The experts (names are the Prediction's column suffixes, ``p_success_<name>``):
 ``base``
     The running base rate, Beta(1, 1)-smoothed: ``(successes + 1) / (n + 2)``
     (:class:`BaseRate`), the "ignore sigma" reference every other expert must beat.
+``tol``
+    The grasp-tolerance model (:class:`ToleranceExpert`): the interaction succeeds when
+    every axis's pose error ``e_i ~ N(0, sigma_i^2)`` is within an unknown tolerance
+    ``t_i``, so ``P(success | sigma) = p0 prod_i erf(t_i / (sqrt 2 sigma_i))``; the seven
+    parameters (``p0`` and the tolerances) are learned by the same Kalman step, on the
+    model's logit linearised at the posterior mean. On the simulator it is the model
+    class nearest the sigma-only oracle, and it converges from tens of outcomes.
 ``twin`` (optional: a predictor started with ``--twin``)
     The physics twin (:class:`TwinExpert`): before the task, a simulation worker ran K
     pick-and-places with offsets drawn from N(0, sigma^2) (a ``Twin`` event, k successes);
@@ -69,7 +76,7 @@ from imrisk.schemas.events import EXPERT_NAMES
 __all__ = [
     "LOG_FLOOR", "Z_CLIP", "Learner", "Standardizer", "BayesLogit", "LogisticExpert", "LogGNB", "BaseRate",
     "EXPERT_NAMES", "make_experts", "expert_from_state", "sigmoid", "logit", "probit_predictive", "kalman_gains",
-    "TwinExpert",
+    "TwinExpert", "ToleranceExpert",
 ]
 
 LOG_FLOOR = 1e-6
@@ -576,7 +583,152 @@ class TwinExpert:
         return t
 
 
-_CLASSES = {c.FORMAT: c for c in (LogisticExpert, LogGNB, BaseRate, GNBExpert, TwinExpert)}
+class ToleranceExpert:
+    """The grasp-tolerance model (expert ``tol``): ``P(success | sigma) = p0 prod_i erf(t_i / (sqrt 2 sigma_i))``.
+
+    The model: the pose error on axis i is ``e_i ~ N(0, sigma_i^2)``, independent across
+    axes (what sigma says); the interaction succeeds when every ``|e_i|`` is within an
+    unknown tolerance ``t_i`` (a box of tolerances), and otherwise-unexplained failures
+    happen at a rate ``1 - p0``. Under it this is exactly P(success | sigma):
+    ``P(|e_i| < t_i) = erf(t_i / (sqrt 2 sigma_i))``. An axis the task does not care about
+    learns a large ``t_i`` (its factor goes to 1). Seven parameters, each with a physical
+    meaning; the learned tolerances are :meth:`tolerances`.
+
+    Why: on the simulator's sigma-only data (``bench oracle``, 6000 sigma x 2 outcomes)
+    batch fits scored, in 5-fold cross-validated Brier against the oracle's 0.1807:
+    logistic on sigma 0.1856, on log sigma 0.1959, on sigma + log sigma + sigma^2 0.1854,
+    this model 0.1834. It is the model class closest to the oracle, and its parameters
+    are few and bounded in meaning, so it converges from few outcomes.
+
+    Learning: ``theta = (b, u_1 .. u_6)``, ``p0 = sigmoid(b)``, ``t_i = s_i exp(u_i)`` with
+    ``s_i`` the mean sigma_i of the first ``SCALE_OUTCOMES`` outcomes (floored at
+    ``LOG_FLOOR``); prior ``b ~ N(2, 4)`` (p0 about 0.88, wide), ``u_i ~ N(0, 1)`` (a
+    tolerance within about an e-fold of the typical sigma). The posterior is Gaussian,
+    updated per outcome by the extended Kalman filter of :class:`BayesLogit` on the model's
+    logit ``eta(theta)``, linearised at the posterior mean (``phi = grad eta``), with
+    MacKay's predictive. Until the scale is set the expert sleeps (``None``) and keeps
+    those outcomes; then it learns them in order. An axis with ``sigma_i <= LOG_FLOOR`` is
+    exact (factor 1). Plain floats, no randomness: a replay rebuilds it bit for bit.
+    """
+
+    FORMAT = "imrisk.consumers.core.experts.ToleranceExpert"
+    SCALE_OUTCOMES = 20
+    _Z_MAX = 6.0  # erf(6) == 1.0 in doubles: the factor is 1 and its gradient 0
+    _SQRT2 = math.sqrt(2.0)
+    _C = 2.0 / math.sqrt(math.pi)
+
+    def __init__(self, *, bias_mean: float = 2.0, bias_var: float = 4.0, prior_var: float = 1.0) -> None:
+        self.bias_mean, self.bias_var, self.prior_var = float(bias_mean), float(bias_var), float(prior_var)
+        self.post = BayesLogit(7, prior_mean=[bias_mean] + [0.0] * 6, prior_var=[bias_var] + [prior_var] * 6)
+        self.scale: list[float] | None = None
+        self.pending: list[tuple[list[float], bool]] = []  # outcomes before the scale is set
+        self._last: tuple | None = None
+
+    def _eta(self, xs: Sequence[float]) -> tuple[float, list[float]]:
+        """The model's logit at the posterior mean and its gradient in theta."""
+        m = self.post.m
+        b = m[0]
+        p0 = sigmoid(b)
+        lp = math.log(p0)
+        g = [1.0 - p0]
+        sqrt2, c, zmax, erf, exp, log = self._SQRT2, self._C, self._Z_MAX, math.erf, math.exp, math.log
+        for i in range(6):
+            x = xs[i]
+            if not x > LOG_FLOOR:
+                g.append(0.0)
+                continue
+            z = self.scale[i] * exp(m[1 + i]) / (sqrt2 * x)
+            if z > zmax:
+                g.append(0.0)
+                continue
+            e = erf(z)
+            lp += log(e)
+            g.append(c * exp(-z * z) * z / e)
+        p = exp(lp)
+        q = 1.0 - p
+        if not q > 1e-12:
+            q = 1e-12
+            p = 1.0 - q
+        return log(p / q), [gi / q for gi in g]
+
+    def _moments(self, xs: list[float]) -> tuple[float, float, list[float]]:
+        last = self._last
+        if last is not None and last[0] == xs:
+            return last[1]
+        a, phi = self._eta(xs)
+        u = [sum(map(_mul, row, phi)) for row in self.post.S]
+        v = sum(map(_mul, phi, u))
+        mom = (a, v if v > 0.0 else 0.0, u)
+        self._last = (list(xs), mom)
+        return mom
+
+    def p_one(self, xs: list[float]) -> float | None:
+        if self.scale is None:
+            return None
+        a, v, _ = self._moments(xs)
+        return probit_predictive(a, v)
+
+    def _step(self, xs: list[float], y: bool) -> None:
+        a, v, u = self._moments(xs)
+        self._last = None
+        g, c = kalman_gains(a, v, y)
+        post = self.post
+        post.m = [mi + ui * g for mi, ui in zip(post.m, u)]
+        post.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(post.S, [c * ui for ui in u])]
+        post.n += 1
+
+    def learn_xs(self, xs: list[float], y: bool) -> None:
+        if self.scale is not None:
+            self._step(xs, y)
+            return
+        self.pending.append((list(xs), bool(y)))
+        if len(self.pending) >= self.SCALE_OUTCOMES:
+            n = len(self.pending)
+            self.scale = []
+            for i in range(6):
+                s = 0.0
+                for px, _ in self.pending:
+                    s += px[i]
+                s /= n
+                self.scale.append(s if s > LOG_FLOOR else LOG_FLOOR)
+            pending, self.pending = self.pending, []
+            for px, py in pending:
+                self._step(px, py)
+
+    def tolerances(self) -> list[float] | None:
+        """The learned tolerances ``t_i`` at the posterior mean (sigma's units), or None."""
+        if self.scale is None:
+            return None
+        return [s * math.exp(u) for s, u in zip(self.scale, self.post.m[1:])]
+
+    def learn_one(self, sigma, success) -> None:
+        xs = as_features(sigma)
+        self.learn_xs(xs, _check_label(success))
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        p = self.p_one(as_features(sigma))
+        return None if p is None else {True: p, False: 1.0 - p}
+
+    def to_state(self) -> dict:
+        return {"format": self.FORMAT, "bias_mean": _h(self.bias_mean), "bias_var": _h(self.bias_var),
+                "prior_var": _h(self.prior_var), "post": self.post.to_state(),
+                "scale": None if self.scale is None else [_h(v) for v in self.scale],
+                "pending": [[[_h(v) for v in px], py] for px, py in self.pending]}
+
+    @classmethod
+    def from_state(cls, d: Mapping[str, Any]) -> "ToleranceExpert":
+        _check_state(d, cls.FORMAT)
+        t = cls(bias_mean=_u(d["bias_mean"]), bias_var=_u(d["bias_var"]), prior_var=_u(d["prior_var"]))
+        t.post = BayesLogit.from_state(d["post"])
+        t.scale = None if d["scale"] is None else [_u(v) for v in d["scale"]]
+        t.pending = [([_u(v) for v in px], bool(py)) for px, py in d["pending"]]
+        if t.post.d != 7 or (t.scale is not None and len(t.scale) != 6) or any(len(px) != 6 for px, _ in t.pending):
+            raise ModelInputError("tolerance model needs 7 weights and 6 scales", reason="bad_snapshot", field="scale",
+                                  value=None if t.scale is None else len(t.scale))
+        return t
+
+
+_CLASSES = {c.FORMAT: c for c in (LogisticExpert, LogGNB, BaseRate, GNBExpert, TwinExpert, ToleranceExpert)}
 
 
 def expert_from_state(d: Mapping[str, Any]):
@@ -591,4 +743,4 @@ def expert_from_state(d: Mapping[str, Any]):
 def make_experts(gnb: RiskModel | None = None) -> dict[str, Any]:
     """The default experts, in :data:`EXPERT_NAMES` order (``gnb`` wraps the given model)."""
     return {"gnb": GNBExpert(gnb), "gnb_log": LogGNB(), "lr": LogisticExpert(log_sigma=False),
-            "lr_log": LogisticExpert(log_sigma=True), "base": BaseRate()}
+            "lr_log": LogisticExpert(log_sigma=True), "base": BaseRate(), "tol": ToleranceExpert()}

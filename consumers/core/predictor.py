@@ -396,7 +396,8 @@ class PredictorCore:
             weight_lr=v.weights["lr"] if ok else None, weight_lr_log=v.weights["lr_log"] if ok else None,
             weight_base=v.weights["base"] if ok else None, aggregation=ms.ensemble.aggregation,
             ood_conformal_p=p_conf, p_success_twin=p_twin,
-            weight_twin=v.weights.get(TWIN_EXPERT) if ok and p_twin is not None else None)
+            weight_twin=v.weights.get(TWIN_EXPERT) if ok and p_twin is not None else None,
+            p_success_tol=v.raw["tol"], weight_tol=v.weights["tol"] if ok else None)
         return pred, a, v, xs
 
     def metrics_event(self, model_key: str, mission_id: str, *, final: bool = False) -> Metrics:
