@@ -84,7 +84,7 @@ def test_json_output_has_every_model_and_interval(tmp_path):
                     "--order-column", "when", "--bootstrap", "50", "--json"), tmp_path)
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
-    assert r["rows"] == 400 and set(r["models"]) == {"published", "gnb", "gnb_log", "lr", "lr_log", "base"}
+    assert r["rows"] == 400 and set(r["models"]) == {"published", "gnb", "gnb_log", "lr", "lr_log", "base", "tol"}
     for m in r["models"].values():
         for k in ("accuracy", "auc", "brier", "log_loss", "ece"):
             lo, hi = m[k]["ci95"]

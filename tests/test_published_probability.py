@@ -65,7 +65,7 @@ def test_published_ece_over_3000_is_at_most_003(stream):
 
 def test_decisions_on_the_published_probability_fail_less_often_after_proceed_than_the_raw_gnbs():
     """On a 3000-interaction real-like stream (seed 1, 40 % failures; measured: published
-    1454 proceed of which 11.9 % failed, raw GNB 1910 of which 19.7 % failed). The test
+    1439 proceed of which 11.6 % failed, raw GNB 1910 of which 19.7 % failed). The test
     asserts the fall is significant by a one-sided two-proportion z-test at 1 % (z > 2.33)
     and at least 3 points."""
     s = reallike_stream(3000, 1, correlation=0.5, failure_rate=0.4)
