@@ -18,6 +18,8 @@ from imrisk.ops.keyargs import add_model_key_args
 import sys
 import time
 
+BATCH = 64  # events per payload: 64 Detections are ~36 KB (~0.6 KB a row, 3.8 KB alone)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag", required=True, metavar="FILE.mcap", help="ROS 2 bag (MCAP, profile ros2, cdr messages)")
@@ -38,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", default="ros-ingest", help="source id of the events (default ros-ingest)")
     p.add_argument("--wait-s", type=float, default=5.0,
                    help="with --connect: seconds to wait for a subscriber before publishing (default 5)")
+    p.add_argument("--batch", type=int, default=BATCH,
+                   help=f"with --connect: events per payload (multi-row Arrow payloads, schemas/README.md; "
+                        f"default {BATCH}, 1 = one event per payload)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("no such file", field="--outcomes-csv", value=args.outcomes_csv)
     if args.wait_s < 0:
         raise ConfigError("must be >= 0", field="--wait-s", value=args.wait_s)
+    if not 1 <= args.batch <= 1024:
+        raise ConfigError("must be in 1..1024", field="--batch", value=args.batch)
     check_id("--source", args.source)
     if args.store:
         from imrisk.storage.layout import store_dir
@@ -102,13 +109,18 @@ def _publish(args, detections, outcomes) -> None:
             time.sleep(0.02)
         if not dpub._pub.matching_status.matching:
             print(f"warning: no subscriber for {dpub.key} after {args.wait_s}s; publishing anyway", file=sys.stderr)
-        for d in detections:
-            dpub.put(d)
+        _put_batches(dpub, detections, args.batch)
         if outcomes:
             opub = bus.publisher(args.mission, "outcome", args.source)
             end = time.monotonic() + args.wait_s
             while time.monotonic() < end and not opub._pub.matching_status.matching:
                 time.sleep(0.02)
-            for o in outcomes:
-                opub.put(o)
+            _put_batches(opub, outcomes, args.batch)
         time.sleep(0.2)  # let the last samples leave before the session closes
+
+
+def _put_batches(pub, events, batch: int) -> None:
+    """Publish ``events`` in payloads of up to ``batch`` rows, in order: consecutive seqs,
+    as one event per payload would have had."""
+    for i in range(0, len(events), batch):
+        pub.put(events[i:i + batch])

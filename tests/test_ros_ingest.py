@@ -213,6 +213,33 @@ def test_cli_ingest_publishes_over_zenoh(tmp_path):
     assert [e.sigma for e in got if e.KIND == "detection"][0] == tuple(math.sqrt(v) for v in variances(0))
 
 
+@pytest.mark.parametrize("batch,payloads", [(1, 5), (2, 3), (64, 1)])
+def test_cli_ingest_publishes_multi_row_payloads_with_consecutive_seqs(tmp_path, batch, payloads):
+    from imrisk.schemas import decode
+    bag = write_bag(tmp_path / "run.mcap", 5)
+    ep = loopback_endpoint()
+    got = []  # (rows, seqs) per raw payload
+    with Bus.open(BusConfig(listen=(ep,)), component="test") as bus:
+        sub = bus.session.declare_subscriber(
+            "imrisk/m-live/detection/*", lambda s: got.append([e.seq for e in decode(s.payload.to_bytes())]))
+        rc = _main(["--bag", str(bag), "--topic", "/object_pose", "--mission", "m-live", "--connect", ep,
+                    "--batch", str(batch)])
+        end = time.monotonic() + 5
+        while sum(map(len, got)) < 5 and time.monotonic() < end:
+            time.sleep(0.02)
+        sub.undeclare()
+    assert rc == 0
+    assert len(got) == payloads and [s for p in got for s in p] == [1, 2, 3, 4, 5]
+    assert max(map(len, got)) == min(batch, 5)
+
+
+@pytest.mark.parametrize("batch", ["0", "1025", "x"])
+def test_cli_ingest_refuses_a_bad_batch(tmp_path, batch):
+    bag = write_bag(tmp_path / "run.mcap", 2)
+    assert _main(["--bag", str(bag), "--topic", "/object_pose", "--mission", "m", "--connect", "tcp/127.0.0.1:1",
+                  "--batch", batch]) == 2
+
+
 def test_an_odometry_bag_becomes_detections(tmp_path):
     """nav_msgs/msg/Odometry (an EKF's output): header and pose are read, the twist ignored."""
     path = tmp_path / "ekf.mcap"
