@@ -94,3 +94,13 @@ def test_on_the_simulator_the_published_probability_meets_the_cold_and_warm_bars
     got = {(r["seed"], r["mode"]): r["skill_published"] for r in rows}
     assert all(got[(s, m)] >= BARS[m] for s in (0, 1, 2) for m in ("cold", "warm")), got
     assert all(r["skill_published"] > r["skill_gnb"] for r in rows), got  # and above the paper's GNB
+
+
+def test_the_model_class_bench_finds_the_class_that_made_the_data():
+    from imrisk.ops.bench.bench_model_classes import CLASSES, cv_brier
+    sigma, p, _ = _draw(1000, 3)
+    Y = np.random.default_rng(4).random((1000, 2)) < p[:, None]
+    truth = float(np.mean(p * (1 - p)))
+    got = {name: cv_brier(sigma, Y.astype(float), CLASSES[name]) for name in ("tolerance model (tol)", "logistic on log σ")}
+    assert got["tolerance model (tol)"] < got["logistic on log σ"]
+    assert got["tolerance model (tol)"] - truth < 0.01, (got, truth)

@@ -597,8 +597,9 @@ class ToleranceExpert:
     Why: on the simulator's sigma-only data (``bench oracle``, 6000 sigma x 2 outcomes)
     batch fits scored, in 5-fold cross-validated Brier against the oracle's 0.1807:
     logistic on sigma 0.1856, on log sigma 0.1959, on sigma + log sigma + sigma^2 0.1854,
-    this model 0.1834. It is the model class closest to the oracle, and its parameters
-    are few and bounded in meaning, so it converges from few outcomes.
+    this model 0.1834 (``ops/bench/bench_model_classes.py``; on 2000 fresh held-out sigma:
+    0.1879, 0.1993, 0.1872 and 0.1835). It is the model class closest to the oracle, and
+    its parameters are few and bounded in meaning, so it converges from few outcomes.
 
     Learning: ``theta = (b, u_1 .. u_6)``, ``p0 = sigmoid(b)``, ``t_i = s_i exp(u_i)`` with
     ``s_i`` the mean sigma_i of the first ``SCALE_OUTCOMES`` outcomes (floored at
