@@ -32,7 +32,8 @@ QUAT_TOL = 1e-6
 _ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 __all__ = [
-    "MEDIA_TYPE", "SUPPORTED_VERSIONS", "arrow_schema", "encode", "decode", "decode_one",
+    "MEDIA_TYPE", "SUPPORTED_VERSIONS", "arrow_schema", "encode", "decode", "decode_one", "encode_reference",
+    "decode_reference",
     "to_table", "from_table", "validate_table", "kind_of_schema",
 ]
 
@@ -284,7 +285,20 @@ def to_table(events: Sequence[Event]) -> pa.Table:
 
 def encode(events: Event | Sequence[Event]) -> bytes:
     """Events (one kind) → Arrow IPC stream bytes. Values are validated before sending,
-    so a producer learns of a contract violation at its own boundary."""
+    so a producer learns of a contract violation at its own boundary.
+
+    One event is written by `onerow` (pure Python, the same bytes) when it can; anything
+    it cannot tell goes through `encode_reference`, which gives the verdict."""
+    if isinstance(events, Event):
+        fast = _onerow.encode_one(events)
+        if fast is not None:
+            return fast
+    return encode_reference(events)
+
+
+def encode_reference(events: Event | Sequence[Event]) -> bytes:
+    """`encode` by the reference path: rows → struct array → table, every check by
+    `validate_rows`. The fast paths must agree with it byte for byte and error for error."""
     kind, rows = _rows([events] if isinstance(events, Event) else list(events))
     table = _table(kind, rows)
     validate_rows(rows, kind, table)
@@ -481,7 +495,19 @@ def from_table(table: pa.Table, kind: str) -> list[Event]:
 
 
 def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str | None = None) -> list[Event]:
-    """Arrow IPC stream bytes → the events they hold, or SchemaError (nothing half-decoded)."""
+    """Arrow IPC stream bytes → the events they hold, or SchemaError (nothing half-decoded).
+
+    A clean one-event payload of the current version is read by `onerow` (Arrow still
+    validates the bytes); anything else, and every reject, by `decode_reference`."""
+    fast = _onerow.decode_one_fast(payload, expect_kind)
+    if fast is not None:
+        return [fast]
+    return decode_reference(payload, expect_kind)
+
+
+def decode_reference(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str | None = None) -> list[Event]:
+    """`decode` by the reference path (schema compared, rows column by column, every check
+    by `validate_rows`): the verdict the fast paths must agree with."""
     try:
         return _decode(payload, expect_kind)
     except SchemaError:
@@ -526,7 +552,14 @@ def _decode(payload, expect_kind: str | None) -> list[Event]:
 
 
 def decode_one(payload, expect_kind: str | None = None) -> Event:
-    events = decode(payload, expect_kind)
+    fast = _onerow.decode_one_fast(payload, expect_kind)
+    if fast is not None:
+        return fast
+    events = decode_reference(payload, expect_kind)
     if len(events) != 1:
         raise SchemaError("expected exactly one event", reason="out_of_range", field="rows", value=len(events))
     return events[0]
+
+
+# last: `onerow` reads this module's tables (the one-event paths `encode`/`decode` try first)
+from . import onerow as _onerow  # noqa: E402

@@ -1,0 +1,550 @@
+"""One-event payloads without per-value Arrow calls: the same bytes and verdicts as codec's reference path.
+
+A bus mostly carries payloads of one event, and there the reference path
+(`codec.encode_reference`, `codec.decode_reference`: rows → struct array → table, and
+back column by column) spends its time in one Arrow call per value. This module writes
+and reads the one record batch of such a payload in plain Python (`struct`), for every
+kind whose columns are flat (strings, binary, integers, floats, bools, the 6x6
+covariance; not Trajectory's nested lists):
+
+- **encode** (`encode_one`): the event's values are checked by the contract's rules
+  (`row_ok`, the rules of `codec.validate_rows` written over one row, with a pure-Python
+  covariance check), then the batch message is written from the kind's metadata
+  template (the flatbuffer of a one-row batch has a fixed layout: only the node null
+  counts, buffer offsets/lengths and the body length change) and the body. The bytes
+  are codec's own: the schema message `pyarrow` writes, the batch message, the
+  end-of-stream marker (`tests/test_onerow.py` compares them on random events).
+- **decode** (`decode_one_fast`): a payload whose schema message is byte for byte the
+  contract's (current version) is read by Arrow (`read_record_batch` and
+  ``validate(full=True)``: Arrow stays the judge of the bytes), then its one row's values
+  are taken from the batch message's buffers, checked by `row_ok` and made an event.
+
+Anything unusual returns None and the caller takes the reference path, which gives the
+exact verdict: a value that breaks a rule (the reference path raises its SchemaError),
+a Python type other than the column's exact one (an int in a float column, a numpy
+float), a multi-row or older-version payload, an Arrow layout not the one written here.
+A rule this module does not know sends every event of its kind to the reference path.
+So verdicts, reasons, fields and values are codec's by construction; only the speed
+differs.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+import pyarrow as pa
+
+from . import codec
+from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPORTED_VERSIONS
+from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
+from .vocabulary import FAILURE_MODES
+
+__all__ = ["encode_one", "decode_one_fast", "row_ok", "supports"]
+
+_CONT = b"\xff\xff\xff\xff"
+_EOS = _CONT + b"\x00\x00\x00\x00"
+_Z8 = bytes(8)
+_Z16 = bytes(16)
+_PAD = [bytes(i) for i in range(8)]
+_ONE8 = b"\x01" + bytes(7)
+_ZCOV = bytes(16 + 8 * 36)
+_isfinite = math.isfinite
+_pack = struct.pack
+_unpack_from = struct.unpack_from
+
+# column type codes and their (struct format, width) for the fixed-width ones
+_FIXED = {F64: ("<d", 8), I64: ("<q", 8), U64: ("<Q", 8), U32: ("<I", 4), U16: ("<H", 2)}
+_PYTYPE = {F64: float, I64: int, U64: int, U32: int, U16: int, STR: str, BIN: bytes, BOOL: bool}
+# a column's layout: (kind, struct format, width); kinds: fixed-width, string, binary, bool, covariance
+_FIX, _STR, _BIN, _BOOL, _COVK = range(5)
+
+
+def _code(typ) -> tuple[int, str, int]:
+    if typ in _FIXED:
+        return (_FIX, *_FIXED[typ])
+    return {STR: (_STR, "", 0), BIN: (_BIN, "", 0), BOOL: (_BOOL, "", 1)}.get(typ, (_COVK, "<36d", 8 * 36))
+
+
+_KNOWN_CHECKS = (None, "id", "id_list", "sigma", "nonneg", "prob", "cov", "failure_mode", "twin_status")
+_COV_N = 36
+
+
+class _Plan:
+    """Everything about one kind's one-row batch that does not depend on the values."""
+
+    __slots__ = ("kind", "cols", "types", "pytypes", "checks", "poses", "getters", "parts", "prefix", "meta",
+                 "meta_len", "codes", "nodes_at", "bufs_at", "body_len_at", "n_nodes", "n_bufs", "nodes_fmt", "bufs_fmt",
+                 "schema", "twin")
+
+
+def _parse_meta(meta) -> tuple[int, int, int, int, int, int, int, int] | None:
+    """A RecordBatch message's flatbuffer → (version, rows, nodes_at, n_nodes, bufs_at,
+    n_bufs, body_len, body_len_at), or None if it is not a plain uncompressed one."""
+    size = len(meta)
+    if size < 16:
+        return None
+    root = _unpack_from("<I", meta, 0)[0]
+    if root + 4 > size:
+        return None
+    vt = root - _unpack_from("<i", meta, root)[0]
+    if vt < 0 or vt + 4 > size:
+        return None
+    vsize = _unpack_from("<H", meta, vt)[0]
+    nf = (vsize - 4) // 2
+    if vsize < 4 or vt + vsize > size or nf < 4:
+        return None
+    fo = _unpack_from(f"<{nf}H", meta, vt + 4)
+    if not (fo[0] and fo[1] and fo[2] and fo[3]) or any(fo[4:]):  # version, header type, header, body length; no custom metadata
+        return None
+    version = _unpack_from("<h", meta, root + fo[0])[0]
+    if meta[root + fo[1]] != 3:  # MessageHeader.RecordBatch
+        return None
+    hp = root + fo[2]
+    hdr = hp + _unpack_from("<I", meta, hp)[0]
+    body_len_at = root + fo[3]
+    body_len = _unpack_from("<q", meta, body_len_at)[0]
+    if hdr + 4 > size:
+        return None
+    vt = hdr - _unpack_from("<i", meta, hdr)[0]
+    if vt < 0 or vt + 4 > size:
+        return None
+    vsize = _unpack_from("<H", meta, vt)[0]
+    nf = (vsize - 4) // 2
+    if vsize < 4 or vt + vsize > size or nf < 3:
+        return None
+    fo = _unpack_from(f"<{nf}H", meta, vt + 4)
+    if not (fo[0] and fo[1] and fo[2]) or any(fo[3:]):  # length, nodes, buffers; no compression, no variadic counts
+        return None
+    rows = _unpack_from("<q", meta, hdr + fo[0])[0]
+    out = [version, rows]
+    for f in (fo[1], fo[2]):
+        p = hdr + f
+        v = p + _unpack_from("<I", meta, p)[0]
+        if v + 4 > size:
+            return None
+        n = _unpack_from("<I", meta, v)[0]
+        if v + 4 + 16 * n > size:
+            return None
+        out += [v + 4, n]
+    return (*out, body_len, body_len_at)
+
+
+def _zero(typ):
+    return {F64: 0.0, I64: 0, U64: 0, U32: 0, U16: 0, STR: "", BIN: b"", BOOL: False}.get(typ, [0.0] * _COV_N)
+
+
+def _build(kind: str) -> _Plan | None:
+    parts = codec._PARTS[kind]
+    cols = [c for p in parts for c in p.cols]
+    if any(c.type not in _PYTYPE and c.type != COV for c in cols) or any(c.check not in _KNOWN_CHECKS for c in cols):
+        return None  # nested lists, or a rule this module does not know: the reference path
+    schema = codec.arrow_schema(kind)
+    pl = _Plan()
+    pl.schema = schema
+    pl.kind, pl.cols, pl.parts = kind, tuple(c.name for c in cols), parts
+    pl.types = tuple(c.type for c in cols)
+    pl.codes = tuple(_code(c.type) for c in cols)
+    pl.pytypes = tuple(_PYTYPE.get(c.type) for c in cols)
+    idx = {c.name: i for i, c in enumerate(cols)}
+    pl.checks = tuple((i, c.name, c.nullable, c.check, c.type == F64) for i, c in enumerate(cols))
+    pl.poses = tuple((p.attr, tuple(idx[c.name] for c in p.cols)) for p in parts if p.shape == "pose")
+    pl.twin = (idx["n_sims"], idx["n_success"], idx["status"]) if kind == "twin" else None
+    pl.getters = tuple((p.attr, p.shape) for p in parts)
+    sink = pa.BufferOutputStream()
+    pa.ipc.new_stream(sink, schema).close()
+    pl.prefix = sink.getvalue().to_pybytes()[:-8]
+    # the metadata template: a one-row batch as pyarrow writes it
+    arrays = [pa.array([_zero(c.type)], c.type) for c in cols]
+    ser = pa.RecordBatch.from_arrays(arrays, schema=schema).serialize().to_pybytes()
+    meta_len = _unpack_from("<i", ser, 4)[0]
+    meta = ser[8:8 + meta_len]
+    parsed = _parse_meta(meta)
+    if parsed is None or parsed[1] != 1:
+        return None
+    _, _, pl.nodes_at, pl.n_nodes, pl.bufs_at, pl.n_bufs, _, pl.body_len_at = parsed
+    pl.meta, pl.meta_len = meta, meta_len
+    pl.nodes_fmt, pl.bufs_fmt = f"<{2 * pl.n_nodes}q", f"<{2 * pl.n_bufs}q"
+    # the writer below must reproduce pyarrow's bytes exactly, or this kind keeps the reference path
+    if _batch_message(pl, [_zero(t) for t in pl.types]) != ser:
+        return None
+    return pl
+
+
+_PLANS: dict[str, _Plan | None] = {}
+_BY_PREFIX: dict[bytes, _Plan] = {}
+_PREFIX_LENS: frozenset[int] = frozenset()
+
+
+def _plan(kind: str) -> _Plan | None:
+    try:
+        return _PLANS[kind]
+    except KeyError:
+        pass
+    pl = _PLANS[kind] = _build(kind)  # a whole plan or None, assigned at once (threads may build it twice)
+    return pl
+
+
+def _init() -> None:
+    global _PREFIX_LENS
+    for kind in codec._PARTS:
+        pl = _plan(kind)
+        if pl is not None:
+            _BY_PREFIX[pl.prefix] = pl
+    _PREFIX_LENS = frozenset(len(p) for p in _BY_PREFIX)
+
+
+def supports(kind: str) -> bool:
+    """Whether one-event payloads of `kind` take this module's path (else codec's reference path)."""
+    return _plan(kind) is not None
+
+
+# ----------------------------------------------------------------------------- rules
+
+def _cov_ok(v) -> bool:
+    """`codec.check_covariance`'s rules on 36 Python floats (finite, diagonal >= 0,
+    symmetric within 1e-9 * max(1, max |c|)); False = let codec decide."""
+    for x in v:
+        if not _isfinite(x):
+            return False
+    if v[0] < 0 or v[7] < 0 or v[14] < 0 or v[21] < 0 or v[28] < 0 or v[35] < 0:
+        return False
+    m = 1.0
+    for x in v:
+        a = abs(x)
+        if a > m:
+            m = a
+    tol = 1e-9 * m
+    for i in range(5):
+        for j in range(i + 1, 6):
+            if abs(v[6 * i + j] - v[6 * j + i]) > tol:
+                return False
+    return True
+
+
+def row_ok(pl: _Plan, vals: list) -> bool:
+    """True if one row (values in column order) passes every value rule of the contract
+    (`codec.validate_rows`); False if any rule might refuse it (codec then says which)."""
+    match = codec._ID.match
+    for i, name, nullable, check, is_float in pl.checks:
+        v = vals[i]
+        if v is None:
+            if not nullable:
+                return False
+            continue
+        if is_float:
+            if not _isfinite(v):
+                return False
+            if check is None:
+                continue
+            if check == "prob":
+                if not 0.0 <= v <= 1.0:
+                    return False
+            elif v < 0:  # sigma, nonneg
+                return False
+        elif check is None:
+            continue
+        elif check == "id":
+            if not match(v):
+                return False
+        elif check == "cov":
+            if len(v) != _COV_N or not _cov_ok(v):
+                return False
+        elif check == "failure_mode":
+            if v not in FAILURE_MODES:
+                return False
+        elif check == "twin_status":
+            if v not in TWIN_STATUSES:
+                return False
+        elif check == "id_list":
+            if v and (v.count(",") >= 64 or not all(match(x) for x in v.split(","))):
+                return False
+        else:
+            return False
+    if vals[5] not in SUPPORTED_VERSIONS:  # schema_version (the envelope's sixth column)
+        return False
+    for _, ix in pl.poses:
+        p = [vals[i] for i in ix]
+        if p[0] is None and all(x is None for x in p):
+            continue
+        if any(x is None for x in p):
+            return False
+        q = p[3:]
+        norm = math.sqrt(sum(x * x for x in q))  # codec's expression, for the same rounding
+        if abs(norm - 1.0) > QUAT_TOL:
+            return False
+    if pl.twin is not None:
+        n, k, status = (vals[i] for i in pl.twin)
+        if k > n or (status == "ok") != (n > 0):
+            return False
+    return True
+
+
+# ----------------------------------------------------------------------------- encode
+
+def _values(pl: _Plan, ev: Event) -> list | None:
+    """The event's values in column order, or None if one is not of its column's exact
+    Python type (the reference path converts or refuses it)."""
+    vals: list[Any] = []
+    add, extend = vals.append, vals.extend
+    for attr, shape in pl.getters:
+        v = getattr(ev, attr)
+        if shape == "scalar":
+            add(v)
+        elif shape == "pose":
+            if v is None:
+                extend((None,) * 7)
+            elif type(v) is Pose:
+                extend((v.x_m, v.y_m, v.z_m, v.qx, v.qy, v.qz, v.qw))
+            else:
+                return None
+        elif shape == "sigma":
+            if type(v) is not tuple or len(v) != 6:
+                return None
+            extend(v)
+        else:  # the covariance
+            if v is not None:
+                if type(v) is not tuple or len(v) != _COV_N:
+                    return None
+                if any(type(x) is not float for x in v):
+                    v = tuple(_as_float(x) for x in v)
+                    if None in v:
+                        return None
+            add(v)
+    for k, (v, t) in enumerate(zip(vals, pl.pytypes)):
+        if v is not None and t is not None and type(v) is not t:
+            if t is not float:
+                return None
+            v = vals[k] = _as_float(v)
+            if v is None:
+                return None
+    return vals
+
+
+def _as_float(x) -> float | None:
+    """An int Arrow converts to a double exactly (|x| <= 2**53) as that double, a float as
+    itself; anything else None (the reference path converts or refuses it)."""
+    if type(x) is float:
+        return x
+    if type(x) is int and -2**53 <= x <= 2**53:
+        return float(x)
+    return None
+
+
+def _batch_message(pl: _Plan, vals: list) -> bytes:
+    """The IPC message of a one-row record batch of `vals` (raises struct.error or
+    UnicodeEncodeError where Arrow would refuse a value)."""
+    body: list[bytes] = []
+    add = body.append
+    nodes: list[int] = []
+    bufs: list[int] = []
+    pos = 0
+    for v, (code, fmt, width) in zip(vals, pl.codes):
+        if code == _FIX:
+            if v is None:
+                nodes += (1, 1)
+                bufs += (pos, 1, pos + 8, width)
+                add(_Z16)
+                pos += 16
+            else:
+                nodes += (1, 0)
+                bufs += (pos, 0, pos, width)
+                add(_pack(fmt, v) + _PAD[-width % 8])
+                pos += 8
+        elif code == _STR or code == _BIN:
+            if v is None:
+                nodes += (1, 1)
+                bufs += (pos, 1, pos + 8, 8, pos + 16, 0)
+                add(_Z16)
+                pos += 16
+            else:
+                b = v.encode("utf-8") if code == _STR else v
+                n = len(b)
+                nodes += (1, 0)
+                bufs += (pos, 0, pos, 8, pos + 8, n)
+                pad = -n % 8
+                add(_pack("<ii", 0, n) + b + _PAD[pad])
+                pos += 8 + n + pad
+        elif code == _BOOL:
+            if v is None:
+                nodes += (1, 1)
+                bufs += (pos, 1, pos + 8, 1)
+                add(_Z16)
+                pos += 16
+            else:
+                nodes += (1, 0)
+                bufs += (pos, 0, pos, 1)
+                add(_ONE8 if v else _Z8)
+                pos += 8
+        else:  # the covariance: fixed_size_list<double, 36>
+            if v is None:
+                nodes += (1, 1, _COV_N, _COV_N)
+                bufs += (pos, 1, pos + 8, 5, pos + 16, width)
+                add(_ZCOV)
+                pos += 16 + width
+            else:
+                nodes += (1, 0, _COV_N, 0)
+                bufs += (pos, 0, pos, 0, pos, width)
+                add(_pack(fmt, *v))
+                pos += width
+    meta = bytearray(pl.meta)
+    struct.pack_into(pl.nodes_fmt, meta, pl.nodes_at, *nodes)
+    struct.pack_into(pl.bufs_fmt, meta, pl.bufs_at, *bufs)
+    struct.pack_into("<q", meta, pl.body_len_at, pos)
+    return b"".join((_CONT, _pack("<i", pl.meta_len), meta, *body))
+
+
+def encode_one(ev: Event) -> bytes | None:
+    """One event → codec's payload bytes, or None (the reference path decides: a value
+    that breaks a rule, a type it must convert, a kind this module does not write)."""
+    pl = _PLANS.get(ev.KIND) or _plan(ev.KIND)
+    if pl is None:
+        return None
+    vals = _values(pl, ev)
+    if vals is None or not row_ok(pl, vals):
+        return None
+    try:
+        return b"".join((pl.prefix, _batch_message(pl, vals), _EOS))
+    except (struct.error, UnicodeEncodeError, OverflowError):
+        return None
+
+
+# ----------------------------------------------------------------------------- decode
+
+def _read_values(pl: _Plan, meta, body) -> list | None:
+    """The one row's values from a batch message that Arrow already validated, or None."""
+    parsed = _parse_meta(meta)
+    if parsed is None:
+        return None
+    _, rows, nodes_at, n_nodes, bufs_at, n_bufs, body_len, _ = parsed
+    if rows != 1 or n_nodes != pl.n_nodes or n_bufs != pl.n_bufs or body_len > len(body):
+        return None
+    nodes = _unpack_from(pl.nodes_fmt, meta, nodes_at)
+    bufs = _unpack_from(pl.bufs_fmt, meta, bufs_at)
+    for k in range(0, len(bufs), 2):
+        if bufs[k] < 0 or bufs[k + 1] < 0 or bufs[k] + bufs[k + 1] > body_len:
+            return None
+    vals: list[Any] = []
+    add = vals.append
+    ni = bi = 0
+    for code, fmt, width in pl.codes:
+        length, nulls = nodes[ni], nodes[ni + 1]
+        if length != 1 or nulls > 1:
+            return None
+        if nulls:  # the one value is null: its validity bit must say so
+            if bufs[bi + 1] < 1 or body[bufs[bi]] & 1:
+                return None
+        if code == _FIX:
+            off, n = bufs[bi + 2], bufs[bi + 3]
+            ni += 2
+            bi += 4
+            if nulls:
+                add(None)
+            elif n < width:
+                return None
+            else:
+                add(_unpack_from(fmt, body, off)[0])
+        elif code == _STR or code == _BIN:
+            ooff, on, doff, dn = bufs[bi + 2:bi + 6]
+            ni += 2
+            bi += 6
+            if nulls:
+                add(None)
+                continue
+            if on < 8:
+                return None
+            a, b = _unpack_from("<ii", body, ooff)
+            if not 0 <= a <= b <= dn:
+                return None
+            raw = body[doff + a:doff + b]
+            if code == _STR:
+                try:
+                    add(raw.decode("utf-8"))
+                except UnicodeDecodeError:
+                    return None
+            else:
+                add(raw)
+        elif code == _BOOL:
+            off, n = bufs[bi + 2], bufs[bi + 3]
+            ni += 2
+            bi += 4
+            if nulls:
+                add(None)
+            elif n < 1:
+                return None
+            else:
+                add(bool(body[off] & 1))
+        else:  # the covariance
+            clen, cnulls = nodes[ni + 2], nodes[ni + 3]
+            off, n = bufs[bi + 4], bufs[bi + 5]
+            ni += 4
+            bi += 6
+            if clen != _COV_N:
+                return None
+            if nulls:
+                add(None)
+            elif cnulls or n < width:
+                return None
+            else:
+                add(_unpack_from(fmt, body, off))
+    return vals
+
+
+def _event(pl: _Plan, vals: list) -> Event:
+    """Values in column order → the event (as `codec._event` builds it from a row)."""
+    kw: dict[str, Any] = {}
+    i = 0
+    for attr, shape in pl.getters:
+        if shape == "scalar":
+            kw[attr] = vals[i]
+            i += 1
+        elif shape == "pose":
+            kw[attr] = None if vals[i] is None else Pose(*vals[i:i + 7])
+            i += 7
+        elif shape == "sigma":
+            kw[attr] = tuple(vals[i:i + 6])
+            i += 6
+        else:
+            kw[attr] = vals[i]  # the covariance: a tuple of 36 floats, or None
+            i += 1
+    return EVENT_TYPES[pl.kind](**kw)
+
+
+def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
+    """A one-event payload of the current version → its event, or None (the reference
+    path decides: anything but a clean one-row batch after the contract's exact schema
+    message, a value that breaks a rule, a kind other than `expect_kind`)."""
+    if type(payload) is not bytes:
+        if not isinstance(payload, (bytearray, memoryview)):
+            return None
+        payload = bytes(payload)
+    if len(payload) < 16 or payload[:4] != _CONT:
+        return None
+    n = 8 + int.from_bytes(payload[4:8], "little")
+    if n not in _PREFIX_LENS:
+        return None
+    pl = _BY_PREFIX.get(payload[:n])
+    if pl is None or (expect_kind is not None and pl.kind != expect_kind):
+        return None
+    size = len(payload)
+    try:  # Arrow judges the bytes: one record batch, fully valid, then the end (or the end-of-stream marker)
+        reader = pa.BufferReader(payload)
+        reader.seek(n)
+        msg = pa.ipc.read_message(reader)
+        if msg.type != "record batch":
+            return None
+        batch = pa.ipc.read_record_batch(msg, pl.schema)
+        batch.validate(full=True)
+        at = reader.tell()
+    except Exception:
+        return None
+    if batch.num_rows != 1 or not (at == size or (at == size - 8 and payload[at:] == _EOS)):
+        return None
+    vals = _read_values(pl, msg.metadata.to_pybytes(), msg.body.to_pybytes())
+    if vals is None or not row_ok(pl, vals):
+        return None
+    return _event(pl, vals)
+
+
+_init()

@@ -1,0 +1,236 @@
+"""The one-event fast paths (`onerow`) agree with codec's reference path, both ways:
+`encode` writes `encode_reference`'s bytes or raises its error (reason, field, value,
+message), and `decode` returns `decode_reference`'s events or raises its error — on the
+example events, the fuzz families of tests/test_schemas_fuzz.py, bit flips of random
+payloads and random events of every kind, valid and not."""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from imrisk.schemas import SchemaError, codec, onerow
+from imrisk.schemas.codec import decode, decode_one, decode_reference, encode, encode_reference
+from imrisk.schemas.events import TWIN_STATUSES, Pose
+from imrisk.schemas.testing import example_events
+from imrisk.schemas.vocabulary import FAILURE_MODES
+
+from fuzz_support import FAMILIES, flipped, mutate
+
+FLAT_KINDS = [k for k in example_events() if k != "trajectory"]
+ID_CHARS = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-"
+
+
+def _outcome(fn, *args):
+    """What a call gives: ("ok", value) or ("err", the error's type, reason, field, value, message)."""
+    try:
+        return ("ok", fn(*args))
+    except SchemaError as err:
+        return ("err", "SchemaError", err.reason, err.field, repr(err.value), str(err))
+    except Exception as exc:  # the reference path's own failure, if any, must be the same too
+        return ("err", type(exc).__name__, str(exc))
+
+
+# ----------------------------------------------------------------------------- random events
+
+def _id(rng: random.Random, bad: bool) -> str:
+    if bad and rng.random() < 0.1:
+        return rng.choice(["", "a b", "x/y", "é", "a" * 65, "pump\n", "ok,ok"])
+    return "".join(rng.choice(ID_CHARS) for _ in range(rng.choice([1, 3, 9, 20, 64])))
+
+
+def _text(rng: random.Random, bad: bool) -> str:
+    if bad and rng.random() < 0.03:
+        return "bad \ud800 surrogate"
+    return rng.choice(["", "a", "sampled", "p_failure 0.30 < 0.40", "ünïcødé ✓ 漢字", "x" * rng.randrange(0, 300)])
+
+
+def _float(rng: random.Random, check: str | None, bad: bool):
+    r = rng.random()
+    if bad and r < 0.04:
+        return rng.choice([math.nan, math.inf, -math.inf])
+    if bad and r < 0.08:
+        return -rng.random() - 1e-300 if check in ("sigma", "nonneg") else (1.0 + 1e-12 if check == "prob" else -5.0)
+    if bad and r < 0.11:
+        return rng.choice([0, 1, np.float64(0.5), True, 2**60])  # types Arrow converts (or refuses)
+    if check == "prob":
+        return rng.choice([0.0, 1.0, rng.random()])
+    if check in ("sigma", "nonneg"):
+        return rng.choice([0.0, -0.0, rng.random() * 10 ** rng.randrange(-6, 6)])
+    return rng.uniform(-1e6, 1e6)
+
+
+def _int(rng: random.Random, lo: int, hi: int, bad: bool):
+    if bad and rng.random() < 0.04:
+        return rng.choice([lo - 1, hi + 1, 1.5, None])
+    return rng.choice([lo, hi, rng.randrange(lo, hi + 1)])
+
+
+def _pose(rng: random.Random, nullable: bool, bad: bool):
+    if nullable and rng.random() < 0.3:
+        return None
+    q = np.array([rng.gauss(0, 1) for _ in range(4)])
+    q = q / np.linalg.norm(q)
+    vals = [rng.uniform(-2, 2) for _ in range(3)] + [float(x) for x in q]
+    if bad and rng.random() < 0.08:
+        vals[6] += rng.choice([1e-3, 1e-7, 2e-6, math.nan])  # inside or outside QUAT_TOL
+    if rng.random() < 0.05:
+        return Pose(0.8, 0.05, 0.02, 0, 1, 0, 0)  # ints in a float column (as in example_events)
+    return Pose(*vals)
+
+
+def _cov(rng: random.Random, bad: bool):
+    r = rng.random()
+    if r < 0.3:
+        return None
+    scale = 10 ** rng.randrange(-8, 4)
+    a = np.array([[rng.gauss(0, 1) for _ in range(6)] for _ in range(6)]) * scale
+    c = a @ a.T
+    vals = [float(x) for x in c.ravel()]
+    if bad and r < 0.45:
+        i, j = rng.sample(range(6), 2)
+        tol = 1e-9 * max(1.0, max(abs(x) for x in vals))
+        vals[6 * i + j] += tol * rng.choice([0.5, 1.0, 1.5, 3.0])  # either side of the symmetry tolerance
+    elif bad and r < 0.5:
+        vals[rng.choice([0, 7, 14, 21, 28, 35])] = -1.0
+    elif bad and r < 0.55:
+        vals[rng.randrange(36)] = rng.choice([math.nan, math.inf])
+    elif bad and r < 0.58:
+        return rng.choice([tuple(vals[:35]), vals, np.array(vals)])
+    return tuple(vals)
+
+
+_INT_RANGE = {codec.U64: (0, 2**64 - 1), codec.I64: (-2**63, 2**63 - 1), codec.U32: (0, 2**32 - 1),
+              codec.U16: (0, 2**16 - 1)}
+
+
+def random_event(rng: random.Random, kind: str, bad: bool = False):
+    """A random event of `kind` built from its columns; with ``bad``, sometimes out of contract."""
+    ev = example_events()[kind]
+    kw = {}
+    for p in codec._PARTS[kind]:
+        c = p.cols[0]
+        if p.shape == "pose":
+            kw[p.attr] = _pose(rng, c.nullable, bad)
+        elif p.shape == "sigma":
+            s = tuple(_float(rng, "sigma", bad) for _ in range(6))
+            kw[p.attr] = list(s) if bad and rng.random() < 0.03 else s
+        elif p.attr == "covariance":
+            kw[p.attr] = _cov(rng, bad)
+        elif c.nullable and rng.random() < 0.3:
+            kw[p.attr] = None
+        elif p.attr == "schema_version":
+            kw[p.attr] = rng.choice([2] * 8 + [1, 0, 3]) if bad else 2
+        elif c.check == "id":
+            kw[p.attr] = _id(rng, bad)
+        elif c.check == "id_list":
+            kw[p.attr] = ",".join(_id(rng, bad) for _ in range(rng.choice([0, 1, 3, 64 if bad else 2])))
+        elif c.check == "failure_mode":
+            kw[p.attr] = rng.choice(FAILURE_MODES + (("exploded",) if bad else ()))
+        elif c.check == "twin_status":
+            kw[p.attr] = rng.choice(TWIN_STATUSES)
+        elif c.type == codec.F64:
+            kw[p.attr] = _float(rng, c.check, bad)
+        elif c.type in _INT_RANGE:
+            kw[p.attr] = _int(rng, *_INT_RANGE[c.type], bad)
+        elif c.type == codec.BOOL:
+            kw[p.attr] = rng.random() < 0.5 if not (bad and rng.random() < 0.05) else 1
+        elif c.type == codec.BIN:
+            kw[p.attr] = rng.randbytes(rng.choice([0, 1, 7, 256]))
+        else:
+            kw[p.attr] = _text(rng, bad)
+    if kind == "twin" and not bad:  # a twin is ok with 1 <= n_success... n_sims, unavailable with none
+        n = rng.randrange(0, 64)
+        kw.update(n_sims=n, n_success=rng.randrange(0, n + 1), status="ok" if n else "unavailable")
+    return replace(ev, **kw)
+
+
+# ----------------------------------------------------------------------------- the tests
+
+def test_every_flat_kind_has_a_fast_path_and_trajectory_keeps_the_reference():
+    assert all(onerow.supports(k) for k in FLAT_KINDS)
+    assert not onerow.supports("trajectory")
+
+
+@pytest.mark.parametrize("kind", list(example_events()))
+def test_example_events_encode_to_the_reference_bytes_and_decode_equal(kind):
+    ev = example_events()[kind]
+    p = encode_reference(ev)
+    assert encode(ev) == p
+    assert decode(p) == decode_reference(p) == [ev]
+    assert decode_one(p) == ev
+
+
+def test_random_valid_events_of_every_kind_take_the_fast_path_and_agree_both_ways():
+    rng = random.Random(20261222)
+    fast_enc = fast_dec = n = 0
+    for _ in range(300):
+        for kind in FLAT_KINDS:
+            ev = random_event(rng, kind)
+            want = _outcome(encode_reference, ev)
+            assert _outcome(encode, ev) == want, kind
+            assert want[0] == "ok", (kind, want)
+            n += 1
+            fast_enc += onerow.encode_one(ev) is not None
+            p = want[1]
+            assert _outcome(decode_reference, p, kind) == ("ok", [ev]), kind
+            assert _outcome(decode, p, kind) == ("ok", [ev]), kind
+            fast_dec += onerow.decode_one_fast(p, kind) is not None
+    assert fast_enc > 0.9 * n and fast_dec > 0.9 * n  # the fast paths did answer
+
+
+def test_random_events_out_of_contract_get_the_reference_error_or_bytes():
+    rng = random.Random(17)
+    errors = oks = 0
+    reasons = set()
+    for _ in range(600):
+        for kind in FLAT_KINDS:
+            ev = random_event(rng, kind, bad=True)
+            want = _outcome(encode_reference, ev)
+            assert _outcome(encode, ev) == want, (kind, ev)
+            if want[0] == "err":
+                errors += 1
+                reasons.add(want[2])
+            else:
+                oks += 1
+                assert _outcome(decode, want[1]) == _outcome(decode_reference, want[1])
+    assert errors > 500 and oks > 500
+    assert {"non_finite", "negative_sigma", "out_of_range", "bad_key", "non_unit_quaternion", "not_symmetric",
+            "wrong_type", "unknown_version", "null"} <= reasons
+
+
+def test_fuzz_families_and_flips_decode_to_the_reference_verdict():
+    rng = random.Random(20261213)
+    n_err = n_ok = 0
+    kinds = list(example_events())
+    for kind, ev in example_events().items():
+        goods = [encode(ev)] + [encode(random_event(rng, kind)) for _ in range(20)] if kind != "trajectory" else [encode(ev)]
+        for _ in range(120):
+            good = rng.choice(goods)
+            for family in (*FAMILIES, "flip_random"):
+                p = flipped(rng, good) if family == "flip_random" else mutate(rng, family, kind, good)
+                expect = kind if rng.random() < 0.9 else rng.choice(kinds)  # sometimes misrouted
+                for k in (expect, None):
+                    want = _outcome(decode_reference, p, k)
+                    assert _outcome(decode, p, k) == want, (kind, family)
+                    one = _outcome(decode_one, p, k)
+                    assert one == (("ok", want[1][0]) if want[0] == "ok" and len(want[1]) == 1 else one) if want[0] == "ok" \
+                        else one == want
+                    n_err += want[0] == "err"
+                    n_ok += want[0] == "ok"
+    assert n_err > 5000 and n_ok > 100
+
+
+def test_the_covariance_rule_is_codecs_to_the_last_bit_of_the_tolerance():
+    d = example_events()["detection"]
+    base = [float(i == j) * 2.0 for i in range(6) for j in range(6)]
+    tol = 1e-9 * 2.0
+    for delta in (0.0, tol / 2, tol, math.nextafter(tol, 1.0), 2 * tol, -tol, -math.nextafter(tol, 1.0)):
+        cov = list(base)
+        cov[1] += delta
+        ev = replace(d, covariance=tuple(cov))
+        assert _outcome(encode, ev) == _outcome(encode_reference, ev), delta
