@@ -34,7 +34,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from . import codec
+from . import codec, onerow
 from .codec import QUAT_TOL, SUPPORTED_VERSIONS, arrow_schema, decode
 from .errors import SchemaError
 from .events import SCHEMA_VERSION, Event
@@ -398,10 +398,15 @@ def encode(events) -> bytes:
     """Events (one kind) → the same bytes `codec.encode` writes, or the same SchemaError.
 
     The schema message is written once per kind (cached bytes) and each payload is that
-    plus ``RecordBatch.serialize()`` plus the end-of-stream marker. Values are checked by
+    plus ``RecordBatch.serialize()`` plus the end-of-stream marker (one event: `onerow`'s
+    writer, the same bytes). Values are checked by
     codec's row rules below `ROW_CHECK_BELOW` rows, by `flag_rows` above (a flagged
     payload goes to `codec.encode`, which raises the exact error)."""
     evs = [events] if isinstance(events, Event) else list(events)
+    if len(evs) == 1:  # one event: `onerow` writes the same bytes without Arrow's per-value calls
+        fast = onerow.encode_one(evs[0])
+        if fast is not None:
+            return fast
     kind, rows = codec._rows(evs)
     table = codec._table(kind, rows)
     batches = table.to_batches()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import struct
+from operator import itemgetter, sub
 from typing import Any
 
 import pyarrow as pa
@@ -69,12 +70,14 @@ def _code(typ) -> tuple[int, str, int]:
 
 _KNOWN_CHECKS = (None, "id", "id_list", "sigma", "nonneg", "prob", "cov", "failure_mode", "twin_status")
 _COV_N = 36
+_FLOAT_ONLY = {float}
+MAX_TYPE_ROWS = 256  # patterns of Python types per kind remembered as needing no conversion
 
 
 class _Plan:
     """Everything about one kind's one-row batch that does not depend on the values."""
 
-    __slots__ = ("kind", "cols", "types", "pytypes", "checks", "poses", "getters", "parts", "prefix", "meta",
+    __slots__ = ("kind", "cols", "types", "pytypes", "rules", "type_rows", "poses", "getters", "parts", "prefix", "meta",
                  "meta_len", "codes", "nodes_at", "bufs_at", "body_len_at", "n_nodes", "n_bufs", "nodes_fmt", "bufs_fmt",
                  "schema", "twin")
 
@@ -148,7 +151,8 @@ def _build(kind: str) -> _Plan | None:
     pl.codes = tuple(_code(c.type) for c in cols)
     pl.pytypes = tuple(_PYTYPE.get(c.type) for c in cols)
     idx = {c.name: i for i, c in enumerate(cols)}
-    pl.checks = tuple((i, c.name, c.nullable, c.check, c.type == F64) for i, c in enumerate(cols))
+    pl.rules = _rules(cols)
+    pl.type_rows = set()
     pl.poses = tuple((p.attr, tuple(idx[c.name] for c in p.cols)) for p in parts if p.shape == "pose")
     pl.twin = (idx["n_sims"], idx["n_success"], idx["status"]) if kind == "twin" else None
     pl.getters = tuple((p.attr, p.shape) for p in parts)
@@ -202,53 +206,68 @@ def supports(kind: str) -> bool:
 
 # ----------------------------------------------------------------------------- rules
 
+_DIAG = itemgetter(0, 7, 14, 21, 28, 35)
+_UPPER = itemgetter(*(6 * i + j for i in range(6) for j in range(i + 1, 6)))
+_LOWER = itemgetter(*(6 * j + i for i in range(6) for j in range(i + 1, 6)))
+
+
 def _cov_ok(v) -> bool:
     """`codec.check_covariance`'s rules on 36 Python floats (finite, diagonal >= 0,
-    symmetric within 1e-9 * max(1, max |c|)); False = let codec decide."""
-    for x in v:
-        if not _isfinite(x):
-            return False
-    if v[0] < 0 or v[7] < 0 or v[14] < 0 or v[21] < 0 or v[28] < 0 or v[35] < 0:
+    symmetric: |c[i,j] - c[j,i]| <= 1e-9 * max(1, max |c|), the same float operations);
+    False = let codec decide."""
+    if not all(map(_isfinite, v)) or min(_DIAG(v)) < 0:
         return False
-    m = 1.0
-    for x in v:
-        a = abs(x)
-        if a > m:
-            m = a
-    tol = 1e-9 * m
-    for i in range(5):
-        for j in range(i + 1, 6):
-            if abs(v[6 * i + j] - v[6 * j + i]) > tol:
-                return False
-    return True
+    tol = 1e-9 * max(1.0, max(map(abs, v)))
+    return max(map(abs, map(sub, _UPPER(v), _LOWER(v)))) <= tol
+
+
+def _picker(idx):
+    """vals -> the tuple of vals at idx (always a tuple)."""
+    if not idx:
+        return lambda vals: ()
+    if len(idx) == 1:
+        i = idx[0]
+        return lambda vals: (vals[i],)
+    return itemgetter(*idx)
+
+
+def _rules(cols) -> tuple:
+    """The contract's value rules of one kind, grouped: (required, finite floats, floats
+    >= 0, floats in [0, 1], ids, others) as pickers over a row's values."""
+    def where(pred):
+        return _picker([i for i, c in enumerate(cols) if pred(c)])
+    floats = lambda chk: where(lambda c: c.type == F64 and c.check == chk)  # noqa: E731
+    return (where(lambda c: not c.nullable),
+            where(lambda c: c.type == F64), floats("sigma"), floats("nonneg"), floats("prob"),
+            where(lambda c: c.check == "id"),
+            tuple((i, c.check) for i, c in enumerate(cols) if c.check in ("cov", "failure_mode", "twin_status", "id_list")))
 
 
 def row_ok(pl: _Plan, vals: list) -> bool:
     """True if one row (values in column order) passes every value rule of the contract
     (`codec.validate_rows`); False if any rule might refuse it (codec then says which)."""
+    required, floats, sigma, nonneg, prob, ids, others = pl.rules
+    if None in required(vals):
+        return False
+    fs = [x for x in floats(vals) if x is not None]
+    if not all(map(_isfinite, fs)):
+        return False
+    for group in (sigma, nonneg):
+        g = [x for x in group(vals) if x is not None]
+        if g and min(g) < 0:
+            return False
+    g = [x for x in prob(vals) if x is not None]
+    if g and (min(g) < 0.0 or max(g) > 1.0):
+        return False
     match = codec._ID.match
-    for i, name, nullable, check, is_float in pl.checks:
+    for v in ids(vals):
+        if v is not None and not match(v):
+            return False
+    for i, check in others:
         v = vals[i]
         if v is None:
-            if not nullable:
-                return False
             continue
-        if is_float:
-            if not _isfinite(v):
-                return False
-            if check is None:
-                continue
-            if check == "prob":
-                if not 0.0 <= v <= 1.0:
-                    return False
-            elif v < 0:  # sigma, nonneg
-                return False
-        elif check is None:
-            continue
-        elif check == "id":
-            if not match(v):
-                return False
-        elif check == "cov":
+        if check == "cov":
             if len(v) != _COV_N or not _cov_ok(v):
                 return False
         elif check == "failure_mode":
@@ -257,10 +276,7 @@ def row_ok(pl: _Plan, vals: list) -> bool:
         elif check == "twin_status":
             if v not in TWIN_STATUSES:
                 return False
-        elif check == "id_list":
-            if v and (v.count(",") >= 64 or not all(match(x) for x in v.split(","))):
-                return False
-        else:
+        elif v and (v.count(",") >= 64 or not all(match(x) for x in v.split(","))):  # id_list
             return False
     if vals[5] not in SUPPORTED_VERSIONS:  # schema_version (the envelope's sixth column)
         return False
@@ -268,7 +284,7 @@ def row_ok(pl: _Plan, vals: list) -> bool:
         p = [vals[i] for i in ix]
         if p[0] is None and all(x is None for x in p):
             continue
-        if any(x is None for x in p):
+        if None in p:
             return False
         q = p[3:]
         norm = math.sqrt(sum(x * x for x in q))  # codec's expression, for the same rounding
@@ -307,11 +323,14 @@ def _values(pl: _Plan, ev: Event) -> list | None:
             if v is not None:
                 if type(v) is not tuple or len(v) != _COV_N:
                     return None
-                if any(type(x) is not float for x in v):
+                if {*map(type, v)} != _FLOAT_ONLY:
                     v = tuple(_as_float(x) for x in v)
                     if None in v:
                         return None
             add(v)
+    types = tuple(map(type, vals))
+    if types in pl.type_rows:  # a pattern of exact types (and nulls) seen before
+        return vals
     for k, (v, t) in enumerate(zip(vals, pl.pytypes)):
         if v is not None and t is not None and type(v) is not t:
             if t is not float:
@@ -319,6 +338,8 @@ def _values(pl: _Plan, ev: Event) -> list | None:
             v = vals[k] = _as_float(v)
             if v is None:
                 return None
+    if types == tuple(map(type, vals)) and len(pl.type_rows) < MAX_TYPE_ROWS:
+        pl.type_rows.add(types)  # nothing was converted: this pattern needs no look next time
     return vals
 
 
@@ -412,82 +433,133 @@ def encode_one(ev: Event) -> bytes | None:
 
 # ----------------------------------------------------------------------------- decode
 
-def _read_values(pl: _Plan, meta, body) -> list | None:
-    """The one row's values from a batch message that Arrow already validated, or None."""
+class _Layout:
+    """Where one row's values lie in the body of a batch message with given metadata:
+    one `struct` read of the whole body, then the columns that need more than a pick."""
+
+    __slots__ = ("st", "pick", "nulls", "strs", "bools", "covs")
+
+
+_LAYOUTS: dict[bytes, _Layout] = {}
+MAX_LAYOUTS = 1024  # distinct batch metadata remembered (string lengths and null patterns); then derived each time
+
+
+def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
+    """The layout of a one-row batch message's body from its metadata (Arrow already
+    validated the message), or None for anything but non-overlapping buffers in column
+    order (what Arrow's writers write; another layout goes to the reference path)."""
     parsed = _parse_meta(meta)
     if parsed is None:
         return None
     _, rows, nodes_at, n_nodes, bufs_at, n_bufs, body_len, _ = parsed
-    if rows != 1 or n_nodes != pl.n_nodes or n_bufs != pl.n_bufs or body_len > len(body):
+    if rows != 1 or n_nodes != pl.n_nodes or n_bufs != pl.n_bufs:
         return None
     nodes = _unpack_from(pl.nodes_fmt, meta, nodes_at)
     bufs = _unpack_from(pl.bufs_fmt, meta, bufs_at)
-    for k in range(0, len(bufs), 2):
-        if bufs[k] < 0 or bufs[k + 1] < 0 or bufs[k] + bufs[k + 1] > body_len:
-            return None
-    vals: list[Any] = []
-    add = vals.append
+    fmt = ["<"]
+    at = 0  # the body offset the format has reached
+    k = 0  # items the format yields so far
+
+    def read(off: int, code: str, size: int) -> int:
+        nonlocal at, k
+        if off < at:
+            raise ValueError("buffers out of order or overlapping")
+        if off > at:
+            fmt.append(f"{off - at}x")
+        fmt.append(code)
+        at = off + size
+        k += 1
+        return k - 1
+
+    lay = _Layout()
+    pick, nulls, strs, bools, covs = [], [], [], [], []
     ni = bi = 0
-    for code, fmt, width in pl.codes:
-        length, nulls = nodes[ni], nodes[ni + 1]
-        if length != 1 or nulls > 1:
-            return None
-        if nulls:  # the one value is null: its validity bit must say so
-            if bufs[bi + 1] < 1 or body[bufs[bi]] & 1:
+    try:
+        for col, (code, cfmt, width) in enumerate(pl.codes):
+            length, null = nodes[ni], nodes[ni + 1]
+            if length != 1 or null > 1 or (null and bufs[bi + 1] < 1):
                 return None
-        if code == _FIX:
-            off, n = bufs[bi + 2], bufs[bi + 3]
-            ni += 2
-            bi += 4
-            if nulls:
-                add(None)
-            elif n < width:
-                return None
+            if code == _COVK:
+                clen, cnulls = nodes[ni + 2], nodes[ni + 3]
+                off, n = bufs[bi + 4], bufs[bi + 5]
+                if clen != _COV_N or (not null and (cnulls or n < width)):
+                    return None
+                if null:
+                    j = read(bufs[bi], "B", 1)
+                    nulls.append((col, j))
+                else:
+                    j = read(off, f"{width}s", width)
+                    covs.append((col, j))
+                ni += 4
+                bi += 6
+            elif null:
+                j = read(bufs[bi], "B", 1)  # the validity byte: its bit must say null
+                nulls.append((col, j))
+                ni += 2
+                bi += 6 if code in (_STR, _BIN) else 4
+            elif code == _STR or code == _BIN:
+                ooff, on, doff, dn = bufs[bi + 2:bi + 6]
+                if on < 8:
+                    return None
+                jo = read(ooff, "8s", 8)
+                j = read(doff, f"{dn}s", dn)
+                strs.append((col, jo, j, code == _STR, dn))
+                ni += 2
+                bi += 6
             else:
-                add(_unpack_from(fmt, body, off)[0])
-        elif code == _STR or code == _BIN:
-            ooff, on, doff, dn = bufs[bi + 2:bi + 6]
-            ni += 2
-            bi += 6
-            if nulls:
-                add(None)
-                continue
-            if on < 8:
-                return None
-            a, b = _unpack_from("<ii", body, ooff)
+                off, n = bufs[bi + 2], bufs[bi + 3]
+                if n < width:
+                    return None
+                j = read(off, "B" if code == _BOOL else cfmt[1], width if code != _BOOL else 1)
+                if code == _BOOL:
+                    bools.append((col, j))
+                ni += 2
+                bi += 4
+            pick.append(j)
+        if at > body_len:
+            return None
+        lay.st = struct.Struct("".join(fmt))
+    except (ValueError, struct.error):
+        return None
+    lay.pick, lay.nulls, lay.strs, lay.bools, lay.covs = tuple(pick), tuple(nulls), tuple(strs), tuple(bools), tuple(covs)
+    return lay
+
+
+def _read_values(pl: _Plan, meta: bytes, body: bytes) -> list | None:
+    """The one row's values from a batch message that Arrow already validated, or None."""
+    lay = _LAYOUTS.get(meta)
+    if lay is None:
+        lay = _layout(pl, meta)
+        if lay is None:
+            return None
+        if len(_LAYOUTS) < MAX_LAYOUTS:
+            _LAYOUTS[meta] = lay
+    if len(body) < lay.st.size:
+        return None
+    t = lay.st.unpack_from(body)
+    vals = [t[j] for j in lay.pick]
+    for col, j in lay.nulls:
+        if t[j] & 1:  # null count 1 but the validity bit says valid: let the reference path judge
+            return None
+        vals[col] = None
+    for col, jo, j, is_str, dn in lay.strs:
+        a, b = _unpack_from("<ii", t[jo])
+        raw = t[j]
+        if a or b != dn:
             if not 0 <= a <= b <= dn:
                 return None
-            raw = body[doff + a:doff + b]
-            if code == _STR:
-                try:
-                    add(raw.decode("utf-8"))
-                except UnicodeDecodeError:
-                    return None
-            else:
-                add(raw)
-        elif code == _BOOL:
-            off, n = bufs[bi + 2], bufs[bi + 3]
-            ni += 2
-            bi += 4
-            if nulls:
-                add(None)
-            elif n < 1:
+            raw = raw[a:b]
+        if is_str:
+            try:
+                vals[col] = raw.decode("utf-8")
+            except UnicodeDecodeError:
                 return None
-            else:
-                add(bool(body[off] & 1))
-        else:  # the covariance
-            clen, cnulls = nodes[ni + 2], nodes[ni + 3]
-            off, n = bufs[bi + 4], bufs[bi + 5]
-            ni += 4
-            bi += 6
-            if clen != _COV_N:
-                return None
-            if nulls:
-                add(None)
-            elif cnulls or n < width:
-                return None
-            else:
-                add(_unpack_from(fmt, body, off))
+        else:
+            vals[col] = raw
+    for col, j in lay.bools:
+        vals[col] = bool(t[j] & 1)
+    for col, j in lay.covs:
+        vals[col] = _unpack_from("<36d", t[j])
     return vals
 
 

@@ -1,6 +1,21 @@
-"""Codec: µs per payload to decode and validate, one at a time vs columnar, beside bare pyarrow.
+"""Codec: µs per one-row encode and decode (reference vs fast path), and per payload in micro-batches, beside bare pyarrow.
 
-For Detection, Outcome and Prediction payloads (one event each, as the bus carries them):
+**One row** (what a bus mostly carries, and what Detection → Prediction latency pays four
+times): for a Detection (40 columns, with its covariance), an Outcome and a Prediction,
+µs per call of
+
+- ``encode_reference`` / ``decode_reference``: codec's reference path (rows → struct
+  array → table; columns → rows; every check by `validate_rows`) — main's path;
+- ``encode`` / ``decode``: the fast path (`onerow`: the same bytes, the same verdicts);
+- ``bare_write``: `RecordBatch.from_pylist` of the row + ``serialize()`` (Arrow alone, no
+  checks, no stream framing) and ``bare_serialize`` (a batch already built);
+  ``bare_read``: `pa.ipc.open_stream(...).read_all()` (no checks, no Python values) and
+  ``bare_read_pylist`` (+ ``to_pylist()``, what any Python reader pays for the values).
+
+Ratios are the reference's time over the fast path's in the same round (best of
+``--repeats`` interleaved rounds).
+
+**Micro-batches**, for the same kinds (one event per payload):
 
 - ``bare_read``: `pa.ipc.open_stream(...).read_all()` — Arrow reading the bytes, no checks;
 - ``codec``: `codec.decode` per payload (events out, every check);
@@ -45,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     ex = example_events("m-codec")
     rng = np.random.default_rng(0)
     res: dict = {"n": args.n, "batch": args.batch, "repeats": args.repeats}
+    res["one_row"] = one_row(ex, args.n, args.repeats, args.json)
     for kind in ("detection", "outcome", "prediction"):
         if kind == "detection":
             sig = np.abs(rng.normal(0, 1, (args.n, 6))) * np.array(S_EQ8)
@@ -91,6 +107,51 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     return 0
+
+
+def one_row(ex: dict, n: int, repeats: int, quiet: bool) -> dict:
+    """µs per one-row encode and decode: reference, fast, bare pyarrow (see the module docstring)."""
+    import pyarrow as pa
+
+    from imrisk.schemas import codec
+    from imrisk.schemas.codec import decode, decode_reference, encode, encode_reference
+
+    out: dict = {}
+    for kind in ("detection", "outcome", "prediction"):
+        evs = [replace(ex[kind], seq=i + 1) for i in range(n)]
+        ps = [encode_reference(e) for e in evs]
+        assert [encode(e) for e in evs] == ps, "fast encode writes other bytes"
+        assert [decode(p, kind) for p in ps] == [decode_reference(p, kind) for p in ps] == [[e] for e in evs]
+        schema = codec.arrow_schema(kind)
+        rows = [codec._rows([e])[1][0] for e in evs]
+        built = [pa.RecordBatch.from_pylist([r], schema=schema) for r in rows[:1]] * n
+        fns = {
+            "encode_reference": lambda: [encode_reference(e) for e in evs],
+            "encode": lambda: [encode(e) for e in evs],
+            "bare_write": lambda: [pa.RecordBatch.from_pylist([r], schema=schema).serialize() for r in rows],
+            "bare_serialize": lambda: [b.serialize() for b in built],
+            "decode_reference": lambda: [decode_reference(p, kind) for p in ps],
+            "decode": lambda: [decode(p, kind) for p in ps],
+            "bare_read": lambda: [pa.ipc.open_stream(p).read_all() for p in ps],
+            "bare_read_pylist": lambda: [pa.ipc.open_stream(p).read_all().to_pylist() for p in ps],
+        }
+        best = {k: float("inf") for k in fns}
+        for _ in range(repeats):
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        us = {k: round(1e6 * v / n, 1) for k, v in best.items()}
+        out[kind] = {"payload_bytes": len(ps[0]), "us": us,
+                     "encode_speedup": round(best["encode_reference"] / best["encode"], 2),
+                     "decode_speedup": round(best["decode_reference"] / best["decode"], 2)}
+        if not quiet:
+            print(f"one row  {kind:10s} {len(ps[0])} B  encode: reference {us['encode_reference']} µs, fast {us['encode']} µs "
+                  f"({out[kind]['encode_speedup']}x), bare write {us['bare_write']} (serialize alone {us['bare_serialize']})")
+            print(f"         {'':10s} {'':{len(str(len(ps[0])))}s}    decode: reference {us['decode_reference']} µs, "
+                  f"fast {us['decode']} µs ({out[kind]['decode_speedup']}x), bare read {us['bare_read']} "
+                  f"(+ to_pylist {us['bare_read_pylist']})")
+    return out
 
 
 if __name__ == "__main__":
