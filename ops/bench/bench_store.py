@@ -1,9 +1,11 @@
 """Store benchmark: recorder throughput with zero loss vs bare pyarrow, and DuckDB query
 times over a 1M-interaction synthetic history. A script, not a test:
 
-    python -m imrisk.ops.bench.bench_store [--events 20000] [--interactions 1000000]
+    python -m imrisk.ops.bench.bench_store [--events 20000] [--rows 1,64] [--interactions 1000000]
 
-Prints one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
+The recorder is run once per ``--rows`` value: each payload holds that many consecutive
+Detections (1: one event a payload, as a detector or a farm worker sends; 64: what
+`imrisk ingest --connect` sends by default). Prints one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
 read the ratios.
 """
 
@@ -27,11 +29,14 @@ PUBLISHER = textwrap.dedent("""
     from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.codec import MEDIA_TYPE, encode
     from imrisk.schemas.testing import example_events
-    n = int(sys.argv[2])
+    n, rows = int(sys.argv[2]), int(sys.argv[3])
     bus = Bus.open(BusConfig(connect=(sys.argv[1],)), component="bench")
     d = example_events("m-bench")["detection"]
-    # encoded before the clock starts: the recorder's rate is measured, not this encoder's
-    payloads = [encode(replace(d, source="cam-1", seq=i, interaction_id=i)) for i in range(1, n + 1)]
+    # encoded before the clock starts: the recorder's rate is measured, not this encoder's;
+    # `rows` consecutive seqs a payload (1: one event each, as a detector sends; 64: as
+    # `imrisk ingest --connect` sends)
+    evs = [replace(d, source="cam-1", seq=i, interaction_id=i) for i in range(1, n + 1)]
+    payloads = [encode(evs[i:i + rows] if rows > 1 else evs[i]) for i in range(0, n, rows)]
     pub = bus.session.declare_publisher("imrisk/m-bench/detection/cam-1", encoding=zenoh.Encoding(MEDIA_TYPE),
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE)
@@ -46,7 +51,7 @@ PUBLISHER = textwrap.dedent("""
 """)
 
 
-def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
+def bench_recorder(n: int, flush_events: int, flush_ms: float, rows: int = 1) -> dict:
     import pyarrow.parquet as pq
 
     from imrisk.consumers.services.recorder import Recorder
@@ -73,7 +78,7 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
             orig(sample)
         rec._sub.undeclare()
         rec._sub = bus.declare(bus.session.declare_subscriber("imrisk/*/*/*", timed))
-        pub = subprocess.Popen([sys.executable, "-c", PUBLISHER, ep, str(n)], stdin=subprocess.PIPE,
+        pub = subprocess.Popen([sys.executable, "-c", PUBLISHER, ep, str(n), str(rows)], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True)
         time.sleep(2.0)
         pub.stdin.write("go\n"); pub.stdin.flush()
@@ -98,7 +103,7 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float) -> dict:
         pq.write_table(table, f, compression="zstd")
         f.flush(); os.fsync(f.fileno())
     bare_s = time.perf_counter() - t0
-    return {"events": n, "flush_events": flush_events, "flush_ms": flush_ms,
+    return {"events": n, "rows_per_payload": rows, "flush_events": flush_events, "flush_ms": flush_ms,
             "stored_rows": stored["n"], "stored_distinct": stored["d"], "lost": n - stored["d"],
             "gaps": st.get("intake.gaps", 0), "dropped_over_rate": st.get("intake.dropped.over_rate", 0),
             "segments": st.get("segments"),
@@ -205,6 +210,7 @@ def main(argv=None) -> int:
     p.add_argument("--events", type=int, default=20000)
     p.add_argument("--flush-events", type=int, default=1000)
     p.add_argument("--flush-ms", type=float, default=500)
+    p.add_argument("--rows", default="1,64", help="rows per payload, one recorder run each (default 1,64)")
     p.add_argument("--interactions", type=int, default=1_000_000)
     p.add_argument("--missions", type=int, default=20)
     p.add_argument("--segment-rows", type=int, default=50_000)
@@ -213,10 +219,17 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.quick:
         a.events, a.interactions, a.repeats = 5000, 100_000, 2
-    res = {"recorder": bench_recorder(a.events, a.flush_events, a.flush_ms),
+    try:
+        rows = [int(r) for r in a.rows.split(",")]
+        if not rows or min(rows) < 1:
+            raise ValueError
+    except ValueError:
+        p.error(f"--rows: comma-separated integers >= 1, got {a.rows!r}")
+    rec = [bench_recorder(a.events, a.flush_events, a.flush_ms, r) for r in rows]
+    res = {"recorder": rec[0] if len(rec) == 1 else rec,
            "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
     print(json.dumps(res, indent=2))
-    return 0 if res["recorder"]["lost"] == 0 else 1
+    return 0 if all(r["lost"] == 0 for r in rec) else 1
 
 
 if __name__ == "__main__":
