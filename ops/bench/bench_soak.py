@@ -16,7 +16,8 @@ interaction) and a vessel system timing each Prediction.
    count the store with DuckDB: loss = sent − stored, per kind.
 
 Reported: rate, loss, Detection → Prediction p50/p99 beside the bare round trip, and
-each process's resident memory at soak start and end.
+each process's resident memory at soak start, half-way and end (sampled once a second;
+the growth over the second half tells a bounded cache filling up from a leak).
 
     python -m imrisk.ops.bench.bench_soak [--seconds 60] [--quick] [--json]
 """
@@ -199,9 +200,20 @@ def main(argv: list[str] | None = None) -> int:
             rtt = _baseline(bus, echo, best, int(best * min(args.step_seconds, 5)))
             # ---- soak
             rss0 = {k: rss_mib(p.pid) for k, p in procs.items()}
+            trace: list[dict] = []  # resident memory once a second during the soak
+            done = threading.Event()
+
+            def sample():
+                while not done.wait(1.0):
+                    trace.append({k: rss_mib(p.pid) for k, p in procs.items()})
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
             run = load.run(best, args.seconds)
+            done.set()
+            sampler.join()
             lat = load.answered(run["first"], run["n"], wait_s=10.0)
             rss1 = {k: rss_mib(p.pid) for k, p in procs.items()}
+            half = trace[len(trace) // 2] if trace else rss0
             sent_total = load.next_i - 1
             answered_total = len(load.latency)
             # the recorder's backlog: how long until it has accepted all three kinds
@@ -223,7 +235,11 @@ def main(argv: list[str] | None = None) -> int:
                         "predictions_received": sent_total - answered_total},
                "soak_latency_ms": {"p50": pct(lat, 50), "p99": pct(lat, 99), "answered": len(lat)},
                "bare_zenoh_rtt_ms": {"p50": pct(rtt, 50), "p99": pct(rtt, 99), "n": len(rtt)},
-               "rss_mib_start": rss0, "rss_mib_end": rss1, "ramp": steps}
+               "rss_mib_start": rss0, "rss_mib_half": half, "rss_mib_end": rss1,
+               "rss_mib_max": {k: max([v for v in [rss0[k], rss1[k]] + [t[k] for t in trace] if v is not None],
+                                      default=None) for k in procs},
+               "rss_mib_second_half_growth": {k: None if rss1[k] is None or half[k] is None else round(rss1[k] - half[k], 1)
+                                              for k in procs}, "ramp": steps}
         if rtt and lat:
             res["ratio_p50"] = res["soak_latency_ms"]["p50"] / res["bare_zenoh_rtt_ms"]["p50"]
             res["ratio_p99"] = res["soak_latency_ms"]["p99"] / res["bare_zenoh_rtt_ms"]["p99"]
@@ -239,8 +255,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  detection -> prediction  p50 {sl['p50']:7.2f} ms  p99 {sl['p99']:7.2f} ms")
         print(f"  bare zenoh round trip    p50 {br['p50']:7.2f} ms  p99 {br['p99']:7.2f} ms   (same router, same rate)")
         print(f"  ratio (ours / bare)      p50 {res.get('ratio_p50', float('nan')):7.1f}x    p99 {res.get('ratio_p99', float('nan')):7.1f}x")
-        print("  resident memory MiB, start -> end: " + ", ".join(
-            f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_end'][k]}" for k in procs))
+        print("  resident memory MiB, start -> half-way -> end (max): " + ", ".join(
+            f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_half'][k]} -> {res['rss_mib_end'][k]} "
+            f"({res['rss_mib_max'][k]})" for k in procs))
     return 0
 
 
