@@ -183,3 +183,33 @@ def test_a_rerun_task_is_one_outcome_row_and_the_rerun_stays_queryable(tmp_path)
         {"interaction_id": 2, "source": "sim2-bbbbbb", "rerun": 1}]
     raw = query(connect(tmp_path, dedupe=False), "SELECT count(*) AS n FROM outcomes").to_pylist()
     assert raw == [{"n": 4}]  # every stored event, for stream checks
+
+
+def test_small_segments_are_written_small_and_compaction_makes_large_ones_full(tmp_path):
+    """A flush of a few rows: snappy, no statistics, no dictionary (cheaper to write,
+    smaller); compaction's merged segment of SMALL_ROWS or more: zstd with statistics.
+    Both read back the same through read_segment and DuckDB."""
+    from imrisk.storage.segments import SMALL_ROWS
+    w = SegmentWriter(tmp_path, flush_events=10)
+    n = SMALL_ROWS + 10
+    evs = _dets(range(1, n + 1))
+    for lo in range(0, n, 10):  # small segments of 10 rows each
+        for e in evs[lo:lo + 10]:
+            w.add(e)
+        w.flush()
+    small = list_segments(tmp_path, "detection")
+    assert len(small) == -(-n // 10)
+    meta = pq.ParquetFile(small[0].path).metadata
+    col = meta.row_group(0).column(0)
+    assert meta.num_rows == 10 and col.compression == "SNAPPY" and not col.is_stats_set
+    assert not any(meta.row_group(0).column(i).has_dictionary_page for i in range(meta.num_columns))
+    assert read_segment(small[0].path, "detection").equals(to_table(evs[:10]))
+    compact(tmp_path, "detection", "m-1")
+    big = list_segments(tmp_path, "detection")
+    assert len(big) == 1
+    col = pq.ParquetFile(big[0].path).metadata.row_group(0).column(0)
+    assert col.compression == "ZSTD" and col.is_stats_set
+    assert read_segment(big[0].path, "detection").equals(to_table(evs))
+    rows = query(connect(tmp_path), "SELECT count(*) AS n, count(DISTINCT seq) AS d, min(seq) AS lo, max(seq) AS hi "
+                                    "FROM detections").to_pylist()[0]
+    assert rows == {"n": n, "d": n, "lo": 1, "hi": n}

@@ -5,7 +5,9 @@ times over a 1M-interaction synthetic history. A script, not a test:
 
 The recorder is run once per ``--rows`` value: each payload holds that many consecutive
 Detections (1: one event a payload, as a detector or a farm worker sends; 64: what
-`imrisk ingest --connect` sends by default). Prints one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
+`imrisk ingest --connect` sends by default). ``segments``: the CPU a small segment costs
+(the recorder's flush of many streams), small form against full form, same run. Prints
+one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
 read the ratios.
 """
 
@@ -111,6 +113,45 @@ def bench_recorder(n: int, flush_events: int, flush_ms: float, rows: int = 1) ->
             "recorder_events_per_s": round(n / rec_s), "bare_pyarrow_s": round(bare_s, 3),
             "bare_pyarrow_events_per_s": round(n / bare_s), "ratio_recorder_to_bare": round(bare_s / rec_s, 3),
             "mcap_bytes": sum(p.stat().st_size for p in (store / "recordings").glob("*.mcap"))}
+
+
+def bench_segments(n: int = 200, rows: int = 10) -> dict:
+    """CPU per small segment (`rows` events, fsync, rename, directory fsync), as a flush of
+    many streams writes them: `write_segment`'s small form (snappy, no statistics, no
+    dictionary) against the full form it used before (zstd, statistics, dictionary),
+    interleaved, per kind; and the file sizes."""
+    import pyarrow.parquet as pq
+
+    from imrisk.schemas.codec import to_table
+    from imrisk.schemas.testing import example_events
+    from imrisk.storage import segments
+
+    store = Path(tempfile.mkdtemp(prefix="bench-seg-"))
+    ex = example_events("m-bench")
+    out = {}
+    for kind in ("detection", "outcome", "prediction"):
+        table = to_table([replace(ex[kind], seq=i, interaction_id=i) for i in range(1, rows + 1)])
+        cpu = {"small": 0.0, "full": 0.0}
+        size = {}
+        for r in range(4):  # interleaved rounds
+            for form in ("small", "full"):
+                saved = segments._SMALL
+                if form == "full":
+                    segments._SMALL = {"compression": "zstd"}
+                try:
+                    c0 = time.process_time()
+                    for i in range(n // 4):
+                        path = store / kind / form / f"s{r}-{i}.parquet"
+                        segments.write_segment(path, table)
+                    cpu[form] += time.process_time() - c0
+                finally:
+                    segments._SMALL = saved
+                size[form] = path.stat().st_size
+        assert pq.read_table(store / kind / "small" / "s0-0.parquet").equals(pq.read_table(store / kind / "full" / "s0-0.parquet"))
+        out[kind] = {"rows": rows, "small_us": round(cpu["small"] / n * 1e6), "full_us": round(cpu["full"] / n * 1e6),
+                     "cpu_ratio_small_to_full": round(cpu["small"] / cpu["full"], 3),
+                     "small_bytes": size["small"], "full_bytes": size["full"]}
+    return out
 
 
 def _synthetic(store: Path, n: int, missions: int, seg_rows: int) -> None:
@@ -226,7 +267,7 @@ def main(argv=None) -> int:
     except ValueError:
         p.error(f"--rows: comma-separated integers >= 1, got {a.rows!r}")
     rec = [bench_recorder(a.events, a.flush_events, a.flush_ms, r) for r in rows]
-    res = {"recorder": rec[0] if len(rec) == 1 else rec,
+    res = {"recorder": rec[0] if len(rec) == 1 else rec, "segments": bench_segments(),
            "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
     print(json.dumps(res, indent=2))
     return 0 if all(r["lost"] == 0 for r in rec) else 1
