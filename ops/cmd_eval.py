@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -218,11 +219,17 @@ def evaluate(data: dict[str, Any], *, mission_id: str = "eval", aggregation: str
                            "success_rate": float(np.mean(y)), "aggregation": aggregation, "bootstrap": bootstrap,
                            "models": {}}
     counts = resample_counts(int(ok.sum()), bootstrap, seed) if bootstrap and ok.sum() >= 2 else None
-    for m in MODELS:
+
+    def scored(m: str) -> dict:
         p, yy = P[m][ok], y[ok]
         point = score(p, yy)
         ci = boot(p, yy, bootstrap, seed, counts) if counts is not None else {k: (None, None) for k in point}
-        res["models"][m] = {k: {"value": point[k], "ci95": list(ci[k])} for k in point}
+        return {k: {"value": point[k], "ci95": list(ci[k])} for k in point}
+    # the models' scores are independent numpy work that releases the GIL: two threads
+    # (the machine's cores) take them, each model's numbers are the same as alone
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        res["models"] = dict(zip(MODELS, pool.map(scored, MODELS)))
     res["decisions"] = decision_shares(preds, y)
     if store is not None:
         write_store(store, mission_id, dets, preds, outs)

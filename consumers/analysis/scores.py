@@ -71,7 +71,6 @@ def _weighted(p: np.ndarray, y: np.ndarray, w: np.ndarray, bins: int = 10) -> di
     gid = np.cumsum(new_group) - 1
     pos = np.flatnonzero(y)
     lo, hi = starts[gid[pos]], ends[gid[pos]]
-    neg = 1.0 - yf
     B = len(w)
     out = {k: np.empty(B) for k in SCORES}
     ks = np.arange(1, bins)
@@ -81,16 +80,18 @@ def _weighted(p: np.ndarray, y: np.ndarray, w: np.ndarray, bins: int = 10) -> di
         W, Wp = m[:, 4], m[:, 3]
         blk = slice(b0, b0 + len(ws))
         out["accuracy"][blk], out["brier"][blk], out["log_loss"][blk] = m[:, 0] / W, m[:, 1] / W, m[:, 2] / W
-        cn = np.zeros((len(ws), n + 1))
-        np.cumsum(ws * neg, axis=1, out=cn[:, 1:])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out["auc"][blk] = 0.5 * (ws[:, pos] * (cn[:, lo] + cn[:, hi])).sum(axis=1) / (Wp * (W - Wp))
-        cw = np.cumsum(ws, axis=1)
-        t = (cw - 0.5 * ws) * bins / W[:, None]
+        cw = np.zeros((len(ws), n + 1))
         cp = np.zeros((len(ws), n + 1))
         cy = np.zeros((len(ws), n + 1))
+        np.cumsum(ws, axis=1, out=cw[:, 1:])
         np.cumsum(ws * p, axis=1, out=cp[:, 1:])
         np.cumsum(ws * yf, axis=1, out=cy[:, 1:])
+        # the negative weight below each position: integer counts times 0/1 labels, so
+        # these sums are exact and cw - cy is exactly the cumulative sum of ws * (1 - y)
+        cn = cw - cy
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["auc"][blk] = 0.5 * (ws[:, pos] * (cn[:, lo] + cn[:, hi])).sum(axis=1) / (Wp * (W - Wp))
+        t = (cw[:, 1:] - 0.5 * ws) * bins / W[:, None]
         for r in range(len(ws)):
             cut = np.r_[0, np.searchsorted(t[r], ks, side="left"), n]  # bin k: t in [k, k + 1)
             out["ece"][b0 + r] = np.abs(np.diff(cp[r, cut]) - np.diff(cy[r, cut])).sum() / W[r]
