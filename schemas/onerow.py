@@ -82,6 +82,19 @@ class _Plan:
                  "schema", "twin")
 
 
+def _field_offsets(meta, table: int, size: int, least: int) -> tuple[int, ...] | None:
+    """The field offsets of the flatbuffer table at ``table`` (from its vtable), or None
+    if the vtable lies outside ``meta`` or has fewer than ``least`` fields."""
+    vt = table - _unpack_from("<i", meta, table)[0]
+    if vt < 0 or vt + 4 > size:
+        return None
+    vsize = _unpack_from("<H", meta, vt)[0]
+    nf = (vsize - 4) // 2
+    if vsize < 4 or vt + vsize > size or nf < least:
+        return None
+    return _unpack_from(f"<{nf}H", meta, vt + 4)
+
+
 def _parse_meta(meta) -> tuple[int, int, int, int, int, int, int, int] | None:
     """A RecordBatch message's flatbuffer → (version, rows, nodes_at, n_nodes, bufs_at,
     n_bufs, body_len, body_len_at), or None if it is not a plain uncompressed one."""
@@ -91,14 +104,9 @@ def _parse_meta(meta) -> tuple[int, int, int, int, int, int, int, int] | None:
     root = _unpack_from("<I", meta, 0)[0]
     if root + 4 > size:
         return None
-    vt = root - _unpack_from("<i", meta, root)[0]
-    if vt < 0 or vt + 4 > size:
+    fo = _field_offsets(meta, root, size, 4)
+    if fo is None:
         return None
-    vsize = _unpack_from("<H", meta, vt)[0]
-    nf = (vsize - 4) // 2
-    if vsize < 4 or vt + vsize > size or nf < 4:
-        return None
-    fo = _unpack_from(f"<{nf}H", meta, vt + 4)
     if not (fo[0] and fo[1] and fo[2] and fo[3]) or any(fo[4:]):  # version, header type, header, body length; no custom metadata
         return None
     version = _unpack_from("<h", meta, root + fo[0])[0]
@@ -110,14 +118,9 @@ def _parse_meta(meta) -> tuple[int, int, int, int, int, int, int, int] | None:
     body_len = _unpack_from("<q", meta, body_len_at)[0]
     if hdr + 4 > size:
         return None
-    vt = hdr - _unpack_from("<i", meta, hdr)[0]
-    if vt < 0 or vt + 4 > size:
+    fo = _field_offsets(meta, hdr, size, 3)
+    if fo is None:
         return None
-    vsize = _unpack_from("<H", meta, vt)[0]
-    nf = (vsize - 4) // 2
-    if vsize < 4 or vt + vsize > size or nf < 3:
-        return None
-    fo = _unpack_from(f"<{nf}H", meta, vt + 4)
     if not (fo[0] and fo[1] and fo[2]) or any(fo[3:]):  # length, nodes, buffers; no compression, no variadic counts
         return None
     rows = _unpack_from("<q", meta, hdr + fo[0])[0]

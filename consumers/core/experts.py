@@ -144,6 +144,18 @@ class Learner(Protocol):
 
 # ----------------------------------------------------------------------------- building blocks
 
+class _RiverStyle:
+    """river's ``learn_one``/``predict_proba_one`` of an expert, from its ``learn_xs``
+    and ``p_one`` over validated features."""
+
+    def learn_one(self, sigma, success) -> None:
+        self.learn_xs(as_features(sigma), _check_label(success))
+
+    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
+        p = self.p_one(as_features(sigma))
+        return None if p is None else {True: p, False: 1.0 - p}
+
+
 class Standardizer:
     """Running per-feature mean and standard deviation (Welford), ``z = (x - mean) / sd``.
 
@@ -275,7 +287,7 @@ class BayesLogit:
 
 # ----------------------------------------------------------------------------- experts
 
-class LogisticExpert:
+class LogisticExpert(_RiverStyle):
     """Bayesian logistic regression on standardised sigma (``log_sigma=False``, expert
     ``lr``) or standardised ``log(max(sigma, LOG_FLOOR))`` (``lr_log``), plus a bias.
 
@@ -316,14 +328,6 @@ class LogisticExpert:
         self.scaler.add(raw)
         self._last = None
 
-    def learn_one(self, sigma, success) -> None:
-        xs = as_features(sigma)
-        self.learn_xs(xs, _check_label(success))
-
-    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
-        p = self.p_one(as_features(sigma))
-        return {True: p, False: 1.0 - p}
-
     def to_state(self) -> dict:
         return {"format": self.FORMAT, "log_sigma": self.log_sigma, "prior_var": _h(self.prior_var),
                 "bias_var": _h(self.bias_var), "scaler": self.scaler.to_state(), "post": self.post.to_state()}
@@ -337,7 +341,7 @@ class LogisticExpert:
         return e
 
 
-class LogGNB:
+class LogGNB(_RiverStyle):
     """Gaussian naive Bayes on ``log(max(sigma, LOG_FLOOR))``.
 
     Per class: count and Welford mean/M2 per feature; variance ``M2 / (n - 1)`` plus
@@ -382,14 +386,6 @@ class LogGNB:
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
         self.stats[y].add(_log_features(xs))
-
-    def learn_one(self, sigma, success) -> None:
-        xs = as_features(sigma)
-        self.learn_xs(xs, _check_label(success))
-
-    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
-        p = self.p_one(as_features(sigma))
-        return None if p is None else {True: p, False: 1.0 - p}
 
     def to_state(self) -> dict:
         return {"format": self.FORMAT, "var_floor": _h(self.var_floor),
@@ -583,7 +579,7 @@ class TwinExpert:
         return t
 
 
-class ToleranceExpert:
+class ToleranceExpert(_RiverStyle):
     """The grasp-tolerance model (expert ``tol``): ``P(success | sigma) = p0 prod_i erf(t_i / (sqrt 2 sigma_i))``.
 
     The model: the pose error on axis i is ``e_i ~ N(0, sigma_i^2)``, independent across
@@ -701,14 +697,6 @@ class ToleranceExpert:
         if self.scale is None:
             return None
         return [s * math.exp(u) for s, u in zip(self.scale, self.post.m[1:])]
-
-    def learn_one(self, sigma, success) -> None:
-        xs = as_features(sigma)
-        self.learn_xs(xs, _check_label(success))
-
-    def predict_proba_one(self, sigma) -> dict[bool, float] | None:
-        p = self.p_one(as_features(sigma))
-        return None if p is None else {True: p, False: 1.0 - p}
 
     def to_state(self) -> dict:
         return {"format": self.FORMAT, "bias_mean": _h(self.bias_mean), "bias_var": _h(self.bias_var),
