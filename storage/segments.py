@@ -94,13 +94,13 @@ _SMALL = {"compression": "snappy", "write_statistics": False, "use_dictionary": 
 
 
 def write_segment(path: Path, table: pa.Table, *, compression: str = "zstd",
-                  crash_point: Callable[[str], None] | None = None) -> Path:
+                  crash_point: Callable[[str], None] | None = None, small_rows: int = SMALL_ROWS) -> Path:
     """Write `table` to `path` atomically (temp name, fsync, rename, fsync dir); a table
-    of fewer than `SMALL_ROWS` rows is written small (see there)."""
+    of fewer than `small_rows` rows is written small (see `SMALL_ROWS`)."""
     path = Path(path)
     _mkdirs(path.parent)
     tmp = temp_path(path)
-    opts = _SMALL if table.num_rows < SMALL_ROWS else {"compression": compression}
+    opts = _SMALL if table.num_rows < small_rows else {"compression": compression}
     try:
         with open(tmp, "wb") as f:
             pq.write_table(table, f, **opts)

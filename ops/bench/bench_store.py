@@ -135,17 +135,12 @@ def bench_segments(n: int = 200, rows: int = 10) -> dict:
         size = {}
         for r in range(4):  # interleaved rounds
             for form in ("small", "full"):
-                saved = segments._SMALL
-                if form == "full":
-                    segments._SMALL = {"compression": "zstd"}
-                try:
-                    c0 = time.process_time()
-                    for i in range(n // 4):
-                        path = store / kind / form / f"s{r}-{i}.parquet"
-                        segments.write_segment(path, table)
-                    cpu[form] += time.process_time() - c0
-                finally:
-                    segments._SMALL = saved
+                small_rows = segments.SMALL_ROWS if form == "small" else 0  # 0: the full form at any size
+                c0 = time.process_time()
+                for i in range(n // 4):
+                    path = store / kind / form / f"s{r}-{i}.parquet"
+                    segments.write_segment(path, table, small_rows=small_rows)
+                cpu[form] += time.process_time() - c0
                 size[form] = path.stat().st_size
         assert pq.read_table(store / kind / "small" / "s0-0.parquet").equals(pq.read_table(store / kind / "full" / "s0-0.parquet"))
         out[kind] = {"rows": rows, "small_us": round(cpu["small"] / n * 1e6), "full_us": round(cpu["full"] / n * 1e6),
