@@ -552,10 +552,7 @@ def _decode(payload, expect_kind: str | None) -> list[Event]:
 
 
 def decode_one(payload, expect_kind: str | None = None) -> Event:
-    fast = _onerow.decode_one_fast(payload, expect_kind)
-    if fast is not None:
-        return fast
-    events = decode_reference(payload, expect_kind)
+    events = decode(payload, expect_kind)
     if len(events) != 1:
         raise SchemaError("expected exactly one event", reason="out_of_range", field="rows", value=len(events))
     return events[0]
