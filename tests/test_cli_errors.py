@@ -126,3 +126,13 @@ def test_mission_run_into_a_file_is_not_a_raw_file_exists_error(tmp_path):
                        timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "[not_a_directory]" in r.stderr and "FileExistsError" not in r.stderr
+
+
+@pytest.mark.parametrize("rows", ["0", "x", "", "1,-64"])
+def test_bench_store_rows_must_be_positive_integers(rows, capsys):
+    from imrisk.ops.bench.bench_store import main as bench_store
+    with pytest.raises(SystemExit) as exc:
+        bench_store(["--rows", rows])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--rows" in err and repr(rows) in err  # names the flag and the value
