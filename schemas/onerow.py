@@ -440,11 +440,22 @@ class _Layout:
     """Where one row's values lie in the body of a batch message with given metadata:
     one `struct` read of the whole body, then the columns that need more than a pick."""
 
-    __slots__ = ("st", "pick", "nulls", "strs", "bools", "covs")
+    __slots__ = ("st", "pick", "nulls", "strs", "bools", "covs", "zeros", "body_len", "trusted")
 
 
 _LAYOUTS: dict[bytes, _Layout] = {}
-MAX_LAYOUTS = 1024  # distinct batch metadata remembered (string lengths and null patterns); then derived each time
+MAX_LAYOUTS = 1024  # distinct batch metadata remembered (string lengths and null patterns); the oldest goes first
+
+
+def _remember(cache: dict, key, value) -> None:
+    """Into a bounded cache, forgetting the oldest entry when full (a bus whose string
+    lengths drift keeps the metadata it sees now, not the first 1024 it saw)."""
+    if len(cache) >= MAX_LAYOUTS:
+        try:
+            del cache[next(iter(cache))]
+        except (StopIteration, KeyError, RuntimeError):  # another thread emptied it meanwhile
+            pass
+    cache[key] = value
 
 
 def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
@@ -475,13 +486,16 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
         return k - 1
 
     lay = _Layout()
-    pick, nulls, strs, bools, covs = [], [], [], [], []
+    pick, nulls, strs, bools, covs, zeros = [], [], [], [], [], []
+    trusted = True  # see `_TRUSTED`
     ni = bi = 0
     try:
         for col, (code, cfmt, width) in enumerate(pl.codes):
             length, null = nodes[ni], nodes[ni + 1]
             if length != 1 or null > 1 or (null and bufs[bi + 1] < 1):
                 return None
+            if not null and bufs[bi + 1]:
+                trusted = False  # a validity bitmap beside a null count of 0: Arrow judges its bits
             if code == _COVK:
                 clen, cnulls = nodes[ni + 2], nodes[ni + 3]
                 off, n = bufs[bi + 4], bufs[bi + 5]
@@ -490,7 +504,13 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
                 if null:
                     j = read(bufs[bi], "B", 1)
                     nulls.append((col, j))
+                    if cnulls != _COV_N or bufs[bi + 3] != 5:
+                        trusted = False
+                    else:  # the 36 child values are null too: their bitmap must say so
+                        zeros.append(read(bufs[bi + 2], "5s", 5))
                 else:
+                    if bufs[bi + 3]:
+                        trusted = False
                     j = read(off, f"{width}s", width)
                     covs.append((col, j))
                 ni += 4
@@ -498,6 +518,11 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
             elif null:
                 j = read(bufs[bi], "B", 1)  # the validity byte: its bit must say null
                 nulls.append((col, j))
+                if code in (_STR, _BIN):  # a null string's offsets are checked too: [0, 0] over no data
+                    if bufs[bi + 3] < 8 or bufs[bi + 5]:
+                        trusted = False
+                    else:
+                        zeros.append(read(bufs[bi + 2], "8s", 8))
                 ni += 2
                 bi += 6 if code in (_STR, _BIN) else 4
             elif code == _STR or code == _BIN:
@@ -525,6 +550,7 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
     except (ValueError, struct.error):
         return None
     lay.pick, lay.nulls, lay.strs, lay.bools, lay.covs = tuple(pick), tuple(nulls), tuple(strs), tuple(bools), tuple(covs)
+    lay.zeros, lay.body_len, lay.trusted = tuple(zeros), body_len, trusted
     return lay
 
 
@@ -535,11 +561,17 @@ def _read_values(pl: _Plan, meta: bytes, body: bytes) -> list | None:
         lay = _layout(pl, meta)
         if lay is None:
             return None
-        if len(_LAYOUTS) < MAX_LAYOUTS:
-            _LAYOUTS[meta] = lay
+        _remember(_LAYOUTS, meta, lay)
+    return _values_of(pl, lay, body)
+
+
+def _values_of(pl: _Plan, lay: _Layout, body: bytes) -> list | None:
     if len(body) < lay.st.size:
         return None
     t = lay.st.unpack_from(body)
+    for j in lay.zeros:
+        if t[j].count(0) != len(t[j]):  # a null's inner bitmap or offsets not all zero
+            return None
     vals = [t[j] for j in lay.pick]
     for col, j in lay.nulls:
         if t[j] & 1:  # null count 1 but the validity bit says valid: let the reference path judge
@@ -586,6 +618,17 @@ def _event(pl: _Plan, vals: list) -> Event:
     return EVENT_TYPES[pl.kind](**kw)
 
 
+#: Batch metadata (per kind, byte for byte) that Arrow has read and fully validated at least
+#: once, and whose every validity bitmap is either absent (null count 0) or checked here
+#: (`_Layout.trusted`): for the same metadata, what ``validate(full=True)`` can still find in a
+#: body is a null's bit, a null string's offsets or a null covariance's 36 child bits that
+#: are not zero (checked: ``_Layout.zeros``, the null bits), string offsets outside
+#: [0, data length] or not in order, and strings that are not UTF-8 (checked in
+#: `_values_of`: the same ranges, Python's strict decoder; `tests/test_onerow.py`). Any of
+#: those sends the payload to Arrow and the reference path, so verdicts do not change.
+_TRUSTED: dict[tuple[str, bytes], _Layout] = {}
+
+
 def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
     """A one-event payload of the current version → its event, or None (the reference
     path decides: anything but a clean one-row batch after the contract's exact schema
@@ -603,6 +646,17 @@ def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
     if pl is None or (expect_kind is not None and pl.kind != expect_kind):
         return None
     size = len(payload)
+    if payload[n:n + 4] == _CONT:  # batch metadata Arrow has judged before: its verdict holds (`_TRUSTED`)
+        b0 = n + 8 + int.from_bytes(payload[n + 4:n + 8], "little")
+        meta = payload[n + 8:b0]
+        lay = _TRUSTED.get((pl.kind, meta))
+        if lay is not None:
+            end = b0 + lay.body_len
+            if end == size or (end == size - 8 and payload[end:] == _EOS):
+                vals = _values_of(pl, lay, payload[b0:end])
+                if vals is not None and row_ok(pl, vals):
+                    return _event(pl, vals)
+                return None
     try:  # Arrow judges the bytes: one record batch, fully valid, then the end (or the end-of-stream marker)
         reader = pa.BufferReader(payload)
         reader.seek(n)
@@ -616,8 +670,15 @@ def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
         return None
     if batch.num_rows != 1 or not (at == size or (at == size - 8 and payload[at:] == _EOS)):
         return None
-    vals = _read_values(pl, msg.metadata.to_pybytes(), msg.body.to_pybytes())
-    if vals is None or not row_ok(pl, vals):
+    meta = msg.metadata.to_pybytes()
+    vals = _read_values(pl, meta, msg.body.to_pybytes())
+    if vals is None:
+        return None
+    lay = _LAYOUTS.get(meta)
+    if (lay is not None and lay.trusted and payload[n:n + 4] == _CONT and payload[n + 8:n + 8 + len(meta)] == meta
+            and (pl.kind, meta) not in _TRUSTED):
+        _remember(_TRUSTED, (pl.kind, meta), lay)  # Arrow found this metadata and its body fully valid
+    if not row_ok(pl, vals):
         return None
     return _event(pl, vals)
 

@@ -234,3 +234,69 @@ def test_the_covariance_rule_is_codecs_to_the_last_bit_of_the_tolerance():
         cov[1] += delta
         ev = replace(d, covariance=tuple(cov))
         assert _outcome(encode, ev) == _outcome(encode_reference, ev), delta
+
+
+def _body_span(p: bytes) -> tuple[int, int]:
+    """(start, end) of the one batch message's body in a one-event payload."""
+    n = 8 + int.from_bytes(p[4:8], "little")
+    b0 = n + 8 + int.from_bytes(p[n + 4:n + 8], "little")
+    return b0, len(p) - 8
+
+
+def test_trusted_metadata_skips_arrow_and_keeps_the_reference_verdict_for_every_corrupted_body_byte(monkeypatch):
+    """Once Arrow has judged a batch metadata, payloads with the same metadata are read
+    without it (`onerow._TRUSTED`); every corruption Arrow would catch in such a body (a
+    null's bits, a null string's offsets, string offsets, UTF-8) must still get the
+    reference path's verdict. Every body byte of events with null strings, null poses, a
+    null and a present covariance, set to 0x00, 0xFF, 0x80 and flipped in its low bit."""
+    import pyarrow as pa
+
+    rng = random.Random(4)
+    monkeypatch.setattr(onerow, "_TRUSTED", {})  # a fresh cache: earlier tests' random metadata fills it
+    calls = []
+    real = pa.ipc.read_message
+    monkeypatch.setattr(pa.ipc, "read_message", lambda *a: (calls.append(1), real(*a))[1])
+    n_err = n_ok = 0
+    for kind in FLAT_KINDS:
+        for _ in range(2):
+            ev = random_event(rng, kind)
+            p = encode(ev)
+            assert decode_one(p) == ev  # seeds the trust (Arrow judged it)
+            calls.clear()
+            assert onerow.decode_one_fast(p, kind) == ev
+            assert not calls, kind  # the trusted path: Arrow was not asked
+            b0, b1 = _body_span(p)
+            for i in range(b0, b1):
+                for v in {0x00, 0xFF, 0x80, p[i] ^ 1}:
+                    q = p[:i] + bytes([v]) + p[i + 1:]
+                    want = _outcome(decode_reference, q, kind)
+                    assert _outcome(decode, q, kind) == want, (kind, i, v)
+                    n_err += want[0] == "err"
+                    n_ok += want[0] == "ok"
+    assert n_err > 1000 and n_ok > 1000
+
+
+def test_a_trusted_metadata_does_not_carry_over_to_another_kind_or_a_longer_body():
+    d = example_events()["detection"]
+    p = encode(d)
+    assert decode_one(p) == d
+    b0, b1 = _body_span(p)
+    longer = p[:b1] + bytes(8) + p[b1:]  # 8 bytes more than the metadata's body length
+    assert _outcome(decode, longer) == _outcome(decode_reference, longer)
+    assert all(k[0] == onerow._BY_PREFIX[encode(example_events()[k[0]])[:8 + int.from_bytes(
+        encode(example_events()[k[0]])[4:8], "little")]].kind for k in onerow._TRUSTED)
+
+
+def test_the_metadata_caches_keep_the_newest_when_full(monkeypatch):
+    monkeypatch.setattr(onerow, "MAX_LAYOUTS", 4)
+    monkeypatch.setattr(onerow, "_TRUSTED", {})
+    monkeypatch.setattr(onerow, "_LAYOUTS", {})
+    d = example_events()["detection"]
+    for n in range(1, 8):  # frame ids of 7 lengths: 7 batch metadata
+        ev = replace(d, frame_id="f" * n)
+        p = encode(ev)
+        assert decode_one(p) == ev
+        assert len(onerow._TRUSTED) <= 4 and len(onerow._LAYOUTS) <= 4
+    b0 = _body_span(p)[0]
+    n0 = 8 + int.from_bytes(p[4:8], "little")
+    assert ("detection", p[n0 + 8:b0]) in onerow._TRUSTED  # the newest is kept

@@ -62,3 +62,41 @@ def test_a_backlog_folded_in_batches_publishes_the_cores_predictions_bit_for_bit
     assert [p.seq for p in got] == list(range(1, N + 1))
     assert max(len(r) for r in rows) > 1  # a batch's predictions went out as one payload
     assert sum(len(r) for r in rows) == N
+
+
+def test_a_payload_that_finds_the_predictor_idle_is_folded_on_its_receive_thread_and_in_order_with_a_backlog():
+    """inline (the default): an idle predictor folds a payload on the thread that received
+    it (one hand-off fewer); while the core is busy payloads wait in the inbox for the fold
+    thread. Both ways the core's predictions come out bit for bit, in arrival order."""
+    import threading
+
+    dets, outs = _events()
+    core = PredictorCore("prequential")
+    want = []
+    for i, (d, o) in enumerate(zip(dets, outs), start=1):
+        d, o = replace(d, source="cam-1", seq=i), replace(o, source="sim-1", seq=i)
+        want += [_fields(ev) for ev in core.on_event(d) + core.on_event(o) if ev.KIND == "prediction"]
+    payloads, threads = [], set()
+    with MemoryBus("predictor") as bus:  # a synchronous carrier: the receive thread is the putter's
+        bus.subscribe(f"imrisk/{M}/prediction/*", None, inbox=lambda sub, p, k: payloads.append(p))
+        svc = PredictorService(bus, mission_id=M, protocol="prequential").start()
+        fold = svc.core.on_event
+        svc.core.on_event = lambda ev, **kw: (threads.add(threading.current_thread().name), fold(ev, **kw))[1]
+        try:
+            cam, sim = bus.publisher(M, "detection", "cam-1"), bus.publisher(M, "outcome", "sim-1")
+            for k, (d, o) in enumerate(zip(dets, outs)):
+                if k % 50 < 25:  # idle: folded here, on this thread
+                    cam.put(d)
+                    sim.put(o)
+                    assert svc.counters()["queue"] == 0
+                else:
+                    with svc._lock:  # busy: into the inbox, for the fold thread
+                        cam.put(d)
+                        sim.put(o)
+                    assert svc.wait_idle(timeout_s=60)
+        finally:
+            svc.close(final_metrics=False)
+    got = [p for pl in payloads for p in decode(pl, "prediction")]
+    assert [_fields(p) for p in got] == want
+    assert [p.seq for p in got] == list(range(1, N + 1))
+    assert threads == {threading.current_thread().name, "predictor-fold"}

@@ -9,6 +9,9 @@ one bounded inbox (arrival order); the fold thread takes up to ``batch_max`` pay
 feeds them through their subscribers' intakes (`batch_intake.feed_many`: exactly
 `Intake.ingest` one by one, columnar decode), folds the events in arrival order and
 publishes each stream's output of the batch as one multi-row payload (schemas/README.md).
+A payload that finds the predictor idle (nothing queued, nothing being folded) is folded
+at once on the thread that received it (``inline=True``, the default): one thread hand-off
+fewer on the latency path (the fold thread waits meanwhile, so arrival order holds).
 
 Live events it missed (down, or a router restarting) are fetched from the publishers'
 caches (``recover=True``, see `schemas.recovery`); the core learns each once.
@@ -86,7 +89,7 @@ class PredictorService:
                  source: str | None = None, recover: bool = True, hold_alert_s: float | None = 10.0,
                  hold_timeout_s: float | None = None, tick_s: float = 0.1, clock: Callable[[], int] = time.time_ns,
                  require_plan: bool = False, twin: bool = False, batch_max: int = 256, inbox_max: int = 8192,
-                 inbox_max_bytes: int = 4 * 1024 * 1024):
+                 inbox_max_bytes: int = 4 * 1024 * 1024, inline: bool = True):
         self.bus = bus
         self.mission_id = mission_id
         self.core = PredictorCore(protocol, policies=policies, default_policy=default_policy,
@@ -111,6 +114,11 @@ class PredictorService:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._busy = threading.Event()
+        # a payload that finds nothing queued and nothing being folded is folded on its receive
+        # thread (one hand-off fewer: measured ~50-100 µs on loopback); meanwhile the fold thread
+        # takes nothing (``_inline`` set), so events are folded in arrival order all the same
+        self.inline = inline
+        self._inline = False
         self.subscribers = []
         self.published = 0
         self.counts_unannounced = 0  # history events left out of the rebuild: beyond their plan
@@ -152,14 +160,27 @@ class PredictorService:
             self._cv.notify_all()
 
     def _receive(self, intake: Intake, payload: bytes, key: str) -> None:
-        """A subscriber's admitted payload, into the inbox (waits while it is full)."""
+        """A subscriber's admitted payload: folded here if the predictor is idle (``inline``),
+        else into the inbox (waits while it is full)."""
         with self._cv:
-            while self._inbox and (len(self._inbox) >= self.inbox_max or self._inbox_bytes >= self.inbox_max_bytes) \
-                    and not self._stop.is_set():
-                self._cv.wait(0.05)
-            self._inbox.append((intake, payload, key))
-            self._inbox_bytes += len(payload)
-            self._cv.notify_all()
+            if (self.inline and self._thread is not None and not self._inline and not self._inbox
+                    and not self._ready and not self._busy.is_set() and not self._stop.is_set()
+                    and self._lock.acquire(blocking=False)):  # the core is free (never wait for it here)
+                self._inline = True
+            else:
+                while self._inbox and (len(self._inbox) >= self.inbox_max or self._inbox_bytes >= self.inbox_max_bytes) \
+                        and not self._stop.is_set():
+                    self._cv.wait(0.05)
+                self._inbox.append((intake, payload, key))
+                self._inbox_bytes += len(payload)
+                self._cv.notify_all()
+                return
+        try:
+            self._fold([], [(intake, payload, key)], locked=True)
+        finally:
+            with self._cv:
+                self._inline = False
+                self._cv.notify_all()
 
     def _rebuild(self) -> None:
         t0 = time.perf_counter()
@@ -230,9 +251,12 @@ class PredictorService:
                 except Exception:
                     log.exception("tick failed")
             with self._cv:
-                if not self._inbox and not self._ready:
-                    self._busy.clear()
+                if self._inline or (not self._inbox and not self._ready):
+                    if not self._inline:
+                        self._busy.clear()
                     self._cv.wait(min(0.05, self.tick_s))
+                if self._inline:  # a receive thread is folding: take nothing before it is done
+                    continue
                 ready = [self._ready.popleft() for _ in range(len(self._ready))]
                 items = [self._inbox.popleft() for _ in range(min(self.batch_max, len(self._inbox)))]
                 if items:
@@ -246,21 +270,36 @@ class PredictorService:
                         self._publish(self.core.flush_metrics())
                     last_flush = time.monotonic()
                 continue
-            events = ready + self._take(items)
-            out: list[Event] = []
-            with self._lock:
-                for ev in events:
-                    try:
-                        out += self.core.on_event(ev)
-                    except Exception:  # one bad event must not stop the predictor
-                        log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
-            try:
-                self._publish(out)
-            except Exception:
-                log.exception("publishing %d events failed", len(out))
-            if events:
-                self.last_event_ns = time.time_ns()
-                self.lag_ms = max(0.0, (self.last_event_ns - events[-1].t_ns) / 1e6)
+            self._fold(ready, items)
+
+    def _fold(self, ready: list[Event], items: list[tuple[Intake, bytes, str]], locked: bool = False) -> None:
+        """Events handed over, then received payloads (through their intakes), folded in
+        that order; their output published. ``locked``: the caller holds the core's lock
+        (released here once the core is done, before publishing, whatever happens)."""
+        out: list[Event] = []
+        try:
+            events = ready + self._take(items)  # (the fold thread decodes outside the lock: rank queries go on)
+        except BaseException:
+            if locked:
+                self._lock.release()
+            raise
+        if not locked:
+            self._lock.acquire()
+        try:
+            for ev in events:
+                try:
+                    out += self.core.on_event(ev)
+                except Exception:  # one bad event must not stop the predictor
+                    log.exception("failed on %s %s/%s", ev.KIND, ev.mission_id, ev.interaction_id)
+        finally:
+            self._lock.release()
+        try:
+            self._publish(out)
+        except Exception:
+            log.exception("publishing %d events failed", len(out))
+        if events:
+            self.last_event_ns = time.time_ns()
+            self.lag_ms = max(0.0, (self.last_event_ns - events[-1].t_ns) / 1e6)
 
     def _take(self, items: list[tuple[Intake, bytes, str]]) -> list[Event]:
         """Received payloads through their subscribers' intakes (`feed_many`: exactly
@@ -304,7 +343,7 @@ class PredictorService:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             with self._cv:
-                empty = not self._inbox and not self._ready
+                empty = not self._inbox and not self._ready and not self._inline
             if empty and not self._busy.is_set():
                 with self._lock:
                     if self.core.idle():

@@ -1,7 +1,9 @@
 """Benchmark: Detection → Prediction latency on loopback, beside a raw zenoh round trip.
 
 Two sessions in one process linked over tcp/127.0.0.1 (the predictor's session and a
-"vessel" session). Baseline: the vessel puts a payload of a Detection's size and an
+"vessel" session). Blocks of 100 Detections alternate between the predictor's default
+(a payload that finds it idle is folded on its receive thread) and ``inline=False`` (every
+payload handed to the fold thread), so the gain is a same-run comparison. Baseline: the vessel puts a payload of a Detection's size and an
 echo on the other session puts it back — the bus's own round trip. Ours: the vessel
 publishes a Detection (encode + validate) and waits for its Prediction (decode,
 validate, GNB predict, decision, encode) — the same two hops plus imrisk's work.
@@ -25,7 +27,7 @@ from imrisk.schemas.vocabulary import S_EQ8
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_latency", description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2000, help="round trips per side (default 2000)")
+    ap.add_argument("--n", type=int, default=2000, help="round trips per side (default 2000; ours: n inline, n handed over)")
     ap.add_argument("--quick", action="store_true", help="300 round trips")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -74,19 +76,25 @@ def main(argv: list[str] | None = None) -> int:
         ev = threading.Event()
         b.subscribe("imrisk/m-bench/prediction/*", lambda p, key: (arrived.__setitem__(p.interaction_id, time.perf_counter()), ev.set()))
         time.sleep(0.5)
-        ours = []
-        for i in range(201, 201 + n):
-            ev.clear()
-            d = det(i)
-            t0 = time.perf_counter()
-            dpub.put(d)
-            while i not in arrived and ev.wait(5):
+        # blocks of 100 round trips alternate: folded on the receive thread (the default) or
+        # handed to the fold thread (inline=False, the path before) -- a same-run comparison
+        ours, handed = [], []
+        for b0 in range(0, 2 * n, 100):
+            svc.inline = (b0 // 100) % 2 == 0
+            into = ours if svc.inline else handed
+            for i in range(201 + b0, 201 + b0 + 100):
                 ev.clear()
-            ours.append(arrived[i] - t0)
+                d = det(i)
+                t0 = time.perf_counter()
+                dpub.put(d)
+                while i not in arrived and ev.wait(5):
+                    ev.clear()
+                into.append(arrived[i] - t0)
         svc.close(final_metrics=False)
-    res = {"n": n, "payload_bytes": size,
+    res = {"n": len(ours), "payload_bytes": size,
            "raw_rtt_us": {"p50": pct(raw, 50, 1e6, None), "p99": pct(raw, 99, 1e6, None)},
-           "detection_to_prediction_us": {"p50": pct(ours, 50, 1e6, None), "p99": pct(ours, 99, 1e6, None)}}
+           "detection_to_prediction_us": {"p50": pct(ours, 50, 1e6, None), "p99": pct(ours, 99, 1e6, None)},
+           "handed_to_fold_thread_us": {"p50": pct(handed, 50, 1e6, None), "p99": pct(handed, 99, 1e6, None)}}
     res["ratio_p50"] = res["detection_to_prediction_us"]["p50"] / res["raw_rtt_us"]["p50"]
     res["ratio_p99"] = res["detection_to_prediction_us"]["p99"] / res["raw_rtt_us"]["p99"]
     if args.json:
@@ -97,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  detection -> prediction    p50 {res['detection_to_prediction_us']['p50']:8.0f} µs   "
               f"p99 {res['detection_to_prediction_us']['p99']:8.0f} µs")
         print(f"  ratio (ours / raw)         p50 {res['ratio_p50']:8.2f}x     p99 {res['ratio_p99']:8.2f}x")
+        h = res["handed_to_fold_thread_us"]
+        print(f"  (inline=False, same run    p50 {h['p50']:8.0f} µs   p99 {h['p99']:8.0f} µs: the hand-off to the fold thread)")
     return 0
 
 
