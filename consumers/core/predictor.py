@@ -71,6 +71,7 @@ from imrisk.schemas.events import TWIN_EXPERT
 
 from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
+from imrisk.consumers.core.idranges import IdRanges
 from imrisk.consumers.core.metrics import PrequentialMetrics
 from imrisk.consumers.core.model import Assessment, RiskModel, as_features
 from imrisk.consumers.core.ood import ConformalPrecision
@@ -116,19 +117,49 @@ class ModelState:
 
 @dataclass
 class MissionState:
-    """Per interaction id: what was seen. Once an interaction is predicted and learned its
-    events are dropped (the value becomes None) and only the ids stay, for exactly-once:
-    a long mission costs a few hundred bytes per interaction, not its events."""
+    """Per interaction id: what was seen. The dicts (and ``learned``) hold the interactions
+    under way; once one is done (predicted and learned, or aborted: `finish`) its id leaves
+    them all for ``done``, ranges of ids (a few entries for a whole mission, not a few
+    hundred bytes per interaction), which still counts as seen for exactly-once. So ask
+    "seen?" through the helpers (`seen_detection`, …): ``iid in ms.detections`` is False
+    for a done id. ``done_twins``: the done ids that had a twin when they were done."""
 
-    detections: dict[int, Detection | None] = field(default_factory=dict)
-    outcomes: dict[int, Outcome | None] = field(default_factory=dict)
-    predicted: dict[int, Prediction | None] = field(default_factory=dict)
-    learned: set[int] = field(default_factory=set)
+    detections: dict[int, Detection] = field(default_factory=dict)
+    outcomes: dict[int, Outcome] = field(default_factory=dict)
+    predicted: dict[int, Prediction] = field(default_factory=dict)
+    learned: set[int] = field(default_factory=set)  # learned and not yet done
     learned_through: int = 0  # prequential: outcomes 1..learned_through are learned (or given up)
     held: dict[int, int | None] = field(default_factory=dict)  # held detection → first tick that saw it held
     given_up: list[tuple[int, int]] = field(default_factory=list)  # runs lo..hi whose outcomes are not waited for
     alerted: set[int] = field(default_factory=set)  # blocking interactions a `held` Alert named
-    twins: dict[int, Twin | None] = field(default_factory=dict)  # the physics twin per interaction (twin=True)
+    twins: dict[int, Twin] = field(default_factory=dict)  # the physics twin per interaction (twin=True)
+    done: IdRanges = field(default_factory=IdRanges)
+    done_twins: IdRanges = field(default_factory=IdRanges)
+
+    def seen_detection(self, iid: int) -> bool:
+        return iid in self.detections or iid in self.done
+
+    def seen_outcome(self, iid: int) -> bool:
+        return iid in self.outcomes or iid in self.done
+
+    def is_predicted(self, iid: int) -> bool:
+        return iid in self.predicted or iid in self.done
+
+    def is_learned(self, iid: int) -> bool:
+        return iid in self.learned or iid in self.done
+
+    def seen_twin(self, iid: int) -> bool:
+        return iid in self.twins or iid in self.done_twins
+
+    def finish(self, iid: int) -> None:
+        """Interaction `iid` is done: drop its events, keep its id (in ``done``)."""
+        self.detections.pop(iid, None)
+        self.outcomes.pop(iid, None)
+        self.predicted.pop(iid, None)
+        self.learned.discard(iid)
+        self.done.add(iid)
+        if self.twins.pop(iid, None) is not None:
+            self.done_twins.add(iid)
 
 
 class PredictorCore:
@@ -187,7 +218,7 @@ class PredictorCore:
             return []
         ms = self._mission(tw.mission_id)
         iid = tw.interaction_id
-        if not self._first(ms.twins, tw, "twins"):
+        if not self._first(ms.twins, tw, "twins", ms.seen_twin(iid)):
             return []
         if self.protocol == "live":
             det = ms.detections.get(iid)
@@ -198,15 +229,16 @@ class PredictorCore:
         """Live protocol, a detection free to go (its twin, if one is wanted, is folded):
         predict it unless done, and learn its outcome if that has come."""
         iid = det.interaction_id
-        out = self._predict(ms, det, replaying) if iid not in ms.predicted else []
-        if iid in ms.outcomes and iid not in ms.learned:
+        out = self._predict(ms, det, replaying) if not ms.is_predicted(iid) else []
+        if ms.seen_outcome(iid) and not ms.is_learned(iid):
             out += self._learn(ms, iid, replaying)
         return out
 
-    def _first(self, seen: dict, ev: Event, counter: str) -> bool:
+    def _first(self, seen: dict, ev: Event, counter: str, already: bool) -> bool:
         """Keep the first event per interaction in ``seen`` and count it (``counter``);
-        a repeat is counted ``duplicate_<counter>`` and changes nothing. → kept."""
-        if ev.interaction_id in seen:
+        a repeat (``already``: seen, maybe done and gone from ``seen``) is counted
+        ``duplicate_<counter>`` and changes nothing. → kept."""
+        if already:
             self.counts["duplicate_" + counter] += 1
             return False
         seen[ev.interaction_id] = ev
@@ -214,12 +246,12 @@ class PredictorCore:
         return True
 
     def _waits_for_twin(self, ms: MissionState, iid: int) -> bool:
-        return self.twin and iid not in ms.twins
+        return self.twin and not ms.seen_twin(iid)
 
     def on_detection(self, det: Detection, *, replaying: bool = False) -> list[Event]:
         ms = self._mission(det.mission_id)
         iid = det.interaction_id
-        if not self._first(ms.detections, det, "detections"):
+        if not self._first(ms.detections, det, "detections", ms.seen_detection(iid)):
             return []
         self._model_state(det.model_key).missions.add(det.mission_id)
         out: list[Event] = []
@@ -232,7 +264,7 @@ class PredictorCore:
             out += self._predict(ms, det, replaying)
         else:
             out += self._advance(ms, replaying)
-            if iid not in ms.predicted:
+            if not ms.is_predicted(iid):  # (it may be done already)
                 self.counts["held"] += 1
                 ms.held[iid] = None
         return out
@@ -240,13 +272,13 @@ class PredictorCore:
     def on_outcome(self, oc: Outcome, *, replaying: bool = False) -> list[Event]:
         ms = self._mission(oc.mission_id)
         iid = oc.interaction_id
-        if not self._first(ms.outcomes, oc, "outcomes"):
+        if not self._first(ms.outcomes, oc, "outcomes", ms.seen_outcome(iid)):
             return []
-        if iid not in ms.learned and _given_up(ms, iid) is not None:  # too late: later ones were predicted without it
+        if not ms.is_learned(iid) and _given_up(ms, iid) is not None:  # too late: later ones were predicted without it
             self.counts["late_outcomes"] += 1
             return []
         if self.protocol == "live":
-            if iid in ms.detections and iid not in ms.learned and not self._waits_for_twin(ms, iid):
+            if ms.seen_detection(iid) and not ms.is_learned(iid) and not self._waits_for_twin(ms, iid):
                 return self._learn(ms, iid, replaying)
             return []
         return self._advance(ms, replaying)
@@ -281,7 +313,7 @@ class PredictorCore:
             det = ms.detections[oldest]
             if (self.hold_alert_s is not None and age_s >= self.hold_alert_s and blocker not in ms.alerted):
                 ms.alerted.add(blocker)
-                what = "outcome" if ms.detections.get(blocker) is not None or blocker in ms.predicted \
+                what = "outcome" if ms.detections.get(blocker) is not None or ms.is_predicted(blocker) \
                     else "detection and outcome"
                 if ms.detections.get(blocker) is not None and self._waits_for_twin(ms, blocker):
                     what = "physics twin"
@@ -327,7 +359,8 @@ class PredictorCore:
     def on_prediction_seen(self, pred: Prediction) -> None:
         """A prediction already published (from history): never publish it again."""
         ms = self._mission(pred.mission_id)
-        ms.predicted.setdefault(pred.interaction_id, pred)
+        if pred.interaction_id not in ms.done:
+            ms.predicted.setdefault(pred.interaction_id, pred)
 
     def _mission(self, mission_id: str) -> MissionState:
         ms = self.missions.get(mission_id)
@@ -430,9 +463,9 @@ class PredictorCore:
     def idle(self) -> bool:
         """True when no detection is held and every known outcome is learned or aborted."""
         for ms in self.missions.values():
-            if any(i not in ms.predicted for i in ms.detections):
+            if any(not ms.is_predicted(i) for i in ms.detections):
                 return False
-            if any(i not in ms.learned and _given_up(ms, i) is None and i in ms.detections
+            if any(not ms.is_learned(i) and _given_up(ms, i) is None and ms.seen_detection(i)
                    and ms.outcomes[i].failure_mode != "aborted" for i in ms.outcomes):
                 return False
         return True
@@ -444,19 +477,20 @@ class PredictorCore:
         while True:
             j = ms.learned_through + 1
             det = ms.detections.get(j)
-            if det is not None and j not in ms.predicted:
+            if det is not None and not ms.is_predicted(j):
                 if not self._waits_for_twin(ms, j):
                     out += self._predict(ms, det, replaying)
                 elif _given_up(ms, j) is None:
                     break  # held for its physics twin
             hi = _given_up(ms, j)
-            if hi is not None:  # jump to the next interaction we know of inside the run
+            if hi is not None:  # jump to the next interaction we know of inside the run (done ones
+                # need no visit: a visit to one would change nothing)
                 nxt = min((k for k in ms.detections if j < k <= hi), default=hi + 1)
                 ms.learned_through = nxt - 1
                 continue
             if det is None:
                 break
-            if j not in ms.outcomes:
+            if not ms.seen_outcome(j):
                 break
             out += self._learn(ms, j, replaying)
             ms.learned_through = j
@@ -479,15 +513,13 @@ class PredictorCore:
         return out if not replaying else out[:1]
 
     def _learn(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
-        if iid in ms.learned:
+        if ms.is_learned(iid):
             return []
         try:
             return self._learn_once(ms, iid, replaying)
         finally:
             if iid in ms.predicted:  # done with this interaction: keep its id, drop its events
-                ms.detections[iid] = ms.outcomes[iid] = ms.predicted[iid] = None
-                if iid in ms.twins:
-                    ms.twins[iid] = None
+                ms.finish(iid)
 
     def _learn_once(self, ms: MissionState, iid: int, replaying: bool) -> list[Event]:
         oc = ms.outcomes[iid]
