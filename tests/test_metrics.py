@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from imrisk.consumers.core.metrics import (
     PrequentialMetrics,
     calibration_table,
     equal_count_bounds,
+    expected_calibration_error,
 )
 from imrisk.consumers.core.model import RiskModel
 from model_support import eq8_stream
@@ -180,3 +182,31 @@ def test_prequential_gnb_on_eq8_has_the_papers_shape():
     assert sum(r["n"] for r in rows) == 1000 - k - 100
     assert rows[0]["median_p"] < rows[-1]["median_p"]
     assert math.isfinite(m.log_loss) and 0 < m.brier < 0.25
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_packed_predictions_give_what_the_functions_give_on_plain_lists(seed):
+    # PrequentialMetrics keeps p in an array('d') and y in a bytearray (memory): its ECE and
+    # Table 2 must equal, bit for bit, the module functions over lists of floats and bools.
+    rng = np.random.default_rng(seed)
+    m, ps, ys = PrequentialMetrics(), [], []
+    for _ in range(1234):
+        p = None if rng.random() < 0.05 else float(rng.choice([0.25, 0.5, 0.75]) if rng.random() < 0.2
+                                                   else rng.random())  # ties too
+        y = bool(rng.random() < 0.6)
+        m.update(p, y)
+        if p is not None:
+            ps.append(p)
+            ys.append(y)
+    assert m.ece == expected_calibration_error(ps, ys, 10)
+    for discard in (0, 100, len(ps) - 10):
+        assert m.calibration_table(discard_first=discard) == calibration_table(ps, ys, discard_first=discard)
+    assert m.calibration_table(n_bins=7) == calibration_table(ps, ys, n_bins=7)
+    with pytest.raises(MetricsInputError, match="discard_first"):
+        m.calibration_table(discard_first=-1)
+    with pytest.raises(MetricsInputError, match="n_bins=10"):
+        m.calibration_table(discard_first=len(ps) - 9)
+    r = pickle.loads(pickle.dumps(m))  # still pickles, and the copy answers the same
+    assert (r.ece, r.calibration_table(), r.snapshot()) == (m.ece, m.calibration_table(), m.snapshot())
+    m.update(0.5, True)  # computing the scores left no view holding the buffers
+    assert m.n_predicted == len(ps) + 1

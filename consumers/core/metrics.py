@@ -24,7 +24,8 @@ so bin sizes differ by at most one. For N = 899 (999 predictions minus the first
 this gives 90,90,90,90,90,89,90,90,90,90 — the paper's Table 2 pattern.
 
 Memory: scores are running sums; ECE and the calibration table need the predictions
-themselves, so ``PrequentialMetrics`` keeps ``(p, y)`` pairs (16 B each).
+themselves, so ``PrequentialMetrics`` keeps them, packed: ``p`` in an ``array('d')`` and
+``y`` in a ``bytearray`` (9 B per prediction; a list of Python floats and bools costs ~40).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from __future__ import annotations
 from imrisk.schemas.errors import SchemaError
 
 import math
+from array import array
 from typing import Any, Sequence
 
 import numpy as np
@@ -122,8 +124,13 @@ def calibration_table(
         raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
     pairs = [(check_p(p), check_actual(a)) for p, a in zip(p_success_list, actual_list) if p is not None]
     pairs = pairs[discard_first:]
-    b = equal_count_bounds(len(pairs), n_bins)
-    ps, ys = _sorted([p for p, _ in pairs], [a for _, a in pairs])
+    return _table([p for p, _ in pairs], [a for _, a in pairs], n_bins)
+
+
+def _table(p: Sequence[float], y: Sequence[bool], n_bins: int) -> list[dict[str, Any]]:
+    """`calibration_table` of predictions already checked, None-free and past the discard."""
+    b = equal_count_bounds(len(p), n_bins)
+    ps, ys = _sorted(p, y)
     rows: list[dict[str, Any]] = []
     for i, (lo, hi) in enumerate(zip(b[:-1], b[1:])):
         bp, by = ps[lo:hi], ys[lo:hi]
@@ -162,8 +169,8 @@ class PrequentialMetrics:
         self._cm = {"FF": 0, "FS": 0, "SF": 0, "SS": 0}
         self._brier_sum = 0.0
         self._log_loss_sum = 0.0
-        self._p: list[float] = []
-        self._y: list[bool] = []
+        self._p = array("d")  # the predictions' p_success, as checked
+        self._y = bytearray()  # their outcomes, 1 = success
 
     def update(self, p_success: float | None, actual: bool) -> None:
         """Account one outcome and the prediction made before it (None = no prediction)."""
@@ -212,13 +219,22 @@ class PrequentialMetrics:
     def log_loss(self) -> float | None:
         return self._log_loss_sum / self.n_predicted if self.n_predicted else None
 
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the kept predictions (float64) and outcomes (bool): the same values a
+        list of floats and bools gives numpy, and no view left holding the buffers."""
+        return np.array(self._p, dtype=float), np.array(self._y, dtype=bool)
+
     @property
     def ece(self) -> float | None:
-        return expected_calibration_error(self._p, self._y, self.ece_bins)
+        return expected_calibration_error(*self._arrays(), self.ece_bins)
 
     def calibration_table(self, n_bins: int = 10, discard_first: int = 100) -> list[dict[str, Any]]:
-        """Table 2 over the predictions seen so far (see :func:`calibration_table`)."""
-        return calibration_table(self._p, self._y, n_bins=n_bins, discard_first=discard_first)
+        """Table 2 over the predictions seen so far (see :func:`calibration_table`; the
+        predictions kept are checked and never None)."""
+        if discard_first < 0:
+            raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
+        p, y = self._arrays()
+        return _table(p[discard_first:], y[discard_first:], n_bins)
 
     def snapshot(self) -> dict[str, Any]:
         """Plain dict; keys follow the ``Metrics`` event (``cm_fs`` = actual F, predicted S)."""
