@@ -79,7 +79,7 @@ class _Plan:
 
     __slots__ = ("kind", "cols", "types", "pytypes", "rules", "type_rows", "poses", "getters", "parts", "prefix", "meta",
                  "meta_len", "codes", "nodes_at", "bufs_at", "body_len_at", "n_nodes", "n_bufs", "nodes_fmt", "bufs_fmt",
-                 "schema", "twin")
+                 "schema", "twin", "vary", "strs", "covs", "templates")
 
 
 def _field_offsets(meta, table: int, size: int, least: int) -> tuple[int, ...] | None:
@@ -176,6 +176,11 @@ def _build(kind: str) -> _Plan | None:
     # the writer below must reproduce pyarrow's bytes exactly, or this kind keeps the reference path
     if _batch_message(pl, [_zero(t) for t in pl.types]) != ser:
         return None
+    # what decides a message's layout: the nulls of nullable columns, the byte lengths of strings
+    pl.strs = tuple(i for i, (code, _, _) in enumerate(pl.codes) if code in (_STR, _BIN))
+    pl.covs = tuple(i for i, (code, _, _) in enumerate(pl.codes) if code == _COVK)
+    pl.vary = tuple(i for i, c in enumerate(cols) if c.nullable and i not in pl.strs)
+    pl.templates = {}
     return pl
 
 
@@ -356,6 +361,77 @@ def _as_float(x) -> float | None:
     return None
 
 
+MAX_TEMPLATES = 256  # message layouts remembered per kind (null patterns x string lengths)
+
+
+class _Template:
+    """A one-row batch message of one layout: the bytes up to the body (whose metadata
+    is fixed by the layout) and one `struct` that packs the body from the row's values
+    (strings encoded, the covariance packed) and constants (the strings' offsets)."""
+
+    __slots__ = ("head", "st", "get", "consts")
+
+
+def _template(pl: _Plan, row: list, message: bytes) -> _Template | None:
+    """The template of `row`'s layout (``row``: values with strings as bytes and the
+    covariance packed), checked against ``message`` (what `_batch_message` wrote)."""
+    fmt = ["<"]
+    idx: list[int] = []
+    consts: list[bytes] = []
+    base = len(row)
+    for i, (v, (code, cfmt, width)) in enumerate(zip(row, pl.codes)):
+        if v is None:
+            fmt.append(f"{16 + width if code == _COVK else 16}x")
+        elif code == _FIX:
+            fmt.append(cfmt[1] + (f"{-width % 8}x" if width % 8 else ""))
+            idx.append(i)
+        elif code == _STR or code == _BIN:
+            n = len(v)
+            fmt.append(f"8s{n}s{-n % 8}x")
+            idx += (base + len(consts), i)
+            consts.append(_pack("<ii", 0, n))
+        elif code == _BOOL:
+            fmt.append("?7x")
+            idx.append(i)
+        else:
+            fmt.append(f"{width}s")
+            idx.append(i)
+    t = _Template()
+    t.st = struct.Struct("".join(fmt))
+    t.head = message[:len(message) - t.st.size]
+    t.consts = consts
+    t.get = _picker(idx)
+    try:
+        if t.head + t.st.pack(*t.get(row + consts)) != message:
+            return None
+    except struct.error:
+        return None
+    return t
+
+
+def _message(pl: _Plan, vals: list) -> bytes:
+    """`_batch_message`'s bytes, from the template of the row's layout once it is known."""
+    row = list(vals)
+    for i in pl.strs:
+        v = row[i]
+        if type(v) is str:
+            row[i] = v.encode("utf-8")
+    for i in pl.covs:
+        v = row[i]
+        if v is not None:
+            row[i] = _pack("<36d", *v)
+    key = (tuple(-1 if row[i] is None else len(row[i]) for i in pl.strs), tuple(row[i] is None for i in pl.vary))
+    t = pl.templates.get(key)
+    if t is None:
+        message = _batch_message(pl, vals)
+        if len(pl.templates) < MAX_TEMPLATES:
+            t = _template(pl, row, message)
+            if t is not None:
+                pl.templates[key] = t
+        return message
+    return t.head + t.st.pack(*t.get(row + t.consts))
+
+
 def _batch_message(pl: _Plan, vals: list) -> bytes:
     """The IPC message of a one-row record batch of `vals` (raises struct.error or
     UnicodeEncodeError where Arrow would refuse a value)."""
@@ -429,7 +505,7 @@ def encode_one(ev: Event) -> bytes | None:
     if vals is None or not row_ok(pl, vals):
         return None
     try:
-        return b"".join((pl.prefix, _batch_message(pl, vals), _EOS))
+        return b"".join((pl.prefix, _message(pl, vals), _EOS))
     except (struct.error, UnicodeEncodeError, OverflowError):
         return None
 

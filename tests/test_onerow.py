@@ -300,3 +300,20 @@ def test_the_metadata_caches_keep_the_newest_when_full(monkeypatch):
     b0 = _body_span(p)[0]
     n0 = 8 + int.from_bytes(p[4:8], "little")
     assert ("detection", p[n0 + 8:b0]) in onerow._TRUSTED  # the newest is kept
+
+
+def test_a_remembered_message_layout_writes_the_reference_bytes():
+    """After the first event of a layout (its nulls and string lengths), `encode_one`
+    packs the body from a template: the bytes must stay the reference path's."""
+    rng = random.Random(11)
+    used = 0
+    for kind in FLAT_KINDS:
+        pl = onerow._plan(kind)
+        for _ in range(40):
+            ev = random_event(rng, kind)
+            for seq in (1, 2**40, 7):  # the same layout, other values
+                e = replace(ev, seq=seq)
+                assert encode(e) == encode_reference(e), kind
+        used += len(pl.templates)
+        assert 0 < len(pl.templates) <= onerow.MAX_TEMPLATES
+    assert used >= len(FLAT_KINDS)
