@@ -13,6 +13,7 @@ import collections
 import hashlib
 import logging
 import queue
+import sys
 import threading
 import time
 from dataclasses import replace
@@ -473,7 +474,7 @@ class Intake:
                     else:
                         accepted.append(e)
                     continue
-                stream = stream_of(e)
+                stream = sys.intern(stream_of(e))  # one string per stream in the windows' keys, not one per event
                 ok, gap, verdict = self.tracker.offer(stream, e.seq)
                 if verdict == "seq_jump":
                     problems.append((e, SchemaError(
@@ -532,12 +533,12 @@ class Intake:
             return self.plans.check(e)
         if not isinstance(e, Detection):
             return None
-        claim = (e.mission_id, e.interaction_id)
+        claim = (sys.intern(e.mission_id), e.interaction_id)  # interned: the window keeps no string per event
         owner = self._claims.get(claim)
         if owner is not None and owner != e.source:
             return SchemaError(f"interaction {e.interaction_id} already has a detection from {owner}",
                                reason="conflict", field="source", value=e.source)
-        self._claims.put(claim, e.source)
+        self._claims.put(claim, sys.intern(e.source))
         return None
 
     # ------------------------------------------------------------------ unannounced events
