@@ -136,3 +136,14 @@ def test_bench_store_rows_must_be_positive_integers(rows, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "--rows" in err and repr(rows) in err  # names the flag and the value
+
+
+@pytest.mark.parametrize("args, flag, value", [(["--n", "3"], "--n", "3"), (["--scale", "0"], "--scale", "0.0"),
+                                               (["--scale", "2"], "--scale", "2.0")])
+def test_bench_memory_refuses_sizes_it_cannot_measure(args, flag, value, capsys):
+    from imrisk.ops.bench.bench_memory import main as bench_memory
+    with pytest.raises(SystemExit) as exc:
+        bench_memory(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{flag}={value}" in err  # names the flag and the value, before any session opens

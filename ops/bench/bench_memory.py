@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         windows["cache_bytes"] = int(CACHE_BYTES * args.scale)
         fill = max(windows["claims"], windows["digests"] // 2)  # interactions until every window is full
         cache_full = None  # the interaction at which the predictor's publisher cache was full
+        snap, top = None, []
         dpub = EventPublisher(b, "m-mem", "detection", "cam-1", cache_bytes=0)
         opub = EventPublisher(b, "m-mem", "outcome", "sim-1", cache_bytes=0)
         tracemalloc.start(1)
@@ -82,6 +83,12 @@ def main(argv: list[str] | None = None) -> int:
                 svc.wait_idle(120)  # the producer never runs far ahead: the inbox stays small
             if i in marks:
                 gc.collect()
+                if snap is None and cache_full is not None and i >= max(fill, cache_full):
+                    snap = (i, tracemalloc.take_snapshot())  # every window full: what grows from here
+                elif i == n and snap is not None:
+                    grew = tracemalloc.take_snapshot().compare_to(snap[1], "lineno")[:5]
+                    top = [{"where": f"{g.traceback[0].filename.rsplit('/', 2)[-1]}:{g.traceback[0].lineno}",
+                            "bytes_per_interaction": round(g.size_diff / (n - snap[0]), 1)} for g in grew]
                 rows.append({"interactions": i, "traced_mib": round(tracemalloc.get_traced_memory()[0] / 2**20, 2),
                              "learned": svc.core.counts["learned"]})
                 print(f"  {i:>8} interactions  {rows[-1]['traced_mib']:8.1f} MiB traced", file=sys.stderr, flush=True)
@@ -92,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     fill = max(fill, cache_full if cache_full is not None else n)
     tail = [r for prev, r in zip(rows, rows[1:]) if prev["interactions"] >= fill]
     res = {"interactions": n, "scale": args.scale, "bounded": windows, "full_after": fill,
-           "wall_s": round(time.perf_counter() - t0, 1), "windows": rows,
+           "wall_s": round(time.perf_counter() - t0, 1), "windows": rows, "top_growth_after_fill": top,
            "after_fill_bytes_per_interaction": (round(sum(r["bytes_per_interaction"] for r in tail) / len(tail), 1)
                                                 if tail else None)}
     if args.json:
@@ -106,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         if tail:
             print(f"  after that: {res['after_fill_bytes_per_interaction']} B/interaction kept "
                   f"(mean of {len(tail)} lines)")
+            for g in top:
+                print(f"    {g['bytes_per_interaction']:7.1f} B/interaction  {g['where']}")
         else:
             print("  (the run ends before every window is full: raise --n)")
     return 0
