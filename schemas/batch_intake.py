@@ -8,9 +8,11 @@ same events. How, by construction rather than by imitation:
 
 1. **The door** (`Intake.admit`: size, per-source byte rate) runs per payload in order,
    before anything is read, exactly as `Intake.ingest` does it.
-2. **Decode and validate** the admitted payloads together: `columnar.decode_many` gives
-   each the verdict `codec.decode` gives it alone (same rows, same `SchemaError`); the
-   rows become events column by column (`columnar.events_of`), once per kind.
+2. **Decode and validate.** A one-event payload whose batch metadata Arrow has already
+   judged is read by `onerow.decode_trusted` (measured: faster than Arrow's own read,
+   `bench codec`); the others together: `columnar.decode_many` gives each the verdict
+   `codec.decode` gives it alone (same rows, same `SchemaError`); the rows become events
+   column by column (`columnar.events_of`), once per kind.
 3. **Bookkeeping** runs payload by payload, in order, through the intake's own code:
    a door refusal, a bad key, a decode error or a ``key_mismatch`` is rejected as
    `ingest` rejects it, and every other payload's events go through `Intake._take`, the
@@ -18,9 +20,10 @@ same events. How, by construction rather than by imitation:
    interaction, plan holds; Plans learned, releases handed to ``intake.handler``).
 
 What differs is the output. With ``deliver=False`` (the default) the accepted events are
-not handed to ``intake.handler``: they come back as `Fed` — one Arrow table per kind of
-the accepted rows (arrival order, the contract schema), for a consumer that appends
-record batches (the recorder), and as events (``Fed.events``). Events released from the
+not handed to ``intake.handler``: they come back as `Fed` — as events (``Fed.events``),
+and the rows decoded columnar also as one Arrow table per kind (arrival order, the
+contract schema), for a consumer that appends record batches (the recorder); the
+accepted events not in those tables are ``Fed.loose``. Events released from the
 plan hold still go to the handler, as in `feed`. With ``deliver=True`` the handler gets
 every accepted event in the order `feed` would have called it.
 
@@ -37,6 +40,7 @@ import pyarrow as pa
 
 from .codec import decode
 from .columnar import decode_many, events_of
+from .onerow import decode_trusted
 from .errors import SchemaError
 from .events import Event
 from .intake import Intake, envelope_error
@@ -53,9 +57,10 @@ COLUMNAR_FROM = 3
 class Fed:
     """The outcome of one `feed_many` call; the lists have one entry per item."""
 
-    columnar: bool = True  # decoded columnar: `tables` holds the accepted rows (else only `events` does)
-    tables: dict[str, pa.Table] = field(default_factory=dict)  # kind → accepted rows, arrival order
+    columnar: bool = True  # some payloads were decoded columnar: their accepted rows are in `tables`
+    tables: dict[str, pa.Table] = field(default_factory=dict)  # kind → accepted rows decoded columnar, arrival order
     events: list[tuple[Event, str]] = field(default_factory=list)  # (event, key) accepted, arrival order
+    loose: list[Event] = field(default_factory=list)  # accepted events not in `tables`, arrival order
     accepted: list[int] = field(default_factory=list)  # rows accepted of each item
     rejected: list[bool] = field(default_factory=list)  # as `Intake.ingest`'s second value
     first_t_ns: list[int | None] = field(default_factory=list)  # t_ns of an item's first accepted row
@@ -99,6 +104,13 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             parsed[i] = k = _key(key)
             if isinstance(k, EventKey):
                 idx.append(i)
+    trusted: dict[int, Event] = {}  # one-event payloads whose metadata Arrow already judged
+    for i in idx:
+        ev = decode_trusted(items[i][0], parsed[i].kind)
+        if ev is not None:
+            trusted[i] = ev
+    if trusted:
+        idx = [i for i in idx if i not in trusted]
     fed.columnar = len(idx) >= columnar_from
     if fed.columnar:
         dec = decode_many([items[i][0] for i in idx], [parsed[i].kind for i in idx])
@@ -114,6 +126,8 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
         evs = v = None
         if isinstance(k, SchemaError):
             err = k
+        elif i in trusted:
+            evs, err = [trusted[i]], None
         elif fed.columnar:
             v = verdicts[i]
             err = v.error
@@ -138,6 +152,8 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
                     j += 1
                 mask[v.offset + j] = True
                 j += 1
+        else:
+            fed.loose.extend(acc)
         fed.events.extend((e, key) for e in acc)
         fed.accepted.append(len(acc))
         fed.rejected.append(problems)

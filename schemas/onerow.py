@@ -42,7 +42,7 @@ from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPO
 from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
 from .vocabulary import FAILURE_MODES
 
-__all__ = ["encode_one", "decode_one_fast", "row_ok", "supports"]
+__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "row_ok", "supports"]
 
 _CONT = b"\xff\xff\xff\xff"
 _EOS = _CONT + b"\x00\x00\x00\x00"
@@ -705,14 +705,9 @@ def _event(pl: _Plan, vals: list) -> Event:
 _TRUSTED: dict[tuple[str, bytes], _Layout] = {}
 
 
-def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
-    """A one-event payload of the current version → its event, or None (the reference
-    path decides: anything but a clean one-row batch after the contract's exact schema
-    message, a value that breaks a rule, a kind other than `expect_kind`)."""
-    if type(payload) is not bytes:
-        if not isinstance(payload, (bytearray, memoryview)):
-            return None
-        payload = bytes(payload)
+def _plan_of(payload, expect_kind: str | None) -> tuple[_Plan, int] | None:
+    """(plan, schema message length) of a payload that opens with the contract's exact
+    schema message (of `expect_kind` if given), else None."""
     if len(payload) < 16 or payload[:4] != _CONT:
         return None
     n = 8 + int.from_bytes(payload[4:8], "little")
@@ -721,18 +716,60 @@ def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
     pl = _BY_PREFIX.get(payload[:n])
     if pl is None or (expect_kind is not None and pl.kind != expect_kind):
         return None
+    return pl, n
+
+
+_UNTRUSTED = object()
+
+
+def _decode_trusted(payload: bytes, pl: _Plan, n: int):
+    """The trusted path (`_TRUSTED`): the event; None (the reference path judges it: a
+    body check or a rule failed); or ``_UNTRUSTED`` (Arrow has not judged this metadata)."""
+    if payload[n:n + 4] != _CONT:
+        return _UNTRUSTED
+    b0 = n + 8 + int.from_bytes(payload[n + 4:n + 8], "little")
+    lay = _TRUSTED.get((pl.kind, payload[n + 8:b0]))
+    if lay is None:
+        return _UNTRUSTED
+    end = b0 + lay.body_len
     size = len(payload)
-    if payload[n:n + 4] == _CONT:  # batch metadata Arrow has judged before: its verdict holds (`_TRUSTED`)
-        b0 = n + 8 + int.from_bytes(payload[n + 4:n + 8], "little")
-        meta = payload[n + 8:b0]
-        lay = _TRUSTED.get((pl.kind, meta))
-        if lay is not None:
-            end = b0 + lay.body_len
-            if end == size or (end == size - 8 and payload[end:] == _EOS):
-                vals = _values_of(pl, lay, payload[b0:end])
-                if vals is not None and row_ok(pl, vals):
-                    return _event(pl, vals)
-                return None
+    if not (end == size or (end == size - 8 and payload[end:] == _EOS)):
+        return _UNTRUSTED
+    vals = _values_of(pl, lay, payload[b0:end])
+    if vals is None or not row_ok(pl, vals):
+        return None
+    return _event(pl, vals)
+
+
+def decode_trusted(payload, expect_kind: str | None = None) -> Event | None:
+    """A one-event payload whose batch metadata Arrow has already judged (`_TRUSTED`) →
+    its event, the verdict `decode_one_fast` gives; None for anything else, without
+    asking Arrow (a batch decoder takes the rest its own way)."""
+    if type(payload) is not bytes:
+        return None
+    found = _plan_of(payload, expect_kind)
+    if found is None:
+        return None
+    ev = _decode_trusted(payload, *found)
+    return None if ev is _UNTRUSTED else ev
+
+
+def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
+    """A one-event payload of the current version → its event, or None (the reference
+    path decides: anything but a clean one-row batch after the contract's exact schema
+    message, a value that breaks a rule, a kind other than `expect_kind`)."""
+    if type(payload) is not bytes:
+        if not isinstance(payload, (bytearray, memoryview)):
+            return None
+        payload = bytes(payload)
+    found = _plan_of(payload, expect_kind)
+    if found is None:
+        return None
+    pl, n = found
+    ev = _decode_trusted(payload, pl, n)  # batch metadata Arrow has judged before: its verdict holds
+    if ev is not _UNTRUSTED:
+        return ev
+    size = len(payload)
     try:  # Arrow judges the bytes: one record batch, fully valid, then the end (or the end-of-stream marker)
         reader = pa.BufferReader(payload)
         reader.seek(n)

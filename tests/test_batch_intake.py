@@ -191,11 +191,13 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
         assert fed.rejected == rejected_a
         assert fed.first_t_ns == first_a
         assert fed.events == accepted_a
-        # the tables hold exactly the accepted rows, per kind, in arrival order
-        if fed.columnar:
-            for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
-                assert from_table(fed.tables[kind], kind) == [e for e, _ in accepted_a if e.KIND == kind]
-        else:
+        # the tables and the loose events hold exactly the accepted rows, each in arrival order
+        loose = {id(e) for e in fed.loose}
+        assert fed.loose == [e for e, _ in fed.events if id(e) in loose]
+        for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
+            tabled = [e for e, _ in fed.events if e.KIND == kind and id(e) not in loose]
+            assert (from_table(fed.tables[kind], kind) if kind in fed.tables else []) == tabled
+        if not fed.columnar:
             assert fed.tables == {}
         columnar_batches += fed.columnar
         if deliver:

@@ -363,9 +363,8 @@ class Recorder:
         full = False
         for kind, table in fed.tables.items():
             full |= self.writer.add_table(kind, table)
-        if not fed.columnar:  # a batch of one or two: decoded by codec, its events at hand
-            for ev, _ in fed.events:
-                full |= self.writer.add(ev)
+        for ev in fed.loose:  # decoded one by one (onerow, codec): events at hand, no table
+            full |= self.writer.add(ev)
         if full:
             self._wake.set()
         if self.mcap_enabled:
