@@ -138,6 +138,8 @@ def _read_fast(payload) -> tuple[str, int, list[pa.RecordBatch]] | None:
         return None
     if not batches or sum(b.num_rows for b in batches) == 0:
         return None  # an empty stream: codec says what it is
+    if len(batches) == 1 and batches[0].num_rows == 1 and version == SCHEMA_VERSION:
+        onerow.trust(kind, msg.metadata.to_pybytes())  # Arrow judged it: the next such payload needs no Arrow read
     return kind, version, batches
 
 

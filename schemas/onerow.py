@@ -42,7 +42,7 @@ from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPO
 from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
 from .vocabulary import FAILURE_MODES
 
-__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "row_ok", "supports"]
+__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trust", "row_ok", "supports"]
 
 _CONT = b"\xff\xff\xff\xff"
 _EOS = _CONT + b"\x00\x00\x00\x00"
@@ -739,6 +739,25 @@ def _decode_trusted(payload: bytes, pl: _Plan, n: int):
     if vals is None or not row_ok(pl, vals):
         return None
     return _event(pl, vals)
+
+
+def trust(kind: str, meta: bytes) -> None:
+    """Arrow has read a one-row batch of `kind` with metadata `meta` and found it fully
+    valid (a batch decoder's own read): payloads with that metadata may take the trusted
+    path from now on (if its layout is one `_Layout.trusted` covers)."""
+    if (kind, meta) in _TRUSTED:
+        return
+    pl = _plan(kind)
+    if pl is None:
+        return
+    lay = _LAYOUTS.get(meta)
+    if lay is None:
+        lay = _layout(pl, meta)
+        if lay is None:
+            return
+        _remember(_LAYOUTS, meta, lay)
+    if lay.trusted:
+        _remember(_TRUSTED, (kind, meta), lay)
 
 
 def decode_trusted(payload, expect_kind: str | None = None) -> Event | None:

@@ -317,3 +317,21 @@ def test_a_remembered_message_layout_writes_the_reference_bytes():
         used += len(pl.templates)
         assert 0 < len(pl.templates) <= onerow.MAX_TEMPLATES
     assert used >= len(FLAT_KINDS)
+
+
+def test_a_batch_decoders_arrow_read_seeds_the_trust_and_feed_many_then_reads_without_arrow(monkeypatch):
+    """A recorder sees batches: `columnar.decode_many`'s own Arrow read of a one-row
+    payload seeds `onerow._TRUSTED`, so the next such payloads take `decode_trusted`."""
+    from imrisk.schemas.batch_intake import feed_many
+    from imrisk.schemas.columnar import decode_many
+    from imrisk.schemas.intake import Intake
+
+    monkeypatch.setattr(onerow, "_TRUSTED", {})
+    d = example_events("m-t")["detection"]
+    evs = [replace(d, source="cam-1", seq=i, interaction_id=i) for i in range(1, 9)]
+    ps = [encode(e) for e in evs]
+    assert onerow.decode_trusted(ps[0], "detection") is None  # not judged yet
+    assert decode_many(ps[:4], ["detection"] * 4).fallbacks == 0
+    assert [onerow.decode_trusted(p, "detection") for p in ps] == evs
+    fed = feed_many(Intake(lambda e, k: None, component="t"), [(p, "imrisk/m-t/detection/cam-1") for p in ps])
+    assert [e for e, _ in fed.events] == evs and fed.loose == evs and fed.tables == {}
