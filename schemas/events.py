@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -388,4 +388,25 @@ def stamp_events(events: "Event | Sequence[Event]", *, kind: str, mission_id: st
     for e in evs:
         if e.KIND != kind:
             raise SchemaError(f"this publisher sends {kind}", reason="wrong_type", field="kind", value=e.KIND)
-    return [replace(e, source=source, seq=first_seq + i, mission_id=mission_id) for i, e in enumerate(evs)]
+    return [_stamped(e, mission_id, source, first_seq + i) for i, e in enumerate(evs)]
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _stamped(e: Event, mission_id: str, source: str, seq: int) -> Event:
+    """``dataclasses.replace(e, mission_id=..., source=..., seq=...)`` without running
+    ``__init__`` again (the events have no ``__post_init__`` and every field is an init
+    field): half the cost, on every publisher's put."""
+    cls = type(e)
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(cls))
+    new = object.__new__(cls)
+    put = object.__setattr__
+    for name in names:
+        put(new, name, getattr(e, name))
+    put(new, "mission_id", mission_id)
+    put(new, "source", source)
+    put(new, "seq", seq)
+    return new

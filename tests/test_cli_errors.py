@@ -147,3 +147,27 @@ def test_bench_memory_refuses_sizes_it_cannot_measure(args, flag, value, capsys)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert f"{flag}={value}" in err  # names the flag and the value, before any session opens
+
+
+@pytest.mark.parametrize("args, flag, value", [(["--rows", "0"], "--rows", "0"), (["--loaders", "0"], "--loaders", "0"),
+                                               (["--workers", "10,0"], "--workers", "10,0"),
+                                               (["--workers", "ten"], "--workers", "ten")])
+def test_bench_farm_refuses_sizes_it_cannot_run(args, flag, value, capsys):
+    from imrisk.ops.bench.bench_farm import main as bench_farm
+    with pytest.raises(SystemExit) as exc:
+        bench_farm(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{flag}={value}" in err  # names the flag and the value, before any process starts
+
+
+@pytest.mark.parametrize("args, flag, value", [(["--rows", "0"], "--rows", "0"),
+                                               (["--start", "0"], "--start", "0.0"),
+                                               (["--start", "4000", "--max-rate", "2000"], "--start", "4000.0")])
+def test_bench_soak_refuses_rates_and_sizes_it_cannot_run(args, flag, value, capsys):
+    from imrisk.ops.bench.bench_soak import main as bench_soak
+    with pytest.raises(SystemExit) as exc:
+        bench_soak(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{flag}={value}" in err  # names the flag and the value, before any process starts

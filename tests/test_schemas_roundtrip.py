@@ -267,3 +267,22 @@ def test_a_version_1_deadletter_still_decodes_with_its_whole_payload():
     got = decode_one(sink.getvalue().to_pybytes(), expect_kind="deadletter")
     assert got.schema_version == 1 and got.payload == dl.payload
     assert got.payload_bytes is None and got.payload_sha256 is None
+
+
+def test_stamping_equals_dataclasses_replace_for_every_kind():
+    """A publisher stamps events without re-running ``__init__``: that is only the same as
+    ``dataclasses.replace`` while no event kind has a ``__post_init__`` or a non-init field."""
+    import dataclasses
+
+    from imrisk.schemas.events import EVENT_TYPES, stamp_events
+
+    ex = example_events("m-a")
+    assert set(ex) == set(EVENT_TYPES)
+    for kind, cls in EVENT_TYPES.items():
+        assert not hasattr(cls, "__post_init__"), kind
+        assert all(f.init for f in dataclasses.fields(cls)), kind
+        out = stamp_events([ex[kind], ex[kind]], kind=kind, mission_id="m-b", source="src-2", first_seq=7)
+        assert out == [dataclasses.replace(ex[kind], mission_id="m-b", source="src-2", seq=s) for s in (7, 8)]
+        assert type(out[0]) is cls and out[0] is not ex[kind]
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            out[0].seq = 1

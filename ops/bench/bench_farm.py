@@ -146,8 +146,9 @@ def _loader(endpoint: str) -> int:
                 reliability=zenoh.Reliability.RELIABLE)
         return p
 
-    def payloads(kind: str, w: int, k0: int, m: int) -> list[bytes]:
-        """m one-row payloads of worker w, seqs k0..k0+m-1, built column-wise then split."""
+    def payloads(kind: str, w: int, k0: int, m: int, rows: int) -> list[bytes]:
+        """Worker w's m events, seqs k0..k0+m-1, built column-wise then split into
+        payloads of `rows` rows (the last may hold fewer)."""
         t = templates[kind]
         tab = t.take(np.zeros(m, dtype=np.int64))
         src = f"{'det' if kind == 'detection' else 'sim'}-w{w:03d}"
@@ -168,14 +169,15 @@ def _loader(endpoint: str) -> int:
             tab = tab.set_column(i, tab.schema.field(i), col)
         batch = tab.combine_chunks().to_batches()[0]
         out = []
-        for i in range(m):
+        for i in range(0, m, rows):
             sink = pa.BufferOutputStream()
             with pa.ipc.new_stream(sink, batch.schema) as wr:
-                wr.write_batch(batch.slice(i, 1))
+                wr.write_batch(batch.slice(i, rows))
             out.append(sink.getvalue().to_pybytes())
         return out
 
-    plan: list[tuple[int, int, object, bytes, object, bytes]] = []
+    # (worker, its interaction ids in the payload, detection publisher, payload, outcome publisher, payload)
+    plan: list[tuple[int, list[int], object, bytes, object, bytes]] = []
     for line in sys.stdin:
         cmd = json.loads(line)
         op = cmd["op"]
@@ -183,33 +185,39 @@ def _loader(endpoint: str) -> int:
             t0 = time.perf_counter()
             plan = []
             per_w = {}
+            m, rows = cmd["per_worker"], cmd["rows"]
             for w in cmd["workers"]:
                 k0 = next_k.get(w, 1)
-                m = cmd["per_worker"]
-                per_w[w] = (k0, payloads("detection", w, k0, m), payloads("outcome", w, k0, m))
+                per_w[w] = (k0, payloads("detection", w, k0, m, rows), payloads("outcome", w, k0, m, rows))
                 next_k[w] = k0 + m
-            for j in range(cmd["per_worker"]):
+            for j, lo in enumerate(range(0, m, rows)):
                 for w, (k0, dets, ocs) in per_w.items():
-                    plan.append((w, w * 1_000_000 + k0 + j, pub(event_key(M, "detection", f"det-w{w:03d}")), dets[j],
+                    iids = [w * 1_000_000 + k0 + i for i in range(lo, min(lo + rows, m))]
+                    plan.append((w, iids, pub(event_key(M, "detection", f"det-w{w:03d}")), dets[j],
                                  pub(event_key(M, "outcome", f"sim-w{w:03d}")), ocs[j]))
             with lock:
                 sent_at.clear()
                 latency.clear()
-            print(json.dumps({"ready": len(plan), "prepare_s": round(time.perf_counter() - t0, 2)}), flush=True)
+            print(json.dumps({"ready": sum(len(e[1]) for e in plan), "prepare_s": round(time.perf_counter() - t0, 2)}),
+                  flush=True)
         elif op == "go":
             rate = cmd["rate"]
             t0 = time.perf_counter()
-            for k, (w, iid, dp, d, op_, o) in enumerate(plan):
-                due = t0 + k / rate
+            done = 0  # interactions sent so far
+            for w, iids, dp, d, op_, o in plan:
+                due = t0 + (done + len(iids) - 1) / rate  # a batch leaves once its last interaction is done
                 now = time.perf_counter()
                 if due > now:
                     time.sleep(due - now)
                 with lock:
-                    sent_at[iid] = time.perf_counter()
+                    t = time.perf_counter()
+                    for iid in iids:
+                        sent_at[iid] = t
                 dp.put(d)
                 op_.put(o)
+                done += len(iids)
             dt = time.perf_counter() - t0
-            print(json.dumps({"sent": len(plan), "seconds": round(dt, 3), "achieved": len(plan) / dt if dt else None}),
+            print(json.dumps({"sent": done, "seconds": round(dt, 3), "achieved": done / dt if dt else None}),
                   flush=True)
         elif op == "latency":
             end = time.monotonic() + cmd["wait_s"]
@@ -281,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", default="10,25,50,100,150,200", help="ladder of worker counts (default 10,25,50,100,150,200)")
     ap.add_argument("--rate", type=float, default=15.0, help="interactions/s per worker (default 15)")
     ap.add_argument("--step-seconds", type=float, default=10.0, help="seconds per ladder step (default 10)")
+    ap.add_argument("--rows", type=int, default=1,
+                    help="interactions per payload: each worker sends its Detections and Outcomes in batches of "
+                         "this many rows (default 1: one payload per event)")
     ap.add_argument("--loaders", type=int, default=2, help="processes simulating the workers (default 2)")
     ap.add_argument("--p99-ms", type=float, default=100.0, help="a step holds only with p99 below this (default 100)")
     ap.add_argument("--drain-ok-s", type=float, default=2.5,
@@ -300,9 +311,16 @@ def main(argv: list[str] | None = None) -> int:
         return _loader(args.loader)
     if args.quick:
         args.workers, args.step_seconds = "20,50,100,200", 4.0
-    ladder = [int(x) for x in args.workers.split(",")]
-    if not ladder or min(ladder) < 1 or args.loaders < 1:
-        raise SystemExit("--workers needs positive counts, --loaders >= 1")
+    try:
+        ladder = [int(x) for x in args.workers.split(",")]
+    except ValueError:
+        ap.error(f"--workers={args.workers}: must be comma-separated counts")
+    if not ladder or min(ladder) < 1:
+        ap.error(f"--workers={args.workers}: must be positive counts")
+    if args.loaders < 1:
+        ap.error(f"--loaders={args.loaders}: must be >= 1")
+    if args.rows < 1:
+        ap.error(f"--rows={args.rows}: must be >= 1")
 
     from tqdm import tqdm
 
@@ -350,7 +368,8 @@ def main(argv: list[str] | None = None) -> int:
                 bar.set_postfix(workers=n)
                 per_worker = max(1, int(round(args.rate * args.step_seconds)))
                 for i, c in enumerate(children):
-                    c.send(op="prepare", workers=[w for w in range(n) if w % len(children) == i], per_worker=per_worker)
+                    c.send(op="prepare", workers=[w for w in range(n) if w % len(children) == i], per_worker=per_worker,
+                           rows=args.rows)
                 preps = [c.reply() for c in children]
                 time.sleep(1.2)  # a quiet health beat between preparation and load
                 rss_before = sampler.sample()[2]
@@ -440,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         last = steps[-1]
         need = {k: (None if not v else round(ladder[-1] / v, 2)) for k, v in last["workers_at_one_core"].items()}
         limiting = max((k for k in need if need[k] is not None), key=lambda k: need[k], default=None)
-        res = {"rate_per_worker": args.rate, "recorder_flush_ms": args.flush_ms, "final_drain_s": final_drain_s, "step_seconds": args.step_seconds, "loaders": args.loaders,
+        res = {"rate_per_worker": args.rate, "rows_per_payload": args.rows, "recorder_flush_ms": args.flush_ms, "final_drain_s": final_drain_s, "step_seconds": args.step_seconds, "loaders": args.loaders,
                "sent_interactions": sent_total, "stored": stored,
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
                         "predictions_stored": sent_total - stored["predictions"],
@@ -465,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"farm: {res['sent_interactions']} interactions ({args.rate:.0f}/s per worker), "
+        print(f"farm: {res['sent_interactions']} interactions ({args.rate:.0f}/s per worker, {args.rows} per payload), "
               f"loss {res['loss']}")
         print(f"  held with zero loss and drained backlog up to N = {res['max_workers_held']} workers")
         print(f"  at N = {ladder[-1]}: load / one-core capacity = {res['load_vs_capacity_at_top_step']}"

@@ -65,17 +65,23 @@ class Load:
             if t0 is not None and p.interaction_id not in self.latency:
                 self.latency[p.interaction_id] = t - t0
 
-    def run(self, rate: float, seconds: float) -> dict:
+    def run(self, rate: float, seconds: float, rows: int = 1) -> dict:
+        """`rate` interactions/s for `seconds`; `rows` interactions per payload (a batch
+        leaves as one Detection payload and one Outcome payload, timed from its put)."""
         s = np.array(S_EQ8)
         first, n = self.next_i, int(rate * seconds)
         sig = np.abs(self.rng.normal(0, 1, (n, 6))) * s
         t0 = time.perf_counter()
-        for k in paced(range(n), rate):
-            i = first + k
+        for lo in paced(range(0, n, rows), rate / rows):
+            ks = range(lo, min(lo + rows, n))
+            dets = [replace(self.det, interaction_id=first + k, sigma=tuple(float(x) for x in sig[k])) for k in ks]
+            ocs = [replace(self.oc, interaction_id=first + k, success=bool(sig[k].sum() < 0.12)) for k in ks]
             with self._lock:
-                self.sent_at[i] = time.perf_counter()
-            self.dpub.put(replace(self.det, interaction_id=i, sigma=tuple(float(x) for x in sig[k])))
-            self.opub.put(replace(self.oc, interaction_id=i, success=bool(sig[k].sum() < 0.12)))
+                t = time.perf_counter()
+                for k in ks:
+                    self.sent_at[first + k] = t
+            self.dpub.put(dets if rows > 1 else dets[0])
+            self.opub.put(ocs if rows > 1 else ocs[0])
         elapsed = time.perf_counter() - t0
         self.next_i = first + n
         return {"first": first, "n": n, "achieved_rate": n / elapsed if elapsed > 0 else None}
@@ -128,9 +134,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-rate", type=float, default=3200.0, help="stop the ramp here (default 3200)")
     ap.add_argument("--p99-ms", type=float, default=100.0,
                     help="a ramp step holds only if Detection -> Prediction p99 stays below this (default 100 ms)")
+    ap.add_argument("--rows", type=int, default=1,
+                    help="interactions per payload: perception and simulation publish batches of this many "
+                         "Detections / Outcomes (default 1: one payload per event)")
     ap.add_argument("--quick", action="store_true", help="10 s soak, 2 s steps")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.rows < 1:
+        ap.error(f"--rows={args.rows}: must be >= 1")
+    if not 0 < args.start <= args.max_rate:
+        ap.error(f"--start={args.start}: must be > 0 and <= --max-rate ({args.max_rate})")
     if args.quick:
         args.seconds, args.step_seconds = 10.0, 2.0
 
@@ -167,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             # ---- ramp
             steps, rate, best, bisected = [], args.start, None, False
             while rate <= args.max_rate:
-                run = load.run(rate, args.step_seconds)
+                run = load.run(rate, args.step_seconds, args.rows)
                 lat = load.answered(run["first"], run["n"], wait_s=5.0)
                 time.sleep(1.5)  # a health beat after the step
                 want = 2 * (run["first"] + run["n"] - 1)
@@ -208,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                     trace.append({k: rss_mib(p.pid) for k, p in procs.items()})
             sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
-            run = load.run(best, args.seconds)
+            run = load.run(best, args.seconds, args.rows)
             done.set()
             sampler.join()
             lat = load.answered(run["first"], run["n"], wait_s=10.0)
@@ -227,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         con = connect(store)
         stored = {v: query(con, f"SELECT count(*) AS n FROM {v} WHERE mission_id = '{M}'").to_pylist()[0]["n"]
                   for v in ("detections", "outcomes", "predictions")}
-        res = {"sustained_rate_per_s": best, "events_per_interaction": 3, "soak_seconds": args.seconds,
+        res = {"sustained_rate_per_s": best, "rows_per_payload": args.rows, "events_per_interaction": 3, "soak_seconds": args.seconds,
                "soak_interactions": run["n"], "soak_achieved_rate": round(run["achieved_rate"], 1),
                "sent_interactions": sent_total, "stored": stored, "recorder_drain_s": round(drain_s, 2),
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
@@ -248,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"soak: {res['soak_interactions']} interactions in {args.seconds:.0f} s at {best:.0f}/s "
+        print(f"soak: {res['soak_interactions']} interactions in {args.seconds:.0f} s at {best:.0f}/s, {args.rows} per payload "
               f"(achieved {res['soak_achieved_rate']}/s; 3 events each through router, recorder, predictor)")
         print(f"  loss: {res['loss']}  (recorder caught up {res['recorder_drain_s']} s after the last interaction)")
         sl, br = res["soak_latency_ms"], res["bare_zenoh_rtt_ms"]
