@@ -45,10 +45,11 @@ class MemorySubscriber(Intake):
 
     def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
                  recover: bool = False, recover_interval_s: float = 1.0,
-                 inbox: Callable[[Intake, bytes, str], None] | None = None, **kw):
+                 inbox: Callable[[Intake, bytes, str], None] | None = None,
+                 backlog: Callable[[], bool] | None = None, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr, self.inbox = bus, key_expr, inbox
-        self.recovery = None  # delivery never loses a payload: there is nothing to recover
+        self.recovery = None  # delivery never loses a payload: there is nothing to recover (nor a backlog to mind)
 
     def receive(self, payload: bytes, key: str) -> None:
         """A payload on a matching key: ingested, or admitted and handed to ``inbox`` (as

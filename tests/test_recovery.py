@@ -116,6 +116,32 @@ def test_what_no_cache_holds_any_more_is_counted_not_invented(router_bus, endpoi
             assert sub.recovery.stats() == {"recovery.unrecoverable": 7}
 
 
+def test_a_consumer_with_a_backlog_gets_its_gaps_now_and_its_tails_later(router_bus, endpoint):
+    """A consumer behind on its own queue already holds every stream's tail: a sweep then
+    fetches only the gaps a later event revealed; the tail once the backlog is gone."""
+    from imrisk.schemas.transport.recovery import Recovery
+
+    with _client(endpoint, "pub") as pb, _client(endpoint, "sub") as sb:
+        pub = pb.publisher(M, "detection", "perc-1")
+        for i in range(1, 11):
+            pub.put(_det(i))
+        got = []
+        it = Intake(lambda ev, k: got.append(ev.seq))
+        key = pub.key
+        for seq in (1, 2, 3, 6):  # 4, 5: a gap; 7..10: the tail (in the backlog, say)
+            it.feed(pub.cache.range(seq, seq)[0], key)
+        behind = [True]
+        rec = Recovery(sb.session, it, f"imrisk/{M}/detection/*", backlog=lambda: behind[0])
+        assert wait_until(lambda: rec.heads().get(key) == (1, 10), 5)
+        rec.sweep()  # the gap; the tail is not settled yet (it was not held one sweep ago)
+        assert sorted(got) == [1, 2, 3, 4, 5, 6]
+        rec.sweep()  # the tail is settled now, but the consumer is behind: deferred
+        assert sorted(got) == [1, 2, 3, 4, 5, 6] and it.counters["recovery.deferred"] >= 1
+        behind[0] = False
+        rec.sweep()
+        assert sorted(got) == list(range(1, 11)) and it.counters["duplicates"] == 0
+
+
 def _router(endpoint):
     p = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "router", "--listen", endpoint],
                          stdout=subprocess.PIPE, text=True)

@@ -135,7 +135,7 @@ class PredictorService:
                                                    plans=self.plans))
         for kind in ("detection", "outcome") + (("twin",) if self.core.twin else ()):
             self.subscribers.append(self.bus.subscribe(mission_events(self.mission_id, kind), self._deliver,
-                                                       inbox=self._receive, recover=self.recover,
+                                                       inbox=self._receive, backlog=self._behind, recover=self.recover,
                                                        on_alert=self._integrity_alert, plans=self.plans))
         # hold decisions made by another predictor (or replayed from a recording) are folded
         # too, so a replay to the bus reproduces the predictions they shaped
@@ -181,6 +181,10 @@ class PredictorService:
             with self._cv:
                 self._inline = False
                 self._cv.notify_all()
+
+    def _behind(self) -> bool:
+        """Received payloads not yet through their intakes (queued, or being folded)."""
+        return bool(self._inbox or self._busy.is_set() or self._inline)
 
     def _rebuild(self) -> None:
         t0 = time.perf_counter()

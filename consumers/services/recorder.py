@@ -219,7 +219,8 @@ class Recorder:
         if self.recover:
             from imrisk.schemas.transport.recovery import Recovery
             self.recovery = Recovery(self.bus.session, self.intake, mission_events(self.mission_id), self._ingest,
-                                     interval_s=self.recover_interval_s, counters=self.counters).start()
+                                     interval_s=self.recover_interval_s, counters=self.counters,
+                                     backlog=lambda: bool(self._inbox) or self._ingest_lock.locked()).start()
         self._started = True
         log.info("recording %s to %s (seeded %d streams)", mission_events(self.mission_id), self.store, len(coverage))
         return self

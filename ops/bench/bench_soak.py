@@ -126,6 +126,38 @@ def _baseline(bus_a, bus_b, rate: float, n: int) -> list[float]:
     return rtt
 
 
+def _plot(path: Path, load: Load, first: int, n: int, trace: list[dict], rate: float, rows: int) -> None:
+    """The soak as a person reads it: Detection → Prediction latency per second of sending
+    (p50, p99) above each process's resident memory, on one time axis."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with load._lock:
+        pairs = [(load.sent_at[i], load.latency.get(i)) for i in range(first, first + n) if i in load.sent_at]
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    if pairs:
+        t0 = pairs[0][0]
+        sec = np.array([int(t - t0) for t, _ in pairs])
+        lat = np.array([np.nan if v is None else v * 1e3 for _, v in pairs])
+        xs = np.arange(sec.max() + 1)
+        for q, name in ((50, "p50"), (99, "p99")):
+            ys = [np.nanpercentile(lat[sec == x], q) if np.any(~np.isnan(lat[sec == x])) else np.nan for x in xs]
+            ax1.plot(xs + 0.5, ys, label=name, lw=1.2)
+        ax1.set_yscale("log")
+    ax1.set_ylabel("Detection → Prediction, ms (log)")
+    ax1.legend(fontsize=8)
+    for name in (trace[0] if trace else {}):
+        ax2.plot(np.arange(len(trace)) + 1, [t[name] for t in trace], label=name, lw=1.2)
+    ax2.set_ylabel("resident memory, MiB")
+    ax2.set_xlabel("s since the soak started")
+    ax2.legend(fontsize=8)
+    ax1.set_title(f"imrisk bench soak: {rate:.0f} interactions/s, {rows} per payload")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="soak length at the sustained rate (default 60)")
@@ -137,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows", type=int, default=1,
                     help="interactions per payload: perception and simulation publish batches of this many "
                          "Detections / Outcomes (default 1: one payload per event)")
+    ap.add_argument("--png", default=None, metavar="PATH", help="latency and memory figure (default: in the run's temp dir)")
     ap.add_argument("--quick", action="store_true", help="10 s soak, 2 s steps")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -154,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     ep = loopback_endpoint()
     tmp = Path(tempfile.mkdtemp(prefix="imrisk-soak-"))
     store = tmp / "store"
+    png = Path(args.png) if args.png else tmp / "bench_soak.png"
     router = spawn_cli(["router", "--listen", ep])
     router.stdout.readline()
     recorder = spawn_cli(["recorder", "--store", str(store), "--mission", M, "--connect", ep])
@@ -252,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
                "rss_mib_max": {k: max([v for v in [rss0[k], rss1[k]] + [t[k] for t in trace] if v is not None],
                                       default=None) for k in procs},
                "rss_mib_second_half_growth": {k: None if rss1[k] is None or half[k] is None else round(rss1[k] - half[k], 1)
-                                              for k in procs}, "ramp": steps}
+                                              for k in procs}, "rss_mib_trace": trace, "ramp": steps, "png": str(png)}
+        _plot(png, load, run["first"], run["n"], trace, best, args.rows)
         if rtt and lat:
             res["ratio_p50"] = res["soak_latency_ms"]["p50"] / res["bare_zenoh_rtt_ms"]["p50"]
             res["ratio_p99"] = res["soak_latency_ms"]["p99"] / res["bare_zenoh_rtt_ms"]["p99"]
@@ -271,6 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         print("  resident memory MiB, start -> half-way -> end (max): " + ", ".join(
             f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_half'][k]} -> {res['rss_mib_end'][k]} "
             f"({res['rss_mib_max'][k]})" for k in procs))
+        print(f"  figure: {png}")
     return 0
 
 

@@ -267,19 +267,22 @@ class EventSubscriber(Intake):
     ``inbox(subscriber, payload, key_expr)``: received payloads are admitted (`Intake.admit`)
     and handed to it instead of being ingested here, for a consumer that feeds them in
     batches (`batch_intake.feed_many(subscriber, ..., admitted=True)`); recovered ones are
-    still ingested (through ``handler``).
+    still ingested (through ``handler``). ``backlog()``: true while that consumer holds
+    payloads not yet fed (its Recovery then leaves the streams' tails for later).
     """
 
     def __init__(self, bus: "Bus", key_expr: str, handler: Callable[[Event, str], None] | None = None, *,
                  recover: bool = False, recover_interval_s: float = 1.0,
-                 inbox: Callable[[Intake, bytes, str], None] | None = None, **kw):
+                 inbox: Callable[[Intake, bytes, str], None] | None = None,
+                 backlog: Callable[[], bool] | None = None, **kw):
         super().__init__(handler, component=bus.component, **kw)
         self.bus, self.key_expr, self.inbox = bus, key_expr, inbox
         self._sub, self._drain = receive(bus.session, key_expr, self._on_sample, name=f"sub {key_expr}")
         self.recovery = None
         if recover:
             from imrisk.schemas.transport.recovery import Recovery
-            self.recovery = Recovery(bus.session, self, key_expr, interval_s=recover_interval_s).start()
+            self.recovery = Recovery(bus.session, self, key_expr, interval_s=recover_interval_s,
+                                     backlog=backlog).start()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
