@@ -497,11 +497,15 @@ def from_table(table: pa.Table, kind: str) -> list[Event]:
 def decode(payload: bytes | bytearray | memoryview | pa.Buffer, expect_kind: str | None = None) -> list[Event]:
     """Arrow IPC stream bytes → the events they hold, or SchemaError (nothing half-decoded).
 
-    A clean one-event payload of the current version is read by `onerow` (Arrow still
-    validates the bytes); anything else, and every reject, by `decode_reference`."""
+    A clean payload of the current version is read by `onerow` (one event without
+    per-value Arrow calls; several column by column; Arrow still validates the bytes);
+    anything else, and every reject, by `decode_reference`."""
     fast = _onerow.decode_one_fast(payload, expect_kind)
     if fast is not None:
         return [fast]
+    rows = _onerow.decode_rows_fast(payload, expect_kind)  # several events (or a one-event payload it missed)
+    if rows is not None:
+        return rows
     return decode_reference(payload, expect_kind)
 
 

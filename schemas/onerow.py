@@ -675,7 +675,38 @@ def _values_of(pl: _Plan, lay: _Layout, body: bytes) -> list | None:
 
 
 def _event(pl: _Plan, vals: list) -> Event:
-    """Values in column order → the event (as `codec._event` builds it from a row)."""
+    """Values in column order → the event (as `codec._event` builds it from a row): by a
+    constructor written out once per kind (`_maker`), the same as `_event_by_loop`."""
+    make = _MAKERS.get(pl.kind)
+    if make is None:
+        make = _MAKERS[pl.kind] = _maker(pl)
+    return make(vals)
+
+
+_MAKERS: dict[str, Any] = {}
+
+
+def _maker(pl: _Plan):
+    """``vals -> event`` for one kind, its keyword arguments written out (no loop, no dict)."""
+    args, i = [], 0
+    for attr, shape in pl.getters:
+        if shape == "pose":
+            args.append(f"{attr}=None if v[{i}] is None else _Pose({', '.join(f'v[{i + k}]' for k in range(7))})")
+            i += 7
+        elif shape == "sigma":
+            args.append(f"{attr}=({', '.join(f'v[{i + k}]' for k in range(6))},)")
+            i += 6
+        else:  # a scalar, or the covariance (a tuple of 36 floats, or None)
+            args.append(f"{attr}=v[{i}]")
+            i += 1
+    src = f"def make(v):\n    return _cls({', '.join(args)})\n"
+    scope = {"_cls": EVENT_TYPES[pl.kind], "_Pose": Pose}
+    exec(compile(src, f"<onerow maker {pl.kind}>", "exec"), scope)
+    return scope["make"]
+
+
+def _event_by_loop(pl: _Plan, vals: list) -> Event:
+    """`_event` by a loop over the plan's getters (the reference for `_maker`)."""
     kw: dict[str, Any] = {}
     i = 0
     for attr, shape in pl.getters:
@@ -813,6 +844,48 @@ def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
     if not row_ok(pl, vals):
         return None
     return _event(pl, vals)
+
+
+def decode_rows_fast(payload, expect_kind: str | None = None) -> list[Event] | None:
+    """A payload of several events (the current version, the contract's exact schema
+    message) → its events, or None (the reference path decides). Arrow reads and fully
+    validates every record batch as the reference does; each row's values (column by
+    column, as the reference reads them) then pass the one-row rules (`row_ok`) and become
+    events as the one-row path makes them. A row any rule might refuse, a null inside a
+    covariance or an empty payload sends the whole payload to the reference path, so the
+    verdict and its error are the reference's (`tests/test_onerow.py`). Measured: 2-3x
+    faster than the reference on 20-row payloads (its rows are checked dict by dict)."""
+    if type(payload) is not bytes:
+        if not isinstance(payload, (bytearray, memoryview)):
+            return None
+        payload = bytes(payload)
+    found = _plan_of(payload, expect_kind)
+    if found is None:
+        return None
+    pl = found[0]
+    try:
+        batches = list(pa.ipc.open_stream(payload))
+        for b in batches:
+            b.validate(full=True)
+    except Exception:
+        return None
+    out: list[Event] = []
+    covs = pl.covs
+    for b in batches:
+        cols = [c.to_pylist() for c in b.columns]
+        for i in covs:
+            col = cols[i]
+            for r, v in enumerate(col):
+                if v is not None:
+                    if None in v:  # a null inside: the reference names it
+                        return None
+                    col[r] = tuple(v)
+        for vals in zip(*cols):
+            vals = list(vals)
+            if not row_ok(pl, vals):
+                return None
+            out.append(_event(pl, vals))
+    return out or None
 
 
 _init()

@@ -335,3 +335,72 @@ def test_a_batch_decoders_arrow_read_seeds_the_trust_and_feed_many_then_reads_wi
     assert [onerow.decode_trusted(p, "detection") for p in ps] == evs
     fed = feed_many(Intake(lambda e, k: None, component="t"), [(p, "imrisk/m-t/detection/cam-1") for p in ps])
     assert [e for e, _ in fed.events] == evs and fed.loose == evs and fed.tables == {}
+
+
+def _bad_row_payload(rng: random.Random, kind: str, events: list) -> bytes:
+    """Valid Arrow of several rows with the contract schema, one value of one row out of contract."""
+    import pyarrow as pa
+
+    from fuzz_support import ipc
+
+    table = codec.to_table(events)
+    r = rng.randrange(table.num_rows)
+    floats = [f.name for f in table.schema if f.type == pa.float64()]
+    name = rng.choice(floats + ["source", "mission_id", "schema_version"])
+    col = table.column(name).to_pylist()
+    if name == "schema_version":
+        col[r] = rng.choice([0, 3, 99])
+    elif name in ("source", "mission_id"):
+        col[r] = rng.choice(["", "a/b", "with space", "a" * 65])
+    else:
+        col[r] = rng.choice([math.nan, math.inf, -1.0, None, 5.0])
+    i = table.schema.get_field_index(name)
+    return ipc(table.set_column(i, table.schema.field(i), pa.array(col, table.schema.field(i).type)))
+
+
+def test_several_events_decode_column_by_column_to_the_reference_verdict():
+    """`decode_rows_fast`: random valid payloads of 2-40 rows decode to the reference's events
+    (and take the fast path); one bad value in one row, a null inside a covariance, bit flips
+    and truncations get the reference's error (reason, field, value, message) or events."""
+    rng = random.Random(20261222)
+    fast = n = n_err = 0
+    for _ in range(40):
+        for kind in FLAT_KINDS:
+            evs = [random_event(rng, kind) for _ in range(rng.randrange(2, 41))]
+            good = encode_reference(evs)
+            assert encode(evs) == good
+            assert _outcome(decode, good, kind) == _outcome(decode_reference, good, kind) == ("ok", evs), kind
+            got = onerow.decode_rows_fast(good, kind)
+            fast += got is not None
+            n += 1
+            assert got is None or got == evs
+            for p in (_bad_row_payload(rng, kind, evs), flipped(rng, good), flipped(rng, good),
+                      good[: rng.randrange(16, len(good))]):
+                for k in (kind, None):
+                    want = _outcome(decode_reference, p, k)
+                    assert _outcome(decode, p, k) == want, kind
+                    n_err += want[0] == "err"
+    assert fast == n and n_err > 1500
+    d = example_events()["detection"]
+    cov = [float(i == j) for i in range(6) for j in range(6)]
+    import pyarrow as pa
+
+    from fuzz_support import ipc
+    table = codec.to_table([replace(d, seq=1, covariance=tuple(cov)), replace(d, seq=2, covariance=tuple(cov))])
+    i = table.schema.get_field_index("covariance")
+    f = table.schema.field(i)
+    holed = pa.array([cov, cov[:7] + [None] + cov[8:]], f.type)
+    p = ipc(table.set_column(i, f, holed))
+    assert onerow.decode_rows_fast(p) is None
+    assert _outcome(decode, p) == _outcome(decode_reference, p) and _outcome(decode, p)[0] == "err"
+
+
+def test_the_written_out_constructors_make_what_the_loop_makes():
+    rng = random.Random(5)
+    for kind in FLAT_KINDS:
+        pl = onerow._plan(kind)
+        for _ in range(50):
+            ev = random_event(rng, kind)
+            vals = onerow._values(pl, ev)
+            assert vals is not None
+            assert onerow._event(pl, vals) == onerow._event_by_loop(pl, vals) == ev
