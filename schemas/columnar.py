@@ -432,5 +432,8 @@ def events_of(table: pa.Table, kind: str) -> list[Event]:
         return []
     names = table.schema.names
     cols = [c.to_pylist() for c in table.columns]
+    made = onerow.events_from_columns(kind, names, cols)  # the current contract: constructors written out
+    if made is not None:
+        return made
     parts = codec._PARTS[kind]
     return [codec._event(kind, parts, dict(zip(names, vals))) for vals in zip(*cols)]

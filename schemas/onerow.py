@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import struct
 from operator import itemgetter, sub
-from typing import Any
+from typing import Any, Sequence
 
 import pyarrow as pa
 
@@ -703,6 +703,24 @@ def _maker(pl: _Plan):
     scope = {"_cls": EVENT_TYPES[pl.kind], "_Pose": Pose}
     exec(compile(src, f"<onerow maker {pl.kind}>", "exec"), scope)
     return scope["make"]
+
+
+def events_from_columns(kind: str, names: Sequence[str], cols: list[list]) -> list[Event] | None:
+    """Columns of the current contract's `kind` (``names`` in its order, each a Python list,
+    rows already validated) → the events `codec._event` makes of them; None if `names`
+    is not exactly the contract's columns (an older version: the caller's way)."""
+    pl = _plan(kind)
+    if pl is None or tuple(names) != pl.cols:
+        return None
+    for i in pl.covs:
+        col = cols[i]
+        for r, v in enumerate(col):
+            if v is not None:
+                col[r] = tuple(v)
+    make = _MAKERS.get(kind)
+    if make is None:
+        make = _MAKERS[kind] = _maker(pl)
+    return [make(vals) for vals in zip(*cols)]
 
 
 def _event_by_loop(pl: _Plan, vals: list) -> Event:

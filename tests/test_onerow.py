@@ -404,3 +404,17 @@ def test_the_written_out_constructors_make_what_the_loop_makes():
             vals = onerow._values(pl, ev)
             assert vals is not None
             assert onerow._event(pl, vals) == onerow._event_by_loop(pl, vals) == ev
+
+
+def test_columns_of_the_current_contract_become_the_events_codec_makes():
+    from imrisk.schemas.columnar import events_of
+
+    rng = random.Random(6)
+    for kind in FLAT_KINDS:
+        evs = [random_event(rng, kind) for _ in range(30)]
+        t = codec.to_table(evs)
+        names = t.schema.names
+        by_dict = [codec._event(kind, codec._PARTS[kind], dict(zip(names, vals)))
+                   for vals in zip(*[c.to_pylist() for c in t.columns])]
+        assert events_of(t, kind) == by_dict == evs
+        assert onerow.events_from_columns(kind, names[:-1], [c.to_pylist() for c in t.columns][:-1]) is None
