@@ -210,3 +210,28 @@ def test_packed_predictions_give_what_the_functions_give_on_plain_lists(seed):
     assert (r.ece, r.calibration_table(), r.snapshot()) == (m.ece, m.calibration_table(), m.snapshot())
     m.update(0.5, True)  # computing the scores left no view holding the buffers
     assert m.n_predicted == len(ps) + 1
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_scores_asked_between_updates_equal_a_sort_from_scratch(seed):
+    # PrequentialMetrics keeps the stable order by p and merges each new stretch in: asked
+    # at random points (stretches of 1 to 300, heavy ties, 0.0 and -0.0), ECE and Table 2
+    # must equal, bit for bit, the module functions sorting everything again.
+    rng = np.random.default_rng(seed)
+    m, ps, ys = PrequentialMetrics(), [], []
+    asked = 0
+    while len(ps) < 3000:
+        for _ in range(int(rng.integers(1, 300))):
+            r = rng.random()
+            p = float(rng.choice([0.0, -0.0, 0.25, 0.5, 1.0])) if r < 0.3 else float(round(rng.random(), 2))
+            y = bool(rng.random() < 0.6)
+            m.update(p, y)
+            ps.append(p)
+            ys.append(y)
+        if len(ps) >= 10:
+            assert m.ece == expected_calibration_error(ps, ys, 10)
+            asked += 1
+        if len(ps) >= 110:
+            assert m.calibration_table() == calibration_table(ps, ys)
+            assert m.calibration_table(n_bins=3, discard_first=7) == calibration_table(ps, ys, n_bins=3, discard_first=7)
+    assert asked > 10

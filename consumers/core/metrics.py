@@ -94,7 +94,13 @@ def expected_calibration_error(p_success: Sequence[float], actual: Sequence[bool
         raise MetricsInputError(f"lengths differ ({len(p_success)} vs {len(actual)})", field="actual", value=len(actual))
     if len(p_success) < n_bins:
         return None
-    ps, ys = _sorted(p_success, actual)
+    return _ece_sorted(*_sorted(p_success, actual), n_bins)
+
+
+def _ece_sorted(ps: np.ndarray, ys: np.ndarray, n_bins: int) -> float | None:
+    """`expected_calibration_error` of predictions already sorted by p (stable)."""
+    if len(ps) < n_bins:
+        return None
     b = equal_count_bounds(len(ps), n_bins)
     total = 0.0
     for lo, hi in zip(b[:-1], b[1:]):
@@ -129,8 +135,13 @@ def calibration_table(
 
 def _table(p: Sequence[float], y: Sequence[bool], n_bins: int) -> list[dict[str, Any]]:
     """`calibration_table` of predictions already checked, None-free and past the discard."""
-    b = equal_count_bounds(len(p), n_bins)
-    ps, ys = _sorted(p, y)
+    equal_count_bounds(len(p), n_bins)  # (refuses too few before sorting)
+    return _table_sorted(*_sorted(p, y), n_bins)
+
+
+def _table_sorted(ps: np.ndarray, ys: np.ndarray, n_bins: int) -> list[dict[str, Any]]:
+    """`_table` of predictions already sorted by p (stable)."""
+    b = equal_count_bounds(len(ps), n_bins)
     rows: list[dict[str, Any]] = []
     for i, (lo, hi) in enumerate(zip(b[:-1], b[1:])):
         bp, by = ps[lo:hi], ys[lo:hi]
@@ -171,6 +182,9 @@ class PrequentialMetrics:
         self._log_loss_sum = 0.0
         self._p = array("d")  # the predictions' p_success, as checked
         self._y = bytearray()  # their outcomes, 1 = success
+        # arrival indices in the order a stable sort by p puts them (int32: 4 B a prediction),
+        # extended by merging each new stretch in, so a metrics event costs O(n), not O(n log n)
+        self._order = np.empty(0, dtype=np.int32)
 
     def update(self, p_success: float | None, actual: bool) -> None:
         """Account one outcome and the prediction made before it (None = no prediction)."""
@@ -224,17 +238,32 @@ class PrequentialMetrics:
         list of floats and bools gives numpy, and no view left holding the buffers."""
         return np.array(self._p, dtype=float), np.array(self._y, dtype=bool)
 
+    def _by_p(self, discard_first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The kept predictions from arrival ``discard_first`` on, and their outcomes, in the
+        order ``np.argsort(p, kind="stable")`` of just those gives (ties in arrival order):
+        the new ones since the last call are sorted and merged in after their equals."""
+        p, y = self._arrays()
+        n_old = len(self._order)
+        if n_old < len(p):
+            new = np.arange(n_old, len(p), dtype=np.int32)
+            new = new[np.argsort(p[n_old:], kind="stable")]
+            at = np.searchsorted(p[self._order], p[new], side="right")
+            self._order = np.insert(self._order, at, new)
+        o = self._order if discard_first == 0 else self._order[self._order >= discard_first]
+        return p[o], y[o]
+
     @property
     def ece(self) -> float | None:
-        return expected_calibration_error(*self._arrays(), self.ece_bins)
+        return _ece_sorted(*self._by_p(), self.ece_bins)
 
     def calibration_table(self, n_bins: int = 10, discard_first: int = 100) -> list[dict[str, Any]]:
         """Table 2 over the predictions seen so far (see :func:`calibration_table`; the
         predictions kept are checked and never None)."""
         if discard_first < 0:
             raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
-        p, y = self._arrays()
-        return _table(p[discard_first:], y[discard_first:], n_bins)
+        if n_bins < 1 or max(0, len(self._p) - discard_first) < n_bins:
+            return _table(self._p[discard_first:], self._y[discard_first:], n_bins)  # its error
+        return _table_sorted(*self._by_p(discard_first), n_bins)
 
     def snapshot(self) -> dict[str, Any]:
         """Plain dict; keys follow the ``Metrics`` event (``cm_fs`` = actual F, predicted S)."""
