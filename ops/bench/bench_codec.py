@@ -15,6 +15,10 @@ times): for a Detection (40 columns, with its covariance), an Outcome and a Pred
 Ratios are the reference's time over the fast path's in the same round (best of
 ``--repeats`` interleaved rounds).
 
+**Several rows** (``--rows``, default 20: a batching producer's payload, the predictor's
+multi-row Predictions): µs per *row* of ``decode_reference``, ``decode`` (`onerow.decode_rows_fast`:
+columns read by Arrow, each row by the one-row rules; the same verdicts) and ``bare_read_pylist``.
+
 **Micro-batches**, for the same kinds (one event per payload):
 
 - ``bare_read``: `pa.ipc.open_stream(...).read_all()` — Arrow reading the bytes, no checks;
@@ -43,10 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_codec", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="payloads per kind (default 2000)")
     ap.add_argument("--batch", type=int, default=128, help="payloads per decode_many call (default 128)")
+    ap.add_argument("--rows", type=int, default=20, help="rows per payload for the several-rows decode (default 20)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="--n 600 --repeats 3")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.rows < 2:
+        ap.error(f"--rows={args.rows}: must be >= 2 (one row is measured on its own)")
     if args.quick:
         args.n, args.repeats = 600, 3
 
@@ -61,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(0)
     res: dict = {"n": args.n, "batch": args.batch, "repeats": args.repeats}
     res["one_row"] = one_row(ex, args.n, args.repeats, args.json)
+    res["several_rows"] = several_rows(ex, max(1, args.n // args.rows), args.rows, args.repeats, args.json)
     for kind in ("detection", "outcome", "prediction"):
         if kind == "detection":
             sig = np.abs(rng.normal(0, 1, (args.n, 6))) * np.array(S_EQ8)
@@ -107,6 +115,34 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
     return 0
+
+
+def several_rows(ex: dict, n: int, rows: int, repeats: int, quiet: bool) -> dict:
+    """µs per row decoding payloads of `rows` events: reference, fast, bare pyarrow."""
+    import pyarrow as pa
+
+    from imrisk.schemas.codec import decode, decode_reference, encode
+
+    out: dict = {}
+    for kind in ("detection", "outcome", "prediction"):
+        ps = [encode([replace(ex[kind], seq=j * rows + i + 1) for i in range(rows)]) for j in range(n)]
+        assert [decode(p, kind) for p in ps] == [decode_reference(p, kind) for p in ps]
+        fns = {"decode_reference": lambda: [decode_reference(p, kind) for p in ps],
+               "decode": lambda: [decode(p, kind) for p in ps],
+               "bare_read_pylist": lambda: [pa.ipc.open_stream(p).read_all().to_pylist() for p in ps]}
+        best = {k: float("inf") for k in fns}
+        for _ in range(repeats):
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        us = {k: round(1e6 * v / (n * rows), 1) for k, v in best.items()}
+        out[kind] = {"rows": rows, "payload_bytes": len(ps[0]), "us_per_row": us,
+                     "decode_speedup": round(best["decode_reference"] / best["decode"], 2)}
+        if not quiet:
+            print(f"{rows} rows  {kind:10s} {len(ps[0])} B  decode µs/row: reference {us['decode_reference']}, "
+                  f"fast {us['decode']} ({out[kind]['decode_speedup']}x), bare read + to_pylist {us['bare_read_pylist']}")
+    return out
 
 
 def one_row(ex: dict, n: int, repeats: int, quiet: bool) -> dict:
