@@ -3,7 +3,8 @@ baseline measured in the same run (ratios, not wall-clock claims).
 
 Benchmarks are the modules `imrisk.ops.bench.bench_<name>`; each runs in its own
 process (so one's imports and threads don't disturb another's timings) with
-``--quick`` passed through when asked.
+``--quick`` passed through when asked, and ``--args "..."`` (the flags of the one
+benchmark named, e.g. ``imrisk bench farm --args "--rows 15"``).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import pkgutil
+import shlex
 import subprocess
 import sys
 import time
@@ -26,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="smaller sizes (a few minutes in all)")
     p.add_argument("--json", action="store_true", help="one JSON object: name → {rc, seconds, output}")
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--args", default=None, metavar="FLAGS",
+                   help='flags for the one benchmark named, e.g. farm --args "--rows 15 --workers 50,100" '
+                        "(its own --help lists them)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,10 +43,19 @@ def run(args: argparse.Namespace) -> int:
     for n in chosen:
         if n not in names:
             raise ConfigError(f"known: {', '.join(names)}", reason="bad_option", field="NAME", value=n)
+    extra: list[str] = []
+    if args.args is not None:
+        if len(chosen) != 1:
+            raise ConfigError("goes with exactly one NAME", reason="bad_option", field="--args", value=args.args)
+        try:
+            extra = shlex.split(args.args)
+        except ValueError as exc:
+            raise ConfigError(f"cannot be split into flags ({exc})", reason="bad_option", field="--args",
+                              value=args.args) from None
     results = {}
     worst = 0
     for n in chosen:
-        cmd = [sys.executable, "-m", f"imrisk.ops.bench.bench_{n}"] + (["--quick"] if args.quick else [])
+        cmd = [sys.executable, "-m", f"imrisk.ops.bench.bench_{n}"] + (["--quick"] if args.quick else []) + extra
         if not args.json:
             print(f"== {n}: {' '.join(cmd[1:])}", flush=True)
         t0 = time.perf_counter()

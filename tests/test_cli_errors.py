@@ -171,3 +171,16 @@ def test_bench_soak_refuses_rates_and_sizes_it_cannot_run(args, flag, value, cap
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert f"{flag}={value}" in err  # names the flag and the value, before any process starts
+
+
+def test_bench_args_go_to_the_one_benchmark_named(capsys):
+    # two names, or flags that cannot be split: one typed line naming --args
+    for argv, value in ((["bench", "codec", "farm", "--args", "--rows 2"], "'--rows 2'"),
+                        (["bench", "codec", "--args", "--rows '2"], "\"--rows '2\"")):
+        assert cli(argv) == 2
+        err = capsys.readouterr().err
+        assert "--args" in err and value in err and "Traceback" not in err
+    # the flags reach the benchmark's own parser (it refuses --rows 1 before any work)
+    r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "bench", "codec", "--args", "--rows 1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "--rows=1" in r.stderr, r.stderr
