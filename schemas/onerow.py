@@ -822,18 +822,25 @@ def decode_trusted(payload, expect_kind: str | None = None) -> Event | None:
     return None if ev is _UNTRUSTED else ev
 
 
-def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
-    """A one-event payload of the current version → its event, or None (the reference
-    path decides: anything but a clean one-row batch after the contract's exact schema
-    message, a value that breaks a rule, a kind other than `expect_kind`)."""
+def _contract_payload(payload, expect_kind: str | None) -> tuple[bytes, _Plan, int] | None:
+    """(the payload as bytes, its plan, its schema message length) if it is bytes-like and
+    opens with the contract's exact schema message (of `expect_kind` if given), else None."""
     if type(payload) is not bytes:
         if not isinstance(payload, (bytearray, memoryview)):
             return None
         payload = bytes(payload)
     found = _plan_of(payload, expect_kind)
+    return None if found is None else (payload, *found)
+
+
+def decode_one_fast(payload, expect_kind: str | None = None) -> Event | None:
+    """A one-event payload of the current version → its event, or None (the reference
+    path decides: anything but a clean one-row batch after the contract's exact schema
+    message, a value that breaks a rule, a kind other than `expect_kind`)."""
+    found = _contract_payload(payload, expect_kind)
     if found is None:
         return None
-    pl, n = found
+    payload, pl, n = found
     ev = _decode_trusted(payload, pl, n)  # batch metadata Arrow has judged before: its verdict holds
     if ev is not _UNTRUSTED:
         return ev
@@ -871,16 +878,12 @@ def decode_rows_fast(payload, expect_kind: str | None = None) -> list[Event] | N
     column, as the reference reads them) then pass the one-row rules (`row_ok`) and become
     events as the one-row path makes them. A row any rule might refuse, a null inside a
     covariance or an empty payload sends the whole payload to the reference path, so the
-    verdict and its error are the reference's (`tests/test_onerow.py`). Measured: 2-3x
-    faster than the reference on 20-row payloads (its rows are checked dict by dict)."""
-    if type(payload) is not bytes:
-        if not isinstance(payload, (bytearray, memoryview)):
-            return None
-        payload = bytes(payload)
-    found = _plan_of(payload, expect_kind)
+    verdict and its error are the reference's (`tests/test_onerow.py`). Measured
+    (`bench codec`, 20 rows): 1.4-1.9x the reference, which checks its rows dict by dict."""
+    found = _contract_payload(payload, expect_kind)
     if found is None:
         return None
-    pl = found[0]
+    payload, pl, _ = found
     try:
         batches = list(pa.ipc.open_stream(payload))
         for b in batches:

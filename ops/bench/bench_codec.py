@@ -117,6 +117,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _best(fns: dict, repeats: int) -> dict[str, float]:
+    """Seconds per call of each function: the best of `repeats` interleaved rounds."""
+    best = {k: float("inf") for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def several_rows(ex: dict, n: int, rows: int, repeats: int, quiet: bool) -> dict:
     """µs per row decoding payloads of `rows` events: reference, fast, bare pyarrow."""
     import pyarrow as pa
@@ -130,12 +141,7 @@ def several_rows(ex: dict, n: int, rows: int, repeats: int, quiet: bool) -> dict
         fns = {"decode_reference": lambda: [decode_reference(p, kind) for p in ps],
                "decode": lambda: [decode(p, kind) for p in ps],
                "bare_read_pylist": lambda: [pa.ipc.open_stream(p).read_all().to_pylist() for p in ps]}
-        best = {k: float("inf") for k in fns}
-        for _ in range(repeats):
-            for name, fn in fns.items():
-                t0 = time.perf_counter()
-                fn()
-                best[name] = min(best[name], time.perf_counter() - t0)
+        best = _best(fns, repeats)
         us = {k: round(1e6 * v / (n * rows), 1) for k, v in best.items()}
         out[kind] = {"rows": rows, "payload_bytes": len(ps[0]), "us_per_row": us,
                      "decode_speedup": round(best["decode_reference"] / best["decode"], 2)}
@@ -171,12 +177,7 @@ def one_row(ex: dict, n: int, repeats: int, quiet: bool) -> dict:
             "bare_read": lambda: [pa.ipc.open_stream(p).read_all() for p in ps],
             "bare_read_pylist": lambda: [pa.ipc.open_stream(p).read_all().to_pylist() for p in ps],
         }
-        best = {k: float("inf") for k in fns}
-        for _ in range(repeats):
-            for name, fn in fns.items():
-                t0 = time.perf_counter()
-                fn()
-                best[name] = min(best[name], time.perf_counter() - t0)
+        best = _best(fns, repeats)
         us = {k: round(1e6 * v / n, 1) for k, v in best.items()}
         out[kind] = {"payload_bytes": len(ps[0]), "us": us,
                      "encode_speedup": round(best["encode_reference"] / best["encode"], 2),
