@@ -30,7 +30,10 @@ per kind = sent − stored (distinct). (The loaders publish without a cache, so 
 still queued when the recorder stops cannot be recovered: hence the final drain.) A PNG shows CPU and
 RSS over time with the steps marked.
 
-    python -m imrisk.ops.bench.bench_farm [--workers 10,25,...] [--step-seconds 10] [--quick] [--json] [--png PATH]
+``--rows K``: each worker sends its Detections and Outcomes K to a payload (a worker running
+K simulations side by side; latency is then timed from the batch's put).
+
+    python -m imrisk.ops.bench.bench_farm [--workers 10,25,...] [--rows 1] [--step-seconds 10] [--quick] [--json] [--png PATH]
 """
 
 from __future__ import annotations

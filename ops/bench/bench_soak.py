@@ -19,7 +19,11 @@ Reported: rate, loss, Detection → Prediction p50/p99 beside the bare round tri
 each process's resident memory at soak start, half-way and end (sampled once a second;
 the growth over the second half tells a bounded cache filling up from a leak).
 
-    python -m imrisk.ops.bench.bench_soak [--seconds 60] [--quick] [--json]
+A PNG shows Detection → Prediction latency (p50, p99) per second of the soak above each
+process's resident memory. ``--rows K``: perception and simulation publish K events a
+payload (a batching producer, schemas/README.md); ``--start R --max-rate R`` soaks at R.
+
+    python -m imrisk.ops.bench.bench_soak [--seconds 60] [--rows 1] [--start 50 --max-rate 3200] [--png PATH] [--quick] [--json]
 """
 
 from __future__ import annotations
