@@ -138,39 +138,22 @@ def test_bench_store_rows_must_be_positive_integers(rows, capsys):
     assert "--rows" in err and repr(rows) in err  # names the flag and the value
 
 
-@pytest.mark.parametrize("args, flag, value", [(["--n", "3"], "--n", "3"), (["--scale", "0"], "--scale", "0.0"),
-                                               (["--scale", "2"], "--scale", "2.0")])
-def test_bench_memory_refuses_sizes_it_cannot_measure(args, flag, value, capsys):
-    from imrisk.ops.bench.bench_memory import main as bench_memory
+@pytest.mark.parametrize("bench, args, flag, value", [
+    ("memory", ["--n", "3"], "--n", "3"), ("memory", ["--scale", "0"], "--scale", "0.0"),
+    ("memory", ["--scale", "2"], "--scale", "2.0"),
+    ("farm", ["--rows", "0"], "--rows", "0"), ("farm", ["--loaders", "0"], "--loaders", "0"),
+    ("farm", ["--workers", "10,0"], "--workers", "10,0"), ("farm", ["--workers", "ten"], "--workers", "ten"),
+    ("soak", ["--rows", "0"], "--rows", "0"), ("soak", ["--start", "0"], "--start", "0.0"),
+    ("soak", ["--start", "4000", "--max-rate", "2000"], "--start", "4000.0"),
+    ("metrics", ["--sizes", "100000,x"], "--sizes", "100000,x"), ("metrics", ["--sizes", "500"], "--sizes", "500")])
+def test_benchmarks_refuse_sizes_they_cannot_run_by_flag_and_value(bench, args, flag, value, capsys):
+    import importlib
+    main = importlib.import_module(f"imrisk.ops.bench.bench_{bench}").main
     with pytest.raises(SystemExit) as exc:
-        bench_memory(args)
+        main(args)
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert f"{flag}={value}" in err  # names the flag and the value, before any session opens
-
-
-@pytest.mark.parametrize("args, flag, value", [(["--rows", "0"], "--rows", "0"), (["--loaders", "0"], "--loaders", "0"),
-                                               (["--workers", "10,0"], "--workers", "10,0"),
-                                               (["--workers", "ten"], "--workers", "ten")])
-def test_bench_farm_refuses_sizes_it_cannot_run(args, flag, value, capsys):
-    from imrisk.ops.bench.bench_farm import main as bench_farm
-    with pytest.raises(SystemExit) as exc:
-        bench_farm(args)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert f"{flag}={value}" in err  # names the flag and the value, before any process starts
-
-
-@pytest.mark.parametrize("args, flag, value", [(["--rows", "0"], "--rows", "0"),
-                                               (["--start", "0"], "--start", "0.0"),
-                                               (["--start", "4000", "--max-rate", "2000"], "--start", "4000.0")])
-def test_bench_soak_refuses_rates_and_sizes_it_cannot_run(args, flag, value, capsys):
-    from imrisk.ops.bench.bench_soak import main as bench_soak
-    with pytest.raises(SystemExit) as exc:
-        bench_soak(args)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert f"{flag}={value}" in err  # names the flag and the value, before any process starts
+    assert f"{flag}={value}" in err  # names the flag and the value, before any session or process starts
 
 
 def test_bench_args_go_to_the_one_benchmark_named(capsys):

@@ -52,8 +52,9 @@ def test_memory_per_interaction_stays_a_few_bytes(protocol):
     # end, so a buffer reallocated in the window counts whole, warm-up part included).
     # Measured with this test: 418 B (prequential) and 386 B (live) per interaction before
     # done interactions left MissionState's dicts and the metrics were packed; 46 B in both
-    # after: the three PrequentialMetrics' array('d') + bytearray (9 B a prediction each,
-    # here counted with the warm-up's share as the arrays are reallocated) and their slack.
+    # after: the three PrequentialMetrics' sorted p, y and arrival index (13 B a prediction
+    # each, here counted with the warm-up's share as the arrays are reallocated) and their
+    # slack. (9 000 interactions stay inside the predictor's metrics window: the next test.)
     warm, n = 3000, 6000
     events = [e for pair in _pairs(warm + n) for e in pair]
     core = PredictorCore(protocol, metrics_every=10**9)
@@ -73,6 +74,35 @@ def test_memory_per_interaction_stays_a_few_bytes(protocol):
     ms = core.missions[M]
     assert not (ms.detections or ms.outcomes or ms.predicted or ms.learned or ms.twins)
     assert ms.done.ranges() == [(1, warm + n)]
+
+
+def test_with_its_metrics_window_full_the_core_keeps_nothing_per_interaction(monkeypatch):
+    # The predictor's metrics keep the last METRICS_WINDOW predictions (ECE and Table 2 over
+    # those, compacted every window/4): once the window is full (here 1 000, filled in the
+    # warm-up) nothing more is kept per interaction. Traced from the start (so a buffer the
+    # window reallocates counts as freed too), compared between two points of the same
+    # compaction phase, 6 000 interactions apart. Measured with this test: 1.8 B an
+    # interaction, against 46 B without the window (the test above).
+    import imrisk.consumers.core.predictor as predictor
+
+    monkeypatch.setattr(predictor, "METRICS_WINDOW", 1000)
+    warm, n = 6000, 6000
+    events = [e for pair in _pairs(warm + n) for e in pair]
+    core = PredictorCore("live", metrics_every=500)
+    tracemalloc.start()
+    try:
+        _fold(core, events[:2 * warm])
+        gc.collect()
+        before = tracemalloc.take_snapshot()
+        _fold(core, events[2 * warm:])
+        gc.collect()
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    per = sum(s.size_diff for s in after.compare_to(before, "filename")) / n
+    st = next(iter(core.models.values()))
+    assert st.metrics.window == 1000 and st.metrics.n_outcomes == warm + n
+    assert per < 4, f"{per:.1f} B retained per interaction"
 
 
 def _state(core: PredictorCore) -> tuple:

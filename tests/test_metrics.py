@@ -235,3 +235,43 @@ def test_scores_asked_between_updates_equal_a_sort_from_scratch(seed):
             assert m.calibration_table() == calibration_table(ps, ys)
             assert m.calibration_table(n_bins=3, discard_first=7) == calibration_table(ps, ys, n_bins=3, discard_first=7)
     assert asked > 10
+
+
+@pytest.mark.parametrize("seed,window", [(5, 10), (6, 37), (7, 500)])
+def test_a_window_scores_the_last_predictions_as_a_sort_of_just_those(seed, window):
+    # window=W: ECE and Table 2 over the last W predictions, bit for bit the module functions
+    # over just those, asked at random points (compactions in between, heavy ties); the
+    # running scores stay over every prediction, and at most 1.25 W predictions are kept.
+    rng = np.random.default_rng(seed)
+    m, full, ps, ys = PrequentialMetrics(window=window), PrequentialMetrics(), [], []
+    asked = 0
+    while len(ps) < 2500:
+        for _ in range(int(rng.integers(1, 200))):
+            p = float(rng.choice([0.0, -0.0, 0.5, 1.0])) if rng.random() < 0.3 else float(round(rng.random(), 2))
+            y = bool(rng.random() < 0.6)
+            m.update(p, y)
+            full.update(p, y)
+            ps.append(p)
+            ys.append(y)
+        last_p, last_y = ps[-window:], ys[-window:]
+        assert m.ece == expected_calibration_error(last_p, last_y, 10)
+        for discard, n_bins in ((100, 10), (0, 3), (len(ps) - 5, 2)):
+            first = max(discard, len(ps) - window)
+            if len(ps) - first >= n_bins:
+                assert m.calibration_table(n_bins=n_bins, discard_first=discard) == calibration_table(
+                    ps[first:], ys[first:], n_bins=n_bins, discard_first=0)
+                asked += 1
+            else:
+                with pytest.raises(MetricsInputError, match=f"n_bins={n_bins}"):
+                    m.calibration_table(n_bins=n_bins, discard_first=discard)
+        assert len(m._order) + len(m._p) <= window + max(1, window // 4)
+        s, f = m.snapshot(), full.snapshot()
+        assert {k: v for k, v in s.items() if k != "ece"} == {k: v for k, v in f.items() if k != "ece"}
+    assert asked > 10 and m.n_predicted == len(ps)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "100"])
+def test_a_window_that_is_not_a_positive_integer_is_refused_by_name(bad):
+    with pytest.raises(MetricsInputError) as e:
+        PrequentialMetrics(window=bad)
+    assert e.value.field == "window" and e.value.value == bad

@@ -16,16 +16,18 @@ Conventions
 * Log loss = mean -[y log p + (1-y) log(1-p)], p clipped to [eps, 1-eps], eps = 1e-15.
 * ECE = Σ_b (n_b/N) |mean(P̂_b) - R_b| over ``ece_bins`` equal-count bins of the predictions
   sorted by P̂ (the *mean* prediction per bin, the usual ECE; Table 2 reports the
-  *median*). Computed over every prediction (no warm-up discarded); for the paper's
-  view use :func:`calibration_table`.
+  *median*). Computed over every prediction (no warm-up discarded), or over the last
+  ``window`` of them; for the paper's view use :func:`calibration_table`.
 
 Equal-count bins: N sorted predictions cut at ``b_i = floor(i N / k + 1/2)``, i = 0..k,
 so bin sizes differ by at most one. For N = 899 (999 predictions minus the first 100)
 this gives 90,90,90,90,90,89,90,90,90,90 — the paper's Table 2 pattern.
 
 Memory: scores are running sums; ECE and the calibration table need the predictions
-themselves, so ``PrequentialMetrics`` keeps them, packed: ``p`` in an ``array('d')`` and
-``y`` in a ``bytearray`` (9 B per prediction; a list of Python floats and bools costs ~40).
+themselves, so ``PrequentialMetrics`` keeps them, packed and sorted by p: p (float64), y
+(bool) and the arrival index (int32), 13 B a prediction (a list of Python floats and bools
+costs ~40); with ``window=W`` at most 1.25 W of them (the predictor keeps
+``METRICS_WINDOW`` = 100 000 per metrics: a long mission's memory stays flat).
 """
 
 from __future__ import annotations
@@ -41,12 +43,16 @@ import numpy as np
 __all__ = [
     "MetricsInputError",
     "PrequentialMetrics",
+    "METRICS_WINDOW",
     "equal_count_bounds",
     "expected_calibration_error",
     "calibration_table",
 ]
 
 LOG_LOSS_EPS = 1e-15
+#: The predictor's window: its Metrics' ECE and Table 2 are over the last 100 000 predictions
+#: of a model (10 000 a bin), so its memory and each Metrics event's cost stay bounded.
+METRICS_WINDOW = 100_000
 
 
 class MetricsInputError(SchemaError, ValueError):
@@ -168,23 +174,38 @@ def _table_sorted(ps: np.ndarray, ys: np.ndarray, n_bins: int) -> list[dict[str,
 
 
 class PrequentialMetrics:
-    """Running accuracy, confusion, precision/recall, Brier, log loss and ECE (module docstring)."""
+    """Running accuracy, confusion, precision/recall, Brier, log loss and ECE (module docstring).
 
-    def __init__(self, *, ece_bins: int = 10) -> None:
+    ``window``: ECE and the calibration table are over the last ``window`` predictions
+    (None: over all of them); the running scores (accuracy, confusion, Brier, log loss) are
+    always over every prediction. A window bounds what a long-running predictor keeps
+    (at most 1.25 ``window`` predictions, 21 B each) and what each score costs (O(window)),
+    whatever the mission's length; the scores over the window do not depend on when the
+    kept predictions are compacted."""
+
+    def __init__(self, *, ece_bins: int = 10, window: int | None = None) -> None:
         if ece_bins < 1:
             raise MetricsInputError("must be >= 1", field="ece_bins", value=ece_bins)
+        if window is not None and (type(window) is not int or window < 1):
+            raise MetricsInputError("must be an integer >= 1, or None", field="window", value=window)
         self.ece_bins = ece_bins
+        self.window = window
         self.n_outcomes = 0
         self.n_predicted = 0
         self._correct = 0
         self._cm = {"FF": 0, "FS": 0, "SF": 0, "SS": 0}
         self._brier_sum = 0.0
         self._log_loss_sum = 0.0
-        self._p = array("d")  # the predictions' p_success, as checked
-        self._y = bytearray()  # their outcomes, 1 = success
-        # arrival indices in the order a stable sort by p puts them (int32: 4 B a prediction),
-        # extended by merging each new stretch in, so a metrics event costs O(n), not O(n log n)
+        # the predictions kept, in the order a stable sort by p puts them: their arrival index
+        # less ``_first`` (int32), p and y (13 B a prediction); the ones since the last score
+        # wait in ``_p``/``_y`` (arrival order) and are merged in when a score is asked, so a
+        # score costs O(n) contiguous work, not a sort and two gathers
+        self._first = 0  # arrival index (among predictions) of the oldest kept
+        self._p = array("d")
+        self._y = bytearray()
         self._order = np.empty(0, dtype=np.int32)
+        self._sp = np.empty(0, dtype=float)
+        self._sy = np.empty(0, dtype=bool)
 
     def update(self, p_success: float | None, actual: bool) -> None:
         """Account one outcome and the prediction made before it (None = no prediction)."""
@@ -204,6 +225,18 @@ class PrequentialMetrics:
         self._log_loss_sum -= math.log(pc) if y else math.log(1.0 - pc)
         self._p.append(p)
         self._y.append(y)
+        w = self.window
+        if w is not None and self.n_predicted - self._first >= w + max(1, w // 4):
+            self._compact()
+
+    def _compact(self) -> None:
+        """Forget the kept predictions before the last ``window`` (amortised O(1) an update)."""
+        self._merge()
+        drop = len(self._order) - self.window
+        keep = self._order >= drop
+        self._order = self._order[keep] - np.int32(drop)
+        self._sp, self._sy = self._sp[keep], self._sy[keep]
+        self._first += drop
 
     # --------------------------------------------------------------- scores
     @property
@@ -233,36 +266,49 @@ class PrequentialMetrics:
     def log_loss(self) -> float | None:
         return self._log_loss_sum / self.n_predicted if self.n_predicted else None
 
-    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of the kept predictions (float64) and outcomes (bool): the same values a
-        list of floats and bools gives numpy, and no view left holding the buffers."""
-        return np.array(self._p, dtype=float), np.array(self._y, dtype=bool)
+    def _merge(self) -> None:
+        """Merge the waiting predictions into the sorted arrays: sorted (stable) among
+        themselves, then inserted after their equals, which is the order
+        ``np.argsort(p, kind="stable")`` of all of them gives (ties in arrival order)."""
+        if not self._p:
+            return
+        n_old = len(self._order)
+        n = n_old + len(self._p)
+        pn = np.array(self._p, dtype=float)  # copies: no view left holding the buffers
+        yn = np.array(self._y, dtype=bool)
+        self._p, self._y = array("d"), bytearray()
+        s = np.argsort(pn, kind="stable")
+        pn, yn = pn[s], yn[s]
+        at = np.searchsorted(self._sp, pn, side="right")
+        self._order = np.insert(self._order, at, np.arange(n_old, n, dtype=np.int32)[s])
+        self._sp = np.insert(self._sp, at, pn)
+        self._sy = np.insert(self._sy, at, yn)
+
+    def _start(self, discard_first: int = 0) -> int:
+        """The arrival index the scores start from: past ``discard_first`` and in the window."""
+        w = self.n_predicted - self.window if self.window is not None else 0
+        return max(discard_first, w, 0)
 
     def _by_p(self, discard_first: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The kept predictions from arrival ``discard_first`` on, and their outcomes, in the
-        order ``np.argsort(p, kind="stable")`` of just those gives (ties in arrival order):
-        the new ones since the last call are sorted and merged in after their equals."""
-        p, y = self._arrays()
-        n_old = len(self._order)
-        if n_old < len(p):
-            new = np.arange(n_old, len(p), dtype=np.int32)
-            new = new[np.argsort(p[n_old:], kind="stable")]
-            at = np.searchsorted(p[self._order], p[new], side="right")
-            self._order = np.insert(self._order, at, new)
-        o = self._order if discard_first == 0 else self._order[self._order >= discard_first]
-        return p[o], y[o]
+        """The predictions from arrival ``_start(discard_first)`` on, and their outcomes, in
+        the order ``np.argsort(p, kind="stable")`` of just those gives (read-only arrays)."""
+        self._merge()
+        local = self._start(discard_first) - self._first
+        if local <= 0:
+            return self._sp, self._sy
+        keep = self._order >= local
+        return self._sp[keep], self._sy[keep]
 
     @property
     def ece(self) -> float | None:
         return _ece_sorted(*self._by_p(), self.ece_bins)
 
     def calibration_table(self, n_bins: int = 10, discard_first: int = 100) -> list[dict[str, Any]]:
-        """Table 2 over the predictions seen so far (see :func:`calibration_table`; the
-        predictions kept are checked and never None)."""
+        """Table 2 over the predictions seen so far, or the last ``window`` of them (see
+        :func:`calibration_table`; the predictions kept are checked and never None)."""
         if discard_first < 0:
             raise MetricsInputError("must be >= 0", field="discard_first", value=discard_first)
-        if n_bins < 1 or max(0, len(self._p) - discard_first) < n_bins:
-            return _table(self._p[discard_first:], self._y[discard_first:], n_bins)  # its error
+        equal_count_bounds(max(0, self.n_predicted - self._start(discard_first)), n_bins)  # refuses too few
         return _table_sorted(*self._by_p(discard_first), n_bins)
 
     def snapshot(self) -> dict[str, Any]:

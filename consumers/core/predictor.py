@@ -72,7 +72,7 @@ from imrisk.schemas.events import TWIN_EXPERT
 from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
 from imrisk.consumers.core.idranges import IdRanges
-from imrisk.consumers.core.metrics import PrequentialMetrics
+from imrisk.consumers.core.metrics import METRICS_WINDOW, PrequentialMetrics
 from imrisk.consumers.core.model import Assessment, RiskModel, as_features
 from imrisk.consumers.core.ood import ConformalPrecision
 from imrisk.consumers.core.quality import DriftMonitor
@@ -92,13 +92,14 @@ class ModelState:
     ``gnb`` beside the other experts, their calibrators and the aggregator, and learns
     them all (``consumers/core/aggregate.py``). ``metrics``: of the published
     probability; ``metrics_gnb``: of the raw GNB (the paper's method);
-    ``metrics_calibrated``: of the GNB after its calibrator.
+    ``metrics_calibrated``: of the GNB after its calibrator. Their ECE and Table 2 are over
+    the last ``METRICS_WINDOW`` predictions (the running scores over all).
     """
 
     model: RiskModel = field(default_factory=RiskModel)
-    metrics: PrequentialMetrics = field(default_factory=PrequentialMetrics)
-    metrics_gnb: PrequentialMetrics = field(default_factory=PrequentialMetrics)
-    metrics_calibrated: PrequentialMetrics = field(default_factory=PrequentialMetrics)
+    metrics: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
+    metrics_gnb: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
+    metrics_calibrated: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
     drift: DriftMonitor = field(default_factory=DriftMonitor)
     missions: set[str] = field(default_factory=set)
     unpublished: int = 0
@@ -443,7 +444,8 @@ class PredictorCore:
                  "brier_calibrated": st.metrics_calibrated.brier,
                  "gnb": {"accuracy": g.accuracy, "brier": g.brier, "log_loss": g.log_loss, "ece": g.ece,
                          "bins": g.calibration_table() if g.n_predicted - 100 >= 10 else []},
-                 "precision_success": s["precision_success"], "recall_success": s["recall_success"]}
+                 "precision_success": s["precision_success"], "recall_success": s["recall_success"],
+                 "window": m.window}
         return Metrics(mission_id=mission_id, model_key=model_key, n_outcomes=s["n_outcomes"],
                        n_predicted=s["n_predicted"], accuracy=_finite(s["accuracy"]), brier=_finite(s["brier"]),
                        log_loss=_finite(s["log_loss"]), ece=_finite(s["ece"]), cm_ff=s["cm_ff"], cm_fs=s["cm_fs"],
