@@ -19,7 +19,10 @@ Both fold the same events in the same order, so the published probabilities must
 equal bit for bit: checked (p_success, p_failure, p_success_calibrated, ood_score,
 expected_cost, model_version per interaction) before any figure is printed.
 
-    python -m imrisk.ops.bench.bench_predictor [--n 5000] [--quick] [--json]
+``--rows K``: the backlog comes as payloads of K Detections then their K Outcomes (as a
+farm's workers batching K send it); every path folds that same order.
+
+    python -m imrisk.ops.bench.bench_predictor [--n 5000] [--rows 1] [--quick] [--json]
 """
 
 from __future__ import annotations
@@ -35,7 +38,9 @@ M = "m-pbench"
 FIELDS = ("p_success", "p_failure", "p_success_calibrated", "ood_score", "expected_cost", "model_version", "status")
 
 
-def _payloads(n: int, seed: int = 0) -> list[tuple[bytes, str]]:
+def _payloads(n: int, seed: int = 0, rows: int = 1) -> list[tuple[bytes, str]]:
+    """Per block of ``rows`` interactions: a payload of their Detections, then one of their
+    Outcomes (``rows=1``: a Detection and its Outcome, one event a payload)."""
     from imrisk.schemas import encode
     from imrisk.schemas.keys import event_key
     from imrisk.schemas.testing import example_events
@@ -46,11 +51,13 @@ def _payloads(n: int, seed: int = 0) -> list[tuple[bytes, str]]:
     sig = np.abs(rng.normal(0, 1, (n, 6))) * np.array(S_EQ8)
     out = []
     dk, ok = event_key(M, "detection", "cam-1"), event_key(M, "outcome", "sim-1")
-    for i in range(1, n + 1):
-        d = replace(ex["detection"], source="cam-1", seq=i, interaction_id=i, covariance=None,
-                    sigma=tuple(float(x) for x in sig[i - 1]))
-        o = replace(ex["outcome"], source="sim-1", seq=i, interaction_id=i, success=bool(sig[i - 1].sum() < 0.12))
-        out += [(encode(d), dk), (encode(o), ok)]
+    for lo in range(1, n + 1, rows):
+        ids = range(lo, min(n, lo + rows - 1) + 1)
+        ds = [replace(ex["detection"], source="cam-1", seq=i, interaction_id=i, covariance=None,
+                      sigma=tuple(float(x) for x in sig[i - 1])) for i in ids]
+        os_ = [replace(ex["outcome"], source="sim-1", seq=i, interaction_id=i, success=bool(sig[i - 1].sum() < 0.12))
+               for i in ids]
+        out += [(encode(ds if rows > 1 else ds[0]), dk), (encode(os_ if rows > 1 else os_[0]), ok)]
     return out
 
 
@@ -67,7 +74,7 @@ class _Sink:
                 self.preds[e.interaction_id] = tuple(getattr(e, f) for f in FIELDS)
 
 
-def one_by_one(items, bus, sink: _Sink) -> dict:
+def one_by_one(items, n_int: int, bus, sink: _Sink) -> dict:
     import zenoh
 
     from imrisk.consumers.core.predictor import PredictorCore
@@ -81,7 +88,6 @@ def one_by_one(items, bus, sink: _Sink) -> dict:
     seqs: dict = {}
     caches: dict = {}
     sent = []
-    n_int = len(items) // 2
     c0, t0 = time.process_time(), time.perf_counter()
     for payload, key in items:
         for ev in intake.feed(payload, key):
@@ -105,7 +111,7 @@ def one_by_one(items, bus, sink: _Sink) -> dict:
             "interactions_per_cpu_s": round(n_int / cpu), "payloads_published": len(sent)}
 
 
-def batched(items, bus, sink: _Sink) -> dict:
+def batched(items, n_int: int, bus, sink: _Sink) -> dict:
     from imrisk.consumers.services.predictor_service import PredictorService
 
     svc = PredictorService(bus, mission_id=M, protocol="live", metrics_every=10**9, recover=False,
@@ -119,7 +125,6 @@ def batched(items, bus, sink: _Sink) -> dict:
         for k, p in bus._publishers.items():
             sent.extend(x[2] for x in list(p.cache._items)[before.get(k, 0):])
     svc._publish = capture
-    n_int = len(items) // 2
     c0, t0 = time.process_time(), time.perf_counter()
     svc.start()
     subs = {s.key_expr.split("/")[2]: s for s in svc.subscribers}
@@ -140,7 +145,7 @@ def batched(items, bus, sink: _Sink) -> dict:
             "interactions_per_cpu_s": round(n_int / cpu), "payloads_published": len(sent)}
 
 
-def core_only(items) -> dict:
+def core_only(items, n_int: int) -> dict:
     """The ceiling: PredictorCore.on_event alone over events decoded beforehand."""
     from imrisk.consumers.core.predictor import PredictorCore
     from imrisk.schemas import decode
@@ -151,27 +156,32 @@ def core_only(items) -> dict:
     for ev in evs:
         core.on_event(ev)
     cpu = time.process_time() - c0
-    n_int = len(items) // 2
     return {"interactions": n_int, "cpu_s": round(cpu, 3), "interactions_per_cpu_s": round(n_int / cpu)}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_predictor", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5000, help="interactions (default 5000)")
+    ap.add_argument("--rows", type=int, default=1,
+                    help="events a payload: K Detections, then their K Outcomes (default 1; a farm's workers batch)")
     ap.add_argument("--quick", action="store_true", help="--n 1500")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     n = 1500 if args.quick else args.n
+    if n < 1:
+        ap.error(f"--n={n}: must be >= 1")
+    if args.rows < 1:
+        ap.error(f"--rows={args.rows}: must be >= 1")
     from imrisk.schemas.transport.bus import Bus, BusConfig
 
-    items = _payloads(n)
-    res: dict = {"n": n}
+    items = _payloads(n, rows=args.rows)
+    res: dict = {"n": n, "rows": args.rows}
     sinks = {"one_by_one": _Sink(), "batched": _Sink()}
     with Bus.open(BusConfig(), component="pbench") as bus:
-        res["one_by_one"] = one_by_one(items, bus, sinks["one_by_one"])
+        res["one_by_one"] = one_by_one(items, n, bus, sinks["one_by_one"])
     with Bus.open(BusConfig(), component="pbench") as bus:
-        res["batched"] = batched(items, bus, sinks["batched"])
-    res["core_only"] = core_only(items)
+        res["batched"] = batched(items, n, bus, sinks["batched"])
+    res["core_only"] = core_only(items, n)
     a, b = sinks["one_by_one"].preds, sinks["batched"].preds
     res["predictions_equal_bit_for_bit"] = len(a) == n and a == b
     res["speedup_cpu"] = round(res["one_by_one"]["cpu_s"] / res["batched"]["cpu_s"], 2)
