@@ -180,7 +180,8 @@ class PredictorService:
         finally:
             with self._cv:
                 self._inline = False
-                self._cv.notify_all()
+                if self._inbox or self._ready:  # the fold thread has work (else waking it only
+                    self._cv.notify_all()  # takes the GIL from whoever reads the Prediction)
 
     def _behind(self) -> bool:
         """Received payloads not yet through their intakes (queued, or being folded)."""
