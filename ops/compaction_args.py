@@ -1,7 +1,7 @@
 """The compaction flags of ``imrisk compact`` and ``imrisk recorder``, defined once.
 
 ``compact`` names them ``--min-files``, ``--max-rows``, ``--grace-s``; the recorder prefixes
-them (``--compact-min-files`` ...) and adds ``--compact-every-s``. A bad value is a
+them (``--compact-min-files`` ...) and adds ``--compact-every-s`` and ``--compact-nice``. A bad value is a
 ConfigError naming the flag the user typed (the policy itself names its field)."""
 
 from __future__ import annotations
@@ -15,6 +15,9 @@ def add_compaction_args(group, *, prefix: str = "", min_files: int, every_s: flo
     if every_s is not None:
         group.add_argument(f"--{prefix}every-s", type=float, default=every_s, metavar="S",
                            help=f"seconds between background passes (default {every_s:g}; 0 = only at exit)")
+        group.add_argument(f"--{prefix}nice", type=int, default=10, metavar="N",
+                           help="run the background passes N nicer, 0..19, so the recorder's writer and a predictor "
+                                "on the same cores go first (default 10; Linux)")
     at_exit = "; at exit: 2" if every_s is not None else ""
     group.add_argument(f"--{prefix}min-files", type=int, default=min_files, metavar="N",
                        help=f"merge a stream once it has N small segments (default {min_files}{at_exit})")
@@ -30,8 +33,8 @@ def compaction_policy_from(args: argparse.Namespace, *, prefix: str = ""):
     from imrisk.storage.compaction import CompactionPolicy
 
     attr = prefix.replace("-", "_")
-    fields = ("every_s", "min_files", "max_rows", "grace_s")
-    values = {f: getattr(args, attr + f, 0.0 if f == "every_s" else None) for f in fields}
+    fields = ("every_s", "min_files", "max_rows", "grace_s", "nice")
+    values = {f: getattr(args, attr + f, {"every_s": 0.0, "nice": 10}.get(f)) for f in fields}
     try:
         return CompactionPolicy(**values)
     except StoreError as err:

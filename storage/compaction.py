@@ -63,12 +63,16 @@ class CompactionPolicy:
     segments below ``max_rows`` rows; its adjacent segments are merged into segments of
     up to ``max_rows``. The merged-away segments are removed ``grace_s`` after the merged
     one is renamed. ``every_s``: the recorder's interval between background passes
-    (0 = no background passes; the recorder still compacts at close)."""
+    (0 = no background passes; the recorder still compacts at close). ``nice``: the
+    background passes' thread runs this much nicer (Linux: that thread alone; its segments
+    are read on it, not on Arrow's pool), so a pass takes only CPU that the writer, a
+    predictor and the router on the same cores leave (0 = as the recorder)."""
 
     every_s: float = 30.0
     min_files: int = 8
     max_rows: int = 100_000
     grace_s: float = 1.0
+    nice: int = 10
 
     def __post_init__(self):
         for name, lo in (("every_s", 0.0), ("grace_s", 0.0)):
@@ -77,6 +81,8 @@ class CompactionPolicy:
         for name, lo in (("min_files", 2), ("max_rows", 2)):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < lo:
                 raise StoreError(f"must be an integer >= {lo}", reason="bad_option", field=name, value=getattr(self, name))
+        if type(self.nice) is not int or not 0 <= self.nice <= 19:
+            raise StoreError("must be an integer in 0..19", reason="bad_option", field="nice", value=self.nice)
 
 
 @dataclass
@@ -161,7 +167,7 @@ def _merge(store, kind, mission, source, group: list[SegmentRef], compression, c
     tables = []
     for r in group:
         try:
-            tables.append(read_segment(r.path, kind))
+            tables.append(read_segment(r.path, kind, use_threads=False))  # on the (low-priority) caller
         except StoreError as err:  # name the file (a schema error names a column)
             raise StoreError(str(err), reason="corrupt_segment", field="segment", value=str(r.path)) from None
     table = pa.concat_tables(tables)

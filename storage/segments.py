@@ -145,10 +145,11 @@ def conform(table: pa.Table, kind: str) -> pa.Table:
     return pa.Table.from_arrays(cols, schema=want)
 
 
-def read_segment(path: Path, kind: str) -> pa.Table:
-    """One segment, conformed to the current schema of `kind`; StoreError names a bad file."""
+def read_segment(path: Path, kind: str, *, use_threads: bool = True) -> pa.Table:
+    """One segment, conformed to the current schema of `kind`; StoreError names a bad file.
+    ``use_threads=False``: decoded on the calling thread only (not Arrow's CPU pool)."""
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(path, use_threads=use_threads)
     except (OSError, pa.ArrowException) as exc:
         raise StoreError(f"unreadable segment ({exc})", reason="corrupt_segment", field="segment", value=str(path)) from None
     return conform(table, kind)

@@ -258,9 +258,35 @@ def test_a_recovery_during_another_process_pass_leaves_the_store_alone(tmp_path)
 
 
 @pytest.mark.parametrize("kw", [dict(every_s=-1), dict(grace_s=-0.1), dict(min_files=1), dict(max_rows=1),
-                                dict(min_files=2.5)])
+                                dict(min_files=2.5), dict(nice=-1), dict(nice=20), dict(nice=1.5), dict(nice=True)])
 def test_a_bad_policy_is_a_typed_error_naming_the_field(kw):
     from imrisk.schemas import StoreError
     with pytest.raises(StoreError) as e:
         CompactionPolicy(**kw)
     assert e.value.field == next(iter(kw)) and e.value.reason == "bad_option"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a thread's own nice value is Linux's")
+def test_background_passes_run_nicer_than_the_recorder_and_still_merge(tmp_path, endpoint):
+    # The compaction thread of a running recorder is `nice` (here 7) above the recorder's
+    # other threads, which keep theirs, and its passes still merge (event-based: waits for
+    # one merge, bounded).
+    import os
+    store = tmp_path / "store"
+    ex = example_events("m-nice")
+    with Bus.open(BusConfig(mode="router", listen=(endpoint,)), "rec") as a, \
+            Bus.open(BusConfig(connect=(endpoint,)), "prod") as b:
+        with Recorder(a, store, flush_ms=10, compaction=CompactionPolicy(every_s=0.05, min_files=2, grace_s=0,
+                                                                        nice=7)) as rec:
+            pub = b.publisher("m-nice", "detection", "cam-1")
+            i = 0
+            def merged():
+                nonlocal i
+                i += 1
+                pub.put(replace(ex["detection"], interaction_id=i))
+                return rec.counters.snapshot().get("compaction.merged", 0) >= 1
+            assert wait_until(merged, timeout=60, poll_s=0.02)
+            tids = {t.name: t.native_id for t in threading.enumerate()}
+            base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+            assert os.getpriority(os.PRIO_PROCESS, tids["recorder-compact"]) == min(19, base + 7)
+            assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base  # this thread as it was

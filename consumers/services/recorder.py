@@ -71,6 +71,8 @@ Guarantees:
 from __future__ import annotations
 
 import collections
+import os
+import sys
 import logging
 import queue
 import threading
@@ -509,6 +511,7 @@ class Recorder:
         return rep.as_dict()
 
     def _compact_loop(self) -> None:
+        _nicer_thread(self.compaction.nice)
         while not self._stop.wait(self.compaction.every_s):
             try:
                 self.compact()
@@ -571,3 +574,16 @@ class Recorder:
         if self.recovery is not None:
             out.update(self.recovery.stats())
         return out
+
+
+def _nicer_thread(increment: int) -> None:
+    """Lower the calling thread's CPU priority by ``increment`` (Linux, where a thread is a
+    task with its own nice value; elsewhere nothing: a process-wide renice would slow the
+    writer too). Refused (no permission): logged, and the thread runs as it was."""
+    if increment <= 0 or not sys.platform.startswith("linux"):
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+    except OSError as err:
+        log.warning("compaction thread keeps its priority: %s", err)
