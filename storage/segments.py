@@ -94,9 +94,12 @@ _SMALL = {"compression": "snappy", "write_statistics": False, "use_dictionary": 
 
 
 def write_segment(path: Path, table: pa.Table, *, compression: str = "zstd",
-                  crash_point: Callable[[str], None] | None = None, small_rows: int = SMALL_ROWS) -> Path:
+                  crash_point: Callable[[str], None] | None = None, small_rows: int = SMALL_ROWS,
+                  sync_dir: bool = True) -> Path:
     """Write `table` to `path` atomically (temp name, fsync, rename, fsync dir); a table
-    of fewer than `small_rows` rows is written small (see `SMALL_ROWS`)."""
+    of fewer than `small_rows` rows is written small (see `SMALL_ROWS`). ``sync_dir=False``:
+    the rename is durable only once the caller fsyncs the directory (`SegmentWriter.flush`
+    does, once per directory for all the segments of a flush)."""
     path = Path(path)
     _mkdirs(path.parent)
     tmp = temp_path(path)
@@ -111,7 +114,8 @@ def write_segment(path: Path, table: pa.Table, *, compression: str = "zstd",
         if crash_point:
             crash_point("before_rename")
         os.replace(tmp, path)
-        fsync_dir(path.parent)
+        if sync_dir:
+            fsync_dir(path.parent)
     except OSError as exc:
         try:
             tmp.unlink()
@@ -539,6 +543,14 @@ class SegmentWriter:
                         results.append(exc)
             done = [r for r in results if isinstance(r, SegmentRef)]
             failed = [(run, r) for run, r in zip(runs, results) if not isinstance(r, SegmentRef)]
+            # group commit: the renames of this flush made durable once per directory (a
+            # flush of many streams of one mission and kind shares one), before any is returned
+            for d in dict.fromkeys(r.path.parent for r in done):
+                try:
+                    fsync_dir(d)
+                except OSError as exc:  # the segments are in place; their durability is not known
+                    raise StoreError(f"cannot sync the segments' directory: {exc}", reason="write_failed",
+                                     field="segment", value=str(d)) from None
             self.segments_written += len(done)
             self.events_written += sum(r.rows for r in done)
             if failed:
@@ -553,7 +565,7 @@ class SegmentWriter:
             raise StoreError("segment exists already (were these seqs stored twice?)", reason="duplicate",
                              field="segment", value=str(path))
         write_segment(path, rows.replace_schema_metadata(arrow_schema(kind).metadata), compression=self.compression,
-                      crash_point=self.crash_point)
+                      crash_point=self.crash_point, sync_dir=False)  # `flush` syncs the directory
         return SegmentRef(kind, mission, source, first, last, path)
 
     def close(self) -> None:

@@ -88,3 +88,28 @@ def test_parallel_writes_give_the_same_segments_as_one_thread(tmp_path):
         names.append(sorted(r.path.name for r in w.flush()))
         w.close()
     assert names[0] == names[1] and len(names[0]) == 12
+
+
+@pytest.mark.parametrize("threads", [1, 4])
+def test_a_flush_syncs_each_directory_once_after_every_rename(tmp_path, monkeypatch, threads):
+    # Group commit: a flush of 30 streams in two directories (two missions) makes its
+    # renames durable with one fsync per directory, after the last rename and before the
+    # segments are returned; every segment is in place and readable.
+    from imrisk.storage import segments
+
+    calls: list[tuple[str, str]] = []
+    real_replace, real_sync = segments.os.replace, segments.fsync_dir
+    monkeypatch.setattr(segments.os, "replace", lambda a, b: (calls.append(("rename", str(b))), real_replace(a, b))[1])
+    monkeypatch.setattr(segments, "fsync_dir", lambda d: (calls.append(("sync", str(d))), real_sync(d))[1])
+    w = SegmentWriter(tmp_path, write_threads=threads, parallel_from=2)
+    w.add_table("detection", to_table([e for m in ("m-1", "m-2") for s in range(15)
+                                       for e in _dets(range(1, 4), mission=m, source=f"cam-{s}")]))
+    refs = w.flush()
+    w.close()
+    renames = [c for c in calls if c[0] == "rename"]
+    dirs = {str(r.path.parent) for r in refs}
+    syncs = [c[1] for c in calls if c[0] == "sync" and c[1] in dirs]  # (the others: parents of new directories)
+    assert len(refs) == len(renames) == 30 and len(dirs) == 2
+    assert sorted(syncs) == sorted(dirs)  # once each
+    assert calls.index(("sync", syncs[0])) > max(i for i, c in enumerate(calls) if c[0] == "rename")
+    assert all(read_segment(r.path, "detection").num_rows == 3 for r in refs)

@@ -6,7 +6,8 @@ times over a 1M-interaction synthetic history. A script, not a test:
 The recorder is run once per ``--rows`` value: each payload holds that many consecutive
 Detections (1: one event a payload, as a detector or a farm worker sends; 64: what
 `imrisk ingest --connect` sends by default). ``segments``: the CPU a small segment costs
-(the recorder's flush of many streams), small form against full form, same run. Prints
+(the recorder's flush of many streams), small form against full form, same run;
+``flush``: a flush of 200 small streams, one directory fsync for all against one each. Prints
 one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
 read the ratios.
 """
@@ -149,6 +150,44 @@ def bench_segments(n: int = 200, rows: int = 10) -> dict:
     return out
 
 
+def bench_flush(streams: int = 200, rows: int = 4, rounds: int = 4) -> dict:
+    """A flush of many small streams (a farm's workers, ``rows`` Detections each), CPU and
+    wall time per segment: `SegmentWriter.flush` (one directory fsync for all, after the
+    renames) against writing the same segments one by one, each syncing its directory (the
+    flush before), interleaved rounds."""
+    from imrisk.schemas.codec import arrow_schema, to_table
+    from imrisk.schemas.testing import example_events
+    from imrisk.storage import SegmentWriter, segments
+    from imrisk.storage.layout import mission_dir, segment_name
+
+    store = Path(tempfile.mkdtemp(prefix="bench-flush-"))
+    d = example_events("m-bench")["detection"]
+    cost = {"group": [0.0, 0.0], "each": [0.0, 0.0]}
+    for r in range(rounds):
+        evs = [replace(d, mission_id=f"m-{r}", source=f"w{s}", seq=q, interaction_id=q)
+               for s in range(streams) for q in range(1, rows + 1)]
+        table = to_table(evs)
+        for form in ("group", "each"):
+            root = store / form
+            c0, w0 = time.process_time(), time.perf_counter()
+            if form == "group":
+                w = SegmentWriter(root, flush_events=10**9)
+                w.add_table("detection", table)
+                assert len(w.flush()) == streams
+            else:
+                meta = arrow_schema("detection").metadata
+                for s in range(streams):
+                    part = table.slice(s * rows, rows).replace_schema_metadata(meta)
+                    segments.write_segment(mission_dir(root, "detection", f"m-{r}") / segment_name(f"w{s}", 1, rows), part)
+            cost[form][0] += time.process_time() - c0
+            cost[form][1] += time.perf_counter() - w0
+    n = streams * rounds
+    out = {f"{form}_{what}_us": round(v[i] / n * 1e6) for form, v in cost.items() for i, what in ((0, "cpu"), (1, "wall"))}
+    out.update(streams=streams, rows=rows, cpu_ratio_group_to_each=round(cost["group"][0] / cost["each"][0], 3),
+               wall_ratio_group_to_each=round(cost["group"][1] / cost["each"][1], 3))
+    return out
+
+
 def _synthetic(store: Path, n: int, missions: int, seg_rows: int) -> None:
     """Detections, predictions and outcomes for n interactions, written with pyarrow."""
     import numpy as np
@@ -262,7 +301,7 @@ def main(argv=None) -> int:
     except ValueError:
         p.error(f"--rows: comma-separated integers >= 1, got {a.rows!r}")
     rec = [bench_recorder(a.events, a.flush_events, a.flush_ms, r) for r in rows]
-    res = {"recorder": rec[0] if len(rec) == 1 else rec, "segments": bench_segments(),
+    res = {"recorder": rec[0] if len(rec) == 1 else rec, "segments": bench_segments(), "flush": bench_flush(),
            "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
     print(json.dumps(res, indent=2))
     return 0 if all(r["lost"] == 0 for r in rec) else 1
