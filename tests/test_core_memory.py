@@ -46,6 +46,27 @@ def _fold(core, events, **kw):
     return out
 
 
+def _retained(core, warm_up, events, *, trace_warm_up: bool) -> int:
+    """Bytes the Python heap holds more after folding `events` than after `warm_up`
+    (traced from the start with ``trace_warm_up``, so what the warm-up allocated and the
+    run frees counts as freed; else from the warm-up's end)."""
+    if not trace_warm_up:
+        _fold(core, warm_up)
+    gc.collect()
+    tracemalloc.start()
+    try:
+        if trace_warm_up:
+            _fold(core, warm_up)
+            gc.collect()
+        before = tracemalloc.take_snapshot()
+        _fold(core, events)
+        gc.collect()
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    return sum(s.size_diff for s in after.compare_to(before, "filename"))
+
+
 @pytest.mark.parametrize("protocol", ["prequential", "live"])
 def test_memory_per_interaction_stays_a_few_bytes(protocol):
     # Growth traced over 6000 interactions after 3000 of warm-up (traced from the warm-up's
@@ -58,17 +79,7 @@ def test_memory_per_interaction_stays_a_few_bytes(protocol):
     warm, n = 3000, 6000
     events = [e for pair in _pairs(warm + n) for e in pair]
     core = PredictorCore(protocol, metrics_every=10**9)
-    _fold(core, events[:2 * warm])
-    gc.collect()
-    tracemalloc.start()
-    try:
-        before = tracemalloc.take_snapshot()
-        _fold(core, events[2 * warm:])
-        gc.collect()
-        after = tracemalloc.take_snapshot()
-    finally:
-        tracemalloc.stop()
-    per = sum(s.size_diff for s in after.compare_to(before, "filename")) / n
+    per = _retained(core, events[:2 * warm], events[2 * warm:], trace_warm_up=False) / n
     assert core.counts["learned"] == warm + n and core.counts["predicted"] == warm + n
     assert per < 80, f"{per:.0f} B retained per interaction"
     ms = core.missions[M]
@@ -89,17 +100,7 @@ def test_with_its_metrics_window_full_the_core_keeps_nothing_per_interaction(mon
     warm, n = 6000, 6000
     events = [e for pair in _pairs(warm + n) for e in pair]
     core = PredictorCore("live", metrics_every=500)
-    tracemalloc.start()
-    try:
-        _fold(core, events[:2 * warm])
-        gc.collect()
-        before = tracemalloc.take_snapshot()
-        _fold(core, events[2 * warm:])
-        gc.collect()
-        after = tracemalloc.take_snapshot()
-    finally:
-        tracemalloc.stop()
-    per = sum(s.size_diff for s in after.compare_to(before, "filename")) / n
+    per = _retained(core, events[:2 * warm], events[2 * warm:], trace_warm_up=True) / n
     st = next(iter(core.models.values()))
     assert st.metrics.window == 1000 and st.metrics.n_outcomes == warm + n
     assert per < 4, f"{per:.1f} B retained per interaction"
