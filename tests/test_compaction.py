@@ -240,9 +240,10 @@ def test_compact_cli_reports_counts_and_rejects_bad_options(tmp_path):
     assert r.returncode == 2 and "--min-files" in r.stderr
     r = cli("--store", str(tmp_path / "nope"))
     assert r.returncode == 2 and "no_store" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--store", str(tmp_path),
-                        "--compact-min-files", "1"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--compact-min-files" in r.stderr
+    for flag, value in (("--compact-min-files", "1"), ("--compact-nice", "25")):
+        r = subprocess.run([sys.executable, "-m", "imrisk.ops.cli", "recorder", "--store", str(tmp_path), flag, value],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and f"{flag}={value}" in r.stderr
 
 
 def test_a_recovery_during_another_process_pass_leaves_the_store_alone(tmp_path):

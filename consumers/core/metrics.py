@@ -179,7 +179,7 @@ class PrequentialMetrics:
     ``window``: ECE and the calibration table are over the last ``window`` predictions
     (None: over all of them); the running scores (accuracy, confusion, Brier, log loss) are
     always over every prediction. A window bounds what a long-running predictor keeps
-    (at most 1.25 ``window`` predictions, 21 B each) and what each score costs (O(window)),
+    (at most 1.25 ``window`` predictions, 13 B each) and what each score costs (O(window)),
     whatever the mission's length; the scores over the window do not depend on when the
     kept predictions are compacted."""
 

@@ -71,10 +71,10 @@ Guarantees:
 from __future__ import annotations
 
 import collections
-import os
-import sys
 import logging
+import os
 import queue
+import sys
 import threading
 import time
 from dataclasses import replace
