@@ -33,8 +33,10 @@ def compaction_policy_from(args: argparse.Namespace, *, prefix: str = ""):
     from imrisk.storage.compaction import CompactionPolicy
 
     attr = prefix.replace("-", "_")
-    fields = ("every_s", "min_files", "max_rows", "grace_s", "nice")
-    values = {f: getattr(args, attr + f, {"every_s": 0.0, "nice": 10}.get(f)) for f in fields}
+    values = {f: getattr(args, attr + f, 0.0 if f == "every_s" else None)
+              for f in ("every_s", "min_files", "max_rows", "grace_s")}
+    if hasattr(args, attr + "nice"):  # only the recorder's background passes have it; else the policy's
+        values["nice"] = getattr(args, attr + "nice")
     try:
         return CompactionPolicy(**values)
     except StoreError as err:

@@ -677,13 +677,31 @@ def _values_of(pl: _Plan, lay: _Layout, body: bytes) -> list | None:
 def _event(pl: _Plan, vals: list) -> Event:
     """Values in column order → the event (as `codec._event` builds it from a row): by a
     constructor written out once per kind (`_maker`), the same as `_event_by_loop`."""
-    make = _MAKERS.get(pl.kind)
-    if make is None:
-        make = _MAKERS[pl.kind] = _maker(pl)
-    return make(vals)
+    return _maker_of(pl)(vals)
 
 
 _MAKERS: dict[str, Any] = {}
+
+
+def _maker_of(pl: _Plan):
+    """The kind's written-out constructor (`_maker`), made once."""
+    make = _MAKERS.get(pl.kind)
+    if make is None:
+        make = _MAKERS[pl.kind] = _maker(pl)
+    return make
+
+
+def _tuple_covs(pl: _Plan, cols: list[list]) -> bool:
+    """The covariance columns' lists made tuples, in place (as the events hold them);
+    False if one holds a null inside (the reference path names it)."""
+    for i in pl.covs:
+        col = cols[i]
+        for r, v in enumerate(col):
+            if v is not None:
+                if None in v:
+                    return False
+                col[r] = tuple(v)
+    return True
 
 
 def _maker(pl: _Plan):
@@ -710,16 +728,9 @@ def events_from_columns(kind: str, names: Sequence[str], cols: list[list]) -> li
     rows already validated) → the events `codec._event` makes of them; None if `names`
     is not exactly the contract's columns (an older version: the caller's way)."""
     pl = _plan(kind)
-    if pl is None or tuple(names) != pl.cols:
+    if pl is None or tuple(names) != pl.cols or not _tuple_covs(pl, cols):
         return None
-    for i in pl.covs:
-        col = cols[i]
-        for r, v in enumerate(col):
-            if v is not None:
-                col[r] = tuple(v)
-    make = _MAKERS.get(kind)
-    if make is None:
-        make = _MAKERS[kind] = _maker(pl)
+    make = _maker_of(pl)
     return [make(vals) for vals in zip(*cols)]
 
 
@@ -891,21 +902,16 @@ def decode_rows_fast(payload, expect_kind: str | None = None) -> list[Event] | N
     except Exception:
         return None
     out: list[Event] = []
-    covs = pl.covs
+    make = _maker_of(pl)
     for b in batches:
         cols = [c.to_pylist() for c in b.columns]
-        for i in covs:
-            col = cols[i]
-            for r, v in enumerate(col):
-                if v is not None:
-                    if None in v:  # a null inside: the reference names it
-                        return None
-                    col[r] = tuple(v)
+        if not _tuple_covs(pl, cols):
+            return None
         for vals in zip(*cols):
             vals = list(vals)
             if not row_ok(pl, vals):
                 return None
-            out.append(_event(pl, vals))
+            out.append(make(vals))
     return out or None
 
 

@@ -84,6 +84,11 @@ DEFAULT_POLICY = CostPolicy(consequence_cost=100.0, proceed_below=0.3, abort_abo
 HELD, HOLD_TIMEOUT = "held", "hold_timeout"  # Alert kinds of held detections
 
 
+def _windowed() -> PrequentialMetrics:
+    """A model's metrics: ECE and Table 2 over its last `METRICS_WINDOW` predictions."""
+    return PrequentialMetrics(window=METRICS_WINDOW)
+
+
 @dataclass
 class ModelState:
     """Everything learned for one model key.
@@ -97,9 +102,9 @@ class ModelState:
     """
 
     model: RiskModel = field(default_factory=RiskModel)
-    metrics: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
-    metrics_gnb: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
-    metrics_calibrated: PrequentialMetrics = field(default_factory=lambda: PrequentialMetrics(window=METRICS_WINDOW))
+    metrics: PrequentialMetrics = field(default_factory=_windowed)
+    metrics_gnb: PrequentialMetrics = field(default_factory=_windowed)
+    metrics_calibrated: PrequentialMetrics = field(default_factory=_windowed)
     drift: DriftMonitor = field(default_factory=DriftMonitor)
     missions: set[str] = field(default_factory=set)
     unpublished: int = 0
