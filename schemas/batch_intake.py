@@ -11,23 +11,32 @@ same events. How, by construction rather than by imitation:
 2. **Decode and validate.** A one-event payload whose batch metadata Arrow has already
    judged is read by `onerow.decode_trusted` (measured: faster than Arrow's own read,
    `bench codec`); the others together: `columnar.decode_many` gives each the verdict
-   `codec.decode` gives it alone (same rows, same `SchemaError`); the rows become events
-   column by column (`columnar.events_of`), once per kind.
+   `codec.decode` gives it alone (same rows, same `SchemaError`); each kind's table is
+   read into Python columns once (`to_pylist`), and with ``events=True`` (the default)
+   its rows become events from those columns (`onerow.events_from_columns`).
 3. **Bookkeeping** runs payload by payload, in order, through the intake's own code:
    a door refusal, a bad key, a decode error or a ``key_mismatch`` is rejected as
-   `ingest` rejects it, and every other payload's events go through `Intake._take`, the
+   `ingest` rejects it, and every other payload's rows go through `Intake._book`, the
    very method `ingest` ends in (dedupe, gaps, seq window, conflicts, one detection per
    interaction, plan holds; Plans learned, releases handed to ``intake.handler``).
+   `_book` reads a payload's rows (`intake.Rows`): seqs, interaction ids and digests
+   (`onerow.digest`: the hash of a row's values in column order, the same whether read
+   from columns or from the event a one-by-one path made), so a row decoded columnar
+   is booked without being made an event; one is made only when it is held for a plan,
+   is a Plan, or is handed to a handler.
 
 What differs is the output. With ``deliver=False`` (the default) the accepted events are
 not handed to ``intake.handler``: they come back as `Fed` — as events (``Fed.events``),
 and the rows decoded columnar also as one Arrow table per kind (arrival order, the
 contract schema), for a consumer that appends record batches (the recorder); the
-accepted events not in those tables are ``Fed.loose``. Events released from the
-plan hold still go to the handler, as in `feed`. With ``deliver=True`` the handler gets
-every accepted event in the order `feed` would have called it.
+accepted events not in those tables are ``Fed.loose``. With ``events=False`` (the
+recorder) the rows in the tables are never made events: ``Fed.events`` holds only the
+loose ones. Events released from the plan hold still go to the handler, as in `feed`.
+With ``deliver=True`` the handler gets every accepted event in the order `feed` would
+have called it.
 
-`tests/test_batch_intake.py` checks both paths field by field on mixed corpora.
+`tests/test_batch_intake.py` checks every path (events or not, delivered or not) field by
+field on mixed corpora.
 """
 
 from __future__ import annotations
@@ -40,11 +49,12 @@ import pyarrow as pa
 
 from .codec import decode
 from .columnar import decode_many, events_of
-from .onerow import decode_trusted
 from .errors import SchemaError
 from .events import Event
-from .intake import Intake, envelope_error
+from .intake import Intake, Rows, envelope_error, envelope_error_rows
 from .keys import EventKey, parse_event_key
+from .onerow import columns_of, decode_trusted, digests_of_columns, event_of_row, events_from_columns, supports
+from .plans import INTERACTION_KINDS
 
 __all__ = ["Fed", "feed_many", "COLUMNAR_FROM"]
 
@@ -87,14 +97,51 @@ def _key(key: str) -> EventKey | SchemaError:
     return k
 
 
+class _Columns:
+    """A kind's accepted-by-decode rows as Python columns, for `Intake._book` to read
+    without making them events: the digests, and the envelope's columns by name."""
+
+    __slots__ = ("kind", "cols", "digests", "source", "seq", "mission_id", "iid", "t_ns", "events")
+
+    def __init__(self, kind: str, names: Sequence[str], cols: list[list], events: list[Event] | None):
+        self.kind, self.cols, self.events = kind, cols, events
+        self.digests = digests_of_columns(kind, cols)
+        at = {n: i for i, n in enumerate(names)}
+        self.source, self.seq, self.mission_id = cols[at["source"]], cols[at["seq"]], cols[at["mission_id"]]
+        self.iid, self.t_ns = cols[at["interaction_id"]], cols[at["t_ns"]]
+
+    def rows(self, key: EventKey, lo: int, n: int) -> Rows:
+        hi = lo + n
+        evs = self.events
+        if evs is not None:
+            event_at = lambda j: evs[lo + j]  # noqa: E731
+        else:
+            kind, cols = self.kind, self.cols
+            event_at = lambda j: event_of_row(kind, cols, lo + j)  # noqa: E731
+        return Rows(self.kind, key.mission_id, key.source, self.seq[lo:hi],
+                    self.iid[lo:hi] if self.kind in INTERACTION_KINDS else None, self.digests[lo:hi], event_at)
+
+
+def _columns(t: pa.Table, kind: str, events: bool) -> "_Columns | list[Event]":
+    """A kind's table read once: its `_Columns` (with the events too if ``events``), or,
+    for a kind `onerow` does not cover (or a covariance with a null inside), its events."""
+    names = t.schema.names
+    if kind != "plan" and supports(kind):  # plans are few and are learned as events
+        cols = columns_of(kind, names, [c.to_pylist() for c in t.columns])
+        if cols is not None:
+            return _Columns(kind, names, cols, events_from_columns(kind, names, cols) if events else None)
+    return events_of(t, kind)
+
+
 def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: bool = False,
-              deliver: bool = False, columnar_from: int = COLUMNAR_FROM) -> Fed:
+              deliver: bool = False, columnar_from: int = COLUMNAR_FROM, events: bool = True) -> Fed:
     """Feed ``items`` through `intake` as `Intake.ingest` would one by one (see the module
     docstring). ``admitted``: every item already passed `Intake.admit` (a receive callback
     called it), so only the size limit is applied here. Fewer than ``columnar_from``
     payloads to decode are decoded one by one by `codec` (a columnar pass has a fixed cost
     per batch); then ``Fed.columnar`` is False and ``Fed.tables`` empty: the rows are in
-    ``Fed.events`` only."""
+    ``Fed.events`` only. ``events=False`` (a consumer of tables: the recorder): the rows
+    decoded columnar are not made events (``Fed.events`` holds the loose ones only)."""
     fed = Fed()
     doors = [intake._door(key, len(p), admitted) for p, key in items]
     parsed: list[EventKey | SchemaError | None] = [None] * len(items)
@@ -115,7 +162,7 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
     if fed.columnar:
         dec = decode_many([items[i][0] for i in idx], [parsed[i].kind for i in idx])
         verdicts = dict(zip(idx, dec.verdicts))
-        made = {kind: events_of(t, kind) for kind, t in dec.tables.items()}
+        made = {kind: _columns(t, kind, events or deliver) for kind, t in dec.tables.items()}
         keep = {kind: np.zeros(t.num_rows, dtype=bool) for kind, t in dec.tables.items()}
     for i, (payload, key) in enumerate(items):
         if doors[i] is not None:
@@ -123,7 +170,7 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             fed._none()
             continue
         k = parsed[i]
-        evs = v = None
+        evs = v = cols = None
         if isinstance(k, SchemaError):
             err = k
         elif i in trusted:
@@ -132,17 +179,34 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             v = verdicts[i]
             err = v.error
             if err is None:
-                evs = made[v.kind][v.offset:v.offset + v.rows]
+                got = made[v.kind]
+                if isinstance(got, _Columns):
+                    cols = got
+                    hi = v.offset + v.rows
+                    err = envelope_error_rows(cols.mission_id[v.offset:hi], cols.source[v.offset:hi], k)
+                else:
+                    evs = got[v.offset:v.offset + v.rows]
         else:  # a few payloads: codec alone is cheaper than a columnar pass (same verdicts)
             try:
                 evs, err = decode(payload, expect_kind=k.kind), None
             except SchemaError as e:
                 err = e
-        if err is None:
+        if err is None and cols is None:
             err = envelope_error(evs, k)
         if err is not None:
             intake._reject(payload, key, err)
             fed._none()
+            continue
+        if cols is not None:  # rows read from columns: events only if asked for
+            took, problems = intake._book(cols.rows(k, v.offset, v.rows), payload, key, deliver)
+            mask = keep[v.kind]
+            for j in took:
+                mask[v.offset + j] = True
+            if cols.events is not None and events:
+                fed.events.extend((cols.events[v.offset + j], key) for j in took)
+            fed.accepted.append(len(took))
+            fed.rejected.append(problems)
+            fed.first_t_ns.append(cols.t_ns[v.offset + took[0]] if took else None)
             continue
         acc, problems = intake._take(evs, payload, key, deliver)
         if v is not None:

@@ -23,13 +23,14 @@ from .codec import decode
 from .errors import SchemaError
 from .events import Alert, DeadLetter, Detection, Event, Gap, Plan
 from .keys import mission_of_key, parse_event_key
-from .plans import UNANNOUNCED, Plans
+from .onerow import digest
+from .plans import INTERACTION_KINDS, UNANNOUNCED, Plans
 
 log = logging.getLogger("imrisk.intake")
 
 __all__ = ["SeqTracker", "SeqRanges", "Counters", "Intake", "Admission", "stream_of", "stream_of_key",
            "MAX_SEQ_JUMP", "MAX_MISSING_RANGES", "DEAD_LETTER_PREFIX_BYTES", "dead_letter", "HOLD_UNANNOUNCED_S",
-           "MAX_HELD_UNANNOUNCED", "envelope_error"]
+           "MAX_HELD_UNANNOUNCED", "envelope_error", "envelope_error_rows", "Rows"]
 
 
 def stream_of(ev: Event) -> str:
@@ -242,9 +243,22 @@ def envelope_error(events: list[Event], key) -> SchemaError | None:
     (`keys.EventKey`), or None."""
     for e in events:
         if e.source != key.source or e.mission_id != key.mission_id:
-            return SchemaError(f"envelope says {e.mission_id}/{e.source}, key says {key.mission_id}/{key.source}",
-                               reason="key_mismatch", field="source", value=e.source)
+            return _key_mismatch(e.mission_id, e.source, key)
     return None
+
+
+def envelope_error_rows(missions: list[str], sources: list[str], key) -> SchemaError | None:
+    """`envelope_error` of rows given by their mission and source columns."""
+    m, s = key.mission_id, key.source
+    for mission, source in zip(missions, sources):
+        if source != s or mission != m:
+            return _key_mismatch(mission, source, key)
+    return None
+
+
+def _key_mismatch(mission_id: str, source: str, key) -> SchemaError:
+    return SchemaError(f"envelope says {mission_id}/{source}, key says {key.mission_id}/{key.source}",
+                       reason="key_mismatch", field="source", value=source)
 
 
 class _Bucket:
@@ -328,6 +342,28 @@ class _Lru(collections.OrderedDict):
             self.popitem(last=False)
 
 
+class Rows:
+    """One payload's rows as `Intake` bookkeeping reads them: the kind, mission and source
+    its key names (its envelope matched), per row the seq, the interaction id (kinds of one
+    interaction; else None) and the digest (`onerow.digest`), and ``event_at(j)``: row j as
+    an event, made only when it is needed (held, a plan, handed to a handler)."""
+
+    __slots__ = ("kind", "mission_id", "source", "seqs", "iids", "digests", "event_at")
+
+    def __init__(self, kind: str, mission_id: str, source: str, seqs: list[int], iids: list[int] | None,
+                 digests: list[int], event_at: Callable[[int], Event]):
+        self.kind, self.mission_id, self.source = kind, mission_id, source
+        self.seqs, self.iids, self.digests, self.event_at = seqs, iids, digests, event_at
+
+    @classmethod
+    def of_events(cls, events: list[Event]) -> "Rows":
+        """The rows of decoded events (one payload's: one kind, mission and source)."""
+        e0 = events[0]
+        return cls(e0.KIND, e0.mission_id, e0.source, [e.seq for e in events],
+                   [e.interaction_id for e in events] if e0.KIND in INTERACTION_KINDS else None,
+                   [digest(e) for e in events], events.__getitem__)
+
+
 class Intake:
     """Admit → decode → validate → match key → dedupe → deliver; rejects become DeadLetters.
 
@@ -389,7 +425,7 @@ class Intake:
         self._dl_bytes = 0
         self.gaps: collections.deque[Gap] = collections.deque(maxlen=keep_gaps)
         self.alerts: collections.deque[Alert] = collections.deque(maxlen=100)
-        self._digests = _Lru(conflict_window)  # (stream, seq) -> hash of the accepted event
+        self._digests = _Lru(conflict_window)  # (stream, seq) -> `onerow.digest` of the accepted row
         self._claims = _Lru(claims_window)  # (mission, interaction) -> detection source
         self._alerted = _Lru(10_000)  # (reason, stream) -> monotonic time of the last alert
         self.alert_every_s = alert_every_s
@@ -454,76 +490,98 @@ class Intake:
         return self._take(events, payload, key)
 
     def _take(self, events: list[Event], payload: bytes, key: str, deliver: bool = True) -> tuple[list[Event], bool]:
-        """The bookkeeping of one decoded payload whose envelope matches its key (dedupe,
-        gaps, seq window, conflicts, claims, plan holds), then its accepted events to the
-        handler (``deliver=False``: counted, not handed over: `batch_intake.feed_many`
-        returns them as rows). Shared by `ingest` and `feed_many`, so both keep one state."""
-        accepted: list[Event] = []
-        problems: list[tuple[Event, SchemaError]] = []
+        """The bookkeeping of one decoded payload whose envelope matches its key (`_book`),
+        then its accepted events to the handler (``deliver=False``: counted, not handed
+        over). → (accepted events, whether any was refused)."""
+        acc, problems = self._book(Rows.of_events(events), payload, key, deliver)
+        return [events[j] for j in acc], problems
+
+    def _book(self, rows: "Rows", payload: bytes, key: str, deliver: bool = True) -> tuple[list[int], bool]:
+        """The bookkeeping of one payload's rows (dedupe, gaps, seq window, conflicts,
+        claims, plan holds), read from `Rows`: the events of a payload one-by-one paths
+        decoded, or the columns of a batch (`batch_intake.feed_many`), whose rows become
+        events only when held or handed over. Shared by `ingest` and `feed_many`, so both
+        keep one state. → (indices of the accepted rows, whether any was refused)."""
+        n = len(rows.seqs)
+        accepted: list[int] = []
+        problems: list[SchemaError] = []
         gaps: list[Gap] = []
         evicted: list[tuple[Event, DeadLetter]] = []
-        share = max(1, len(payload) // len(events))  # held bytes per event of this payload
+        share = max(1, len(payload) // n)  # held bytes per event of this payload
+        kind, mission, source = rows.kind, rows.mission_id, rows.source
+        stream = sys.intern(f"{mission}/{kind}/{source}")  # one string per stream in the windows' keys
         if self._held:
             self.expire_held()
+        judge = self.plans.judge(kind, mission, source)
+        seqs, iids, digests = rows.seqs, rows.iids, rows.digests
         with self._lock:
-            for e in events:
-                if not self.dedupe:
-                    why = self.plans.unannounced(e)
+            if not self.dedupe:
+                for j in range(n):
+                    why = None if judge is None else judge(iids[j])
                     if why is not None:
-                        evicted += self._hold(e, payload, key, why, share)
+                        evicted += self._hold(rows.event_at(j), payload, key, why, share)
                     else:
-                        accepted.append(e)
-                    continue
-                stream = sys.intern(stream_of(e))  # one string per stream in the windows' keys, not one per event
-                ok, gap, verdict = self.tracker.offer(stream, e.seq)
-                if verdict == "seq_jump":
-                    problems.append((e, SchemaError(
-                        f"seq jumps more than {self.tracker.max_jump} ahead of the stream (next {self.tracker.next_seq.get(stream)})",
-                        reason="seq_jump", field="seq", value=e.seq)))
-                    continue
-                if gap is not None:
-                    g = Gap(mission_id=e.mission_id, source=self.component, observed_source=e.source,
-                            observed_kind=e.KIND, expected_seq=gap[0], received_seq=gap[1])
-                    gaps.append(g)
-                    self.gaps.append(g)
-                    self.counters.add("gaps")
-                    self.counters.add("missing", gap[1] - gap[0])
-                digest = hash(e)
-                if not ok:
-                    before = self._digests.get((stream, e.seq))
-                    if before is not None and before != digest:
-                        problems.append((e, SchemaError(
-                            "the same (source, seq) again with a different event", reason="conflict", field="seq",
-                            value=e.seq)))
-                    else:
-                        self.counters.add("duplicates")
-                    continue
-                self._digests.put((stream, e.seq), digest)
-                why = self.plans.unannounced(e)
-                if why is not None:
-                    evicted += self._hold(e, payload, key, why, share)
-                    continue
-                err = self._claim(e)
-                if err is not None:
-                    problems.append((e, err))
-                    continue
-                accepted.append(e)
+                        accepted.append(j)
+            else:
+                offer, known, remember = self.tracker.offer, self._digests.get, self._digests.put
+                is_detection = kind == "detection"
+                mission_i = sys.intern(mission)
+                for j in range(n):
+                    seq = seqs[j]
+                    ok, gap, verdict = offer(stream, seq)
+                    if verdict == "seq_jump":
+                        problems.append(SchemaError(
+                            f"seq jumps more than {self.tracker.max_jump} ahead of the stream (next {self.tracker.next_seq.get(stream)})",
+                            reason="seq_jump", field="seq", value=seq))
+                        continue
+                    if gap is not None:
+                        g = Gap(mission_id=mission, source=self.component, observed_source=source,
+                                observed_kind=kind, expected_seq=gap[0], received_seq=gap[1])
+                        gaps.append(g)
+                        self.gaps.append(g)
+                        self.counters.add("gaps")
+                        self.counters.add("missing", gap[1] - gap[0])
+                    if not ok:
+                        before = known((stream, seq))
+                        if before is not None and before != digests[j]:
+                            problems.append(SchemaError("the same (source, seq) again with a different event",
+                                                        reason="conflict", field="seq", value=seq))
+                        else:
+                            self.counters.add("duplicates")
+                        continue
+                    remember((stream, seq), digests[j])
+                    why = None if judge is None else judge(iids[j])
+                    if why is not None:
+                        evicted += self._hold(rows.event_at(j), payload, key, why, share)
+                        continue
+                    if is_detection:  # one detection per (mission, interaction)
+                        err = self._claim_detection(mission_i, iids[j], source)
+                        if err is not None:
+                            problems.append(err)
+                            continue
+                    elif kind == "plan":
+                        err = self.plans.check(rows.event_at(j))
+                        if err is not None:
+                            problems.append(err)
+                            continue
+                    accepted.append(j)
         for g in gaps:
             if self.on_gap:
                 self.on_gap(g)
-        for e, err in problems:
+        for err in problems:
             if err.reason == "conflict":
                 self.counters.add("conflicts")
             self._reject(payload, key, err)
-            self._alert(e.mission_id, stream_of(e), err)
+            self._alert(mission, stream, err)
         self._dead_letter_unannounced(evicted)
-        for e in accepted:
-            if isinstance(e, Plan):
-                self.plans.add(e)  # may release what this and sibling intakes held
-        for e in accepted:
-            self.counters.add(f"in.{e.KIND}")
+        if kind == "plan":
+            for j in accepted:
+                self.plans.add(rows.event_at(j))  # may release what this and sibling intakes held
+        if accepted:
+            self.counters.add(f"in.{kind}", len(accepted))
             if deliver:
-                self.handler(e, key)
+                for j in accepted:
+                    self.handler(rows.event_at(j), key)
         return accepted, bool(problems)
 
     def _claim(self, e: Event) -> SchemaError | None:
@@ -533,12 +591,17 @@ class Intake:
             return self.plans.check(e)
         if not isinstance(e, Detection):
             return None
-        claim = (sys.intern(e.mission_id), e.interaction_id)  # interned: the window keeps no string per event
+        return self._claim_detection(sys.intern(e.mission_id), e.interaction_id, e.source)
+
+    def _claim_detection(self, mission_id: str, iid: int, source: str) -> SchemaError | None:
+        """A detection of (``mission_id`` interned, ``iid``) from `source` claims that
+        interaction, unless another source has (a conflict). Under the lock."""
+        claim = (mission_id, iid)  # interned: the window keeps no string per event
         owner = self._claims.get(claim)
-        if owner is not None and owner != e.source:
-            return SchemaError(f"interaction {e.interaction_id} already has a detection from {owner}",
-                               reason="conflict", field="source", value=e.source)
-        self._claims.put(claim, sys.intern(e.source))
+        if owner is not None and owner != source:
+            return SchemaError(f"interaction {iid} already has a detection from {owner}",
+                               reason="conflict", field="source", value=source)
+        self._claims.put(claim, sys.intern(source))
         return None
 
     # ------------------------------------------------------------------ unannounced events

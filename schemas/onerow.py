@@ -42,7 +42,7 @@ from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPO
 from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
 from .vocabulary import FAILURE_MODES
 
-__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trust", "row_ok", "supports"]
+__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trust", "row_ok", "supports", "digest", "digests_of_columns"]
 
 _CONT = b"\xff\xff\xff\xff"
 _EOS = _CONT + b"\x00\x00\x00\x00"
@@ -732,6 +732,67 @@ def events_from_columns(kind: str, names: Sequence[str], cols: list[list]) -> li
         return None
     make = _maker_of(pl)
     return [make(vals) for vals in zip(*cols)]
+
+
+# ----------------------------------------------------------------------------- digests
+
+def _flattener(pl: _Plan):
+    """``event -> its values in column order`` (a tuple) for one kind, written out: the
+    inverse of `_maker`, the values a column-by-column read of its row gives."""
+    parts, scope = [], {"_N7": (None,) * 7}
+    for attr, shape in pl.getters:
+        if shape == "pose":
+            parts.append(f"*(_N7 if e.{attr} is None else (e.{attr}.x_m, e.{attr}.y_m, e.{attr}.z_m, e.{attr}.qx, "
+                         f"e.{attr}.qy, e.{attr}.qz, e.{attr}.qw))")
+        elif shape == "sigma":
+            parts.append(f"*e.{attr}")
+        else:
+            parts.append(f"e.{attr}")
+    src = f"def flat(e):\n    return ({', '.join(parts)},)\n"
+    exec(compile(src, f"<onerow flattener {pl.kind}>", "exec"), scope)
+    return scope["flat"]
+
+
+_FLATTENERS: dict[str, Any] = {}
+
+
+def digest(ev: Event) -> int:
+    """What an intake remembers of an accepted event to tell a conflicting duplicate from a
+    plain one: the hash of its values in column order, so a row never made an event
+    (`digests_of_columns`) has the same digest as the event a one-by-one path made of it
+    (``hash(ev)`` for a kind this module does not cover: its rows are always made events)."""
+    flat = _FLATTENERS.get(ev.KIND)
+    if flat is None:
+        pl = _plan(ev.KIND)
+        if pl is None:
+            return hash(ev)
+        flat = _FLATTENERS[ev.KIND] = _flattener(pl)
+    return hash(flat(ev))
+
+
+def digests_of_columns(kind: str, cols: list[list]) -> list[int] | None:
+    """`digest` of every row of the columns of the current contract's `kind` (Python lists
+    in contract order, covariances already tuples: `columns_of`), or None for a kind this
+    module does not cover."""
+    if _plan(kind) is None:
+        return None
+    return list(map(hash, zip(*cols)))
+
+
+def columns_of(kind: str, names: Sequence[str], cols: list[list]) -> list[list] | None:
+    """The columns (`to_pylist` of a table of the current contract's `kind`, ``names`` in
+    its order) ready for `digests_of_columns` and `events_from_columns`: covariances made
+    tuples in place; None if ``names`` are not the contract's or a covariance holds a
+    null (the caller makes events its own way)."""
+    pl = _plan(kind)
+    if pl is None or tuple(names) != pl.cols or not _tuple_covs(pl, cols):
+        return None
+    return cols
+
+
+def event_of_row(kind: str, cols: list[list], r: int) -> Event:
+    """Row ``r`` of `columns_of` columns as its event (what `events_from_columns` makes of it)."""
+    return _maker_of(_plan(kind))([c[r] for c in cols])
 
 
 def _event_by_loop(pl: _Plan, vals: list) -> Event:

@@ -30,7 +30,7 @@ import threading
 from typing import Callable
 
 from .errors import SchemaError
-from .events import Detection, Event, Plan
+from .events import Event, Plan
 
 __all__ = ["Plans", "INTERACTION_KINDS", "UNANNOUNCED", "PLAN_SOURCES"]
 
@@ -106,22 +106,30 @@ class Plans:
 
     def unannounced(self, ev: Event) -> str | None:
         """None if `ev` is within its mission's plan (or needs none), else why it is not."""
-        if ev.KIND not in INTERACTION_KINDS:
+        judge = self.judge(ev.KIND, ev.mission_id, ev.source)
+        return None if judge is None else judge(ev.interaction_id)
+
+    def judge(self, kind: str, mission_id: str, source: str) -> Callable[[int], str | None] | None:
+        """`unannounced` for the events of one payload (one kind, mission and source, as its
+        key says): None if none of them can be unannounced, else ``interaction_id -> why``
+        (None: announced). The plan is read once for the payload."""
+        if kind not in INTERACTION_KINDS:
             return None
-        p = self.get(ev.mission_id)
+        with self._lock:
+            p = self._plans.get(mission_id)
         if p is None:
-            return f"mission {ev.mission_id} announced no plan yet" if self.require_plan else None
-        n, srcs = p
-        if ev.interaction_id > n:
-            return f"interaction {ev.interaction_id} is beyond the {n} the mission announced"
-        if isinstance(ev, Detection) and srcs is not None and ev.source not in srcs:
-            return f"source {ev.source} is not one the mission announced ({', '.join(sorted(srcs))})"
-        if ev.KIND in ("outcome", "trajectory"):
-            prefixes = self.outcome_prefixes(ev.mission_id)
-            if prefixes is not None and not any(ev.source.startswith(x) for x in prefixes):
-                return (f"source {ev.source} starts with none of the outcome sources the mission announced "
-                        f"({', '.join(sorted(prefixes))})")
-        return None
+            if not self.require_plan:
+                return None
+            no_plan = f"mission {mission_id} announced no plan yet"
+            return lambda iid: no_plan
+        n, srcs, prefixes = p
+        why = None
+        if kind == "detection" and srcs is not None and source not in srcs:
+            why = f"source {source} is not one the mission announced ({', '.join(sorted(srcs))})"
+        elif kind in ("outcome", "trajectory") and prefixes is not None and not any(source.startswith(x) for x in prefixes):
+            why = (f"source {source} starts with none of the outcome sources the mission announced "
+                   f"({', '.join(sorted(prefixes))})")
+        return lambda iid: f"interaction {iid} is beyond the {n} the mission announced" if iid > n else why
 
 
 def _bounds(plan: Plan) -> tuple[int, frozenset[str] | None, frozenset[str] | None]:

@@ -11,6 +11,7 @@ callbacks saw, in order (event times of the intake's own DeadLetters/Gaps/Alerts
 
 from __future__ import annotations
 
+import collections
 import random
 from dataclasses import fields, is_dataclass, replace
 
@@ -19,6 +20,7 @@ import pytest
 from imrisk.schemas import encode
 from imrisk.schemas.batch_intake import feed_many
 from imrisk.schemas.codec import from_table
+from imrisk.schemas.events import Detection, Outcome
 from imrisk.schemas.intake import Admission, Intake, SeqTracker
 from imrisk.schemas.plans import Plans
 from imrisk.schemas.testing import example_events
@@ -162,8 +164,30 @@ class Corpus:
         return [[self.item() for _ in range(self.rng.choice((1, 2, 7, 30, 64)))] for _ in range(n)]
 
 
+def _split(accepted, items, fed):
+    """The accepted (event, key) pairs per item, by the counts `feed_many` gave."""
+    out, at = [], 0
+    for n in fed.accepted:
+        out.append(accepted[at:at + n])
+        at += n
+    assert at == len(accepted) and len(out) == len(items)
+    return out
+
+
+def _without(accepted, loose):
+    """The accepted events that are not the loose ones (a subsequence of them, in order)."""
+    out, j = [], 0
+    for e, _ in accepted:
+        if j < len(loose) and e == loose[j]:
+            j += 1
+        else:
+            out.append(e)
+    assert j == len(loose)
+    return out
+
+
 def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, admitted: bool = False,
-         columnar_from: int = 1):
+         columnar_from: int = 1, events: bool = True):
     corpus = Corpus(seed)
     batches = corpus.batches(30)
     steps = [corpus.rng.choice((0.0, 0.0, 0.5, 1.0, 4.0)) for _ in batches]
@@ -187,15 +211,21 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
             first_a.append(acc[0].t_ns if acc else None)
         n0 = len(log_b)
         items = [(p, k) for p, k in batch if not admitted or b.admit(k, len(p)) != "over_rate"]
-        fed = feed_many(b, items, admitted=admitted, deliver=deliver, columnar_from=columnar_from)
+        fed = feed_many(b, items, admitted=admitted, deliver=deliver, columnar_from=columnar_from, events=events)
         assert fed.rejected == rejected_a
         assert fed.first_t_ns == first_a
-        assert fed.events == accepted_a
+        assert fed.accepted == [len(x) for x in _split(accepted_a, items, fed)]
+        if events:
+            assert fed.events == accepted_a
+            loose = {id(e) for e in fed.loose}
+            assert fed.loose == [e for e, _ in fed.events if id(e) in loose]
+            tabled_all = [e for e, _ in fed.events if id(e) not in loose]
+        else:  # only the loose rows were made events; the rest are in the tables alone
+            assert [e for e, _ in fed.events] == fed.loose
+            tabled_all = _without(accepted_a, fed.loose)
         # the tables and the loose events hold exactly the accepted rows, each in arrival order
-        loose = {id(e) for e in fed.loose}
-        assert fed.loose == [e for e, _ in fed.events if id(e) in loose]
         for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
-            tabled = [e for e, _ in fed.events if e.KIND == kind and id(e) not in loose]
+            tabled = [e for e in tabled_all if e.KIND == kind]
             assert (from_table(fed.tables[kind], kind) if kind in fed.tables else []) == tabled
         if not fed.columnar:
             assert fed.tables == {}
@@ -219,6 +249,44 @@ def test_feed_many_equals_feed_one_by_one(seed, deliver):
     seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=deliver)
     # the corpus reached every rule it is meant to exercise (releases: with require_plan below)
     assert all(v > 0 for k, v in seen.items() if k != "unannounced.released"), seen
+
+
+@pytest.mark.parametrize("seed, plan_seed", [(1, 7), (4, 13)])
+def test_rows_kept_as_columns_leave_the_same_state(seed, plan_seed):
+    """``events=False`` (the recorder): the same state, verdicts and tables, events made of none
+    of the columnar rows but those held or handed over."""
+    seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=False, events=False)
+    assert seen["columnar_batches"] > 0 and seen["conflicts"] and seen["duplicates"], seen
+    seen = _run(plan_seed, require_plan=True, alert_every_s=0.0, deliver=False, events=False)
+    assert seen["unannounced.held"] and seen["unannounced.released"], seen
+
+
+def test_rows_kept_as_columns_are_not_made_events(monkeypatch):
+    """The recorder's way (``events=False``): several-row payloads are booked from their
+    columns; not one of their rows becomes an event, and the intake ends as with events."""
+    ex = example_events()
+    items = []
+    for b in range(8):
+        for kind in ("detection", "outcome"):
+            evs = [replace(ex[kind], mission_id="m1", source="s1", seq=8 * b + i, interaction_id=8 * b + i)
+                   for i in range(1, 9)]
+            items.append((encode(evs), f"imrisk/m1/{kind}/s1"))
+    items.append(items[3])  # a duplicate, byte for byte
+    made = collections.Counter()
+    for cls in (Detection, Outcome):
+        def counting(self, *a, _init=cls.__init__, _name=cls.__name__, **kw):
+            made[_name] += 1
+            _init(self, *a, **kw)
+        monkeypatch.setattr(cls, "__init__", counting)
+    it, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
+    fed = feed_many(it, items, events=False)
+    assert fed.columnar and fed.events == [] and fed.loose == [] and not made
+    assert {k: t.num_rows for k, t in fed.tables.items()} == {"detection": 64, "outcome": 64}
+    assert fed.accepted == [8] * 16 + [0] and it.counters["duplicates"] == 8
+    with_events, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
+    again = feed_many(with_events, items)
+    assert made == {"Detection": 64, "Outcome": 72} and len(again.events) == 128  # the duplicate's rows too
+    assert again.tables == fed.tables and _state(with_events) == _state(it)
 
 
 def test_feed_many_equals_feed_with_require_plan_and_every_alert():

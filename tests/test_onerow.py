@@ -418,3 +418,22 @@ def test_columns_of_the_current_contract_become_the_events_codec_makes():
                    for vals in zip(*[c.to_pylist() for c in t.columns])]
         assert events_of(t, kind) == by_dict == evs
         assert onerow.events_from_columns(kind, names[:-1], [c.to_pylist() for c in t.columns][:-1]) is None
+
+
+def test_a_rows_digest_from_its_columns_is_its_events_digest():
+    """An intake remembers a digest per accepted row to tell a conflicting duplicate: read from
+    the columns (the recorder makes no event of a row) it must be the digest of the event
+    any one-by-one path makes of that row, and differ when any value differs."""
+    rng = random.Random(7)
+    for kind in FLAT_KINDS:
+        evs = [random_event(rng, kind) for _ in range(30)]
+        t = codec.to_table(evs)
+        cols = onerow.columns_of(kind, t.schema.names, [c.to_pylist() for c in t.columns])
+        assert onerow.digests_of_columns(kind, cols) == [onerow.digest(e) for e in evs]
+        assert [onerow.event_of_row(kind, cols, r) for r in range(len(evs))] == evs
+        for e in evs[:5]:  # one value changed: another digest; the one-event decode: the same
+            other = replace(e, seq=e.seq + 1)
+            assert onerow.digest(other) != onerow.digest(e)
+            assert onerow.digest(decode(encode(e))[0]) == onerow.digest(e)
+    traj = example_events()["trajectory"]  # a kind this module does not cover keeps the event's hash
+    assert onerow.digests_of_columns("trajectory", []) is None and onerow.digest(traj) == hash(traj)

@@ -9,7 +9,8 @@
    receive thread only admits the payload and puts it in a bounded inbox; one ingest
    thread takes up to ``batch_max`` payloads at once through `batch_intake.feed_many`
    (exactly `Intake.ingest` one by one, columnar decode) and appends the accepted rows to
-   the segment writer as Arrow tables;
+   the segment writer as Arrow tables; those rows are booked (dedupe, digests, claims)
+   from their columns and never made Python events;
 2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
    recording (`mcap_log`), log time = receive time; of a rejected payload only its
    first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
@@ -354,15 +355,18 @@ class Recorder:
                 if once:
                     return
 
-    def _ingest_many(self, batch: list[tuple[bytes, str, int]]) -> Fed:
+    def _ingest_many(self, batch: list[tuple[bytes, str, int]], events: bool = False) -> Fed:
         """Admitted payloads, received live or recovered: through the Intake (`feed_many`:
         exactly `Intake.ingest` one by one) into the segment writer as Arrow rows, and each
-        as received into the raw recording (of a rejected one, its prefix only)."""
+        as received into the raw recording (of a rejected one, its prefix only). Rows
+        decoded columnar are booked from their columns and appended as record batches:
+        not made events (``events``: they are, in ``Fed.events``, for a caller that counts
+        them)."""
         batch = [x for x in batch if x[1] not in self._own_keys]  # our own dead letters' echo: stored when made
         if not batch:
             return Fed()
         self.counters.add("received", len(batch))
-        fed = feed_many(self.intake, [(p, k) for p, k, _ in batch], admitted=True)
+        fed = feed_many(self.intake, [(p, k) for p, k, _ in batch], admitted=True, events=events)
         full = False
         for kind, table in fed.tables.items():
             full |= self.writer.add_table(kind, table)
@@ -387,7 +391,7 @@ class Recorder:
             return []
         self._take_inbox()
         with self._ingest_lock:
-            fed = self._ingest_many([(payload, key, time.time_ns())])
+            fed = self._ingest_many([(payload, key, time.time_ns())], events=True)
         return [e for e, _ in fed.events]
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
