@@ -112,7 +112,8 @@ def partitions(store: str | Path, mission_id: str | None = None) -> list[tuple[s
 
 def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None = None,
             max_rows: int = 100_000, min_files: int = 2, compression: str = "zstd", remove_small: bool = True,
-            crash_point: Callable[[str], None] | None = None, bad: dict[str, str] | None = None) -> list[SegmentRef]:
+            crash_point: Callable[[str], None] | None = None, bad: dict[str, str] | None = None,
+            kept: list[SegmentRef] | None = None) -> list[SegmentRef]:
     """Merge runs of adjacent segments below `max_rows` of each stream of (kind, mission)
     into segments of up to `max_rows` rows (runs of fewer than `min_files` are left).
     Returns the new segments.
@@ -122,18 +123,22 @@ def compact(store: str | Path, kind: str, mission_id: str, *, source: str | None
     `compact_store` does after its grace period). Segments already covered by a merged
     one are ignored. A stream with a bad segment (`check.quick_check`, or unreadable while
     merging) is left alone and the file recorded in `bad` (path -> reason). The caller
-    holds `maintenance_lock` (`compact_store` does)."""
+    holds `maintenance_lock` (`compact_store` does). ``kept``: the partition's segments not
+    covered (`split_covered`), each already checked and its failures in `bad` (a pass
+    lists a partition once for all its streams), instead of listing and checking here."""
     bad = {} if bad is None else bad
     if kind not in EVENT_KINDS:
         raise StoreError(f"must be one of {', '.join(EVENT_KINDS)}", reason="bad_option", field="kind", value=kind)
-    refs = [r for r in split_covered(list_segments(store, kind, mission_id)).kept
-            if source is None or r.source == source]
+    checked = kept is not None
+    if kept is None:
+        kept = split_covered(list_segments(store, kind, mission_id)).kept
+    refs = [r for r in kept if source is None or r.source == source]
     by_source: dict[str, list[SegmentRef]] = {}
     for r in refs:
         by_source.setdefault(r.source, []).append(r)
     made: list[SegmentRef] = []
     for src, rs in by_source.items():
-        damaged = {str(r.path): why for r in rs if (why := quick_check(r.path))}
+        damaged = {} if checked else {str(r.path): why for r in rs if (why := quick_check(r.path))}
         if damaged or any(str(r.path) in bad for r in rs):
             bad.update(damaged)
             continue
@@ -186,9 +191,9 @@ def _merge(store, kind, mission, source, group: list[SegmentRef], compression, c
     return SegmentRef(kind, mission, source, first, last, path)
 
 
-def _due_streams(store, kind: str, mission: str, policy: CompactionPolicy, min_files: int) -> list[str]:
+def _due_streams(kept: list[SegmentRef], policy: CompactionPolicy, min_files: int) -> list[str]:
     small: dict[str, int] = {}
-    for r in split_covered(list_segments(store, kind, mission)).kept:
+    for r in kept:
         if r.rows < policy.max_rows:
             small[r.source] = small.get(r.source, 0) + 1
     return sorted(s for s, n in small.items() if n >= min_files)
@@ -215,9 +220,12 @@ def compact_store(store: str | Path, policy: CompactionPolicy = CompactionPolicy
             report.segments_before += len(refs)
             report.bad.update({str(r.path): why for r in refs if (why := quick_check(r.path))})
             report.removed += remove_covered(store, kind=kind, mission_id=mission)
-            for src in _due_streams(store, kind, mission, policy, need):
+            # one listing and one check of the partition serve all its streams (a farm's
+            # partition holds thousands of small segments of hundreds of streams)
+            kept = split_covered(refs).kept
+            for src in _due_streams(kept, policy, need):
                 made = compact(store, kind, mission, source=src, max_rows=policy.max_rows, min_files=2,
-                               remove_small=False, crash_point=crash_point, bad=report.bad)
+                               remove_small=False, crash_point=crash_point, bad=report.bad, kept=kept)
                 report.merged += made
                 report.rows_rewritten += sum(r.rows for r in made)
         if report.merged:

@@ -152,8 +152,9 @@ def conform(table: pa.Table, kind: str) -> pa.Table:
 def read_segment(path: Path, kind: str, *, use_threads: bool = True) -> pa.Table:
     """One segment, conformed to the current schema of `kind`; StoreError names a bad file.
     ``use_threads=False``: decoded on the calling thread only (not Arrow's CPU pool)."""
-    try:
-        table = pq.read_table(path, use_threads=use_threads)
+    try:  # the file itself (`ParquetFile`): half the cost of `read_table`'s dataset for a small segment
+        with pq.ParquetFile(path) as f:
+            table = f.read(use_threads=use_threads)
     except (OSError, pa.ArrowException) as exc:
         raise StoreError(f"unreadable segment ({exc})", reason="corrupt_segment", field="segment", value=str(path)) from None
     return conform(table, kind)

@@ -223,6 +223,29 @@ def test_two_compactors_at_once_take_turns(tmp_path):
     assert _each_identity_in_one_segment(tmp_path) == {f"{MISSION}/detection/cam-1": n, f"{MISSION}/detection/cam-2": n}
 
 
+def test_a_pass_lists_and_checks_a_partition_once_whatever_its_streams(tmp_path, monkeypatch):
+    """A farm's partition holds thousands of small segments of hundreds of streams: a pass
+    lists it and checks each segment once, not once per stream it merges (what made a
+    pass cost O(streams x files)), and still merges every stream and spots a bad file."""
+    from imrisk.storage import compaction
+
+    sources = tuple(f"w{i}" for i in range(6))
+    n = _small_store(tmp_path, n_segments=4, rows=3, sources=sources)
+    bad = next(r.path for r in list_segments(tmp_path) if r.source == "w5")
+    bad.write_bytes(b"not parquet")
+    calls = {"list": 0, "check": 0}
+    for name, what in (("list_segments", "list"), ("quick_check", "check")):
+        def counting(*a, _f=getattr(compaction, name), _w=what, **kw):
+            calls[_w] += 1
+            return _f(*a, **kw)
+        monkeypatch.setattr(compaction, name, counting)
+    rep = compact_store(tmp_path, CompactionPolicy(min_files=2, grace_s=0.0))
+    assert len(rep.merged) == 5 and list(rep.bad) == [str(bad)]
+    assert calls == {"list": 3, "check": 6 * 4}  # the partitions, the partition, the count after; each file once
+    last = {r.stream: r.last_seq for r in list_segments(tmp_path) if r.source != "w5"}
+    assert last == {f"{MISSION}/detection/{s}": n for s in sources[:5]}
+
+
 @pytest.mark.integration  # starts imrisk processes
 def test_compact_cli_reports_counts_and_rejects_bad_options(tmp_path):
     _small_store(tmp_path, n_segments=10, rows=4)

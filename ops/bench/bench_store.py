@@ -7,7 +7,9 @@ The recorder is run once per ``--rows`` value: each payload holds that many cons
 Detections (1: one event a payload, as a detector or a farm worker sends; 64: what
 `imrisk ingest --connect` sends by default). ``segments``: the CPU a small segment costs
 (the recorder's flush of many streams), small form against full form, same run;
-``flush``: a flush of 200 small streams, one directory fsync for all against one each. Prints
+``flush``: a flush of 200 small streams, one directory fsync for all against one each;
+``compaction``: a pass over a farm's partition, listed once against once per stream, and a
+small segment read through `ParquetFile` against `read_table`. Prints
 one JSON object. Timings swing ~2x between runs on a shared 2-core machine;
 read the ratios.
 """
@@ -188,6 +190,54 @@ def bench_flush(streams: int = 200, rows: int = 4, rounds: int = 4) -> dict:
     return out
 
 
+def bench_compaction(streams: int = 100, files: int = 10, rows: int = 8) -> dict:
+    """A compaction pass over a farm's partition (``streams`` sources of ``files`` small
+    segments each), CPU: `compact_store` (the partition listed and checked once for all its
+    streams) against the same merges with `compact` listing and checking the partition per
+    stream, as passes did before; and a small segment read by `read_segment`
+    (`ParquetFile`) against `pyarrow.parquet.read_table` (a dataset per file)."""
+    import pyarrow.parquet as pq
+
+    from imrisk.schemas.codec import to_table
+    from imrisk.schemas.testing import example_events
+    from imrisk.storage import segments
+    from imrisk.storage.compaction import CompactionPolicy, compact, compact_store
+    from imrisk.storage.layout import mission_dir, segment_name
+
+    d = example_events("m-bench")["detection"]
+    cpu = {}
+    for form in ("once", "per_stream"):
+        store = Path(tempfile.mkdtemp(prefix=f"bench-compact-{form}-"))
+        md = mission_dir(store, "detection", "m-bench")
+        md.mkdir(parents=True)
+        for s in range(streams):
+            for f in range(files):
+                lo = f * rows + 1
+                t = to_table([replace(d, source=f"w{s}", seq=q, interaction_id=q) for q in range(lo, lo + rows)])
+                segments.write_segment(md / segment_name(f"w{s}", lo, lo + rows - 1), t, sync_dir=False)
+        c0 = time.process_time()
+        if form == "once":
+            merged = len(compact_store(store, CompactionPolicy(grace_s=0.0, min_files=2)).merged)
+        else:
+            merged = sum(len(compact(store, "detection", "m-bench", source=f"w{s}", remove_small=False))
+                         for s in range(streams))
+        cpu[form] = time.process_time() - c0
+        assert merged == streams, (form, merged)
+    path = next(md.iterdir())
+    reads = {}
+    for form, read in (("read_segment", lambda: segments.read_segment(path, "detection", use_threads=False)),
+                       ("read_table", lambda: pq.read_table(path, use_threads=False))):
+        c0 = time.process_time()
+        for _ in range(200):
+            read()
+        reads[form] = (time.process_time() - c0) / 200
+    return {"streams": streams, "files_per_stream": files, "pass_cpu_s": round(cpu["once"], 3),
+            "per_stream_listing_cpu_s": round(cpu["per_stream"], 3),
+            "cpu_ratio_pass_to_per_stream": round(cpu["once"] / cpu["per_stream"], 3),
+            "read_segment_us": round(reads["read_segment"] * 1e6), "read_table_us": round(reads["read_table"] * 1e6),
+            "cpu_ratio_read_segment_to_read_table": round(reads["read_segment"] / reads["read_table"], 3)}
+
+
 def _synthetic(store: Path, n: int, missions: int, seg_rows: int) -> None:
     """Detections, predictions and outcomes for n interactions, written with pyarrow."""
     import numpy as np
@@ -302,6 +352,7 @@ def main(argv=None) -> int:
         p.error(f"--rows: comma-separated integers >= 1, got {a.rows!r}")
     rec = [bench_recorder(a.events, a.flush_events, a.flush_ms, r) for r in rows]
     res = {"recorder": rec[0] if len(rec) == 1 else rec, "segments": bench_segments(), "flush": bench_flush(),
+           "compaction": bench_compaction(*((40, 8) if a.quick else (200, 20))),
            "duckdb": bench_duckdb(a.interactions, a.missions, a.segment_rows, a.repeats)}
     print(json.dumps(res, indent=2))
     return 0 if all(r["lost"] == 0 for r in rec) else 1
