@@ -223,10 +223,14 @@ def _cov_ok(v) -> bool:
     """`codec.check_covariance`'s rules on 36 Python floats (finite, diagonal >= 0,
     symmetric: |c[i,j] - c[j,i]| <= 1e-9 * max(1, max |c|), the same float operations);
     False = let codec decide."""
-    if not all(map(_isfinite, v)) or min(_DIAG(v)) < 0:
+    # a non-finite value makes the sum non-finite (a finite sum: all finite; an overflow asks each)
+    if not (_isfinite(sum(v)) or all(map(_isfinite, v))) or min(_DIAG(v)) < 0:
         return False
+    upper, lower = _UPPER(v), _LOWER(v)
+    if upper == lower:  # exactly symmetric (as most are): every difference is 0 <= tol
+        return True
     tol = 1e-9 * max(1.0, max(map(abs, v)))
-    return max(map(abs, map(sub, _UPPER(v), _LOWER(v)))) <= tol
+    return max(map(abs, map(sub, upper, lower))) <= tol
 
 
 def _picker(idx):
@@ -253,7 +257,71 @@ def _rules(cols) -> tuple:
 
 def row_ok(pl: _Plan, vals: list) -> bool:
     """True if one row (values in column order) passes every value rule of the contract
-    (`codec.validate_rows`); False if any rule might refuse it (codec then says which)."""
+    (`codec.validate_rows`); False if any rule might refuse it (codec then says which).
+    By the kind's checker written out once (`_checker`): the verdict of `_row_ok_by_rules`."""
+    ok = _CHECKERS.get(pl.kind)
+    if ok is None:
+        ok = _CHECKERS[pl.kind] = _checker(pl)
+    return ok(vals)
+
+
+_CHECKERS: dict[str, Any] = {}
+
+
+def _bad_id_list(v: str) -> bool:
+    return v.count(",") >= 64 or not all(codec._ID.match(x) for x in v.split(","))
+
+
+def _checker(pl: _Plan):
+    """``vals -> bool`` for one kind: `_row_ok_by_rules` written out column by column (no
+    pickers, no lists; every rule a conjunct, so the order does not change the verdict; the
+    quaternion norm by codec's expression, for the same rounding)."""
+    cols = [c for part in pl.parts for c in part.cols]
+    lines = []
+    add = lines.append
+    req = [i for i, c in enumerate(cols) if not c.nullable]
+    if req:
+        add(f"if {' or '.join(f'v[{i}] is None' for i in req)}: return False")
+    for i, c in enumerate(cols):
+        x = f"v[{i}]"
+        guard = "" if not c.nullable else f"{x} is not None and "
+        if c.type == F64:
+            add(f"if {guard}not _isf({x}): return False")
+            if c.check in ("sigma", "nonneg"):
+                add(f"if {guard}{x} < 0: return False")
+            elif c.check == "prob":
+                add(f"if {guard}({x} < 0.0 or {x} > 1.0): return False")
+        if c.check == "id":
+            add(f"if {guard}not _match({x}): return False")
+        elif c.check == "cov":
+            add(f"if {guard}(len({x}) != {_COV_N} or not _cov_ok({x})): return False")
+        elif c.check == "failure_mode":
+            add(f"if {guard}{x} not in _FAILURE_MODES: return False")
+        elif c.check == "twin_status":
+            add(f"if {guard}{x} not in _TWIN_STATUSES: return False")
+        elif c.check == "id_list":
+            add(f"if {x} and _bad_id_list({x}): return False")
+    add("if v[5] not in _VERSIONS: return False")  # schema_version (the envelope's sixth column)
+    for _, ix in pl.poses:
+        ps = [f"v[{i}]" for i in ix]
+        add(f"if not ({' is None and '.join(ps)} is None):")
+        add(f"    if {' is None or '.join(ps)} is None: return False")
+        q = ps[3:]
+        add(f"    if abs(_sqrt({' + '.join(f'{a} * {a}' for a in q)}) - 1.0) > _QUAT_TOL: return False")
+    if pl.twin is not None:
+        n, k, status = (f"v[{i}]" for i in pl.twin)
+        add(f"if {k} > {n} or ({status} == 'ok') != ({n} > 0): return False")
+    add("return True")
+    src = "def ok(v):\n" + "".join(f"    {ln}\n" for ln in lines)
+    scope = {"_isf": _isfinite, "_match": codec._ID.match, "_cov_ok": _cov_ok, "_FAILURE_MODES": FAILURE_MODES,
+             "_TWIN_STATUSES": TWIN_STATUSES, "_bad_id_list": _bad_id_list, "_VERSIONS": SUPPORTED_VERSIONS,
+             "_sqrt": math.sqrt, "_QUAT_TOL": QUAT_TOL}
+    exec(compile(src, f"<onerow checker {pl.kind}>", "exec"), scope)
+    return scope["ok"]
+
+
+def _row_ok_by_rules(pl: _Plan, vals: list) -> bool:
+    """`row_ok` by the plan's rule pickers (the reference for `_checker`)."""
     required, floats, sigma, nonneg, prob, ids, others = pl.rules
     if None in required(vals):
         return False

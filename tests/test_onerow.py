@@ -437,3 +437,32 @@ def test_a_rows_digest_from_its_columns_is_its_events_digest():
             assert onerow.digest(decode(encode(e))[0]) == onerow.digest(e)
     traj = example_events()["trajectory"]  # a kind this module does not cover keeps the event's hash
     assert onerow.digests_of_columns("trajectory", []) is None and onerow.digest(traj) == hash(traj)
+
+
+def test_the_written_out_row_checks_give_the_rules_verdict():
+    """`row_ok` (a checker written out per kind) says what the rule pickers say, on valid
+    rows and on rows with one value out of contract: None where one is required, NaN and
+    infinities, negatives, probabilities above 1, bad ids and id lists, an unknown failure
+    mode, a quaternion off the unit sphere, half a pose, an asymmetric or negative-diagonal
+    covariance, an inconsistent twin."""
+    rng = random.Random(8)
+    seen = {True: 0, False: 0}
+    for kind in FLAT_KINDS:
+        pl = onerow._plan(kind)
+        for i in range(400):
+            vals = onerow._values(pl, random_event(rng, kind, bad=i % 2 == 1))
+            if vals is None:
+                continue
+            if i % 4 == 3:  # one value made odd, of its column's type
+                j = rng.randrange(len(vals))
+                t = pl.pytypes[j]
+                odd = {float: [math.nan, math.inf, -math.inf, -1.0, 1.5, -0.0, 0.5], str: ["", "bad id!", "x" * 65, "a,b"],
+                       int: [0, 1, 3, -1], bool: [True, False], bytes: [b""]}.get(t)
+                if odd is None and vals[j] is not None:  # the covariance
+                    vals[j] = tuple(rng.choice([x, x + 1e-3, -x, x]) for x in vals[j])
+                else:
+                    vals[j] = rng.choice((odd or []) + [None])
+            verdict = onerow._row_ok_by_rules(pl, vals)
+            assert onerow.row_ok(pl, vals) == verdict, (kind, vals)
+            seen[verdict] += 1
+    assert seen[True] > 500 and seen[False] > 500, seen
