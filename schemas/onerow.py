@@ -829,13 +829,41 @@ def digest(ev: Event) -> int:
     plain one: the hash of its values in column order, so a row never made an event
     (`digests_of_columns`) has the same digest as the event a one-by-one path made of it
     (``hash(ev)`` for a kind this module does not cover: its rows are always made events)."""
-    flat = _FLATTENERS.get(ev.KIND)
+    flat = _flattener_of(ev.KIND)
+    return hash(ev) if flat is None else hash(flat(ev))
+
+
+def _flattener_of(kind: str):
+    """The kind's `_flattener`, made once; None for a kind this module does not cover."""
+    flat = _FLATTENERS.get(kind)
     if flat is None:
-        pl = _plan(ev.KIND)
+        pl = _plan(kind)
         if pl is None:
-            return hash(ev)
-        flat = _FLATTENERS[ev.KIND] = _flattener(pl)
-    return hash(flat(ev))
+            return None
+        flat = _FLATTENERS[kind] = _flattener(pl)
+    return flat
+
+
+def table_of_events(events: Sequence[Event]) -> pa.Table | None:
+    """Decoded events of one kind (the exact types of their columns, as a decoder made
+    them) → the table `codec.to_table` makes of them, column by column from their values
+    (`_flattener`: 2-5x cheaper than its struct conversion); None for an empty list, mixed
+    kinds, a kind this module does not cover, or values Arrow will not take as they are
+    (the caller's `to_table` decides)."""
+    if not events:
+        return None
+    kind = events[0].KIND
+    flat = _flattener_of(kind)
+    if flat is None:
+        return None
+    schema = _plan(kind).schema
+    try:
+        if any(e.KIND != kind for e in events):
+            return None
+        cols = zip(*map(flat, events))
+        return pa.Table.from_arrays([pa.array(c, type=f.type) for c, f in zip(cols, schema)], schema=schema)
+    except (AttributeError, TypeError, OverflowError, pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
 
 
 def digests_of_columns(kind: str, cols: list[list]) -> list[int] | None:

@@ -46,6 +46,7 @@ from imrisk.schemas.codec import arrow_schema, to_table
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.intake import MAX_SEQ_JUMP, SeqTracker
+from imrisk.schemas.onerow import table_of_events
 
 from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered, temp_path
 
@@ -474,7 +475,7 @@ class SegmentWriter:
                 evs = [e for e in evs if (e.mission_id, e.source) in streams]
                 if keep:
                     self._events[kind] = keep
-            parts = ([to_table(evs)] if evs else []) + tabs
+            parts = ([table_of_events(evs) or to_table(evs)] if evs else []) + tabs
             if not parts:
                 continue
             t = pa.concat_tables(parts) if len(parts) > 1 else parts[0]

@@ -466,3 +466,18 @@ def test_the_written_out_row_checks_give_the_rules_verdict():
             assert onerow.row_ok(pl, vals) == verdict, (kind, vals)
             seen[verdict] += 1
     assert seen[True] > 500 and seen[False] > 500, seen
+
+
+def test_decoded_events_become_the_table_to_table_makes_column_by_column():
+    """The segment writer's table of events it buffered one by one: column by column from
+    their values, the very table `codec.to_table` makes; anything else is left to it."""
+    rng = random.Random(9)
+    for kind in FLAT_KINDS:
+        evs = [decode(encode(random_event(rng, kind)))[0] for _ in range(40)]
+        t = onerow.table_of_events(evs)
+        assert t.equals(codec.to_table(evs)) and t.schema.equals(codec.to_table(evs).schema, check_metadata=True)
+    ex = example_events()
+    assert onerow.table_of_events([]) is None
+    assert onerow.table_of_events([ex["detection"], ex["outcome"]]) is None  # mixed kinds: to_table's error
+    assert onerow.table_of_events([ex["trajectory"]]) is None  # nested lists: to_table's way
+    assert onerow.table_of_events([replace(ex["detection"], estimated_pose="not a pose")]) is None
