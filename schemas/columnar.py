@@ -409,6 +409,10 @@ def encode(events) -> bytes:
         fast = onerow.encode_one(evs[0])
         if fast is not None:
             return fast
+    else:
+        fast = _encode_rows(evs)
+        if fast is not None:
+            return fast
     kind, rows = codec._rows(evs)
     table = codec._table(kind, rows)
     batches = table.to_batches()
@@ -419,11 +423,41 @@ def encode(events) -> bytes:
         codec.validate_rows(rows, kind, table)
     elif flag_rows(b, kind).any():
         return codec.encode(evs)
+    return _prefix(kind) + b.serialize().to_pybytes() + _EOS
+
+
+def _encode_rows(evs: list[Event]) -> bytes | None:
+    """Several events of a kind `onerow` covers, each of its columns' exact Python types and
+    passing the one-row rules (`onerow.row_ok`, the contract has no rule across rows) →
+    codec's bytes, the batch built column by column from their values; None for anything
+    else (the caller's path gives the bytes or the error)."""
+    kind = evs[0].KIND
+    pl = onerow._plan(kind)
+    if pl is None:
+        return None
+    rows = []
+    for e in evs:
+        if e.KIND != kind:
+            return None
+        vals = onerow._values(pl, e)
+        if vals is None or not onerow.row_ok(pl, vals):
+            return None
+        rows.append(vals)
+    try:
+        b = pa.RecordBatch.from_arrays([pa.array(c, type=f.type) for c, f in zip(zip(*rows), pl.schema)],
+                                       schema=pl.schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, OverflowError):
+        return None
+    return _prefix(kind) + b.serialize().to_pybytes() + _EOS
+
+
+def _prefix(kind: str) -> bytes:
+    """The schema message of the current version of `kind` (cached bytes)."""
     prefix = _ENCODED_PREFIX.get(kind)
     if prefix is None:
         prefix = _ENCODED_PREFIX[kind] = next(p for p, (k, v, _) in _prefixes().items()
                                               if k == kind and v == SCHEMA_VERSION)
-    return prefix + b.serialize().to_pybytes() + _EOS
+    return prefix
 
 
 def events_of(table: pa.Table, kind: str) -> list[Event]:

@@ -481,3 +481,21 @@ def test_decoded_events_become_the_table_to_table_makes_column_by_column():
     assert onerow.table_of_events([ex["detection"], ex["outcome"]]) is None  # mixed kinds: to_table's error
     assert onerow.table_of_events([ex["trajectory"]]) is None  # nested lists: to_table's way
     assert onerow.table_of_events([replace(ex["detection"], estimated_pose="not a pose")]) is None
+
+
+def test_several_random_events_encode_to_codecs_bytes_or_its_error():
+    """`columnar.encode` of several events (a batching producer, the predictor's output)
+    builds the batch from their values column by column: codec's bytes for valid events,
+    codec's error (its reason and field) for out-of-contract ones."""
+    from imrisk.schemas import columnar
+
+    rng = random.Random(10)
+    outcomes = {"ok": 0, "err": 0}
+    for kind in FLAT_KINDS:
+        for i in range(30):
+            evs = [random_event(rng, kind, bad=i % 3 == 2) for _ in range(rng.choice([2, 5, 40]))]
+            want = _outcome(encode_reference, evs)
+            got = _outcome(columnar.encode, evs)
+            assert got == want, kind
+            outcomes[want[0]] += 1
+    assert outcomes["ok"] > 100 and outcomes["err"] > 20, outcomes
