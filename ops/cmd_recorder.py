@@ -1,4 +1,4 @@
-"""`imrisk recorder --store DIR [--mission ID] [--flush-events N] [--flush-ms T]` + compaction and bus flags.
+"""`imrisk recorder --store DIR [--mission ID] [--flush-events N] [--flush-ms T] [--max-segments-per-s R]` + compaction and bus flags.
 
 Records until SIGTERM/SIGINT, then flushes everything, compacts what it wrote and exits
 0. Prints one JSON line ``{"event": "ready", ...}`` on stdout once subscribed; with
@@ -26,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", default=None, metavar="ID", help="record one mission only (default: all)")
     parser.add_argument("--flush-events", type=int, default=1000, metavar="N", help="write a segment every N events per stream (default 1000)")
     parser.add_argument("--flush-ms", type=float, default=500.0, metavar="T", help="... or when its oldest event is T ms old (default 500)")
+    parser.add_argument("--max-segments-per-s", type=float, default=None, metavar="R",
+                        help="with many streams, flush aged ones later so they cost at most R segments a second "
+                             "(default 200: up to 100 streams flush every --flush-ms; 0: no bound)")
     parser.add_argument("--no-mcap", action="store_true", help="do not write the MCAP raw recording")
     parser.add_argument("--mcap-chunk-kib", type=int, default=256, metavar="KIB", help="MCAP chunk size (bounds the raw-log loss on a kill)")
     parser.add_argument("--no-history", action="store_true", help="do not serve imrisk/<mission>/history/<kind>")
@@ -72,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 1", reason="bad_option", field="--flush-events", value=args.flush_events)
     if args.flush_ms < 0:
         raise ConfigError("must be >= 0", reason="bad_option", field="--flush-ms", value=args.flush_ms)
+    from imrisk.consumers.services.recorder import MAX_SEGMENTS_PER_S
+    segments_per_s = MAX_SEGMENTS_PER_S if args.max_segments_per_s is None else args.max_segments_per_s
+    if not segments_per_s >= 0:
+        raise ConfigError("must be >= 0", reason="bad_option", field="--max-segments-per-s", value=segments_per_s)
     if args.mission is not None:
         check_id("--mission", args.mission)
     from imrisk.storage.layout import store_dir
@@ -102,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
                            compaction=compaction, max_seq_jump=args.max_seq_jump or MAX_SEQ_JUMP,
-                           admission=admission, require_plan=args.require_plan)
+                           admission=admission, require_plan=args.require_plan, max_segments_per_s=segments_per_s)
             rec.start()
             from imrisk.schemas.transport.health import HealthPublisher
             health = HealthPublisher(bus, "recorder", rec.stats).start()

@@ -381,6 +381,12 @@ class SegmentWriter:
     still fsynced, renamed and its directory fsynced before it counts.
     Thread-safe: `add`/`add_table` may be called from any thread; flushes are serialised.
 
+    ``max_segments_per_s`` (0: none) bounds how many segments aged streams cost: with more
+    than ``max_segments_per_s * flush_ms / 1000`` streams buffered, a stream is due by age
+    only once its oldest row is ``1000 * streams / max_segments_per_s`` ms old (a farm's
+    hundreds of streams, a few rows each: fewer, larger segments; a small segment costs
+    about the same CPU whatever its rows). Full streams (`flush_events`) are due at once.
+
     The caller must not add the same (stream, seq) twice (the recorder's Intake dedupes);
     a duplicate within one buffer raises StoreError.
     """
@@ -388,11 +394,14 @@ class SegmentWriter:
     def __init__(self, store: str | Path, *, flush_events: int = 1000, flush_ms: float = 500.0,
                  compression: str = "zstd", clock: Callable[[], float] = time.monotonic,
                  crash_point: Callable[[str], None] | None = None, write_threads: int = 1,
-                 parallel_from: int = 16):
+                 parallel_from: int = 16, max_segments_per_s: float = 0.0):
         if flush_events < 1:
             raise StoreError("must be >= 1", reason="bad_option", field="flush_events", value=flush_events)
         if flush_ms < 0:
             raise StoreError("must be >= 0", reason="bad_option", field="flush_ms", value=flush_ms)
+        if not max_segments_per_s >= 0:
+            raise StoreError("must be >= 0", reason="bad_option", field="max_segments_per_s", value=max_segments_per_s)
+        self.max_segments_per_s = max_segments_per_s
         if write_threads < 1:
             raise StoreError("must be >= 1", reason="bad_option", field="write_threads", value=write_threads)
         self.store = Path(store)
@@ -448,10 +457,18 @@ class SegmentWriter:
     def due(self) -> bool:
         now = self.clock()
         with self._buf_lock:
-            return any(self._is_due(st, now) for st in self._streams.values())
+            age_ms = self.age_ms()
+            return any(self._is_due(st, now, age_ms) for st in self._streams.values())
 
-    def _is_due(self, st: _Stream, now: float) -> bool:
-        return st.n >= self.flush_events or (now - st.since) * 1000.0 >= self.flush_ms
+    def age_ms(self) -> float:
+        """How old a stream's oldest row must be for it to be due by age now: ``flush_ms``,
+        or more with many streams buffered (``max_segments_per_s``)."""
+        if self.max_segments_per_s <= 0:
+            return self.flush_ms
+        return max(self.flush_ms, 1000.0 * len(self._streams) / self.max_segments_per_s)
+
+    def _is_due(self, st: _Stream, now: float, age_ms: float) -> bool:
+        return st.n >= self.flush_events or (now - st.since) * 1000.0 >= age_ms
 
     def buffered(self, kind: str, mission_id: str) -> list[Event]:
         """Events of (kind, mission) not yet durable (a copy)."""
@@ -509,8 +526,9 @@ class SegmentWriter:
             now = self.clock()
             with self._buf_lock:
                 chosen: dict[str, set[tuple[str, str]]] = {}
+                age_ms = self.age_ms()
                 for (k, m, s), st in self._streams.items():
-                    if (not due_only or self._is_due(st, now)) and (kind is None or k == kind) \
+                    if (not due_only or self._is_due(st, now, age_ms)) and (kind is None or k == kind) \
                             and (mission_id is None or m == mission_id):
                         chosen.setdefault(k, set()).add((m, s))
                 everything = {k for k, ss in chosen.items()

@@ -45,6 +45,29 @@ def test_flush_by_count_and_by_age_with_an_injected_clock(tmp_path):
     assert w.pending() == 0
 
 
+def test_with_many_streams_aged_ones_wait_so_a_second_costs_at_most_the_segment_budget(tmp_path):
+    """A farm's hundreds of streams of a few rows each: at most ``max_segments_per_s``
+    segments a second by age (full streams at once); with few streams, ``flush_ms``."""
+    now = [0.0]
+    w = SegmentWriter(tmp_path, flush_events=50, flush_ms=100, clock=lambda: now[0], max_segments_per_s=20)
+    for s in range(4):  # 4 streams: 4 / 20 per s = 200 ms
+        w.add(_dets([1], source=f"w{s}")[0])
+    assert w.age_ms() == 200.0
+    now[0] = 0.15
+    assert w.flush(due_only=True) == []
+    now[0] = 0.2
+    assert len(w.flush(due_only=True)) == 4
+    w.add(_dets([2], source="w0")[0])  # 1 stream: flush_ms
+    assert w.age_ms() == 100.0
+    now[0] = 0.31
+    assert len(w.flush(due_only=True)) == 1
+    full = [w.add(e) for e in _dets(range(3, 53), source="w1")]  # a full stream is due at once
+    assert full[-1] and [r.rows for r in w.flush(due_only=True)] == [50]
+    with pytest.raises(StoreError) as err:
+        SegmentWriter(tmp_path, max_segments_per_s=-1)
+    assert err.value.field == "max_segments_per_s"
+
+
 def test_segments_are_the_contract_schema_and_duckdb_reads_them(tmp_path):
     w = SegmentWriter(tmp_path, flush_events=1000)
     for e in _dets(range(1, 11)):

@@ -34,7 +34,9 @@ Guarantees:
 - **Stored = renamed segment.** An event is stored once its segment is durable
   (fsynced, renamed, directory fsynced). ``on_stored(list[SegmentRef])`` reports that,
   from the flusher thread or `flush`. Events accepted but not yet written are lost by a
-  crash (at most ``flush_ms`` ms or ``flush_events`` per stream); the dedupe state is
+  crash (at most ``flush_ms`` ms or ``flush_events`` per stream; with more than
+  ``max_segments_per_s * flush_ms / 1000`` streams buffered, ``1000 * streams /
+  max_segments_per_s`` ms: a farm's segments stay few); the dedupe state is
   rebuilt from the store, so a re-sent copy of a lost event is accepted again.
 - **Exactly once in the store.** On start the Intake's `SeqTracker` is seeded from the
   segment names (highest seq per stream plus the seqs missing below it): a replay or
@@ -99,6 +101,11 @@ from imrisk.storage.segments import SegmentWriter, read_segment, seed_tracker
 
 log = logging.getLogger("imrisk.recorder")
 
+#: Segments a second the recorder's aged streams may cost (`SegmentWriter.max_segments_per_s`):
+#: up to 100 streams flush every ``flush_ms`` (500 ms) as before; a farm's 400 flush every
+#: 2 s, in 4x fewer, 4x larger segments (each costs ~0.85 ms of CPU, fsync included).
+MAX_SEGMENTS_PER_S = 200.0
+
 __all__ = ["Recorder"]
 
 
@@ -127,13 +134,13 @@ class Recorder:
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
                  admission: Admission | None = None, require_plan: bool = False, acks: bool = True,
                  batch_max: int = 256, inbox_max: int = 8192, inbox_max_bytes: int = 4 * 1024 * 1024,
-                 write_threads: int = 4):
+                 write_threads: int = 4, max_segments_per_s: float = MAX_SEGMENTS_PER_S):
         self.bus, self.store = bus, Path(store)
         self.acks_enabled, self.acks = acks, None
         self.require_plan = require_plan
         self.max_seq_jump, self.admission = max_seq_jump, admission
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
-        self.flush_events, self.flush_ms = flush_events, flush_ms
+        self.flush_events, self.flush_ms, self.max_segments_per_s = flush_events, flush_ms, max_segments_per_s
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
         self.serve_history, self.on_stored = serve_history, on_stored
         self.recover, self.recover_interval_s = recover, recover_interval_s
@@ -189,7 +196,7 @@ class Recorder:
             return self
         self.store.mkdir(parents=True, exist_ok=True)
         self.writer = SegmentWriter(self.store, flush_events=self.flush_events, flush_ms=self.flush_ms,
-                                    write_threads=self.write_threads)
+                                    write_threads=self.write_threads, max_segments_per_s=self.max_segments_per_s)
         tracker = SeqTracker(max_jump=self.max_seq_jump)
         coverage = seed_tracker(tracker, self.store, self.mission_id)
         for c in coverage.values():

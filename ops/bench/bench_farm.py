@@ -302,6 +302,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drain-max-s", type=float, default=60.0, help="wait at most this for a backlog (default 60)")
     ap.add_argument("--flush-ms", type=float, default=None,
                     help="the recorder's --flush-ms (default: the recorder's own, 500); a segment per stream per flush")
+    ap.add_argument("--max-segments-per-s", type=float, default=None, metavar="R",
+                    help="the recorder's --max-segments-per-s (default: the recorder's own, 200; 0: a segment per "
+                         "stream every --flush-ms, as before it)")
     ap.add_argument("--final-drain-s", type=float, default=300.0,
                     help="after the ladder, wait up to this for every backlog before stopping anything (default 300)")
     ap.add_argument("--stop-after-fail", action="store_true", help="stop the ladder at the first step that fails")
@@ -339,7 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     router = spawn_cli(["router", "--listen", ep])
     router.stdout.readline()
     recorder = spawn_cli(["recorder", "--store", str(store), "--connect", ep, "--mode", "client"]
-                      + ([] if args.flush_ms is None else ["--flush-ms", str(args.flush_ms)]))
+                      + ([] if args.flush_ms is None else ["--flush-ms", str(args.flush_ms)])
+                      + ([] if args.max_segments_per_s is None else ["--max-segments-per-s", str(args.max_segments_per_s)]))
     recorder.stdout.readline()
     predictor = spawn_cli(["predictor", "--protocol", "live", "--connect", ep, "--mode", "client", "--no-history",
                         "--metrics-every", "1000"])
