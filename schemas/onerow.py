@@ -272,6 +272,12 @@ def _bad_id_list(v: str) -> bool:
     return v.count(",") >= 64 or not all(codec._ID.match(x) for x in v.split(","))
 
 
+# per column rule: the condition under which a (non-null) value breaks it
+_REFUSED = {"sigma": "{x} < 0", "nonneg": "{x} < 0", "prob": "({x} < 0.0 or {x} > 1.0)", "id": "not _match({x})",
+            "cov": f"(len({{x}}) != {_COV_N} or not _cov_ok({{x}}))", "failure_mode": "{x} not in _FAILURE_MODES",
+            "twin_status": "{x} not in _TWIN_STATUSES", "id_list": "_bad_id_list({x})"}
+
+
 def _checker(pl: _Plan):
     """``vals -> bool`` for one kind: `_row_ok_by_rules` written out column by column (no
     pickers, no lists; every rule a conjunct, so the order does not change the verdict; the
@@ -287,20 +293,11 @@ def _checker(pl: _Plan):
         guard = "" if not c.nullable else f"{x} is not None and "
         if c.type == F64:
             add(f"if {guard}not _isf({x}): return False")
-            if c.check in ("sigma", "nonneg"):
-                add(f"if {guard}{x} < 0: return False")
-            elif c.check == "prob":
-                add(f"if {guard}({x} < 0.0 or {x} > 1.0): return False")
-        if c.check == "id":
-            add(f"if {guard}not _match({x}): return False")
-        elif c.check == "cov":
-            add(f"if {guard}(len({x}) != {_COV_N} or not _cov_ok({x})): return False")
-        elif c.check == "failure_mode":
-            add(f"if {guard}{x} not in _FAILURE_MODES: return False")
-        elif c.check == "twin_status":
-            add(f"if {guard}{x} not in _TWIN_STATUSES: return False")
-        elif c.check == "id_list":
-            add(f"if {x} and _bad_id_list({x}): return False")
+        # the column's own rule, as a condition on x (the range rules are the float columns')
+        refused = None if c.type != F64 and c.check in ("sigma", "nonneg", "prob") else _REFUSED.get(c.check)
+        if refused is not None:
+            add(f"if {x} and {refused.format(x=x)}: return False" if c.check == "id_list"
+                else f"if {guard}{refused.format(x=x)}: return False")
     add("if v[5] not in _VERSIONS: return False")  # schema_version (the envelope's sixth column)
     for _, ix in pl.poses:
         ps = [f"v[{i}]" for i in ix]
