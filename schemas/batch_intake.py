@@ -31,7 +31,9 @@ and the rows decoded columnar also as one Arrow table per kind (arrival order, t
 contract schema), for a consumer that appends record batches (the recorder); the
 accepted events not in those tables are ``Fed.loose``. With ``events=False`` (the
 recorder) the rows in the tables are never made events: ``Fed.events`` holds only the
-loose ones. Events released from the plan hold still go to the handler, as in `feed`.
+loose ones, and a one-event payload read without Arrow keeps its row's values
+(``Fed.rows``, per kind) instead of an event. Events released from the plan hold still go
+to the handler, as in `feed`.
 With ``deliver=True`` the handler gets every accepted event in the order `feed` would
 have called it.
 
@@ -53,7 +55,8 @@ from .errors import SchemaError
 from .events import Event
 from .intake import Intake, Rows, envelope_error, envelope_error_rows
 from .keys import EventKey, parse_event_key
-from .onerow import columns_of, decode_trusted, digests_of_columns, event_of_row, events_from_columns, supports
+from .onerow import (ENVELOPE, columns_of, decode_trusted, digests_of_columns, event_of_row, event_of_values,
+                     events_from_columns, supports, trusted_row)
 from .plans import INTERACTION_KINDS
 
 __all__ = ["Fed", "feed_many", "COLUMNAR_FROM"]
@@ -71,6 +74,9 @@ class Fed:
     tables: dict[str, pa.Table] = field(default_factory=dict)  # kind → accepted rows decoded columnar, arrival order
     events: list[tuple[Event, str]] = field(default_factory=list)  # (event, key) accepted, arrival order
     loose: list[Event] = field(default_factory=list)  # accepted events not in `tables`, arrival order
+    # ``events=False``: kind → the accepted rows' values (column order) of one-event payloads
+    # read without Arrow (`onerow.trusted_row`), arrival order; in neither `tables` nor `loose`
+    rows: dict[str, list[list]] = field(default_factory=dict)
     accepted: list[int] = field(default_factory=list)  # rows accepted of each item
     rejected: list[bool] = field(default_factory=list)  # as `Intake.ingest`'s second value
     first_t_ns: list[int | None] = field(default_factory=list)  # t_ns of an item's first accepted row
@@ -122,6 +128,17 @@ class _Columns:
                     self.iid[lo:hi] if self.kind in INTERACTION_KINDS else None, self.digests[lo:hi], event_at)
 
 
+# where a row's values hold its envelope (the first columns of every kind `onerow` covers)
+_SOURCE, _SEQ, _MISSION, _IID, _T_NS = (ENVELOPE.index(c) for c in ("source", "seq", "mission_id", "interaction_id", "t_ns"))
+
+
+def _one_row(key: EventKey, vals: list) -> Rows:
+    """`Rows` of a one-event payload read as its row's values (`onerow.trusted_row`)."""
+    kind = key.kind
+    return Rows(kind, key.mission_id, key.source, [vals[_SEQ]], [vals[_IID]] if kind in INTERACTION_KINDS else None,
+                [hash(tuple(vals))], lambda j: event_of_values(kind, vals))
+
+
 def _columns(t: pa.Table, kind: str, events: bool) -> "_Columns | list[Event]":
     """A kind's table read once: its `_Columns` (with the events too if ``events``), or,
     for a kind `onerow` does not cover (or a covariance with a null inside), its events."""
@@ -152,12 +169,19 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             if isinstance(k, EventKey):
                 idx.append(i)
     trusted: dict[int, Event] = {}  # one-event payloads whose metadata Arrow already judged
+    trusted_rows: dict[int, list] = {}  # the same, kept as their row's values (``events=False``)
     for i in idx:
-        ev = decode_trusted(items[i][0], parsed[i].kind)
+        kind = parsed[i].kind
+        if not events and kind != "plan":
+            vals = trusted_row(items[i][0], kind)
+            if vals is not None:
+                trusted_rows[i] = vals
+            continue
+        ev = decode_trusted(items[i][0], kind)
         if ev is not None:
             trusted[i] = ev
-    if trusted:
-        idx = [i for i in idx if i not in trusted]
+    if trusted or trusted_rows:
+        idx = [i for i in idx if i not in trusted and i not in trusted_rows]
     fed.columnar = len(idx) >= columnar_from
     if fed.columnar:
         dec = decode_many([items[i][0] for i in idx], [parsed[i].kind for i in idx])
@@ -175,6 +199,17 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             err = k
         elif i in trusted:
             evs, err = [trusted[i]], None
+        elif i in trusted_rows:  # one row read without Arrow, never made an event
+            vals = trusted_rows[i]
+            err = envelope_error_rows([vals[_MISSION]], [vals[_SOURCE]], k)
+            if err is None:
+                took, problems = intake._book(_one_row(k, vals), payload, key, deliver)
+                if took:
+                    fed.rows.setdefault(k.kind, []).append(vals)
+                fed.accepted.append(len(took))
+                fed.rejected.append(problems)
+                fed.first_t_ns.append(vals[_T_NS] if took else None)
+                continue
         elif fed.columnar:
             v = verdicts[i]
             err = v.error

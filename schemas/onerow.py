@@ -42,7 +42,8 @@ from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPO
 from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
 from .vocabulary import FAILURE_MODES
 
-__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trust", "row_ok", "supports", "digest", "digests_of_columns"]
+__all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trusted_row", "trust", "row_ok", "supports", "digest",
+           "digests_of_columns", "table_of_events", "table_of_rows"]
 
 _CONT = b"\xff\xff\xff\xff"
 _EOS = _CONT + b"\x00\x00\x00\x00"
@@ -72,6 +73,8 @@ _KNOWN_CHECKS = (None, "id", "id_list", "sigma", "nonneg", "prob", "cov", "failu
 _COV_N = 36
 _FLOAT_ONLY = {float}
 MAX_TYPE_ROWS = 256  # patterns of Python types per kind remembered as needing no conversion
+#: The envelope: the first five columns of every kind this module covers, in this order.
+ENVELOPE = ("source", "seq", "mission_id", "interaction_id", "t_ns")
 
 
 class _Plan:
@@ -159,6 +162,8 @@ def _build(kind: str) -> _Plan | None:
     pl.poses = tuple((p.attr, tuple(idx[c.name] for c in p.cols)) for p in parts if p.shape == "pose")
     pl.twin = (idx["n_sims"], idx["n_success"], idx["status"]) if kind == "twin" else None
     pl.getters = tuple((p.attr, p.shape) for p in parts)
+    if pl.cols[:len(ENVELOPE)] != ENVELOPE:  # a row's envelope is read by position (`batch_intake`)
+        return None
     sink = pa.BufferOutputStream()
     pa.ipc.new_stream(sink, schema).close()
     pl.prefix = sink.getvalue().to_pybytes()[:-8]
@@ -853,14 +858,19 @@ def table_of_events(events: Sequence[Event]) -> pa.Table | None:
     flat = _flattener_of(kind)
     if flat is None:
         return None
-    schema = _plan(kind).schema
     try:
         if any(e.KIND != kind for e in events):
             return None
-        cols = zip(*map(flat, events))
-        return pa.Table.from_arrays([pa.array(c, type=f.type) for c, f in zip(cols, schema)], schema=schema)
+        return table_of_rows(kind, list(map(flat, events)))
     except (AttributeError, TypeError, OverflowError, pa.ArrowInvalid, pa.ArrowTypeError):
         return None
+
+
+def table_of_rows(kind: str, rows: Sequence[Sequence]) -> pa.Table:
+    """Rows' values in column order (`trusted_row`, `_flattener`) of a kind this module
+    covers → the table of the contract schema, column by column."""
+    schema = _plan(kind).schema
+    return pa.Table.from_arrays([pa.array(c, type=f.type) for c, f in zip(zip(*rows), schema)], schema=schema)
 
 
 def digests_of_columns(kind: str, cols: list[list]) -> list[int] | None:
@@ -886,6 +896,12 @@ def columns_of(kind: str, names: Sequence[str], cols: list[list]) -> list[list] 
 def event_of_row(kind: str, cols: list[list], r: int) -> Event:
     """Row ``r`` of `columns_of` columns as its event (what `events_from_columns` makes of it)."""
     return _maker_of(_plan(kind))([c[r] for c in cols])
+
+
+def event_of_values(kind: str, vals: Sequence) -> Event:
+    """A row's values in column order (`trusted_row`) as its event."""
+    return _maker_of(_plan(kind))(vals)
+
 
 
 def _event_by_loop(pl: _Plan, vals: list) -> Event:
@@ -939,6 +955,12 @@ _UNTRUSTED = object()
 def _decode_trusted(payload: bytes, pl: _Plan, n: int):
     """The trusted path (`_TRUSTED`): the event; None (the reference path judges it: a
     body check or a rule failed); or ``_UNTRUSTED`` (Arrow has not judged this metadata)."""
+    vals = _trusted_values(payload, pl, n)
+    return vals if vals is None or vals is _UNTRUSTED else _event(pl, vals)
+
+
+def _trusted_values(payload: bytes, pl: _Plan, n: int):
+    """`_decode_trusted`'s verdict as the row's values in column order (not an event)."""
     if payload[n:n + 4] != _CONT:
         return _UNTRUSTED
     b0 = n + 8 + int.from_bytes(payload[n + 4:n + 8], "little")
@@ -952,7 +974,7 @@ def _decode_trusted(payload: bytes, pl: _Plan, n: int):
     vals = _values_of(pl, lay, payload[b0:end])
     if vals is None or not row_ok(pl, vals):
         return None
-    return _event(pl, vals)
+    return vals
 
 
 def trust(kind: str, meta: bytes) -> None:
@@ -978,13 +1000,24 @@ def decode_trusted(payload, expect_kind: str | None = None) -> Event | None:
     """A one-event payload whose batch metadata Arrow has already judged (`_TRUSTED`) →
     its event, the verdict `decode_one_fast` gives; None for anything else, without
     asking Arrow (a batch decoder takes the rest its own way)."""
-    if type(payload) is not bytes:
-        return None
-    found = _plan_of(payload, expect_kind)
-    if found is None:
-        return None
-    ev = _decode_trusted(payload, *found)
+    found = _trusted_plan(payload, expect_kind)
+    ev = None if found is None else _decode_trusted(payload, *found)
     return None if ev is _UNTRUSTED else ev
+
+
+def trusted_row(payload, expect_kind: str) -> list | None:
+    """`decode_trusted` of a payload of `expect_kind` as its row's values in column order
+    (what a column-by-column read of it gives, covariance a tuple), for a consumer that books
+    and stores rows without making events (the recorder); None where `decode_trusted` gives
+    None."""
+    found = _trusted_plan(payload, expect_kind)
+    vals = None if found is None else _trusted_values(payload, *found)
+    return None if vals is _UNTRUSTED else vals
+
+
+def _trusted_plan(payload, expect_kind: str | None) -> tuple[_Plan, int] | None:
+    """`_plan_of` for the trusted paths, which take `bytes` only."""
+    return _plan_of(payload, expect_kind) if type(payload) is bytes else None
 
 
 def _contract_payload(payload, expect_kind: str | None) -> tuple[bytes, _Plan, int] | None:

@@ -21,6 +21,7 @@ from imrisk.schemas import encode
 from imrisk.schemas.batch_intake import feed_many
 from imrisk.schemas.codec import from_table
 from imrisk.schemas.events import Detection, Outcome
+from imrisk.schemas.onerow import event_of_values
 from imrisk.schemas.intake import Admission, Intake, SeqTracker
 from imrisk.schemas.plans import Plans
 from imrisk.schemas.testing import example_events
@@ -174,15 +175,16 @@ def _split(accepted, items, fed):
     return out
 
 
-def _without(accepted, loose):
-    """The accepted events that are not the loose ones (a subsequence of them, in order)."""
-    out, j = [], 0
+def _without(accepted, others):
+    """The accepted events that are not among `others` (each accepted once)."""
+    rest = collections.Counter(others)
+    out = []
     for e, _ in accepted:
-        if j < len(loose) and e == loose[j]:
-            j += 1
+        if rest[e]:
+            rest[e] -= 1
         else:
             out.append(e)
-    assert j == len(loose)
+    assert not +rest
     return out
 
 
@@ -194,7 +196,7 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
     ca, cb = Clock(), Clock()
     a, log_a = _intake(ca, require_plan=require_plan, alert_every_s=alert_every_s)
     b, log_b = _intake(cb, require_plan=require_plan, alert_every_s=alert_every_s)
-    columnar_batches = 0
+    columnar_batches = trusted_rows = 0
     for batch, step in zip(batches, steps):
         ca.t += step
         cb.t += step
@@ -220,9 +222,12 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
             loose = {id(e) for e in fed.loose}
             assert fed.loose == [e for e, _ in fed.events if id(e) in loose]
             tabled_all = [e for e, _ in fed.events if id(e) not in loose]
-        else:  # only the loose rows were made events; the rest are in the tables alone
+        else:  # only the loose rows were made events; the rest are in the tables and the rows alone
             assert [e for e, _ in fed.events] == fed.loose
-            tabled_all = _without(accepted_a, fed.loose)
+            rows = {kind: [event_of_values(kind, v) for v in vs] for kind, vs in fed.rows.items()}
+            for kind, evs in rows.items():  # each in arrival order
+                assert evs == [e for e, _ in accepted_a if e.KIND == kind and e in evs]
+            tabled_all = _without(accepted_a, fed.loose + [e for evs in rows.values() for e in evs])
         # the tables and the loose events hold exactly the accepted rows, each in arrival order
         for kind in {e.KIND for e, _ in accepted_a} | set(fed.tables):
             tabled = [e for e in tabled_all if e.KIND == kind]
@@ -230,6 +235,7 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
         if not fed.columnar:
             assert fed.tables == {}
         columnar_batches += fed.columnar
+        trusted_rows += sum(len(v) for v in fed.rows.values())
         if deliver:
             assert log_b == log_a
         else:
@@ -240,7 +246,7 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
     names = ("unannounced.held", "unannounced.released", "unannounced.evicted", "conflicts", "rejects.seq_jump",
              "rejects.too_large", "dropped.over_rate", "dead_letters_suppressed", "rejects.key_mismatch", "gaps",
              "duplicates")
-    return {n: c.get(n, 0) for n in names} | {"columnar_batches": columnar_batches}
+    return {n: c.get(n, 0) for n in names} | {"columnar_batches": columnar_batches, "trusted_rows": trusted_rows}
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -248,7 +254,7 @@ def _run(seed: int, *, require_plan: bool, alert_every_s: float, deliver: bool, 
 def test_feed_many_equals_feed_one_by_one(seed, deliver):
     seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=deliver)
     # the corpus reached every rule it is meant to exercise (releases: with require_plan below)
-    assert all(v > 0 for k, v in seen.items() if k != "unannounced.released"), seen
+    assert all(v > 0 for k, v in seen.items() if k not in ("unannounced.released", "trusted_rows")), seen
 
 
 @pytest.mark.parametrize("seed, plan_seed", [(1, 7), (4, 13)])
@@ -256,7 +262,7 @@ def test_rows_kept_as_columns_leave_the_same_state(seed, plan_seed):
     """``events=False`` (the recorder): the same state, verdicts and tables, events made of none
     of the columnar rows but those held or handed over."""
     seen = _run(seed, require_plan=False, alert_every_s=1e9, deliver=False, events=False)
-    assert seen["columnar_batches"] > 0 and seen["conflicts"] and seen["duplicates"], seen
+    assert seen["columnar_batches"] > 0 and seen["trusted_rows"] > 0 and seen["conflicts"] and seen["duplicates"], seen
     seen = _run(plan_seed, require_plan=True, alert_every_s=0.0, deliver=False, events=False)
     assert seen["unannounced.held"] and seen["unannounced.released"], seen
 
@@ -287,6 +293,31 @@ def test_rows_kept_as_columns_are_not_made_events(monkeypatch):
     again = feed_many(with_events, items)
     assert made == {"Detection": 64, "Outcome": 72} and len(again.events) == 128  # the duplicate's rows too
     assert again.tables == fed.tables and _state(with_events) == _state(it)
+
+
+def test_one_event_payloads_kept_as_rows_are_not_made_events(monkeypatch):
+    """One-event payloads whose batch metadata Arrow has judged are read without Arrow; with
+    ``events=False`` their rows' values are booked and kept (``Fed.rows``), never made events,
+    and they are the rows the events path accepts."""
+    ex = example_events()
+    one = [(encode(replace(ex["detection"], mission_id="m1", source="s1", seq=i, interaction_id=i)),
+            "imrisk/m1/detection/s1") for i in range(1, 21)]  # within the intake's byte budget
+    seed, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
+    feed_many(seed, one[:4])  # Arrow reads these (columnar): their metadata is trusted from now on
+    made = collections.Counter()
+
+    def counting(self, *a, _init=Detection.__init__, **kw):
+        made["Detection"] += 1
+        _init(self, *a, **kw)
+    monkeypatch.setattr(Detection, "__init__", counting)
+    it, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
+    fed = feed_many(it, one + one[:3], events=False)  # three duplicates
+    assert not made and fed.events == [] and fed.tables == {} and list(fed.rows) == ["detection"]
+    assert fed.accepted == [1] * 20 + [0] * 3 and it.counters["duplicates"] == 3
+    with_events, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
+    again = feed_many(with_events, one + one[:3])
+    assert [event_of_values("detection", v) for v in fed.rows["detection"]] == [e for e, _ in again.events]
+    assert _state(with_events) == _state(it)
 
 
 def test_feed_many_equals_feed_with_require_plan_and_every_alert():

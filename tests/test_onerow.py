@@ -435,6 +435,8 @@ def test_a_rows_digest_from_its_columns_is_its_events_digest():
             other = replace(e, seq=e.seq + 1)
             assert onerow.digest(other) != onerow.digest(e)
             assert onerow.digest(decode(encode(e))[0]) == onerow.digest(e)
+            row = onerow.trusted_row(encode(e), kind)  # trusted once decode has read this metadata
+            assert row is not None and hash(tuple(row)) == onerow.digest(e) and onerow.event_of_values(kind, row) == e
     traj = example_events()["trajectory"]  # a kind this module does not cover keeps the event's hash
     assert onerow.digests_of_columns("trajectory", []) is None and onerow.digest(traj) == hash(traj)
 

@@ -87,6 +87,7 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.batch_intake import Fed, feed_many
+from imrisk.schemas.onerow import table_of_rows
 from imrisk.schemas.errors import ImriskError
 from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
 from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
@@ -377,7 +378,9 @@ class Recorder:
         full = False
         for kind, table in fed.tables.items():
             full |= self.writer.add_table(kind, table)
-        for ev in fed.loose:  # decoded one by one (onerow, codec): events at hand, no table
+        for kind, rows in fed.rows.items():  # one-event payloads read as their rows' values: one table a kind
+            full |= self.writer.add_table(kind, table_of_rows(kind, rows))
+        for ev in fed.loose:  # decoded one by one (codec): events at hand, no table
             full |= self.writer.add(ev)
         if full:
             self._wake.set()
