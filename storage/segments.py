@@ -46,7 +46,7 @@ from imrisk.schemas.codec import arrow_schema, to_table
 from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import Event
 from imrisk.schemas.intake import MAX_SEQ_JUMP, SeqTracker
-from imrisk.schemas.onerow import table_of_events
+from imrisk.schemas.onerow import ENVELOPE, event_of_values, table_of_events, table_of_rows
 
 from .layout import SegmentRef, list_segments, mission_dir, segment_name, split_covered, temp_path
 
@@ -359,6 +359,9 @@ def _runs(table: pa.Table) -> list[tuple[str, str, int, int, pa.Table]]:
     return out
 
 
+_SOURCE, _MISSION = ENVELOPE.index("source"), ENVELOPE.index("mission_id")  # in a row's values
+
+
 @dataclass
 class _Stream:
     n: int
@@ -409,6 +412,7 @@ class SegmentWriter:
         self.compression, self.clock, self.crash_point = compression, clock, crash_point
         self.write_threads, self.parallel_from = write_threads, parallel_from
         self._events: dict[str, list[Event]] = {}  # kind → events added one by one
+        self._rows: dict[str, list[Sequence]] = {}  # kind → rows' values added (`add_rows`)
         self._tables: dict[str, list[pa.Table]] = {}  # kind → Arrow rows (any streams)
         self._streams: dict[tuple[str, str, str], _Stream] = {}
         self._buf_lock = threading.Lock()
@@ -431,6 +435,17 @@ class SegmentWriter:
         with self._buf_lock:
             self._events.setdefault(event.KIND, []).append(event)
             return self._count(event.KIND, event.mission_id, event.source, 1)
+
+    def add_rows(self, kind: str, rows: Sequence[Sequence]) -> bool:
+        """Buffer rows of `kind` as their values in column order (`onerow.trusted_row`: a
+        recorder's one-event payloads, never made events); made a table when flushed, as
+        events are. True if a stream's buffer is now full."""
+        full = False
+        with self._buf_lock:
+            self._rows.setdefault(kind, []).extend(rows)
+            for r in rows:
+                full |= self._count(kind, r[_MISSION], r[_SOURCE], 1)
+        return full
 
     def add_table(self, kind: str, table: pa.Table | pa.RecordBatch) -> bool:
         """Buffer Arrow rows of `kind` (its contract schema, any streams); True if a
@@ -475,6 +490,7 @@ class SegmentWriter:
         from imrisk.schemas.codec import from_table
         with self._buf_lock:
             evs = [e for e in self._events.get(kind, ()) if e.mission_id == mission_id]
+            evs += [event_of_values(kind, r) for r in self._rows.get(kind, ()) if r[_MISSION] == mission_id]
             tabs = list(self._tables.get(kind, ()))
         for t in tabs:
             t = t.filter(pc.equal(t.column("mission_id"), mission_id))
@@ -486,13 +502,19 @@ class SegmentWriter:
         out: dict[str, pa.Table] = {}
         for kind, streams in kinds_streams.items():
             evs = self._events.pop(kind, [])
+            rows = self._rows.pop(kind, [])
             tabs = self._tables.pop(kind, [])
-            if kind not in everything:  # keep the events of streams not chosen
+            if kind not in everything:  # keep the events and rows of streams not chosen
                 keep = [e for e in evs if (e.mission_id, e.source) not in streams]
                 evs = [e for e in evs if (e.mission_id, e.source) in streams]
                 if keep:
                     self._events[kind] = keep
-            parts = ([table_of_events(evs) or to_table(evs)] if evs else []) + tabs
+                keep = [r for r in rows if (r[_MISSION], r[_SOURCE]) not in streams]
+                rows = [r for r in rows if (r[_MISSION], r[_SOURCE]) in streams]
+                if keep:
+                    self._rows[kind] = keep
+            parts = (([table_of_events(evs) or to_table(evs)] if evs else []) + ([table_of_rows(kind, rows)] if rows else [])
+                     + tabs)
             if not parts:
                 continue
             t = pa.concat_tables(parts) if len(parts) > 1 else parts[0]

@@ -9,6 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from imrisk.schemas import StoreError, arrow_schema, to_table
+from imrisk.schemas.codec import from_table
 from imrisk.schemas.intake import SeqTracker
 from imrisk.schemas.testing import example_events
 from imrisk.storage import (SegmentWriter, compact, connect, list_segments, query, read_segment, recover,
@@ -66,6 +67,27 @@ def test_with_many_streams_aged_ones_wait_so_a_second_costs_at_most_the_segment_
     with pytest.raises(StoreError) as err:
         SegmentWriter(tmp_path, max_segments_per_s=-1)
     assert err.value.field == "max_segments_per_s"
+
+
+def test_rows_added_as_values_are_stored_as_the_same_events(tmp_path):
+    """`add_rows` (a recorder's one-event payloads, kept as their rows' values) buffers like
+    `add`: counted per stream, readable while buffered, kept apart per stream on a partial
+    flush, written as the events they are."""
+    from imrisk.schemas.onerow import _flattener_of
+
+    now = [0.0]
+    w = SegmentWriter(tmp_path, flush_events=4, flush_ms=100, clock=lambda: now[0])
+    flat = _flattener_of("detection")
+    evs = _dets(range(1, 5)) + _dets(range(1, 3), source="cam-2")
+    assert w.add_rows("detection", [list(flat(e)) for e in evs[:3]]) is False
+    assert w.add_rows("detection", [flat(e) for e in evs[3:]]) is True  # cam-1 holds 4: full
+    assert w.buffered("detection", "m-1") == evs
+    refs = w.flush(due_only=True)  # cam-1 only; cam-2's rows stay buffered
+    assert [(r.source, r.rows) for r in refs] == [("cam-1", 4)] and w.buffered("detection", "m-1") == evs[4:]
+    now[0] = 1.0
+    assert [(r.source, r.rows) for r in w.flush(due_only=True)] == [("cam-2", 2)]
+    stored = [e for r in list_segments(tmp_path) for e in from_table(read_segment(r.path, "detection"), "detection")]
+    assert stored == evs
 
 
 def test_segments_are_the_contract_schema_and_duckdb_reads_them(tmp_path):

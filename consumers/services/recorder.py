@@ -87,7 +87,6 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.batch_intake import Fed, feed_many
-from imrisk.schemas.onerow import table_of_rows
 from imrisk.schemas.errors import ImriskError
 from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
 from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
@@ -378,8 +377,8 @@ class Recorder:
         full = False
         for kind, table in fed.tables.items():
             full |= self.writer.add_table(kind, table)
-        for kind, rows in fed.rows.items():  # one-event payloads read as their rows' values: one table a kind
-            full |= self.writer.add_table(kind, table_of_rows(kind, rows))
+        for kind, rows in fed.rows.items():  # one-event payloads read as their rows' values (a table when flushed)
+            full |= self.writer.add_rows(kind, rows)
         for ev in fed.loose:  # decoded one by one (codec): events at hand, no table
             full |= self.writer.add(ev)
         if full:
