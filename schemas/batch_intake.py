@@ -103,18 +103,21 @@ def _key(key: str) -> EventKey | SchemaError:
     return k
 
 
+# where a row's values hold its envelope (the first columns of every kind `onerow` covers)
+_SOURCE, _SEQ, _MISSION, _IID, _T_NS = (ENVELOPE.index(c) for c in ("source", "seq", "mission_id", "interaction_id", "t_ns"))
+
+
 class _Columns:
-    """A kind's accepted-by-decode rows as Python columns, for `Intake._book` to read
-    without making them events: the digests, and the envelope's columns by name."""
+    """A kind's accepted-by-decode rows as Python columns (`onerow.columns_of`: the
+    contract's order), for `Intake._book` to read without making them events: the digests,
+    and the envelope's columns."""
 
     __slots__ = ("kind", "cols", "digests", "source", "seq", "mission_id", "iid", "t_ns", "events")
 
-    def __init__(self, kind: str, names: Sequence[str], cols: list[list], events: list[Event] | None):
+    def __init__(self, kind: str, cols: list[list], events: list[Event] | None):
         self.kind, self.cols, self.events = kind, cols, events
         self.digests = digests_of_columns(kind, cols)
-        at = {n: i for i, n in enumerate(names)}
-        self.source, self.seq, self.mission_id = cols[at["source"]], cols[at["seq"]], cols[at["mission_id"]]
-        self.iid, self.t_ns = cols[at["interaction_id"]], cols[at["t_ns"]]
+        self.source, self.seq, self.mission_id, self.iid, self.t_ns = (cols[i] for i in (_SOURCE, _SEQ, _MISSION, _IID, _T_NS))
 
     def rows(self, key: EventKey, lo: int, n: int) -> Rows:
         hi = lo + n
@@ -126,10 +129,6 @@ class _Columns:
             event_at = lambda j: event_of_row(kind, cols, lo + j)  # noqa: E731
         return Rows(self.kind, key.mission_id, key.source, self.seq[lo:hi],
                     self.iid[lo:hi] if self.kind in INTERACTION_KINDS else None, self.digests[lo:hi], event_at)
-
-
-# where a row's values hold its envelope (the first columns of every kind `onerow` covers)
-_SOURCE, _SEQ, _MISSION, _IID, _T_NS = (ENVELOPE.index(c) for c in ("source", "seq", "mission_id", "interaction_id", "t_ns"))
 
 
 def _one_row(key: EventKey, vals: list) -> Rows:
@@ -146,7 +145,7 @@ def _columns(t: pa.Table, kind: str, events: bool) -> "_Columns | list[Event]":
     if kind != "plan" and supports(kind):  # plans are few and are learned as events
         cols = columns_of(kind, names, [c.to_pylist() for c in t.columns])
         if cols is not None:
-            return _Columns(kind, names, cols, events_from_columns(kind, names, cols) if events else None)
+            return _Columns(kind, cols, events_from_columns(kind, names, cols) if events else None)
     return events_of(t, kind)
 
 

@@ -9,8 +9,9 @@
    receive thread only admits the payload and puts it in a bounded inbox; one ingest
    thread takes up to ``batch_max`` payloads at once through `batch_intake.feed_many`
    (exactly `Intake.ingest` one by one, columnar decode) and appends the accepted rows to
-   the segment writer as Arrow tables; those rows are booked (dedupe, digests, claims)
-   from their columns and never made Python events;
+   the segment writer as Arrow tables; those rows (and those of one-event payloads read
+   without Arrow) are booked (dedupe, digests, claims) from their values and never made
+   Python events;
 2. appends the raw bytes, as received (duplicates too), to the mission's MCAP
    recording (`mcap_log`), log time = receive time; of a rejected payload only its
    first `intake.DEAD_LETTER_PREFIX_BYTES` bytes are recorded (its DeadLetter has the
@@ -366,9 +367,9 @@ class Recorder:
         """Admitted payloads, received live or recovered: through the Intake (`feed_many`:
         exactly `Intake.ingest` one by one) into the segment writer as Arrow rows, and each
         as received into the raw recording (of a rejected one, its prefix only). Rows
-        decoded columnar are booked from their columns and appended as record batches:
-        not made events (``events``: they are, in ``Fed.events``, for a caller that counts
-        them)."""
+        decoded columnar are booked from their columns and appended as record batches, and
+        one-event payloads read without Arrow as their rows' values: neither is made events
+        (``events``: they are, in ``Fed.events``, for a caller that counts them)."""
         batch = [x for x in batch if x[1] not in self._own_keys]  # our own dead letters' echo: stored when made
         if not batch:
             return Fed()
