@@ -13,7 +13,7 @@ same events. How, by construction rather than by imitation:
    `bench codec`); the others together: `columnar.decode_many` gives each the verdict
    `codec.decode` gives it alone (same rows, same `SchemaError`); each kind's table is
    read into Python columns once (`to_pylist`), and with ``events=True`` (the default)
-   its rows become events from those columns (`onerow.events_from_columns`).
+   its rows become events from those columns (`onerow.events_of_columns`).
 3. **Bookkeeping** runs payload by payload, in order, through the intake's own code:
    a door refusal, a bad key, a decode error or a ``key_mismatch`` is rejected as
    `ingest` rejects it, and every other payload's rows go through `Intake._book`, the
@@ -56,7 +56,7 @@ from .events import Event
 from .intake import Intake, Rows, envelope_error, envelope_error_rows
 from .keys import EventKey, parse_event_key
 from .onerow import (ENVELOPE, columns_of, decode_trusted, digests_of_columns, event_of_row, event_of_values,
-                     events_from_columns, supports, trusted_row)
+                     events_of_columns, supports, trusted_row)
 from .plans import INTERACTION_KINDS
 
 __all__ = ["Fed", "feed_many", "COLUMNAR_FROM"]
@@ -145,7 +145,7 @@ def _columns(t: pa.Table, kind: str, events: bool) -> "_Columns | list[Event]":
     if kind != "plan" and supports(kind):  # plans are few and are learned as events
         cols = columns_of(kind, names, [c.to_pylist() for c in t.columns])
         if cols is not None:
-            return _Columns(kind, cols, events_from_columns(kind, names, cols) if events else None)
+            return _Columns(kind, cols, events_of_columns(kind, cols) if events else None)  # checked once
     return events_of(t, kind)
 
 

@@ -797,10 +797,13 @@ def events_from_columns(kind: str, names: Sequence[str], cols: list[list]) -> li
     """Columns of the current contract's `kind` (``names`` in its order, each a Python list,
     rows already validated) → the events `codec._event` makes of them; None if `names`
     is not exactly the contract's columns (an older version: the caller's way)."""
-    pl = _plan(kind)
-    if pl is None or tuple(names) != pl.cols or not _tuple_covs(pl, cols):
-        return None
-    make = _maker_of(pl)
+    cols = columns_of(kind, names, cols)
+    return None if cols is None else events_of_columns(kind, cols)
+
+
+def events_of_columns(kind: str, cols: list[list]) -> list[Event]:
+    """`columns_of` columns (already made ready) → their events, row by row."""
+    make = _maker_of(_plan(kind))
     return [make(vals) for vals in zip(*cols)]
 
 
