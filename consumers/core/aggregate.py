@@ -89,9 +89,9 @@ class BayesPlatt:
         if last is not None and last[0] == p:
             return last
         l = logit(p)
-        (m0, m1), (r0, r1) = self.post.m, self.post.S
-        u0 = 0.0 + r0[0] * l + r0[1]
-        u1 = 0.0 + r1[0] * l + r1[1]
+        (m0, m1), (s00, s01, s10, s11) = self.post.m, self.post.s
+        u0 = 0.0 + s00 * l + s01
+        u1 = 0.0 + s10 * l + s11
         v = 0.0 + l * u0 + u1
         last = self._last = (p, 0.0 + m0 * l + m1, v if v > 0.0 else 0.0, u0, u1)
         return last
@@ -107,9 +107,9 @@ class BayesPlatt:
         post = self.post
         m0, m1 = post.m
         post.m = [m0 + u0 * g, m1 + u1 * g]
-        (s00, s01), (s10, s11) = post.S
+        s00, s01, s10, s11 = post.s
         c0, c1 = c * u0, c * u1
-        post.S = [[s00 - c0 * u0, s01 - c0 * u1], [s10 - c1 * u0, s11 - c1 * u1]]
+        post.s = [s00 - c0 * u0, s01 - c0 * u1, s10 - c1 * u0, s11 - c1 * u1]
         post.n += 1
 
     def to_state(self) -> dict:

@@ -66,10 +66,10 @@ centimetre-scale sigma cannot produce an arbitrarily large logit.
 from __future__ import annotations
 
 import math
-from operator import mul as _mul
 from collections.abc import Mapping
 from typing import Any, Protocol, Sequence, runtime_checkable
 
+from imrisk.consumers.core.kalman import flat, kernels, rows
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 from imrisk.schemas.events import EXPERT_NAMES
 
@@ -233,7 +233,9 @@ class BayesLogit:
         S <- S - h u u^T / (1 + h phi^T u)        m <- m + u (y - p) / (1 + h phi^T u)
 
     Predictive (MacKay 1992): ``sigmoid(m . phi / sqrt(1 + pi phi^T S phi / 8))``.
-    O(d^2) per call in plain Python floats (d = 7 here: ~10-20 us).
+    O(d^2) per call in plain Python floats, written out per d
+    (:mod:`~imrisk.consumers.core.kalman`: d = 7, a predict and a learn in ~8 us).
+    ``S`` is kept flattened row by row in ``s`` (``S`` reads and sets it as rows).
     """
 
     def __init__(self, d: int, *, prior_mean: Sequence[float] | None = None, prior_var: Sequence[float] | float = 1.0) -> None:
@@ -243,15 +245,22 @@ class BayesLogit:
         if len(self.m) != d or len(pv) != d or not all(v > 0 for v in pv):
             raise ModelInputError("prior mean and variance need d entries, variances > 0", reason="out_of_range",
                                   field="prior_var", value=pv)
-        self.S = [[pv[i] if i == j else 0.0 for j in range(d)] for i in range(d)]
+        self.k = kernels(d)
+        self.s = [pv[i] if i == j else 0.0 for i in range(d) for j in range(d)]
         self.n = 0
         self._last: tuple | None = None
 
+    @property
+    def S(self) -> list[list[float]]:
+        """The posterior covariance as rows (a copy; ``s`` is the matrix itself, flattened)."""
+        return rows(self.s, self.d)
+
+    @S.setter
+    def S(self, value: Sequence[Sequence[float]]) -> None:
+        self.s = flat(value)
+
     def _moments(self, phi: Sequence[float]) -> tuple[float, float, list[float]]:
-        # sum() over floats is plain left-to-right double addition in CPython 3.11: deterministic
-        a = sum(map(_mul, self.m, phi))
-        u = [sum(map(_mul, row, phi)) for row in self.S]
-        v = sum(map(_mul, phi, u))
+        a, v, u = self.k.moments(self.m, self.s, phi)
         return a, (v if v > 0.0 else 0.0), u
 
     def predict(self, phi: Sequence[float]) -> float:
@@ -267,9 +276,17 @@ class BayesLogit:
             a, v, u = self._moments(phi)
         self._last = None
         g, c = kalman_gains(a, v, y)
-        self.m = [mi + ui * g for mi, ui in zip(self.m, u)]
-        self.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(self.S, [c * ui for ui in u])]
+        self.m, self.s = self.k.update(self.m, self.s, u, g, c)
         self.n += 1
+
+    def __getstate__(self) -> dict:
+        d = self.__dict__.copy()
+        del d["k"]  # generated functions: rebuilt from d on load
+        return d
+
+    def __setstate__(self, d: dict) -> None:
+        self.__dict__.update(d)
+        self.k = kernels(self.d)
 
     def to_state(self) -> dict:
         return {"d": self.d, "n": self.n, "m": [_h(v) for v in self.m], "S": [[_h(v) for v in r] for r in self.S]}
@@ -279,9 +296,10 @@ class BayesLogit:
         b = cls(int(st["d"]))
         b.n = int(st["n"])
         b.m = [_u(v) for v in st["m"]]
-        b.S = [[_u(v) for v in r] for r in st["S"]]
-        if len(b.m) != b.d or len(b.S) != b.d or any(len(r) != b.d for r in b.S):
-            raise ModelInputError("posterior shape does not match d", reason="bad_snapshot", field="S", value=len(b.S))
+        S = [[_u(v) for v in r] for r in st["S"]]
+        if len(b.m) != b.d or len(S) != b.d or any(len(r) != b.d for r in S):
+            raise ModelInputError("posterior shape does not match d", reason="bad_snapshot", field="S", value=len(S))
+        b.S = S
         return b
 
 
@@ -653,8 +671,7 @@ class ToleranceExpert(_RiverStyle):
         if last is not None and last[0] == xs:
             return last[1]
         a, phi = self._eta(xs)
-        u = [sum(map(_mul, row, phi)) for row in self.post.S]
-        v = sum(map(_mul, phi, u))
+        v, u = self.post.k.quad(self.post.s, phi)
         mom = (a, v if v > 0.0 else 0.0, u)
         self._last = (list(xs), mom)
         return mom
@@ -670,8 +687,7 @@ class ToleranceExpert(_RiverStyle):
         self._last = None
         g, c = kalman_gains(a, v, y)
         post = self.post
-        post.m = [mi + ui * g for mi, ui in zip(post.m, u)]
-        post.S = [[r - ci * uj for r, uj in zip(row, u)] for row, ci in zip(post.S, [c * ui for ui in u])]
+        post.m, post.s = post.k.update(post.m, post.s, u, g, c)
         post.n += 1
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
