@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+import inspect
+from dataclasses import MISSING, dataclass, field, fields
 from typing import ClassVar, Sequence
 
 import numpy as np
@@ -379,6 +380,52 @@ EVENT_TYPES: dict[str, type[Event]] = {
 }
 
 
+_NOTHING = object()  # "not given", for a field with a default factory
+DATACLASS_INITS: dict[type, object] = {}  # the replaced dataclass __init__ per class (the tests' reference)
+
+
+def _slot(cls: type, name: str):
+    """The slot descriptor of field ``name`` (on ``cls`` or the base that declares it)."""
+    return next(k.__dict__[name] for k in cls.__mro__ if name in k.__dict__)
+
+
+def _written_out_init(cls: type) -> None:
+    """Give a frozen, slotted dataclass without ``__post_init__`` an ``__init__`` that sets
+    each slot through its descriptor, instead of dataclass's ``object.__setattr__`` call
+    per field: the same signature (parameters, kinds, defaults, default factories called
+    when not given, in field order), the same object, built in about half the time. Events
+    are built on every decode, prediction and stamp (``tests/test_events_init.py``)."""
+    sig = inspect.signature(cls.__init__)
+    by_name = {f.name: f for f in fields(cls)}
+    params, body, scope, star = [], [], {"_NOTHING": _NOTHING}, False
+    for i, (name, p) in enumerate(list(sig.parameters.items())[1:]):
+        f = by_name[name]
+        if p.kind is p.KEYWORD_ONLY and not star:
+            params.append("*")
+            star = True
+        if f.default is not MISSING:
+            scope[f"_d{i}"] = f.default
+            params.append(f"{name}=_d{i}")
+        elif f.default_factory is not MISSING:
+            scope[f"_f{i}"] = f.default_factory
+            params.append(f"{name}=_NOTHING")
+            body.append(f"    if {name} is _NOTHING:\n        {name} = _f{i}()")
+        else:
+            params.append(name)
+        scope[f"_s{i}"] = _slot(cls, name).__set__
+        body.append(f"    _s{i}(self, {name})")
+    src = f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body) + "\n"
+    exec(compile(src, f"<{cls.__name__}.__init__, written out>", "exec"), scope)
+    init = scope["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    DATACLASS_INITS[cls] = cls.__init__
+    cls.__init__ = init
+
+
+for _cls in (Pose, *EVENT_TYPES.values()):
+    _written_out_init(_cls)
+
+
 def stamp_events(events: "Event | Sequence[Event]", *, kind: str, mission_id: str, source: str,
                  first_seq: int) -> "list[Event]":
     """What a publisher of one stream sends: `events` with its mission, source and
@@ -391,22 +438,28 @@ def stamp_events(events: "Event | Sequence[Event]", *, kind: str, mission_id: st
     return [_stamped(e, mission_id, source, first_seq + i) for i, e in enumerate(evs)]
 
 
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+_RESTAMPERS: dict[type, object] = {}
+
+
+def _restamper(cls: type):
+    """``(e, mission_id, source, seq) -> a copy of e with them``, written out for ``cls``:
+    each slot set through its descriptor from ``e``'s attribute (no ``__init__``, no loop)."""
+    scope, body = {"_new": object.__new__, "_cls": cls}, []
+    for i, f in enumerate(fields(cls)):
+        scope[f"_s{i}"] = _slot(cls, f.name).__set__
+        value = f.name if f.name in ("mission_id", "source", "seq") else f"e.{f.name}"
+        body.append(f"    _s{i}(o, {value})")
+    src = "def restamp(e, mission_id, source, seq):\n    o = _new(_cls)\n" + "\n".join(body) + "\n    return o\n"
+    exec(compile(src, f"<{cls.__name__} restamp>", "exec"), scope)
+    return scope["restamp"]
 
 
 def _stamped(e: Event, mission_id: str, source: str, seq: int) -> Event:
     """``dataclasses.replace(e, mission_id=..., source=..., seq=...)`` without running
     ``__init__`` again (the events have no ``__post_init__`` and every field is an init
-    field): half the cost, on every publisher's put."""
+    field): a third of the cost, on every publisher's put."""
     cls = type(e)
-    names = _FIELD_NAMES.get(cls)
-    if names is None:
-        names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(cls))
-    new = object.__new__(cls)
-    put = object.__setattr__
-    for name in names:
-        put(new, name, getattr(e, name))
-    put(new, "mission_id", mission_id)
-    put(new, "source", source)
-    put(new, "seq", seq)
-    return new
+    restamp = _RESTAMPERS.get(cls)
+    if restamp is None:
+        restamp = _RESTAMPERS[cls] = _restamper(cls)
+    return restamp(e, mission_id, source, seq)
