@@ -379,7 +379,49 @@ def _row_ok_by_rules(pl: _Plan, vals: list) -> bool:
 
 def _values(pl: _Plan, ev: Event) -> list | None:
     """The event's values in column order, or None if one is not of its column's exact
-    Python type (the reference path converts or refuses it)."""
+    Python type (the reference path converts or refuses it): by the kind's reader written
+    out once (`_valuer`), the same as `_values_by_loop`."""
+    read = _VALUERS.get(pl.kind)
+    if read is None:
+        read = _VALUERS[pl.kind] = _valuer(pl)
+    vals = read(ev)
+    return None if vals is None else _typed(pl, vals)
+
+
+_VALUERS: dict[str, Any] = {}
+
+
+def _valuer(pl: _Plan):
+    """``ev -> its values in column order, or None`` for one kind: the shape checks of
+    `_values_by_loop` written out attribute by attribute (no loop, no per-value getattr)."""
+    pre, parts = [], []
+    for i, (attr, shape) in enumerate(pl.getters):
+        if shape == "scalar":
+            parts.append(f"ev.{attr}")
+        elif shape == "pose":
+            pre.append(f"    v{i} = ev.{attr}\n    if v{i} is None:\n        v{i} = _N7\n"
+                       f"    elif type(v{i}) is _Pose:\n"
+                       f"        v{i} = (v{i}.x_m, v{i}.y_m, v{i}.z_m, v{i}.qx, v{i}.qy, v{i}.qz, v{i}.qw)\n"
+                       f"    else:\n        return None")
+            parts.append(f"*v{i}")
+        elif shape == "sigma":
+            pre.append(f"    v{i} = ev.{attr}\n    if type(v{i}) is not tuple or len(v{i}) != 6:\n        return None")
+            parts.append(f"*v{i}")
+        else:  # the covariance
+            pre.append(f"    v{i} = ev.{attr}\n    if v{i} is not None:\n"
+                       f"        if type(v{i}) is not tuple or len(v{i}) != _COV_N:\n            return None\n"
+                       f"        if {{*map(type, v{i})}} != _FLOAT_ONLY:\n"
+                       f"            v{i} = tuple(_as_float(x) for x in v{i})\n"
+                       f"            if None in v{i}:\n                return None")
+            parts.append(f"v{i}")
+    src = "def read(ev):\n" + "".join(p + "\n" for p in pre) + f"    return [{', '.join(parts)}]\n"
+    scope = {"_N7": (None,) * 7, "_Pose": Pose, "_COV_N": _COV_N, "_FLOAT_ONLY": _FLOAT_ONLY, "_as_float": _as_float}
+    exec(compile(src, f"<onerow values {pl.kind}>", "exec"), scope)
+    return scope["read"]
+
+
+def _values_by_loop(pl: _Plan, ev: Event) -> list | None:
+    """The reference of `_values`: the getters walked one by one."""
     vals: list[Any] = []
     add, extend = vals.append, vals.extend
     for attr, shape in pl.getters:
@@ -406,6 +448,12 @@ def _values(pl: _Plan, ev: Event) -> list | None:
                     if None in v:
                         return None
             add(v)
+    return _typed(pl, vals)
+
+
+def _typed(pl: _Plan, vals: list) -> list | None:
+    """``vals`` with ints of float columns made floats, or None if a value is not of its
+    column's exact Python type."""
     types = tuple(map(type, vals))
     if types in pl.type_rows:  # a pattern of exact types (and nulls) seen before
         return vals

@@ -406,6 +406,21 @@ def test_the_written_out_constructors_make_what_the_loop_makes():
             assert onerow._event(pl, vals) == onerow._event_by_loop(pl, vals) == ev
 
 
+def test_the_written_out_value_readers_read_what_the_loop_reads():
+    """`_values` (written out per kind) against `_values_by_loop` on events in and out of
+    contract: wrong pose and sigma types, lists for tuples, ints in float columns."""
+    rng = random.Random(11)
+    nones = 0
+    for _ in range(200):
+        for kind in FLAT_KINDS:
+            pl = onerow._plan(kind)
+            ev = random_event(rng, kind, bad=rng.random() < 0.7)
+            got, want = onerow._values(pl, ev), onerow._values_by_loop(pl, ev)
+            assert got == want and [type(v) for v in got or ()] == [type(v) for v in want or ()], (kind, ev)
+            nones += got is None
+    assert nones > 20  # the refusals were exercised
+
+
 def test_columns_of_the_current_contract_become_the_events_codec_makes():
     from imrisk.schemas.columnar import events_of
 
