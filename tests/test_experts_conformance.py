@@ -163,3 +163,21 @@ def test_the_mixture_bound_holds_against_every_expert():
         ens.learn_one(s, y)
     for k in ens.names:
         assert loss_mix <= loss[k] + math.log(len(ens.names)) + 1e-9, k
+
+
+@pytest.mark.parametrize("d", [6, 12])
+def test_the_standardizers_written_out_steps_are_its_loops(d):
+    """`Standardizer.add`/`transform` (written out per d) against their loops, bit for bit,
+    through zero spread (repeated values) and clipping (far values)."""
+    import random
+
+    from imrisk.consumers.core.experts import Standardizer
+    rng = random.Random(d)
+    fast, ref = Standardizer(d), Standardizer(d)
+    for i in range(400):
+        x = [rng.choice([0.0, 1e-3, rng.gauss(0, 1), rng.gauss(0, 1) * 1e6]) if i > 3 else 0.5 for _ in range(d)]
+        q = [rng.gauss(0, 50) for _ in range(d)]
+        assert [v.hex() for v in fast.transform(q)] == [v.hex() for v in ref.transform_by_loop(q)]
+        fast.add(x)
+        ref.add_by_loop(x)
+        assert fast.n == ref.n and fast.mean == ref.mean and fast.m2 == ref.m2

@@ -66,6 +66,7 @@ centimetre-scale sigma cannot produce an arbitrarily large logit.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from collections.abc import Mapping
 from typing import Any, Protocol, Sequence, runtime_checkable
 
@@ -172,6 +173,11 @@ class Standardizer:
 
     def add(self, x: Sequence[float]) -> None:
         self.n += 1
+        _standardizer_kernels(self.d)[0](self.mean, self.m2, x, self.n)
+
+    def add_by_loop(self, x: Sequence[float]) -> None:
+        """The reference of :meth:`add` (its kernel is this loop written out)."""
+        self.n += 1
         n = self.n
         mean, m2 = self.mean, self.m2
         for k in range(self.d):
@@ -181,6 +187,13 @@ class Standardizer:
             m2[k] += delta * (xk - mk)
 
     def transform(self, x: Sequence[float]) -> list[float]:
+        n1 = self.n - 1
+        if n1 < 1:
+            return [0.0] * self.d
+        return _standardizer_kernels(self.d)[1](self.mean, self.m2, x, n1)
+
+    def transform_by_loop(self, x: Sequence[float]) -> list[float]:
+        """The reference of :meth:`transform`."""
         n1 = self.n - 1
         if n1 < 1:
             return [0.0] * self.d
@@ -207,6 +220,24 @@ class Standardizer:
         if len(s.mean) != s.d or len(s.m2) != s.d:
             raise ModelInputError("standardizer vectors do not match d", reason="bad_snapshot", field="mean", value=len(s.mean))
         return s
+
+
+@lru_cache(maxsize=None)
+def _standardizer_kernels(d: int):
+    """(add, transform) of a d-feature :class:`Standardizer`, its loops written out (the
+    same float operations in the same order; ``tests/test_experts_conformance.py``)."""
+    add = ["def add(mean, m2, x, n):", f"    {', '.join(f'x{k}' for k in range(d))}, = x"]
+    tr = ["def transform(mean, m2, x, n1):", f"    {', '.join(f'x{k}' for k in range(d))}, = x"]
+    for k in range(d):
+        add += [f"    dl = x{k} - mean[{k}]", f"    mk = mean[{k}] = mean[{k}] + dl / n", f"    m2[{k}] += dl * (x{k} - mk)"]
+        tr += [f"    var = m2[{k}] / n1",
+               f"    if not var > 1e-24:", f"        z{k} = 0.0", "    else:",
+               f"        z = (x{k} - mean[{k}]) / _sqrt(var)",
+               f"        z{k} = _ZC if z > _ZC else (-_ZC if z < -_ZC else z)"]
+    tr.append(f"    return [{', '.join(f'z{k}' for k in range(d))}]")
+    scope = {"_sqrt": math.sqrt, "_ZC": Z_CLIP}
+    exec(compile("\n".join(add) + "\n\n" + "\n".join(tr) + "\n", f"<Standardizer d={d}>", "exec"), scope)
+    return scope["add"], scope["transform"]
 
 
 def probit_predictive(a: float, v: float) -> float:

@@ -72,6 +72,9 @@ def check_p(p: Any, field: str = "p_success") -> float:
     return f
 
 
+_CM_KEYS = {False: {False: "FF", True: "FS"}, True: {False: "SF", True: "SS"}}  # [actual][predicted]
+
+
 def check_actual(a: Any) -> bool:
     if isinstance(a, (bool, np.bool_)):
         return bool(a)
@@ -209,16 +212,16 @@ class PrequentialMetrics:
 
     def update(self, p_success: float | None, actual: bool) -> None:
         """Account one outcome and the prediction made before it (None = no prediction)."""
-        y = check_actual(actual)
+        y = actual if type(actual) is bool else check_actual(actual)
         if p_success is None:
             self.n_outcomes += 1
             return
-        p = check_p(p_success)
+        p = p_success if type(p_success) is float and 0.0 <= p_success <= 1.0 else check_p(p_success)
         self.n_outcomes += 1
         self.n_predicted += 1
         pred = p >= 0.5
         self._correct += pred == y
-        self._cm[("S" if y else "F") + ("S" if pred else "F")] += 1
+        self._cm[_CM_KEYS[y][pred]] += 1
         t = 1.0 if y else 0.0
         self._brier_sum += (p - t) ** 2
         pc = min(max(p, LOG_LOSS_EPS), 1.0 - LOG_LOSS_EPS)

@@ -147,6 +147,7 @@ _NP_LOG2 = float(np.log(2.0))
 _NP_EXP = np.exp
 _NP_LOG1P = np.log1p
 _ISFINITE = math.isfinite
+_INF = math.inf
 
 
 class ModelInputError(SchemaError, ValueError):
@@ -179,6 +180,12 @@ def as_features(sigma: Mapping[str, float] | Sequence[float]) -> list[float]:
     a missing sigma component is not "zero uncertainty") or a length-6 sequence.
     The input is not modified.
     """
+    if type(sigma) is tuple and len(sigma) == 6:  # a Detection's sigma: six floats, each checked as below
+        x0, x1, x2, x3, x4, x5 = sigma
+        if (type(x0) is float and type(x1) is float and type(x2) is float and type(x3) is float
+                and type(x4) is float and type(x5) is float and 0.0 <= x0 < _INF and 0.0 <= x1 < _INF
+                and 0.0 <= x2 < _INF and 0.0 <= x3 < _INF and 0.0 <= x4 < _INF and 0.0 <= x5 < _INF):
+            return [x0, x1, x2, x3, x4, x5]
     if isinstance(sigma, Mapping):
         if len(sigma) != 6 or any(k not in sigma for k in FEATURES):
             missing = [k for k in FEATURES if k not in sigma]
