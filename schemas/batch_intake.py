@@ -131,11 +131,12 @@ class _Columns:
                     self.iid[lo:hi] if self.kind in INTERACTION_KINDS else None, self.digests[lo:hi], event_at)
 
 
-def _one_row(key: EventKey, vals: list) -> Rows:
-    """`Rows` of a one-event payload read as its row's values (`onerow.trusted_row`)."""
+def _one_row(key: EventKey, vals: list, ev: Event | None = None) -> Rows:
+    """`Rows` of a one-event payload read as its row's values (`onerow.trusted_row`);
+    ``ev``: its event, if the caller made it already."""
     kind = key.kind
     return Rows(kind, key.mission_id, key.source, [vals[_SEQ]], [vals[_IID]] if kind in INTERACTION_KINDS else None,
-                [hash(tuple(vals))], lambda j: event_of_values(kind, vals))
+                [hash(tuple(vals))], (lambda j: ev) if ev is not None else (lambda j: event_of_values(kind, vals)))
 
 
 def _columns(t: pa.Table, kind: str, events: bool) -> "_Columns | list[Event]":
@@ -167,11 +168,11 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             parsed[i] = k = _key(key)
             if isinstance(k, EventKey):
                 idx.append(i)
-    trusted: dict[int, Event] = {}  # one-event payloads whose metadata Arrow already judged
-    trusted_rows: dict[int, list] = {}  # the same, kept as their row's values (``events=False``)
+    trusted: dict[int, Event] = {}  # one-event plans whose metadata Arrow already judged
+    trusted_rows: dict[int, list] = {}  # the other such payloads, read as their row's values
     for i in idx:
         kind = parsed[i].kind
-        if not events and kind != "plan":
+        if kind != "plan":  # booked from its values (no event flattened back for its digest)
             vals = trusted_row(items[i][0], kind)
             if vals is not None:
                 trusted_rows[i] = vals
@@ -198,12 +199,16 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             err = k
         elif i in trusted:
             evs, err = [trusted[i]], None
-        elif i in trusted_rows:  # one row read without Arrow, never made an event
+        elif i in trusted_rows:  # one row read without Arrow: an event only if asked for
             vals = trusted_rows[i]
             err = envelope_error_rows([vals[_MISSION]], [vals[_SOURCE]], k)
             if err is None:
-                took, problems = intake._book(_one_row(k, vals), payload, key, deliver)
-                if took:
+                ev = event_of_values(k.kind, vals) if events else None
+                took, problems = intake._book(_one_row(k, vals, ev), payload, key, deliver)
+                if took and ev is not None:
+                    fed.loose.append(ev)
+                    fed.events.append((ev, key))
+                elif took:
                     fed.rows.setdefault(k.kind, []).append(vals)
                 fed.accepted.append(len(took))
                 fed.rejected.append(problems)

@@ -192,6 +192,7 @@ def _build(kind: str) -> _Plan | None:
 _PLANS: dict[str, _Plan | None] = {}
 _BY_PREFIX: dict[bytes, _Plan] = {}
 _PREFIX_LENS: frozenset[int] = frozenset()
+_BY_PREFIX_LEN: dict[int, tuple[_Plan, ...]] = {}  # schema message length -> the plans of that length
 
 
 def _plan(kind: str) -> _Plan | None:
@@ -210,6 +211,8 @@ def _init() -> None:
         if pl is not None:
             _BY_PREFIX[pl.prefix] = pl
     _PREFIX_LENS = frozenset(len(p) for p in _BY_PREFIX)
+    for prefix, pl in _BY_PREFIX.items():
+        _BY_PREFIX_LEN[len(prefix)] = _BY_PREFIX_LEN.get(len(prefix), ()) + (pl,)
 
 
 def supports(kind: str) -> bool:
@@ -992,12 +995,12 @@ def _plan_of(payload, expect_kind: str | None) -> tuple[_Plan, int] | None:
     if len(payload) < 16 or payload[:4] != _CONT:
         return None
     n = 8 + int.from_bytes(payload[4:8], "little")
-    if n not in _PREFIX_LENS:
-        return None
-    pl = _BY_PREFIX.get(payload[:n])
-    if pl is None or (expect_kind is not None and pl.kind != expect_kind):
-        return None
-    return pl, n
+    # the plans whose schema message has this length, compared in place (no copy of the
+    # kilobytes of schema, no hash of them: a payload carries its schema every time)
+    for pl in _BY_PREFIX_LEN.get(n, ()):
+        if payload.startswith(pl.prefix):
+            return None if expect_kind is not None and pl.kind != expect_kind else (pl, n)
+    return None
 
 
 _UNTRUSTED = object()
