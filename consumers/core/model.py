@@ -332,12 +332,13 @@ class RiskModel:
         counts = self._gnb.class_counts
         total = sum(counts.values())
         self._log_prior = [math.log(counts[c] / total) for c in self._labels]
+        self._version = int(total)  # `version`: changes with the counts, so read here
 
     # --------------------------------------------------------------- learning
     @property
     def version(self) -> int:
-        """Number of outcomes learned so far."""
-        return int(sum(self._gnb.class_counts.values()))
+        """Number of outcomes learned so far (river's class counts, summed when they change)."""
+        return self._version
 
     @property
     def class_counts(self) -> dict[bool, int]:
@@ -590,6 +591,7 @@ class RiskModel:
         m._ref_n = int(ood["ref_n"])
         m._ref_mean = _unhex(ood["ref_mean"])
         m._ref_m2 = _unhex(ood["ref_m2"])
+        m._rebuild_cache()  # (from river's objects just filled: the version below is theirs)
         try:
             m._hist = SigmaHistogram.from_state(state["sigma_histogram"])
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -598,12 +600,11 @@ class RiskModel:
         if m._hist.n != m.version:
             raise ModelInputError(f"the sigma histogram counts {m._hist.n} outcomes, the classes {m.version}",
                                   reason="bad_snapshot", field="sigma_histogram", value=m._hist.n)
-        m._rebuild_cache()
         return m
 
     def __getstate__(self) -> dict:
         d = self.__dict__.copy()
-        for k in ("_labels", "_log_prior", "_params", "_memo"):
+        for k in ("_labels", "_log_prior", "_params", "_memo", "_version"):
             d.pop(k, None)
         return d
 
