@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import math
 import time
-import inspect
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from typing import ClassVar, Sequence
 
 import numpy as np
 
 from .errors import SchemaError
+from .fastinit import slot as _slot, written_out_init
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
 SCHEMA_VERSION = 2
@@ -380,50 +380,8 @@ EVENT_TYPES: dict[str, type[Event]] = {
 }
 
 
-_NOTHING = object()  # "not given", for a field with a default factory
-DATACLASS_INITS: dict[type, object] = {}  # the replaced dataclass __init__ per class (the tests' reference)
-
-
-def _slot(cls: type, name: str):
-    """The slot descriptor of field ``name`` (on ``cls`` or the base that declares it)."""
-    return next(k.__dict__[name] for k in cls.__mro__ if name in k.__dict__)
-
-
-def _written_out_init(cls: type) -> None:
-    """Give a frozen, slotted dataclass without ``__post_init__`` an ``__init__`` that sets
-    each slot through its descriptor, instead of dataclass's ``object.__setattr__`` call
-    per field: the same signature (parameters, kinds, defaults, default factories called
-    when not given, in field order), the same object, built in about half the time. Events
-    are built on every decode, prediction and stamp (``tests/test_events_init.py``)."""
-    sig = inspect.signature(cls.__init__)
-    by_name = {f.name: f for f in fields(cls)}
-    params, body, scope, star = [], [], {"_NOTHING": _NOTHING}, False
-    for i, (name, p) in enumerate(list(sig.parameters.items())[1:]):
-        f = by_name[name]
-        if p.kind is p.KEYWORD_ONLY and not star:
-            params.append("*")
-            star = True
-        if f.default is not MISSING:
-            scope[f"_d{i}"] = f.default
-            params.append(f"{name}=_d{i}")
-        elif f.default_factory is not MISSING:
-            scope[f"_f{i}"] = f.default_factory
-            params.append(f"{name}=_NOTHING")
-            body.append(f"    if {name} is _NOTHING:\n        {name} = _f{i}()")
-        else:
-            params.append(name)
-        scope[f"_s{i}"] = _slot(cls, name).__set__
-        body.append(f"    _s{i}(self, {name})")
-    src = f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body) + "\n"
-    exec(compile(src, f"<{cls.__name__}.__init__, written out>", "exec"), scope)
-    init = scope["__init__"]
-    init.__qualname__ = f"{cls.__qualname__}.__init__"
-    DATACLASS_INITS[cls] = cls.__init__
-    cls.__init__ = init
-
-
 for _cls in (Pose, *EVENT_TYPES.values()):
-    _written_out_init(_cls)
+    written_out_init(_cls)  # built on every decode, prediction and stamp
 
 
 def stamp_events(events: "Event | Sequence[Event]", *, kind: str, mission_id: str, source: str,

@@ -11,7 +11,8 @@ import inspect
 
 import pytest
 
-from imrisk.schemas.events import DATACLASS_INITS, EVENT_TYPES, Pose, _stamped
+from imrisk.schemas.events import EVENT_TYPES, Pose, _stamped
+from imrisk.schemas.fastinit import DATACLASS_INITS, written_out_init
 from imrisk.schemas.testing import example_events
 
 EXAMPLES = example_events("m-init")
@@ -27,8 +28,12 @@ def _values(e) -> dict:
     return {f.name: getattr(e, f.name) for f in dataclasses.fields(e)}
 
 
-def test_every_event_class_and_pose_have_it():
-    assert set(DATACLASS_INITS) == {Pose, *EVENT_TYPES.values()}
+def test_every_event_class_and_pose_have_it_and_the_predictors_values_too():
+    from imrisk.consumers.core.aggregate import EnsembleView
+    from imrisk.consumers.core.decision import Decision
+    from imrisk.consumers.core.model import Assessment
+    from imrisk.consumers.core.predictor import _Conformed
+    assert set(DATACLASS_INITS) == {Pose, *EVENT_TYPES.values(), Assessment, EnsembleView, Decision, _Conformed}
     for cls, orig in DATACLASS_INITS.items():
         assert inspect.signature(cls.__init__).parameters.keys() == inspect.signature(orig).parameters.keys()
         assert [p.kind for p in inspect.signature(cls.__init__).parameters.values()] == \
@@ -62,6 +67,32 @@ def test_the_same_refusals(kind):
         cls("positional", **kw)  # keyword-only, as dataclass made it
     with pytest.raises(dataclasses.FrozenInstanceError):
         e.seq = 2
+
+
+def test_the_predictors_values_take_positions_and_defaults_as_before():
+    from imrisk.consumers.core.model import Assessment
+    args = ("ok", 3, 0.25, 0.75, -1.5, 0.5, False)
+    assert Assessment(*args) == _by_dataclass(Assessment, *args)
+    assert Assessment(*args, ood_tests=("evidence",)) == _by_dataclass(Assessment, *args, ood_tests=("evidence",))
+    with pytest.raises(TypeError):
+        Assessment("ok")
+
+
+def test_only_a_frozen_slotted_dataclass_without_post_init_takes_it():
+    @dataclasses.dataclass
+    class Loose:
+        x: int
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Checked:
+        x: int
+
+        def __post_init__(self):
+            pass
+
+    for cls in (Loose, Checked):
+        with pytest.raises(TypeError, match="written_out_init"):
+            written_out_init(cls)
 
 
 def test_pose_is_positional_as_before():

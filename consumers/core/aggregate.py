@@ -49,6 +49,7 @@ from imrisk.consumers.core.experts import (
     EXPERT_NAMES, BayesLogit, TwinExpert, expert_from_state, kalman_gains, logit, make_experts, probit_predictive,
 )
 from imrisk.schemas.events import TOL_EXPERT, TWIN_EXPERT
+from imrisk.schemas.fastinit import written_out_init
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 
 __all__ = ["AGGREGATIONS", "BayesPlatt", "EnsembleView", "Ensemble"]
@@ -122,6 +123,7 @@ class BayesPlatt:
         return c
 
 
+@written_out_init  # one a prediction
 @dataclass(frozen=True, slots=True)
 class EnsembleView:
     """One sigma seen by the ensemble. ``raw``/``calibrated``: per expert, None while it

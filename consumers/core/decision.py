@@ -19,6 +19,7 @@ This is one input to a human's decision (the paper's caveat), not an interlock.
 from __future__ import annotations
 
 from imrisk.schemas.errors import ConfigError
+from imrisk.schemas.fastinit import written_out_init
 from imrisk.schemas.vocabulary import RECOMMENDATIONS
 
 import math
@@ -46,6 +47,7 @@ def _prob(field: str, v: Any) -> float:
     return f
 
 
+@written_out_init  # one a prediction
 @dataclass(frozen=True, slots=True)
 class Decision:
     """``recommendation`` in :data:`RECOMMENDATIONS`; ``expected_cost`` None without a prediction."""

@@ -104,6 +104,7 @@ pickled; the fast-path cache is rebuilt on load).
 from __future__ import annotations
 
 from imrisk.schemas.errors import SchemaError
+from imrisk.schemas.fastinit import written_out_init
 from imrisk.schemas.vocabulary import SIGMA_NAMES
 
 import math
@@ -214,6 +215,7 @@ def _check_label(success: Any) -> bool:
     raise ModelInputError("the outcome must be a bool (True = success, False = failure)", reason="wrong_type", field="success", value=success)
 
 
+@written_out_init  # one a prediction
 @dataclass(frozen=True, slots=True)
 class Assessment:
     """Everything the predictor knows about one sigma, computed in one pass.

@@ -68,6 +68,7 @@ from typing import Mapping
 from imrisk.schemas.vocabulary import PROTOCOLS
 from imrisk.schemas import Alert, Detection, Event, Metrics, Outcome, Prediction, Twin
 from imrisk.schemas.events import TWIN_EXPERT
+from imrisk.schemas.fastinit import written_out_init
 
 from imrisk.consumers.core.aggregate import AGGREGATIONS, Ensemble, EnsembleView
 from imrisk.consumers.core.decision import CostPolicy
@@ -566,6 +567,7 @@ class PredictorCore:
         return out
 
 
+@written_out_init  # one a prediction
 @dataclass(frozen=True, slots=True)
 class _Conformed:
     assessment: Assessment
