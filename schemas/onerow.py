@@ -191,7 +191,6 @@ def _build(kind: str) -> _Plan | None:
 
 _PLANS: dict[str, _Plan | None] = {}
 _BY_PREFIX: dict[bytes, _Plan] = {}
-_PREFIX_LENS: frozenset[int] = frozenset()
 _BY_PREFIX_LEN: dict[int, tuple[_Plan, ...]] = {}  # schema message length -> the plans of that length
 
 
@@ -205,12 +204,10 @@ def _plan(kind: str) -> _Plan | None:
 
 
 def _init() -> None:
-    global _PREFIX_LENS
     for kind in codec._PARTS:
         pl = _plan(kind)
         if pl is not None:
             _BY_PREFIX[pl.prefix] = pl
-    _PREFIX_LENS = frozenset(len(p) for p in _BY_PREFIX)
     for prefix, pl in _BY_PREFIX.items():
         _BY_PREFIX_LEN[len(prefix)] = _BY_PREFIX_LEN.get(len(prefix), ()) + (pl,)
 

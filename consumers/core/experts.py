@@ -70,7 +70,7 @@ from functools import lru_cache
 from collections.abc import Mapping
 from typing import Any, Protocol, Sequence, runtime_checkable
 
-from imrisk.consumers.core.kalman import flat, kernels, rows
+from imrisk.consumers.core.kalman import MAX_D, flat, kernels, rows
 from imrisk.consumers.core.model import ModelInputError, RiskModel, _check_label, as_features
 from imrisk.schemas.events import EXPERT_NAMES
 
@@ -145,6 +145,12 @@ class Learner(Protocol):
 
 # ----------------------------------------------------------------------------- building blocks
 
+def _check_dim(d: Any) -> None:
+    """A model's dimension: an int in [1, MAX_D] (its steps are written out per d)."""
+    if type(d) is not int or not 1 <= d <= MAX_D:
+        raise ModelInputError(f"a dimension is an integer in [1, {MAX_D}]", reason="out_of_range", field="d", value=d)
+
+
 class _RiverStyle:
     """river's ``learn_one``/``predict_proba_one`` of an expert, from its ``learn_xs``
     and ``p_one`` over validated features."""
@@ -166,6 +172,7 @@ class Standardizer:
     """
 
     def __init__(self, d: int) -> None:
+        _check_dim(d)
         self.d = d
         self.n = 0
         self.mean = [0.0] * d
@@ -270,6 +277,7 @@ class BayesLogit:
     """
 
     def __init__(self, d: int, *, prior_mean: Sequence[float] | None = None, prior_var: Sequence[float] | float = 1.0) -> None:
+        _check_dim(d)
         self.d = d
         self.m = [float(v) for v in (prior_mean if prior_mean is not None else [0.0] * d)]
         pv = [float(prior_var)] * d if isinstance(prior_var, (int, float)) else [float(v) for v in prior_var]

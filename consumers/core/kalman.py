@@ -29,7 +29,11 @@ from functools import lru_cache
 from operator import mul as _mul
 from typing import Callable, NamedTuple, Sequence
 
-__all__ = ["Kernels", "kernels", "moments_loop", "update_loop", "flat", "rows"]
+__all__ = ["MAX_D", "Kernels", "kernels", "moments_loop", "update_loop", "flat", "rows"]
+
+#: The largest dimension written out (the models here use 2 to 13): code of d * d terms
+#: is generated and kept per d, so d comes from a short list, never from outside unchecked.
+MAX_D = 64
 
 
 class Kernels(NamedTuple):
@@ -92,9 +96,9 @@ def _source(d: int) -> str:
 
 @lru_cache(maxsize=None)
 def kernels(d: int) -> Kernels:
-    """The written-out ``moments``, ``quad`` and ``update`` of dimension ``d`` (>= 1)."""
-    if not isinstance(d, int) or d < 1:
-        raise ValueError(f"d={d!r}: a posterior's dimension is an integer >= 1")
+    """The written-out ``moments``, ``quad`` and ``update`` of dimension ``d`` (1 to :data:`MAX_D`)."""
+    if not isinstance(d, int) or not 1 <= d <= MAX_D:
+        raise ValueError(f"d={d!r}: a posterior's dimension is an integer in [1, {MAX_D}]")
     ns: dict = {}
     exec(compile(_source(d), f"<imrisk.consumers.core.kalman d={d}>", "exec"), ns)
     return Kernels(d, ns["moments"], ns["quad"], ns["update"])
