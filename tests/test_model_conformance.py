@@ -209,3 +209,18 @@ def test_version_counts_outcomes():
     m = _trained(123)
     assert m.version == 123 == sum(m.class_counts.values())
     assert m.assess(QUERIES[0]).model_version == 123
+
+
+def test_p_success_of_validated_features_is_predict_proba_ones_and_learning_is_unchanged():
+    """`p_success_xs` (the ensemble's GNB expert) is `predict_proba_one(xs)[True]` in every
+    state (None until both classes), and the numbers it keeps for the next learn change
+    nothing the model learns."""
+    from imrisk.consumers.core.model import as_features
+    a, b = RiskModel(), RiskModel()
+    for s, y in eq8_stream(300, 5):
+        xs = as_features(s)
+        p = a.predict_proba_one(s)
+        assert a.p_success_xs(xs) == (None if p is None else p[True])
+        a.learn_xs(xs, y)  # after p_success_xs kept its numbers
+        b.learn_one(s, y)
+    assert a.to_state() == b.to_state()

@@ -505,8 +505,7 @@ class GNBExpert:
         self.model = model if model is not None else RiskModel()
 
     def p_one(self, xs: list[float]) -> float | None:
-        p = self.model.predict_proba_one(xs)
-        return None if p is None else p[True]
+        return self.model.p_success_xs(xs)
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
         self.model.learn_xs(xs, y)

@@ -441,6 +441,17 @@ class RiskModel:
         p = {c: math.exp(j - lse) for c, j in zip(self._labels, jll)}
         return {True: p[True], False: p[False]}
 
+    def p_success_xs(self, xs: list[float]) -> float | None:
+        """``predict_proba_one(xs)[True]`` of features already validated by :func:`as_features`
+        (None while not "ok"); the numbers are kept, as :meth:`assess_xs` keeps them, for the
+        learning step's evidence reference when it learns this ``xs`` next."""
+        if len(self._labels) != 2:
+            return None
+        jll = self._jll(xs)
+        lse = self._lse(jll)
+        self._memo = (list(xs), jll, lse)
+        return math.exp(jll[self._labels.index(True)] - lse)
+
     def river_predict_proba_one(self, sigma: Mapping[str, float] | Sequence[float]) -> dict[bool, float]:
         """The slow reference: river's own ``predict_proba_one`` on the wrapped GNB."""
         return self._gnb.predict_proba_one(dict(zip(FEATURES, as_features(sigma))))
