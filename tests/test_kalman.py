@@ -68,13 +68,13 @@ def test_bayes_logit_pickles_and_snapshots_exactly():
         assert r.predict(phi) == b.predict(phi)
 
 
-@pytest.mark.parametrize("d", [0, -1, 2.0, 65])
+@pytest.mark.parametrize("d", [0, -1, 2.0, 33])
 def test_a_dimension_is_a_positive_integer(d):
     with pytest.raises(ValueError, match="d="):
         kernels(d)
 
 
-@pytest.mark.parametrize("d", [0, -3, 65, 10**6])
+@pytest.mark.parametrize("d", [0, -3, 33, 10**6])
 def test_a_snapshot_with_a_dimension_out_of_range_is_refused_and_named(d):
     """A posterior's or a standardizer's d comes from a snapshot too: out of [1, MAX_D] it is
     a ModelInputError naming ``d`` (no code generated for it)."""

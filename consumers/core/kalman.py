@@ -31,9 +31,10 @@ from typing import Callable, NamedTuple, Sequence
 
 __all__ = ["MAX_D", "Kernels", "kernels", "moments_loop", "update_loop", "flat", "rows"]
 
-#: The largest dimension written out (the models here use 2 to 13): code of d * d terms
-#: is generated and kept per d, so d comes from a short list, never from outside unchecked.
-MAX_D = 64
+#: The largest dimension written out (the models here use 2 to 13). Code of d * d terms is
+#: generated and kept per d, so d comes from a short list, never unchecked from outside
+#: (generating a standardizer of d = 32 takes 3 ms, of d = 64 over a second).
+MAX_D = 32
 
 
 class Kernels(NamedTuple):
