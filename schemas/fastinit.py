@@ -1,4 +1,4 @@
-"""``written_out_init``: a frozen dataclass's ``__init__``, written out once, twice as fast.
+"""``written_out_init``: a frozen dataclass's ``__init__``, written out once (a 36-field Prediction: 6.3 → 3.9 µs).
 
 A frozen dataclass's ``__init__`` sets each field with ``object.__setattr__`` (its own
 ``__setattr__`` refuses), a call per field. For a frozen, slotted dataclass without

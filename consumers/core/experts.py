@@ -314,6 +314,11 @@ class BayesLogit:
         else:
             a, v, u = self._moments(phi)
         self._last = None
+        self.step(a, v, u, y)
+
+    def step(self, a: float, v: float, u: list[float], y: bool) -> None:
+        """One Kalman step from the moments at the posterior (``a = phi . m`` or a model's
+        own linearised logit, ``v = phi^T S phi``, ``u = S phi``) and the outcome ``y``."""
         g, c = kalman_gains(a, v, y)
         self.m, self.s = self.k.update(self.m, self.s, u, g, c)
         self.n += 1
@@ -723,10 +728,7 @@ class ToleranceExpert(_RiverStyle):
     def _step(self, xs: list[float], y: bool) -> None:
         a, v, u = self._moments(xs)
         self._last = None
-        g, c = kalman_gains(a, v, y)
-        post = self.post
-        post.m, post.s = post.k.update(post.m, post.s, u, g, c)
-        post.n += 1
+        self.post.step(a, v, u, y)
 
     def learn_xs(self, xs: list[float], y: bool) -> None:
         if self.scale is not None:
