@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from imrisk.ops import heap
 from imrisk.ops.procs import stop_all
 from imrisk.schemas.vocabulary import PROTOCOLS
 
@@ -144,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
                                      default_policy=default_policy, hold_alert_s=args.hold_alert,
                                      hold_timeout_s=args.hold_timeout, history=history, require_plan=True,
                                      twin=plan.twin_k > 0).start()
+        heap.settle()  # start-up state out of every later collection (ops/heap.py)
         rerun = None
         if args.rerun:
             from imrisk.consumers.services.rerun_live import attach_live

@@ -15,6 +15,7 @@ import argparse
 import signal
 import threading
 
+from imrisk.ops import heap
 from imrisk.schemas.vocabulary import PROTOCOLS
 
 HISTORY_ATTEMPTS = 3  # a history that does not end is asked for again, with twice the timeout, this often
@@ -124,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
                                hold_timeout_s=args.hold_timeout, twin=args.twin,
                                require_plan=args.require_plan).start()
         health = HealthPublisher(bus, "predictor", svc.counters).start()
+        heap.settle()  # start-up state out of every later collection (ops/heap.py)
         print(f"predictor {svc.source} ready ({svc.core.counts['learned']} outcomes rebuilt)", flush=True)
         stop.wait()
         health.close()

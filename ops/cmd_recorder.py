@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 
+from imrisk.ops import heap
 from imrisk.ops.compaction_args import add_compaction_args, compaction_policy_from
 
 
@@ -113,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
             rec.start()
             from imrisk.schemas.transport.health import HealthPublisher
             health = HealthPublisher(bus, "recorder", rec.stats).start()
+            heap.settle()  # start-up state out of every later collection (ops/heap.py)
             try:
                 emit({"event": "ready", "store": str(args.store), "mission": args.mission})
                 while not stop.wait(0.2):

@@ -7,7 +7,8 @@ payload handed to the fold thread), so the gain is a same-run comparison. Baseli
 echo on the other session puts it back — the bus's own round trip. Ours: the vessel
 publishes a Detection (encode + validate) and waits for its Prediction (decode,
 validate, GNB predict, decision, encode) — the same two hops plus imrisk's work.
-The model is trained on 200 outcomes first (live protocol: predict at once).
+The model is trained on 200 outcomes first (live protocol: predict at once), after the
+predictor has started and settled its heap as `imrisk predictor` does (`ops/heap.py`).
 
 ``cpu_us_per_event``: the CPU each stage of the inline round trips took on its own thread
 (``time.thread_time`` around the vessel's put, the predictor's intake, core and publish,
@@ -98,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     n = 300 if args.quick else args.n
 
     from imrisk.consumers.services.predictor_service import PredictorService
+    from imrisk.ops import heap
     from imrisk.schemas import Detection, Outcome, encode
     from imrisk.schemas.transport.bus import Bus, BusConfig
     from imrisk.schemas.testing import XI0, loopback_endpoint
@@ -129,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             raw.append(time.perf_counter() - t0)
         # --- ours: detection -> prediction through the predictor
         svc = PredictorService(a, mission_id="m-bench", protocol="live", metrics_every=10**9).start()
+        heap.settle()  # as `imrisk predictor` does once started (ops/heap.py)
         opub = b.publisher("m-bench", "outcome", "sim-bench")
         dpub = b.publisher("m-bench", "detection", "perception-bench")
         for i in range(1, 201):

@@ -19,6 +19,10 @@ Both fold the same events in the same order, so the published probabilities must
 equal bit for bit: checked (p_success, p_failure, p_success_calibrated, ood_score,
 expected_cost, model_version per interaction) before any figure is printed.
 
+The process settles its heap first (`ops/heap.py`: start-up state frozen out of the
+collector), as `imrisk predictor` does once it is ready, so no path pays for full
+collections that walk the imports.
+
 ``--rows K``: the backlog comes as payloads of K Detections then their K Outcomes (as a
 farm's workers batching K send it); every path folds that same order.
 
@@ -136,7 +140,7 @@ def batched(items, n_int: int, bus, sink: _Sink) -> dict:
             svc._inbox_bytes += len(payload)
         svc._cv.notify_all()
     while svc.core.counts["predicted"] < n_int or svc._inbox or svc._busy.is_set():
-        time.sleep(0.001)
+        time.sleep(0.01)  # (this poll is the bench's, not the service's: rarely, so it costs ~nothing)
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     svc.close(final_metrics=False)
     for d in sent:
@@ -172,9 +176,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--n={n}: must be >= 1")
     if args.rows < 1:
         ap.error(f"--rows={args.rows}: must be >= 1")
+    from imrisk.ops import heap
     from imrisk.schemas.transport.bus import Bus, BusConfig
 
     items = _payloads(n, rows=args.rows)
+    heap.settle()  # as `imrisk predictor` does once started (ops/heap.py), for every path alike
     res: dict = {"n": n, "rows": args.rows}
     sinks = {"one_by_one": _Sink(), "batched": _Sink()}
     with Bus.open(BusConfig(), component="pbench") as bus:
