@@ -26,7 +26,11 @@ collections that walk the imports.
 ``--rows K``: the backlog comes as payloads of K Detections then their K Outcomes (as a
 farm's workers batching K send it); every path folds that same order.
 
-    python -m imrisk.ops.bench.bench_predictor [--n 5000] [--rows 1] [--quick] [--json]
+``--repeat K``: the three paths run K times, alternated; each path's best run is reported
+(the least disturbed one: on a shared machine the same code swings by a third from run to
+run), with its median and every run's figure; bit for bit is checked on every run.
+
+    python -m imrisk.ops.bench.bench_predictor [--n 5000] [--rows 1] [--repeat 1] [--quick] [--json]
 """
 
 from __future__ import annotations
@@ -168,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=5000, help="interactions (default 5000)")
     ap.add_argument("--rows", type=int, default=1,
                     help="events a payload: K Detections, then their K Outcomes (default 1; a farm's workers batch)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run the three paths this many times, alternated; report each path's best and median "
+                         "(default 1; on a shared machine the best is the least disturbed run)")
     ap.add_argument("--quick", action="store_true", help="--n 1500")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -176,28 +183,42 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--n={n}: must be >= 1")
     if args.rows < 1:
         ap.error(f"--rows={args.rows}: must be >= 1")
+    if args.repeat < 1:
+        ap.error(f"--repeat={args.repeat}: must be >= 1")
     from imrisk.ops import heap
     from imrisk.schemas.transport.bus import Bus, BusConfig
 
     items = _payloads(n, rows=args.rows)
     heap.settle()  # as `imrisk predictor` does once started (ops/heap.py), for every path alike
-    res: dict = {"n": n, "rows": args.rows}
-    sinks = {"one_by_one": _Sink(), "batched": _Sink()}
-    with Bus.open(BusConfig(), component="pbench") as bus:
-        res["one_by_one"] = one_by_one(items, n, bus, sinks["one_by_one"])
-    with Bus.open(BusConfig(), component="pbench") as bus:
-        res["batched"] = batched(items, n, bus, sinks["batched"])
-    res["core_only"] = core_only(items, n)
-    a, b = sinks["one_by_one"].preds, sinks["batched"].preds
-    res["predictions_equal_bit_for_bit"] = len(a) == n and a == b
+    runs: dict[str, list[dict]] = {"one_by_one": [], "batched": [], "core_only": []}
+    equal = True
+    for _ in range(args.repeat):  # the paths alternate, so a slow spell of the machine hits them alike
+        sinks = {"one_by_one": _Sink(), "batched": _Sink()}
+        with Bus.open(BusConfig(), component="pbench") as bus:
+            runs["one_by_one"].append(one_by_one(items, n, bus, sinks["one_by_one"]))
+        with Bus.open(BusConfig(), component="pbench") as bus:
+            runs["batched"].append(batched(items, n, bus, sinks["batched"]))
+        runs["core_only"].append(core_only(items, n))
+        a, b = sinks["one_by_one"].preds, sinks["batched"].preds
+        equal = equal and len(a) == n and a == b
+    res: dict = {"n": n, "rows": args.rows, "repeat": args.repeat}
+    for k, rs in runs.items():
+        rates = sorted(r["interactions_per_cpu_s"] for r in rs)
+        res[k] = max(rs, key=lambda r: r["interactions_per_cpu_s"])  # the best run, whole
+        if args.repeat > 1:
+            res[k] = {**res[k], "median_interactions_per_cpu_s": rates[len(rates) // 2], "runs": rates}
+    res["predictions_equal_bit_for_bit"] = equal
     res["speedup_cpu"] = round(res["one_by_one"]["cpu_s"] / res["batched"]["cpu_s"], 2)
     if args.json:
         print(json.dumps(res))
     else:
+        if args.repeat > 1:
+            print(f"best of {args.repeat} alternated runs (median and every run after it):")
         for k in ("one_by_one", "batched", "core_only"):
             print(f"{k:11s} {json.dumps(res[k])}")
-        print(f"published probabilities equal bit for bit: {res['predictions_equal_bit_for_bit']}; "
-              f"CPU speed-up {res['speedup_cpu']}x")
+        print(f"published probabilities equal bit for bit: {res['predictions_equal_bit_for_bit']}"
+              f"{' (every run)' if args.repeat > 1 else ''}; CPU speed-up {res['speedup_cpu']}x"
+              f"{' (best against best)' if args.repeat > 1 else ''}")
     return 0 if res["predictions_equal_bit_for_bit"] else 1
 
 
