@@ -58,6 +58,9 @@ class Plans:
         self._plans: dict[str, tuple[int, frozenset[str] | None, frozenset[str] | None]] = {}
         self._lock = threading.Lock()
         self.listeners: list[Callable[[str], None]] = []
+        # (kind, mission, source) -> (the plan it was judged against, its judge): a mission's
+        # plan never changes once learned, so a stream's judge is made once, not per payload
+        self._judges: dict[tuple[str, str, str], tuple[tuple, Callable[[int], str | None]]] = {}
 
     def check(self, plan: Plan) -> SchemaError | None:
         """None if `plan` may be learned (trusted, and the mission's first or the same again),
@@ -115,13 +118,24 @@ class Plans:
         (None: announced). The plan is read once for the payload."""
         if kind not in INTERACTION_KINDS:
             return None
-        with self._lock:
-            p = self._plans.get(mission_id)
+        p = self._plans.get(mission_id)  # one dict read (atomic); `add` changes the dict under the lock
         if p is None:
             if not self.require_plan:
                 return None
             no_plan = f"mission {mission_id} announced no plan yet"
             return lambda iid: no_plan
+        stream = (kind, mission_id, source)
+        made = self._judges.get(stream)
+        if made is not None and made[0] is p:  # judged against this very plan before
+            return made[1]
+        judge = self._judge(kind, source, p)
+        if len(self._judges) >= 4 * self.max_missions:  # bounded: made again when next asked
+            self._judges.clear()
+        self._judges[stream] = (p, judge)
+        return judge
+
+    @staticmethod
+    def _judge(kind: str, source: str, p: tuple) -> Callable[[int], str | None]:
         n, srcs, prefixes = p
         why = None
         if kind == "detection" and srcs is not None and source not in srcs:

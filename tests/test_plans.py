@@ -196,6 +196,19 @@ def test_a_plan_written_before_outcome_sources_reads_them_as_any():
         assert back.outcome_sources is None and back.outcome_prefixes == frozenset() and back.interactions == 40
 
 
+def test_a_streams_judge_is_made_once_per_plan_and_follows_a_forgotten_mission():
+    plans = Plans(max_missions=1)
+    assert plans.add(_plan(n=40))
+    j = plans.judge("detection", M, "perception-1")
+    assert plans.judge("detection", M, "perception-1") is j  # one per stream, not per payload
+    assert j(40) is None and "beyond the 40" in j(41)
+    assert "not one the mission announced" in plans.judge("detection", M, "rogue")(1)
+    assert plans.add(Plan(mission_id="m-other", source="mission-1", seq=1, interactions=5))  # M forgotten
+    assert plans.judge("detection", M, "perception-1") is None  # no plan: judged as before plans
+    assert plans.add(_plan(n=7))  # announced again, other bounds: judged against those
+    assert "beyond the 7" in plans.judge("detection", M, "perception-1")(8)
+
+
 def test_plans_shared_by_two_intakes_release_in_both():
     plans = Plans(require_plan=True)
     a, got_a, *_ = _intake(plans=plans)
