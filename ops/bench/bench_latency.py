@@ -8,7 +8,8 @@ echo on the other session puts it back — the bus's own round trip. Ours: the v
 publishes a Detection (encode + validate) and waits for its Prediction (decode,
 validate, GNB predict, decision, encode) — the same two hops plus imrisk's work.
 The model is trained on 200 outcomes first (live protocol: predict at once), after the
-predictor has started and settled its heap as `imrisk predictor` does (`ops/heap.py`).
+predictor has started and settled its heap as `imrisk predictor` does (`ops/heap.py`; the
+pause of a full collection is measured before and after).
 
 ``cpu_us_per_event``: the CPU each stage of the inline round trips took on its own thread
 (``time.thread_time`` around the vessel's put, the predictor's intake, core and publish,
@@ -65,6 +66,14 @@ class _StageCpu:
 
     def per_event_us(self, n: int) -> dict:
         return {k: round(v / n * 1e6, 1) for k, v in self.cpu.items()}
+
+
+def _full_collection_ms() -> float:
+    """The pause of one full collection (`gc.collect()`) in this process now, in ms."""
+    import gc
+    t0 = time.perf_counter()
+    gc.collect()
+    return (time.perf_counter() - t0) * 1e3
 
 
 def _core_cpu_us(events, idle_s: float) -> float:
@@ -131,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             raw.append(time.perf_counter() - t0)
         # --- ours: detection -> prediction through the predictor
         svc = PredictorService(a, mission_id="m-bench", protocol="live", metrics_every=10**9).start()
+        gc_ms = {"before": _full_collection_ms()}  # what a full collection costs this process
         heap.settle()  # as `imrisk predictor` does once started (ops/heap.py)
         opub = b.publisher("m-bench", "outcome", "sim-bench")
         dpub = b.publisher("m-bench", "detection", "perception-bench")
@@ -170,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             stages.on = False
             stages.restore()
+        gc_ms["after"] = _full_collection_ms()  # settled, with the training and every round trip's state since
         svc.close(final_metrics=False)
     from imrisk.schemas import decode
     from imrisk.ops.bench.bench_predictor import _payloads
@@ -180,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
            "detection_to_prediction_us": {"p50": pct(ours, 50, 1e6, None), "p99": pct(ours, 99, 1e6, None)},
            "handed_to_fold_thread_us": {"p50": pct(handed, 50, 1e6, None), "p99": pct(handed, 99, 1e6, None)}}
     res["cpu_us_per_event"] = {**stages.per_event_us(len(ours)), "core_warm_loop": warm, "core_idle_between": idle}
+    res["full_collection_ms"] = {k: round(v, 2) for k, v in gc_ms.items()}
+    res["max_us"] = {"raw": round(max(raw) * 1e6), "detection_to_prediction": round(max(ours) * 1e6)}
     res["ratio_p50"] = res["detection_to_prediction_us"]["p50"] / res["raw_rtt_us"]["p50"]
     res["ratio_p99"] = res["detection_to_prediction_us"]["p99"] / res["raw_rtt_us"]["p99"]
     if args.json:
@@ -195,6 +208,10 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(f"{k} {c[k]:.0f} µs" for k in STAGES))
         print(f"  the core's CPU an event in a loop: warm {c['core_warm_loop']:.0f} µs, "
               f"0.5 ms idle between events {c['core_idle_between']:.0f} µs (cold caches)")
+        g = res["full_collection_ms"]
+        print(f"  slowest round trip: raw {res['max_us']['raw']} µs, ours {res['max_us']['detection_to_prediction']} µs; "
+              f"a full collection of this process's heap pauses {g['before']:.1f} ms, "
+              f"{g['after']:.1f} ms settled, after the run (ops/heap.py)")
         h = res["handed_to_fold_thread_us"]
         print(f"  (inline=False, same run    p50 {h['p50']:8.0f} µs   p99 {h['p99']:8.0f} µs: the hand-off to the fold thread)")
     return 0
