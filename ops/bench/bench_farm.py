@@ -22,6 +22,10 @@ The ladder: N workers for ``--step-seconds`` each (``--workers``, default
   core (recorder: 3 events per interaction; predictor: one interaction = 2 in, 1 out;
   router: 4 + 1 + loaders deliveries per interaction).
 
+The limit named at the top step is the component with the highest load / one-core
+capacity; if none is past its own core but all the processes together keep 85 % of the
+machine's cores busy (and the step did not hold), the limit is the machine's cores.
+
 A step *holds* when every event sent so far is accepted by the recorder and predicted,
 the backlog drained within ``--drain-ok-s``, the loaders kept 95 % of the pace, and p99
 < ``--p99-ms``. At the end every backlog is given ``--final-drain-s`` to drain, then the
@@ -466,6 +470,11 @@ def main(argv: list[str] | None = None) -> int:
         last = steps[-1]
         need = {k: (None if not v else round(ladder[-1] / v, 2)) for k, v in last["workers_at_one_core"].items()}
         limiting = max((k for k in need if need[k] is not None), key=lambda k: need[k], default=None)
+        cores = len(os.sched_getaffinity(0))
+        busy = round(sum(v for v in last["cpu_pct"].values() if v is not None) / 100.0, 2)  # every process, loaders too
+        if not last["held"] and limiting is not None and need[limiting] < 1.0 and busy >= 0.85 * cores:
+            # no component is past its own core, but together they fill the machine
+            limiting = f"the machine's {cores} cores ({busy} busy; no component past its own core)"
         res = {"rate_per_worker": args.rate, "rows_per_payload": args.rows, "recorder_flush_ms": args.flush_ms, "final_drain_s": final_drain_s, "step_seconds": args.step_seconds, "loaders": args.loaders,
                "sent_interactions": sent_total, "stored": stored,
                "loss": {"detections": sent_total - stored["detections"], "outcomes": sent_total - stored["outcomes"],
@@ -474,6 +483,7 @@ def main(argv: list[str] | None = None) -> int:
                "max_workers_held": max(held) if held else 0,
                "limiting_component": limiting,
                "load_vs_capacity_at_top_step": need,
+               "machine_cores": cores, "busy_cores_at_top_step": busy,
                "steps": [{k: v for k, v in s.items() if k not in ("t0", "t1")} for s in steps],
                "health_counters_end": {k: {c: v for c, v in d.items() if not isinstance(v, dict)} for k, d in health_end.items()
                                        if k in ("recorder", "predictor")},
@@ -494,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"farm: {res['sent_interactions']} interactions ({args.rate:.0f}/s per worker, {args.rows} per payload), "
               f"loss {res['loss']}")
         print(f"  held with zero loss and drained backlog up to N = {res['max_workers_held']} workers")
-        print(f"  at N = {ladder[-1]}: load / one-core capacity = {res['load_vs_capacity_at_top_step']}"
+        print(f"  at N = {ladder[-1]}: load / one-core capacity = {res['load_vs_capacity_at_top_step']}, "
+              f"{res['busy_cores_at_top_step']} of the machine's {res['machine_cores']} cores busy"
               f"  -> limiting: {res['limiting_component']}")
         for s in res["steps"]:
             print(f"  N={s['workers']:4d} {'held' if s['held'] else 'NOT held':8s} achieved {s['achieved_per_s']:7.1f}/s "
