@@ -13,9 +13,14 @@ Guarantees
   overhead) but repeats its exact float operations in the same order from cached
   per-class ``(mean, sqrt(S / n))`` pairs: ``log(1e-9 + pdf)`` per feature (ddof = 0, a
   zero variance gives pdf 0), plain left-to-right summation (Python 3.11 ``sum``), prior
-  ``log(count / total)``, and scipy's two-element logsumexp branch (max, ``np.exp``,
-  ``np.log1p``, the tie case ``log(2)``). The test suite compares it with river
-  bit for bit (``==``, |Δp| = 0) over random streams; see ``tests/test_model_equivalence.py``.
+  ``log(count / total)``, and scipy's two-element logsumexp branch (max, ``exp``,
+  ``log1p``, the tie case ``log(2)``), with the C library's ``exp``/``log1p``. Those are
+  the ones numpy calls on any x86-64 without AVX-512. On an AVX-512 host, numpy 2.x (and so
+  river) uses vector versions that differ in the last bit, so there river's own numbers
+  are host-dependent and these are not: a replay rebuilds the same bits on every machine.
+  The test suite compares it with river bit for bit (``==``, |Δp| = 0) over random
+  streams, with numpy's AVX-512 paths off (``tests/conftest.py``); see
+  ``tests/test_model_equivalence.py``.
 * **No invented numbers.** ``predict_proba_one`` returns ``None`` while the model is
   ``"untrained"`` (river answers ``{}``) or ``"one_class"`` (river answers ``{c: 1.0}``
   for the only class seen: a certainty learned from no contrast at all). ``status``
@@ -144,9 +149,16 @@ _PDF_EPS = 10e-10
 _LOG_PDF_EPS = math.log(_PDF_EPS)
 # river/utils/math.py norm_pdf divides by math.sqrt(2.0 * math.pi).
 _SQRT_TAU = math.sqrt(2.0 * math.pi)
-_NP_LOG2 = float(np.log(2.0))
-_NP_EXP = np.exp
-_NP_LOG1P = np.log1p
+# scipy's logsumexp takes exp and log1p from numpy. On x86-64 without AVX-512 those are the C
+# library's, and the same as math's. On an AVX-512 machine numpy 2.x uses its own vector
+# exp/log1p, which differ in the last bit for ~5 % of arguments. So the same fold gave other
+# bits there, and a replay on another host did not rebuild the same numbers. These are the
+# C library's on every machine: the numbers of every non-AVX-512 host, everywhere
+# (tests/test_model_equivalence.py compares with river under numpy without its AVX-512
+# paths, as tests/conftest.py runs it).
+_LOG2 = math.log(2.0)
+_EXP = math.exp
+_LOG1P = math.log1p
 _ISFINITE = math.isfinite
 _INF = math.inf
 
@@ -410,10 +422,10 @@ class RiskModel:
             return jll[0]
         a, b = jll
         if a == b:
-            return 0.0 + _NP_LOG2 + a
+            return 0.0 + _LOG2 + a
         if a > b:
-            return float(_NP_LOG1P(_NP_EXP(b - a))) + a
-        return float(_NP_LOG1P(_NP_EXP(a - b))) + b
+            return _LOG1P(_EXP(b - a)) + a
+        return _LOG1P(_EXP(a - b)) + b
 
     def river_compatible_proba_one(self, sigma: Mapping[str, float] | Sequence[float]) -> dict[bool, float]:
         """Exactly what river's ``predict_proba_one`` returns, in every state.
