@@ -2,10 +2,11 @@
 
 CPython's cyclic collector walks every tracked object of the generation it collects, and a
 full collection walks them all: the modules, functions and classes a service imported
-(numpy, scipy, pyarrow, river, zenoh: ~80 000 objects in a predictor) and what its
+(numpy, scipy, pyarrow, river, zenoh: ~86 000 objects in a predictor) and what its
 rebuild loaded. None of that becomes garbage while the service runs, yet every full
-collection walked it again: 60-110 ms a pass on this 2-core machine, spent inside whatever
-interaction was being folded (``imrisk bench latency``, ``imrisk bench predictor``).
+collection walked it again: 50-110 ms a pass on this 2-core machine, spent inside whatever
+interaction was being folded (``imrisk bench latency`` prints the pause before settling and
+after a run: 72 and 2.9 ms).
 
 `settle` collects once and moves what survives into the permanent generation
 (`gc.freeze`): the collector never walks it again. Reference counting still frees any of

@@ -1,6 +1,21 @@
 import os
+import platform
 import sys
 from pathlib import Path
+
+# Same numbers on every host. On an AVX-512 x86-64, numpy 2.x takes its own vector
+# exp/log/log1p, which differ in the last bit from the C library's for ~5 % of arguments. The
+# suite's streams are drawn through numpy (producers/reallike.py: sigma = np.exp(...)), and
+# river's logsumexp is numpy's. So the recorded bits (tests/golden_predictions.json) and the
+# model-vs-river comparisons held only on hosts without AVX-512. Off here, numpy computes
+# what it computes on every other x86-64 host. This must be set before numpy is first
+# imported, and it reaches the processes the tests start. imrisk's own fold does not depend
+# on it: RiskModel's logsumexp is the C library's (consumers/core/model.py).
+if platform.machine().lower() in ("x86_64", "amd64") and "NPY_DISABLE_CPU_FEATURES" not in os.environ:
+    if "numpy" in sys.modules:
+        raise RuntimeError("tests/conftest.py: numpy was imported before the suite could turn its AVX-512 "
+                           "paths off; run the suite with NPY_DISABLE_CPU_FEATURES=X86_V4")
+    os.environ["NPY_DISABLE_CPU_FEATURES"] = "X86_V4"  # numpy 2.4's name for the AVX-512 group
 
 import pytest
 
