@@ -10,9 +10,17 @@ AVX-512 both sides compute the same way, and ``avx512_active`` says which case r
 import json
 import math
 import os
+import platform
 import random
 import subprocess
 import sys
+
+import pytest
+
+# numpy 2.4's X86_V4 (its AVX-512 group) names nothing elsewhere, and numpy refuses to import
+# with a feature it does not know: the question is an x86-64 one
+pytestmark = pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"),
+                                reason="numpy's AVX-512 dispatch exists on x86-64 only")
 
 CHILD = r"""
 import json, math, sys
