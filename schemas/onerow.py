@@ -634,7 +634,7 @@ class _Layout:
     """Where one row's values lie in the body of a batch message with given metadata:
     one `struct` read of the whole body, then the columns that need more than a pick."""
 
-    __slots__ = ("st", "pick", "nulls", "strs", "bools", "covs", "zeros", "body_len", "trusted")
+    __slots__ = ("st", "pick", "get", "nulls", "strs", "bools", "covs", "zeros", "body_len", "trusted")
 
 
 _LAYOUTS: dict[bytes, _Layout] = {}
@@ -723,7 +723,8 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
                 ooff, on, doff, dn = bufs[bi + 2:bi + 6]
                 if on < 8:
                     return None
-                jo = read(ooff, "8s", 8)
+                jo = read(ooff, "i", 4)  # the two offsets as ints, in the body's one read
+                read(ooff + 4, "i", 4)
                 j = read(doff, f"{dn}s", dn)
                 strs.append((col, jo, j, code == _STR, dn))
                 ni += 2
@@ -744,6 +745,7 @@ def _layout(pl: _Plan, meta: bytes) -> _Layout | None:
     except (ValueError, struct.error):
         return None
     lay.pick, lay.nulls, lay.strs, lay.bools, lay.covs = tuple(pick), tuple(nulls), tuple(strs), tuple(bools), tuple(covs)
+    lay.get = itemgetter(*pick) if len(pick) > 1 else (lambda t, j=pick[0]: (t[j],))  # the picks in one C call
     lay.zeros, lay.body_len, lay.trusted = tuple(zeros), body_len, trusted
     return lay
 
@@ -759,20 +761,21 @@ def _read_values(pl: _Plan, meta: bytes, body: bytes) -> list | None:
     return _values_of(pl, lay, body)
 
 
-def _values_of(pl: _Plan, lay: _Layout, body: bytes) -> list | None:
-    if len(body) < lay.st.size:
+def _values_of(pl: _Plan, lay: _Layout, body: bytes, at: int = 0) -> list | None:
+    """The row's values from the body that starts at ``at`` of ``body`` (read in place)."""
+    if len(body) - at < lay.st.size:
         return None
-    t = lay.st.unpack_from(body)
+    t = lay.st.unpack_from(body, at)
     for j in lay.zeros:
         if t[j].count(0) != len(t[j]):  # a null's inner bitmap or offsets not all zero
             return None
-    vals = [t[j] for j in lay.pick]
+    vals = list(lay.get(t))
     for col, j in lay.nulls:
         if t[j] & 1:  # null count 1 but the validity bit says valid: let the reference path judge
             return None
         vals[col] = None
     for col, jo, j, is_str, dn in lay.strs:
-        a, b = _unpack_from("<ii", t[jo])
+        a, b = t[jo], t[jo + 1]
         raw = t[j]
         if a or b != dn:
             if not 0 <= a <= b <= dn:
@@ -984,6 +987,8 @@ def _event_by_loop(pl: _Plan, vals: list) -> Event:
 #: `_values_of`: the same ranges, Python's strict decoder; `tests/test_onerow.py`). Any of
 #: those sends the payload to Arrow and the reference path, so verdicts do not change.
 _TRUSTED: dict[tuple[str, bytes], _Layout] = {}
+# per kind, the metadata last found in `_TRUSTED` (metadata, layout, the `_TRUSTED` it was found in)
+_LAST_TRUSTED: dict[str, tuple[bytes, _Layout, dict]] = {}
 
 
 def _plan_of(payload, expect_kind: str | None) -> tuple[_Plan, int] | None:
@@ -1015,14 +1020,20 @@ def _trusted_values(payload: bytes, pl: _Plan, n: int):
     if payload[n:n + 4] != _CONT:
         return _UNTRUSTED
     b0 = n + 8 + int.from_bytes(payload[n + 4:n + 8], "little")
-    lay = _TRUSTED.get((pl.kind, payload[n + 8:b0]))
-    if lay is None:
-        return _UNTRUSTED
+    meta = payload[n + 8:b0]
+    last = _LAST_TRUSTED.get(pl.kind)  # a stream's metadata rarely changes: compared, not hashed
+    if last is not None and last[2] is _TRUSTED and last[0] == meta:
+        lay = last[1]
+    else:
+        lay = _TRUSTED.get((pl.kind, meta))
+        if lay is None:
+            return _UNTRUSTED
+        _LAST_TRUSTED[pl.kind] = (meta, lay, _TRUSTED)
     end = b0 + lay.body_len
     size = len(payload)
     if not (end == size or (end == size - 8 and payload[end:] == _EOS)):
         return _UNTRUSTED
-    vals = _values_of(pl, lay, payload[b0:end])
+    vals = _values_of(pl, lay, payload, b0)  # the body read in place (its length is end - b0)
     if vals is None or not row_ok(pl, vals):
         return None
     return vals
