@@ -147,7 +147,8 @@ def test_bench_store_rows_must_be_positive_integers(rows, capsys):
     ("soak", ["--start", "4000", "--max-rate", "2000"], "--start", "4000.0"),
     ("metrics", ["--sizes", "100000,x"], "--sizes", "100000,x"), ("metrics", ["--sizes", "500"], "--sizes", "500"),
     ("predictor", ["--rows", "0"], "--rows", "0"), ("predictor", ["--n", "0"], "--n", "0"),
-    ("predictor", ["--repeat", "0"], "--repeat", "0")])
+    ("predictor", ["--repeat", "0"], "--repeat", "0"),
+    ("instructions", ["--n", "0"], "--n", "0"), ("instructions", ["--rows", "0"], "--rows", "0")])
 def test_benchmarks_refuse_sizes_they_cannot_run_by_flag_and_value(bench, args, flag, value, capsys):
     import importlib
     main = importlib.import_module(f"imrisk.ops.bench.bench_{bench}").main
