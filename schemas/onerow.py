@@ -286,7 +286,8 @@ _REFUSED = {"sigma": "{x} < 0", "nonneg": "{x} < 0", "prob": "({x} < 0.0 or {x} 
 def _checker(pl: _Plan):
     """``vals -> bool`` for one kind: `_row_ok_by_rules` written out column by column (no
     pickers, no lists; every rule a conjunct, so the order does not change the verdict; the
-    quaternion norm by codec's expression, for the same rounding)."""
+    quaternion norm by codec's expression, for the same rounding; a float column's range rule and its
+    finiteness as one chained comparison, which NaN and the infinities fail)."""
     cols = [c for part in pl.parts for c in part.cols]
     lines = []
     add = lines.append
@@ -296,10 +297,13 @@ def _checker(pl: _Plan):
     for i, c in enumerate(cols):
         x = f"v[{i}]"
         guard = "" if not c.nullable else f"{x} is not None and "
-        if c.type == F64:
+        ranged = c.type == F64 and c.check in ("sigma", "nonneg", "prob")
+        if ranged:  # finite and in range in one chained comparison (NaN fails every comparison)
+            add(f"if {guard}not 0.0 <= {x} {'<= 1.0' if c.check == 'prob' else '< _INF'}: return False")
+        elif c.type == F64:
             add(f"if {guard}not _isf({x}): return False")
         # the column's own rule, as a condition on x (the range rules are the float columns')
-        refused = None if c.type != F64 and c.check in ("sigma", "nonneg", "prob") else _REFUSED.get(c.check)
+        refused = None if c.check in ("sigma", "nonneg", "prob") else _REFUSED.get(c.check)
         if refused is not None:
             add(f"if {x} and {refused.format(x=x)}: return False" if c.check == "id_list"
                 else f"if {guard}{refused.format(x=x)}: return False")
@@ -317,7 +321,7 @@ def _checker(pl: _Plan):
     src = "def ok(v):\n" + "".join(f"    {ln}\n" for ln in lines)
     scope = {"_isf": _isfinite, "_match": codec._ID.match, "_cov_ok": _cov_ok, "_FAILURE_MODES": FAILURE_MODES,
              "_TWIN_STATUSES": TWIN_STATUSES, "_bad_id_list": _bad_id_list, "_VERSIONS": SUPPORTED_VERSIONS,
-             "_sqrt": math.sqrt, "_QUAT_TOL": QUAT_TOL}
+             "_sqrt": math.sqrt, "_QUAT_TOL": QUAT_TOL, "_INF": math.inf}
     exec(compile(src, f"<onerow checker {pl.kind}>", "exec"), scope)
     return scope["ok"]
 
