@@ -4,8 +4,9 @@ On a shared 2-core VM the same code's timings swing by a third from one run to t
 (docs/speed.md), so a 5 % gain cannot be told from noise by a clock. The instructions a
 path executes can: valgrind's cachegrind counts them (``I refs``), and with the
 background threads pinned (``OPENBLAS_NUM_THREADS=1``, Arrow's system allocator instead
-of jemalloc's threads, ``PYTHONHASHSEED=0``) a count repeats to ~0.1 %. Without the
-pinning it drifts by up to 25 %.
+of jemalloc's threads, ``PYTHONHASHSEED=0``) a per-interaction count repeats to ~0.06 % at
+the default ``--n`` (one event a payload). Without the pinning it drifted by up to 25 %. A
+figure per payload of ``--rows 15`` rests on fewer payloads, so it resolves to ~0.6 %.
 
 Each path runs in a child process under valgrind: the same setup in every child (the
 imports, ``--n`` interactions as pre-encoded payloads and as decoded events, the trusted
