@@ -26,7 +26,7 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from .errors import SchemaError
-from .fastinit import slot as _slot, written_out_init
+from .fastinit import slot as _slot, twin as _twin, written_out_init
 from .vocabulary import POSE_NAMES, SIGMA_NAMES
 
 SCHEMA_VERSION = 2
@@ -401,13 +401,18 @@ _RESTAMPERS: dict[type, object] = {}
 
 def _restamper(cls: type):
     """``(e, mission_id, source, seq) -> a copy of e with them``, written out for ``cls``:
-    each slot set through its descriptor from ``e``'s attribute (no ``__init__``, no loop)."""
-    scope, body = {"_new": object.__new__, "_cls": cls}, []
+    each slot set from ``e``'s attribute (no ``__init__``, no loop), as the class's twin
+    (`fastinit.twin`: one STORE_ATTR a slot) or, without one, through its descriptor."""
+    tw = _twin(cls)
+    scope, body = {"_new": object.__new__, "_cls": cls, "_twin": tw}, []
     for i, f in enumerate(fields(cls)):
         scope[f"_s{i}"] = _slot(cls, f.name).__set__
         value = f.name if f.name in ("mission_id", "source", "seq") else f"e.{f.name}"
-        body.append(f"    _s{i}(o, {value})")
-    src = "def restamp(e, mission_id, source, seq):\n    o = _new(_cls)\n" + "\n".join(body) + "\n    return o\n"
+        body.append(f"    o.{f.name} = {value}" if tw is not None else f"    _s{i}(o, {value})")
+    if tw is not None:
+        body.append("    o.__class__ = _cls")
+    src = (f"def restamp(e, mission_id, source, seq):\n    o = _new({'_twin' if tw is not None else '_cls'})\n"
+           + "\n".join(body) + "\n    return o\n")
     exec(compile(src, f"<{cls.__name__} restamp>", "exec"), scope)
     return scope["restamp"]
 

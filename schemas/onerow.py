@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import fields
 from operator import itemgetter, sub
 from typing import Any, Sequence
 
@@ -40,6 +41,7 @@ import pyarrow as pa
 from . import codec
 from .codec import F64, I64, U16, U32, U64, STR, BOOL, BIN, COV, QUAT_TOL, SUPPORTED_VERSIONS
 from .events import EVENT_TYPES, SCHEMA_VERSION, TWIN_STATUSES, Event, Pose
+from .fastinit import twin
 from .vocabulary import FAILURE_MODES
 
 __all__ = ["encode_one", "decode_one_fast", "decode_trusted", "trusted_row", "trust", "row_ok", "supports", "digest",
@@ -830,22 +832,40 @@ def _tuple_covs(pl: _Plan, cols: list[list]) -> bool:
 
 
 def _maker(pl: _Plan):
-    """``vals -> event`` for one kind, its keyword arguments written out (no loop, no dict)."""
-    args, i = [], 0
+    """``vals -> event`` for one kind, written out (no loop, no dict): the object its
+    constructor makes from those keyword arguments. Where the kind and `Pose` have twins
+    (`fastinit.twin`) and the columns are every field, built as the twins, one STORE_ATTR a
+    slot, without the call of ``__init__`` (its 16-odd keywords matched by name)."""
+    cls = EVENT_TYPES[pl.kind]
+    tw, ptw = twin(cls), twin(Pose)
+    direct = (tw is not None and ptw is not None and {f.name for f in fields(cls)} == {a for a, _ in pl.getters})
+    args, lines, i = [], [], 0
     for attr, shape in pl.getters:
         if shape == "pose":
-            args.append(f"{attr}=None if v[{i}] is None else _Pose({', '.join(f'v[{i + k}]' for k in range(7))})")
+            vs = [f"v[{i + k}]" for k in range(7)]
+            args.append(f"{attr}=None if v[{i}] is None else _Pose({', '.join(vs)})")
+            lines += [f"    if v[{i}] is None:", f"        o.{attr} = None", "    else:", "        p = _new(_PT)",
+                      *(f"        p.{n} = {x}" for n, x in zip(_POSE_FIELDS, vs)),
+                      "        p.__class__ = _Pose", f"        o.{attr} = p"]
             i += 7
         elif shape == "sigma":
             args.append(f"{attr}=({', '.join(f'v[{i + k}]' for k in range(6))},)")
+            lines.append(f"    o.{attr} = ({', '.join(f'v[{i + k}]' for k in range(6))},)")
             i += 6
         else:  # a scalar, or the covariance (a tuple of 36 floats, or None)
             args.append(f"{attr}=v[{i}]")
+            lines.append(f"    o.{attr} = v[{i}]")
             i += 1
-    src = f"def make(v):\n    return _cls({', '.join(args)})\n"
-    scope = {"_cls": EVENT_TYPES[pl.kind], "_Pose": Pose}
+    if direct:
+        src = "def make(v):\n    o = _new(_T)\n" + "\n".join(lines) + "\n    o.__class__ = _cls\n    return o\n"
+    else:
+        src = f"def make(v):\n    return _cls({', '.join(args)})\n"
+    scope = {"_cls": cls, "_Pose": Pose, "_T": tw, "_PT": ptw, "_new": object.__new__}
     exec(compile(src, f"<onerow maker {pl.kind}>", "exec"), scope)
     return scope["make"]
+
+
+_POSE_FIELDS = tuple(f.name for f in fields(Pose))  # in the order the pose columns hold them
 
 
 def events_from_columns(kind: str, names: Sequence[str], cols: list[list]) -> list[Event] | None:

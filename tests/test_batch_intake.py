@@ -267,6 +267,40 @@ def test_rows_kept_as_columns_leave_the_same_state(seed, plan_seed):
     assert seen["unannounced.held"] and seen["unannounced.released"], seen
 
 
+def _count_made(monkeypatch, classes) -> collections.Counter:
+    """Counts the events of ``classes`` made from now on: by their constructor, or by
+    `onerow`'s makers (which build them as their twins, without calling it)."""
+    from imrisk.schemas import onerow
+    from imrisk.schemas.events import EVENT_TYPES
+    made: collections.Counter = collections.Counter()
+    for cls in classes:
+        def counting(self, *a, _init=cls.__init__, _name=cls.__name__, **kw):
+            made[_name] += 1
+            _init(self, *a, **kw)
+        monkeypatch.setattr(cls, "__init__", counting)
+    makers = dict(onerow._MAKERS)
+    for kind, cls in EVENT_TYPES.items():
+        if cls in classes:
+            def counted(vals, _make=onerow._maker(onerow._plan(kind)), _name=cls.__name__):
+                made[_name] += 1
+                return _make(vals)
+            makers[kind] = counted
+    monkeypatch.setattr(onerow, "_MAKERS", makers)
+    return made
+
+
+def test_the_event_counter_sees_both_ways_of_making_one():
+    from imrisk.schemas import onerow
+    det = example_events()["detection"]
+    vals = onerow._values(onerow._plan("detection"), det)
+    with pytest.MonkeyPatch.context() as mp:
+        made = _count_made(mp, (Detection,))
+        replace(det, seq=2)  # the constructor
+        assert made["Detection"] == 1
+        assert event_of_values("detection", vals) == det  # a maker: the twin, no constructor
+        assert made["Detection"] == 2, made
+
+
 def test_rows_kept_as_columns_are_not_made_events(monkeypatch):
     """The recorder's way (``events=False``): several-row payloads are booked from their
     columns; not one of their rows becomes an event, and the intake ends as with events."""
@@ -278,12 +312,7 @@ def test_rows_kept_as_columns_are_not_made_events(monkeypatch):
                    for i in range(1, 9)]
             items.append((encode(evs), f"imrisk/m1/{kind}/s1"))
     items.append(items[3])  # a duplicate, byte for byte
-    made = collections.Counter()
-    for cls in (Detection, Outcome):
-        def counting(self, *a, _init=cls.__init__, _name=cls.__name__, **kw):
-            made[_name] += 1
-            _init(self, *a, **kw)
-        monkeypatch.setattr(cls, "__init__", counting)
+    made = _count_made(monkeypatch, (Detection, Outcome))
     it, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
     fed = feed_many(it, items, events=False)
     assert fed.columnar and fed.events == [] and fed.loose == [] and not made
@@ -304,12 +333,7 @@ def test_one_event_payloads_kept_as_rows_are_not_made_events(monkeypatch):
             "imrisk/m1/detection/s1") for i in range(1, 21)]  # within the intake's byte budget
     seed, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
     feed_many(seed, one[:4])  # Arrow reads these (columnar): their metadata is trusted from now on
-    made = collections.Counter()
-
-    def counting(self, *a, _init=Detection.__init__, **kw):
-        made["Detection"] += 1
-        _init(self, *a, **kw)
-    monkeypatch.setattr(Detection, "__init__", counting)
+    made = _count_made(monkeypatch, (Detection,))
     it, _ = _intake(Clock(), require_plan=False, alert_every_s=1e9)
     fed = feed_many(it, one + one[:3], events=False)  # three duplicates
     assert not made and fed.events == [] and fed.tables == {} and list(fed.rows) == ["detection"]
