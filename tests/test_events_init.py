@@ -105,3 +105,36 @@ def test_pose_is_positional_as_before():
 def test_a_stamp_is_replace(kind):
     e = EXAMPLES[kind]
     assert _stamped(e, "m-other", "src-2", 77) == dataclasses.replace(e, mission_id="m-other", source="src-2", seq=77)
+
+
+def test_built_as_its_twin_and_frozen_again():
+    """An event is set as its twin (`fastinit.twin`: same base, same slots) and ends as
+    its own class, frozen; an instance of a subclass keeps its class; a class whose layout
+    has a ``__weakref__`` slot gets no twin (and its init sets each slot through its
+    descriptor)."""
+    import weakref
+
+    from imrisk.schemas.fastinit import twin
+    for cls in (Pose, *EVENT_TYPES.values()):
+        t = twin(cls)
+        assert t is not None and t.__slots__ == cls.__slots__ and t.__base__ is cls.__base__
+    e = EXAMPLES["prediction"]
+    assert type(e) is EVENT_TYPES["prediction"] and type(_stamped(e, "m2", "s2", 7)) is type(e)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.seq = 2
+
+    class Marked(Pose):
+        __slots__ = ()
+    m = Marked(1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0)
+    assert type(m) is Marked and (m.x_m, m.qw) == (1.0, 1.0)
+
+    @written_out_init
+    @dataclasses.dataclass(frozen=True, slots=True, weakref_slot=True)
+    class Referable:
+        a: int
+        b: str = "x"
+    assert twin(Referable) is None
+    r = Referable(3)
+    assert (r.a, r.b) == (3, "x") and weakref.ref(r)() is r
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.a = 4
