@@ -201,7 +201,8 @@ def feed_many(intake: Intake, items: Sequence[tuple[bytes, str]], *, admitted: b
             evs, err = [trusted[i]], None
         elif i in trusted_rows:  # one row read without Arrow: an event only if asked for
             vals = trusted_rows[i]
-            err = envelope_error_rows([vals[_MISSION]], [vals[_SOURCE]], k)
+            mission, source = vals[_MISSION], vals[_SOURCE]  # the envelope against the key, one row
+            err = None if source == k.source and mission == k.mission_id else envelope_error_rows([mission], [source], k)
             if err is None:
                 ev = event_of_values(k.kind, vals) if events else None
                 took, problems = intake._book(_one_row(k, vals, ev), payload, key, deliver)
