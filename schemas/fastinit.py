@@ -1,4 +1,4 @@
-"""``written_out_init``: a frozen dataclass's ``__init__``, written out once (a 36-field Prediction: 6.3 → 1.2 µs).
+"""``written_out_init``: a frozen dataclass's ``__init__``, written out once (a 36-field Prediction: 8.4 → 2.8 µs, same run).
 
 A frozen dataclass's ``__init__`` sets each field with ``object.__setattr__`` (its own
 ``__setattr__`` refuses), a call per field. :func:`written_out_init` gives a frozen,
@@ -9,8 +9,8 @@ class with the very same slots (same names, same base, so CPython lets an object
 between the two by ``__class__`` assignment) and the plain ``__setattr__`` of ``object``.
 The object becomes its twin, each field is one ``STORE_ATTR`` into its slot (what the
 interpreter specialises for slots), and it becomes the frozen class again. That is ~2x
-cheaper than a call of the slot descriptor's ``__set__`` per field, and ~5x cheaper than the
-dataclass's ``__init__``. The events are built on every decode, prediction and stamp, the
+cheaper than a call of the slot descriptor's ``__set__`` per field (7 fields: 365 → 163 ns).
+The events are built on every decode, prediction and stamp, the
 predictor's small values on every interaction (``tests/test_events_init.py`` holds it to the
 init it replaces, kept in :data:`DATACLASS_INITS`). A class whose layout does not allow it
 (CPython refuses the ``__class__`` assignment when it is checked once) keeps an ``__init__``
