@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default 200: up to 100 streams flush every --flush-ms; 0: no bound)")
     parser.add_argument("--no-mcap", action="store_true", help="do not write the MCAP raw recording")
     parser.add_argument("--mcap-chunk-kib", type=int, default=256, metavar="KIB", help="MCAP chunk size (bounds the raw-log loss on a kill)")
+    parser.add_argument("--mcap-part-mib", type=int, default=1024, metavar="MIB",
+                        help="go on in the mission's next MCAP part once this many MiB of payloads are in one "
+                             "(default 1024; bounds the writer's in-memory chunk index)")
     parser.add_argument("--no-history", action="store_true", help="do not serve imrisk/<mission>/history/<kind>")
     parser.add_argument("--print-acks", action="store_true", help="print a JSON line per durable segment")
     g = parser.add_argument_group("integrity (what an outsider controls is bounded)")
@@ -76,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("must be >= 1", reason="bad_option", field="--flush-events", value=args.flush_events)
     if args.flush_ms < 0:
         raise ConfigError("must be >= 0", reason="bad_option", field="--flush-ms", value=args.flush_ms)
+    if args.mcap_part_mib < 1:
+        raise ConfigError("must be >= 1", reason="bad_option", field="--mcap-part-mib", value=args.mcap_part_mib)
     from imrisk.consumers.services.recorder import MAX_SEGMENTS_PER_S
     segments_per_s = MAX_SEGMENTS_PER_S if args.max_segments_per_s is None else args.max_segments_per_s
     if not segments_per_s >= 0:
@@ -108,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         with Bus.open(bus_config(args), component="recorder") as bus:
             rec = Recorder(bus, args.store, mission_id=args.mission, flush_events=args.flush_events,
                            flush_ms=args.flush_ms, mcap=not args.no_mcap, mcap_chunk_bytes=args.mcap_chunk_kib * 1024,
+                           mcap_part_bytes=args.mcap_part_mib * 1024 * 1024,
                            serve_history=not args.no_history, on_stored=acks if args.print_acks else None,
                            compaction=compaction, max_seq_jump=args.max_seq_jump or MAX_SEQ_JUMP,
                            admission=admission, require_plan=args.require_plan, max_segments_per_s=segments_per_s)

@@ -2,8 +2,10 @@
 
     <store>/events/<kind>/mission=<id>/part-<source>-<first_seq>-<last_seq>.parquet
     <store>/recordings/<mission>.mcap            first recorder incarnation of a mission
-    <store>/recordings/<mission>+<n>.mcap        later incarnations (n = 1, 2, ...; an MCAP
-                                                 file cannot be appended to after a crash)
+    <store>/recordings/<mission>+<n>.mcap        later parts (n = 1, 2, ...): a later recorder
+                                                 incarnation (an MCAP file cannot be appended
+                                                 to after a crash), or a part that reached the
+                                                 recorder's ``mcap_part_bytes``
     <store>/.maintenance.lock                    flock of recovery/compaction (`segments.maintenance_lock`)
 
 Parquet rows are exactly the wire schema of their kind (`imrisk.schemas.arrow_schema`);

@@ -3,6 +3,13 @@
 File: ``recordings/<mission>.mcap`` (later recorder incarnations of the same mission
 write ``<mission>+1.mcap``, ``<mission>+2.mcap``, ...; see `layout`). Profile ``imrisk``.
 
+**A long recording is cut into parts.** The mcap writer keeps one chunk index a chunk in
+memory until the file's summary is written, so one file per mission would grow the
+recorder's memory with the mission (about 0.7 KB a chunk: 10 MiB in a 150 s soak at
+2 000 interactions/s). The recorder ends a part once it holds ``part_bytes`` of payloads
+(`Recorder`'s ``mcap_part_bytes``, default 1 GiB: at most 4 096 chunks of 256 KiB) and
+goes on in the next, as a restart does: the same naming, one timeline.
+
 **A restart continues the recording in a new part; no part is empty.** An MCAP file cut
 by a crash has no footer and cannot be appended to, so each recorder incarnation that
 records something writes the next part, and `read_mission` reads the parts in the order
@@ -56,13 +63,14 @@ from imrisk.schemas.errors import StoreError
 from imrisk.schemas.events import SCHEMA_VERSION
 from imrisk.schemas.keys import kind_of_key
 
-__all__ = ["PROFILE", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "McapLog", "RecordedMessage",
+__all__ = ["PROFILE", "MCAP_PART_BYTES", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "McapLog", "RecordedMessage",
            "read_recording", "salvage_recording", "read_mission", "open_next_recording", "in_use", "has_messages"]
 
 PROFILE = "imrisk"
 MESSAGE_ENCODING = "arrow.ipc.stream"
 SCHEMA_ENCODING = "arrow"
 RAW_ENCODING = "application/octet-stream"
+MCAP_PART_BYTES = 1 << 30  # the recorder goes on in a new part after this many payload bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +111,7 @@ class McapLog:
         self._lock = threading.Lock()
         self._closed = False
         self.messages = 0
+        self.bytes = 0  # payload bytes written (what the chunks hold, before compression)
 
     def _channel(self, key_expr: str) -> int:
         cid = self._channels.get(key_expr)
@@ -132,6 +141,7 @@ class McapLog:
                                 publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
                                 sequence=self._seq & 0xFFFFFFFF)
             self.messages += 1
+            self.bytes += len(payload)
 
     def flush(self, fsync: bool = False) -> None:
         with self._lock:

@@ -331,6 +331,8 @@ def test_recorder_and_replay_cli_bad_args_exit_2(tmp_path):
     assert r.returncode == 2 and "--flush-events" in r.stderr
     r = cli("recorder", "--store", str(tmp_path), "--max-segments-per-s", "-1")
     assert r.returncode == 2 and "--max-segments-per-s" in r.stderr and "-1" in r.stderr
+    r = cli("recorder", "--store", str(tmp_path), "--mcap-part-mib", "0")
+    assert r.returncode == 2 and "--mcap-part-mib" in r.stderr and "0" in r.stderr
     r = cli("recorder", "--store", str(tmp_path), "--mission", "a/b")
     assert r.returncode == 2 and "bad_key" in r.stderr
     r = cli("recorder")

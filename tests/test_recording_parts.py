@@ -1,5 +1,7 @@
 """Recorder restarts continue the mission's recording in a new part and leave no empty
-file (issue #13): a reader sees one timeline across the parts."""
+file (issue #13): a reader sees one timeline across the parts. A long recording is cut
+into parts of ``mcap_part_bytes`` the same way (issue #17: the writer's chunk index
+stays one part's)."""
 
 from __future__ import annotations
 
@@ -8,24 +10,25 @@ from dataclasses import replace
 import pytest
 
 from imrisk.consumers.services.recorder import Recorder
-from imrisk.schemas import decode
+from imrisk.schemas import ConfigError, decode, encode
 from imrisk.schemas.testing import example_events, wait_until
 from imrisk.schemas.transport.bus import Bus, BusConfig
 from imrisk.storage import McapLog, read_mission, recording_paths
 from imrisk.storage.check import check_store
-from imrisk.storage.mcap_log import in_use, open_next_recording
+from imrisk.storage.mcap_log import in_use, open_next_recording, read_recording
+from imrisk.schemas.testing import loopback_endpoint
 
 pytestmark = pytest.mark.integration  # real zenoh sessions
 
 M = "m-parts"
 
 
-def _incarnation(store, endpoint, first, n):
+def _incarnation(store, endpoint, first, n, **kw):
     """One recorder run: a fresh publisher (no cache to recover from) sends interactions
     first..first+n-1 (n may be 0); the recorder stores them and closes cleanly."""
     ex = example_events(M)["detection"]
     with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a:
-        with Recorder(a, store, mission_id=M, flush_ms=10, recover=False) as rec:
+        with Recorder(a, store, mission_id=M, flush_ms=10, recover=False, **kw) as rec:
             if n:
                 with Bus.open(BusConfig(connect=(endpoint,)), component="cam") as b:
                     pub = b.publisher(M, "detection", f"cam-{first}")
@@ -71,3 +74,30 @@ def test_a_part_being_written_is_never_tidied_away(tmp_path):
     live.close()
     other.close()
     assert recording_paths(store, M) == []          # both closed without a message: gone
+
+
+def test_a_long_recording_goes_on_in_parts_of_mcap_part_bytes_read_as_one_timeline(tmp_path, endpoint):
+    store = tmp_path / "store"
+    part = 4 * len(encode([replace(example_events(M)["detection"], interaction_id=1, seq=1)]))  # ~4 payloads
+    _incarnation(store, endpoint, 1, 18, mcap_part_bytes=part)
+    parts = recording_paths(store, M)
+    assert [p.name for p in parts] == [f"{M}.mcap"] + [f"{M}+{k}.mcap" for k in range(1, len(parts))]
+    assert len(parts) >= 3
+    sizes = [[len(m.payload) for m in read_recording(p)] for p in parts]  # the seeking reader: each part finished
+    assert all(sum(s) - s[-1] < part for s in sizes)   # a part takes payloads while it holds less than the bound
+    assert all(sum(s) >= part for s in sizes[:-1])     # and ends once it holds the bound
+    assert check_store(store).ok
+    msgs = list(read_mission(store, M))
+    assert sum(map(len, sizes)) == len(msgs)
+    times = [m.log_time_ns for m in msgs]
+    assert times == sorted(times)                   # one timeline across the parts
+    iids = [e.interaction_id for m in msgs for e in decode(m.payload)]
+    assert sorted(set(iids)) == list(range(1, 19)) and iids == sorted(iids)
+
+
+@pytest.mark.parametrize("bad", [0, -1, True, 1.5, "1"])
+def test_mcap_part_bytes_must_be_a_positive_int(tmp_path, bad):
+    with Bus.open(BusConfig(listen=(loopback_endpoint(),)), component="recorder") as a:
+        with pytest.raises(ConfigError) as e:
+            Recorder(a, tmp_path / "store", mcap_part_bytes=bad)
+    assert e.value.field == "mcap_part_bytes" and repr(bad) in str(e.value)

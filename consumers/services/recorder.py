@@ -45,6 +45,9 @@ Guarantees:
   restarts. Each stored event identity (mission, kind, source, seq) is in one segment.
 - **MCAP loss bound.** The recording's open chunk is flushed every ``mcap_flush_ms``;
   a kill loses at most that much of the raw log (the Parquet store is unaffected).
+- **MCAP parts bound the memory.** A mission's recording goes on in its next part once
+  the current one holds ``mcap_part_bytes`` of payloads (default 1 GiB, counted
+  ``mcap.parts_ended``): the writer's in-memory chunk index is one part's, not the mission's.
 - **Repair.** A `Recovery` asks the publishers' caches (``imrisk/@cache/...``) what
   they hold and fetches what the store lacks: events published while the recorder was
   down, lost in its buffer by a kill, or dropped while a router restarted, are stored
@@ -88,7 +91,7 @@ from typing import Callable
 import pyarrow as pa
 
 from imrisk.schemas.batch_intake import Fed, feed_many
-from imrisk.schemas.errors import ImriskError
+from imrisk.schemas.errors import ConfigError, ImriskError
 from imrisk.schemas.events import Alert, DeadLetter, Event, Gap
 from imrisk.schemas.intake import DEAD_LETTER_PREFIX_BYTES, MAX_SEQ_JUMP, Admission, Counters, Intake, SeqTracker, stream_of
 from imrisk.schemas.keys import check_id, deadletter_key, mission_events, mission_of_key
@@ -97,7 +100,7 @@ from imrisk.consumers.services.history_server import HistoryServer
 from imrisk.schemas.codec import from_table
 from imrisk.schemas.plans import Plans
 from imrisk.storage.layout import SegmentRef, list_segments
-from imrisk.storage.mcap_log import McapLog, open_next_recording
+from imrisk.storage.mcap_log import MCAP_PART_BYTES, McapLog, open_next_recording
 from imrisk.storage.segments import SegmentWriter, read_segment, seed_tracker
 
 log = logging.getLogger("imrisk.recorder")
@@ -135,7 +138,10 @@ class Recorder:
                  compaction: CompactionPolicy | None = None, max_seq_jump: int = MAX_SEQ_JUMP,
                  admission: Admission | None = None, require_plan: bool = False, acks: bool = True,
                  batch_max: int = 256, inbox_max: int = 8192, inbox_max_bytes: int = 4 * 1024 * 1024,
-                 write_threads: int = 4, max_segments_per_s: float = MAX_SEGMENTS_PER_S):
+                 write_threads: int = 4, max_segments_per_s: float = MAX_SEGMENTS_PER_S,
+                 mcap_part_bytes: int = MCAP_PART_BYTES):
+        if isinstance(mcap_part_bytes, bool) or not isinstance(mcap_part_bytes, int) or mcap_part_bytes <= 0:
+            raise ConfigError("must be an int > 0", reason="bad_option", field="mcap_part_bytes", value=mcap_part_bytes)
         self.bus, self.store = bus, Path(store)
         self.acks_enabled, self.acks = acks, None
         self.require_plan = require_plan
@@ -143,6 +149,7 @@ class Recorder:
         self.mission_id = None if mission_id is None else check_id("mission_id", mission_id)
         self.flush_events, self.flush_ms, self.max_segments_per_s = flush_events, flush_ms, max_segments_per_s
         self.mcap_enabled, self.mcap_chunk_bytes, self.mcap_flush_ms = mcap, mcap_chunk_bytes, mcap_flush_ms
+        self.mcap_part_bytes = mcap_part_bytes
         self.serve_history, self.on_stored = serve_history, on_stored
         self.recover, self.recover_interval_s = recover, recover_interval_s
         self.recovery = None
@@ -405,14 +412,16 @@ class Recorder:
         return [e for e, _ in fed.events]
 
     def _record_raw(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
+        """Into the mission's recording part (called under the ingest lock: one writer);
+        a part that holds ``mcap_part_bytes`` is finished and the next one begun."""
         mission = mission_of_key(key)
         m = self._mcaps.get(mission)
-        if m is None:
+        if m is None or m.bytes >= self.mcap_part_bytes:
             with self._mcap_lock:
-                m = self._mcaps.get(mission)
-                if m is None:
-                    m = self._mcaps[mission] = open_next_recording(self.store, mission,
-                                                                   chunk_size=self.mcap_chunk_bytes)
+                if m is not None:
+                    m.close()
+                    self.counters.add("mcap.parts_ended")
+                m = self._mcaps[mission] = open_next_recording(self.store, mission, chunk_size=self.mcap_chunk_bytes)
         m.write(key, payload, log_time_ns, publish_time_ns)
 
     def _accept(self, ev: Event, key: str) -> None:
@@ -585,6 +594,7 @@ class Recorder:
         out["pending"] = self.writer.pending() if self.writer else 0
         out["inbox"] = len(self._inbox)
         out["unannounced_held"] = self.intake.held if self.intake else 0
+        out["cache_bytes"] = self.bus.cache_bytes()  # its dead letters' and alerts' caches (bounded)
         if self.recovery is not None:
             out.update(self.recovery.stats())
         return out
