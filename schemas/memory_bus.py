@@ -84,6 +84,10 @@ class MemoryBus:
                 p = self._publishers[key] = MemoryPublisher(self, mission_id, kind, source, first_seq)
             return p
 
+    def cache_bytes(self) -> int:
+        """Its publishers keep no cache (`Bus.cache_bytes` counts a zenoh bus's)."""
+        return 0
+
     def subscribe(self, key_expr: str, handler: Callable[[Event, str], None] | None = None, **kw) -> MemorySubscriber:
         s = MemorySubscriber(self, key_expr, handler, **kw)
         with self._lock:

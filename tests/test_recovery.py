@@ -194,6 +194,7 @@ def test_a_session_keeps_all_its_caches_within_one_budget():
         pubs[2].put(_det(1))
         sizes = [p.cache.bytes for p in pubs]
         assert sum(sizes) <= 50_000
+        assert bus.cache_bytes() == sum(sizes) == sum(len(x[2]) for p in pubs for x in p.cache._items) > 0
         assert pubs[2].cache.head()["payloads"] == 1  # the small, new stream kept its payload
         assert pubs[0].cache.head()["last"] == 60  # the newest is always kept
 

@@ -366,6 +366,7 @@ class PredictorService:
         c["unannounced_history"] = self.counts_unannounced
         c["history_unanswered"] = self.history_errors
         c["queue"] = len(self._inbox) + len(self._ready)
+        c["cache_bytes"] = self.bus.cache_bytes()  # its publishers' caches: bounded by the session's budget
         c["lag_ms"] = round(self.lag_ms, 3)
         with self._lock:
             holds = self.core.holds()

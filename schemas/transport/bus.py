@@ -425,6 +425,10 @@ class Bus:
             self._closeables.append(p)
         return p
 
+    def cache_bytes(self) -> int:
+        """The bytes its publishers' caches hold now (at most ``cache_budget``)."""
+        return sum(p.cache.bytes for p in list(self._publishers.values()))
+
     def _trim_caches(self) -> None:
         """Keep all publishers' caches within ``cache_budget``: the largest gives way first."""
         caches = [p.cache for p in list(self._publishers.values())]
