@@ -17,7 +17,11 @@ interaction) and a vessel system timing each Prediction.
 
 Reported: rate, loss, Detection → Prediction p50/p99 beside the bare round trip, and
 each process's resident memory at soak start, half-way and end (sampled once a second;
-the growth over the second half tells a bounded cache filling up from a leak).
+the growth over the second half tells a bounded cache filling up from a leak). Beside
+it, the bytes the recorder's and the predictor's publisher caches hold (their health
+counter ``cache_bytes``): bounded by design (64 MiB a stream, 256 MiB a session), they
+keep filling long after the soak (the predictor's Metrics and Alerts take minutes), so
+the second half's growth is also given without them.
 
 A PNG shows Detection → Prediction latency (p50, p99) per second of the soak above each
 process's resident memory. ``--rows K``: perception and simulation publish K events a
@@ -31,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import statistics
 import tempfile
 import threading
 import time
@@ -162,6 +167,38 @@ def _plot(path: Path, load: Load, first: int, n: int, trace: list[dict], rate: f
     plt.close(fig)
 
 
+SERVICES = ("recorder", "predictor")
+W = 15  # samples (seconds) a median is taken over: longer than a compaction pass's peak (3-5 s)
+
+
+def second_half(trace: list[dict], beats: list[dict], interactions: int) -> dict:
+    """Per service, the growth from half-way to the end of the soak: the median of the last
+    `W` per-second samples minus the median of the `W` around half-way (fewer in a soak
+    shorter than 4 W s) (one sample would
+    catch a compaction's transient peak), of its resident memory, of its publisher caches
+    (bounded: they may still be filling), of the rest, and of its Python heap's blocks.
+    The interactions are those of the soak's second half."""
+    n = min(len(trace), len(beats))
+    w = min(W, n // 4)  # a short soak: shorter windows, never overlapping
+    if w < 1:
+        return {}
+    mid = n // 2
+    out = {}
+    for k in SERVICES:
+        def growth(vals):
+            return statistics.median(vals[-w:]) - statistics.median(vals[mid - w // 2:mid - w // 2 + w])
+        rss = [t[k] for t in trace[:n]]
+        cache = [b[k]["cache_mib"] for b in beats[:n]]
+        blocks = [b[k]["heap_blocks"] for b in beats[:n]]
+        if None in rss or None in blocks:
+            continue
+        g_rss, g_cache, g_blocks = growth(rss), growth(cache), int(growth(blocks))
+        out[k] = {"rss_mib": round(g_rss, 1), "cache_mib": round(g_cache, 1), "cache_mib_end": round(cache[-1], 1),
+                  "beyond_caches_mib": round(g_rss - g_cache, 1), "heap_blocks": g_blocks,
+                  "heap_blocks_per_1000": round(1000 * g_blocks / max(1, interactions / 2), 1)}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="soak length at the sustained rate (default 60)")
@@ -254,9 +291,16 @@ def main(argv: list[str] | None = None) -> int:
             trace: list[dict] = []  # resident memory once a second during the soak
             done = threading.Event()
 
+            def beat() -> dict:  # from each service's last health beat: its caches (MiB), its heap's blocks
+                return {k: {"cache_mib": health.get(k, {}).get("counters", {}).get("cache_bytes", 0) / 2**20,
+                            "heap_blocks": health.get(k, {}).get("heap_blocks")} for k in SERVICES}
+
+            beats: list[dict] = []
+
             def sample():
                 while not done.wait(1.0):
                     trace.append({k: rss_mib(p.pid) for k, p in procs.items()})
+                    beats.append(beat())
             sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
             run = load.run(best, args.seconds, args.rows)
@@ -290,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
                "rss_mib_max": {k: max([v for v in [rss0[k], rss1[k]] + [t[k] for t in trace] if v is not None],
                                       default=None) for k in procs},
                "rss_mib_second_half_growth": {k: None if rss1[k] is None or half[k] is None else round(rss1[k] - half[k], 1)
-                                              for k in procs}, "rss_mib_trace": trace, "ramp": steps, "png": str(png)}
+                                              for k in procs}, "rss_mib_trace": trace,
+               "second_half": second_half(trace, beats, run["n"]), "ramp": steps, "png": str(png)}
         _plot(png, load, run["first"], run["n"], trace, best, args.rows)
         if rtt and lat:
             res["ratio_p50"] = res["soak_latency_ms"]["p50"] / res["bare_zenoh_rtt_ms"]["p50"]
@@ -310,6 +355,10 @@ def main(argv: list[str] | None = None) -> int:
         print("  resident memory MiB, start -> half-way -> end (max): " + ", ".join(
             f"{k} {res['rss_mib_start'][k]} -> {res['rss_mib_half'][k]} -> {res['rss_mib_end'][k]} "
             f"({res['rss_mib_max'][k]})" for k in procs))
+        for k, g in res["second_half"].items():
+            print(f"  second half, {k}: resident {g['rss_mib']:+.1f} MiB, of it its publisher caches "
+                  f"{g['cache_mib']:+.1f} (they hold {g['cache_mib_end']:.1f} MiB), {g['beyond_caches_mib']:+.1f} beside "
+                  f"them; Python heap {g['heap_blocks']:+d} blocks ({g['heap_blocks_per_1000']:+.1f} a 1 000 interactions)")
         print(f"  figure: {png}")
     return 0
 

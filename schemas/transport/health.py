@@ -1,7 +1,9 @@
 """Health: every component publishes its counters on ``imrisk/@health/<component>``.
 
-A JSON object ``{"component", "pid", "t_ns", "uptime_s", "counters": {...}}`` every
-``interval_s`` (default 1 s); `imrisk status` subscribes to ``imrisk/@health/*``. A
+A JSON object ``{"component", "pid", "t_ns", "uptime_s", "heap_blocks", "counters": {...}}``
+every ``interval_s`` (default 1 s); ``heap_blocks`` is the Python heap's live small
+blocks (`sys.getallocatedblocks`): flat in a process that keeps nothing per event, even
+where its resident memory moves with the allocators; `imrisk status` subscribes to ``imrisk/@health/*``. A
 component that stops publishing simply goes quiet (`imrisk status` shows the last snapshot it got);
 the supervisor of `imrisk up` watches its child processes directly.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import threading
 import time
 from typing import Callable
@@ -33,7 +36,8 @@ class HealthPublisher:
         no router and no peer — a refused login or a cut link: zenoh itself reports neither
         to the application)."""
         out = {"component": self.component, "pid": os.getpid(), "t_ns": time.time_ns(),
-               "uptime_s": round(time.monotonic() - self._t0, 3), "counters": self.counters(), "errors": []}
+               "uptime_s": round(time.monotonic() - self._t0, 3), "heap_blocks": sys.getallocatedblocks(),
+               "counters": self.counters(), "errors": []}
         try:
             info = self.bus.session.info
             out["routers"] = len(list(info.routers_zid()))
