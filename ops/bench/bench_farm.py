@@ -284,7 +284,7 @@ def _plot(path: Path, sampler: Sampler, steps: list[dict], t_origin: float) -> N
     ax1.set_ylabel("CPU, % of one core")
     ax2.set_ylabel("RSS, MiB")
     ax2.set_xlabel("s since start (grey: load steps)")
-    ax1.legend(fontsize=8, ncol=3)
+    ax2.legend(fontsize=8, ncol=5, loc="lower right")  # the same lines; above, it covered the steps' labels
     ax1.set_title("imrisk bench farm: router, recorder, predictor and loaders under N workers")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
