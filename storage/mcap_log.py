@@ -5,8 +5,8 @@ write ``<mission>+1.mcap``, ``<mission>+2.mcap``, ...; see `layout`). Profile ``
 
 **A long recording is cut into parts.** The mcap writer keeps one chunk index a chunk in
 memory until the file's summary is written, so one file per mission would grow the
-recorder's memory with the mission (about 0.7 KB a chunk: 10 MiB in a 150 s soak at
-2 000 interactions/s). The recorder ends a part once it holds ``part_bytes`` of payloads
+recorder's memory with the mission (about 0.65 KB a chunk, measured with tracemalloc:
+9 MiB for the 14 281 chunks of 300 000 interactions, 150 s at 2 000 interactions/s). The recorder ends a part once it holds ``part_bytes`` of payloads
 (`Recorder`'s ``mcap_part_bytes``, default 1 GiB: at most 4 096 chunks of 256 KiB) and
 goes on in the next, as a restart does: the same naming, one timeline.
 

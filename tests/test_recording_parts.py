@@ -101,3 +101,35 @@ def test_mcap_part_bytes_must_be_a_positive_int(tmp_path, bad):
         with pytest.raises(ConfigError) as e:
             Recorder(a, tmp_path / "store", mcap_part_bytes=bad)
     assert e.value.field == "mcap_part_bytes" and repr(bad) in str(e.value)
+
+
+def test_a_part_that_fails_to_finish_is_counted_and_the_recording_goes_on_in_the_next(tmp_path, endpoint, monkeypatch):
+    store = tmp_path / "store"
+    part = 4 * len(encode([replace(example_events(M)["detection"], interaction_id=1, seq=1)]))
+    real_close, calls = McapLog.close, []
+
+    def close(self):
+        calls.append(self.path.name)
+        if len(calls) == 1:  # the first part's end: the disk refuses its summary
+            raise OSError(28, "No space left on device")
+        real_close(self)
+    monkeypatch.setattr(McapLog, "close", close)
+    ex = example_events(M)["detection"]
+    with Bus.open(BusConfig(listen=(endpoint,)), component="recorder") as a:
+        with Recorder(a, store, mission_id=M, flush_ms=10, recover=False, mcap_part_bytes=part) as rec:
+            with Bus.open(BusConfig(connect=(endpoint,)), component="cam") as b:
+                pub = b.publisher(M, "detection", "cam-1")
+
+                def first_arrived():
+                    pub.put(replace(ex, interaction_id=1))
+                    return wait_until(lambda: rec.stats().get("received", 0) > 0, 0.2)
+                assert wait_until(first_arrived, 10)
+                for i in range(2, 13):
+                    pub.put(replace(ex, interaction_id=i))
+                assert wait_until(lambda: rec.stats().get("intake.in.detection", 0) >= 12, 10), rec.stats()
+        stats = rec.stats()
+    assert calls[0] == f"{M}.mcap" and stats["mcap.part_errors"] == 1 and stats["mcap.parts_ended"] >= 1
+    later = [p for p in recording_paths(store, M) if p.name != f"{M}.mcap"]
+    assert len(later) >= 2
+    got = [e.interaction_id for p in later for m in read_recording(p) for e in decode(m.payload)]
+    assert got and got == sorted(got) and got[-1] == 12  # written on after the failure, in order

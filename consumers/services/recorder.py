@@ -419,8 +419,13 @@ class Recorder:
         if m is None or m.bytes >= self.mcap_part_bytes:
             with self._mcap_lock:
                 if m is not None:
-                    m.close()
-                    self.counters.add("mcap.parts_ended")
+                    self._mcaps.pop(mission)  # a part that fails to finish is not written to again
+                    try:
+                        m.close()
+                        self.counters.add("mcap.parts_ended")
+                    except Exception:  # (its chunks are on disk: `salvage_recording` reads them)
+                        log.exception("finishing recording part %s", m.path)
+                        self.counters.add("mcap.part_errors")
                 m = self._mcaps[mission] = open_next_recording(self.store, mission, chunk_size=self.mcap_chunk_bytes)
         m.write(key, payload, log_time_ns, publish_time_ns)
 

@@ -172,12 +172,11 @@ W = 15  # samples (seconds) a median is taken over: longer than a compaction pas
 
 
 def second_half(trace: list[dict], beats: list[dict], interactions: int) -> dict:
-    """Per service, the growth from half-way to the end of the soak: the median of the last
-    `W` per-second samples minus the median of the `W` around half-way (fewer in a soak
-    shorter than 4 W s) (one sample would
-    catch a compaction's transient peak), of its resident memory, of its publisher caches
-    (bounded: they may still be filling), of the rest, and of its Python heap's blocks.
-    The interactions are those of the soak's second half."""
+    """Per service, the growth from half-way to the end of the soak, of its resident memory,
+    of its publisher caches (bounded: they may still be filling), of the rest, and of its
+    Python heap's blocks: the median of the last `W` per-second samples minus the median of
+    the `W` around half-way (fewer in a soak shorter than 4 W seconds). One sample would
+    catch a compaction pass's transient peak. ``interactions``: the whole soak's."""
     n = min(len(trace), len(beats))
     w = min(W, n // 4)  # a short soak: shorter windows, never overlapping
     if w < 1:
