@@ -27,10 +27,14 @@ def run(args: argparse.Namespace) -> int:
     from .supervisor import Supervisor, load_up_config
     cfg = load_up_config(args.config, listen=args.listen, store=args.store, workers=args.workers, mission=args.mission,
                           twin=args.twin)
-    sup = Supervisor(cfg).start()
+    sup = Supervisor(cfg)
     names = ", ".join(c.name for c in sup.components)
-    print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)", flush=True)
-    code = sup.run()
+    try:  # a Ctrl-C while starting (KeyboardInterrupt, before run's handlers) still ends the children
+        sup.start()
+        code = sup.run(on_ready=lambda: print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)",
+                                              flush=True))
+    finally:
+        sup.stop()
     if sup.gave_up:
         print(f"imrisk up: gave up: {sup.gave_up}", file=sys.stderr, flush=True)
     return code

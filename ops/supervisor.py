@@ -47,6 +47,7 @@ import threading
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Callable
 
 from imrisk.schemas.errors import BusError, ConfigError
 from imrisk.schemas.vocabulary import PROTOCOLS
@@ -334,11 +335,15 @@ class Supervisor:
                 restarted.append(c.name)
         return restarted
 
-    def run(self) -> int:
-        """Supervise until SIGINT/SIGTERM (0) or a component reaches its start limit (1)."""
+    def run(self, on_ready: Callable[[], None] | None = None) -> int:
+        """Supervise until SIGINT/SIGTERM (0) or a component reaches its start limit (1).
+        ``on_ready`` is called once the signal handlers are in place (a "ready" line printed
+        before them would let a prompt Ctrl-C stop this process without its children)."""
         stop = lambda *_: self._stop.set()  # noqa: E731
         prev = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
+            if on_ready is not None:
+                on_ready()
             while not self._stop.wait(0.1):
                 self.check()
                 if self.gave_up:

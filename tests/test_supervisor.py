@@ -153,6 +153,48 @@ def test_sigint_stops_a_command_that_inherited_it_ignored(tmp_path, command):
     check_port_free(endpoint)  # the router (its own or the supervised one) is gone
 
 
+def _running_with(arg: str) -> list[int]:
+    """The live processes whose command line holds `arg` (Linux /proc; zombies are gone)."""
+    import os
+    out = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if arg.encode() not in f.read().split(b"\0"):
+                    continue
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    out.append(int(pid))
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return out
+
+
+def test_sigint_while_up_is_still_starting_ends_its_children_too(tmp_path):
+    """A Ctrl-C that comes while `imrisk up` starts its components (before its ready line)
+    stops it without leaving the router, recorder or predictor running."""
+    from imrisk.schemas.testing import wait_until
+
+    endpoint = loopback_endpoint()
+    p = subprocess.Popen([sys.executable, "-m", "imrisk.ops.cli", "up", "--workers", "0", "--listen", endpoint,
+                          "--store", str(tmp_path / "store")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def started_one():  # a component is spawned: up is inside its start
+        with open(f"/proc/{p.pid}/task/{p.pid}/children") as f:
+            return bool(f.read().split())
+    try:
+        assert wait_until(started_one, 60, poll_s=0.001)
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
+        assert wait_until(lambda: not _running_with(endpoint), 30), _running_with(endpoint)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode in (0, 130), p.stderr.read()
+    check_port_free(endpoint)
+
+
 def test_port_check_names_the_endpoint():
     endpoint = loopback_endpoint()
     with socket.socket() as s:
