@@ -29,12 +29,13 @@ def run(args: argparse.Namespace) -> int:
                           twin=args.twin)
     sup = Supervisor(cfg)
     names = ", ".join(c.name for c in sup.components)
-    try:  # a Ctrl-C while starting (KeyboardInterrupt, before run's handlers) still ends the children
-        sup.start()
-        code = sup.run(on_ready=lambda: print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)",
-                                              flush=True))
-    finally:
-        sup.stop()
+    with sup.stop_on_signals():  # a Ctrl-C while it starts: the components started so far end too
+        try:
+            sup.start()
+            code = sup.run(on_ready=lambda: print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)",
+                                                  flush=True))
+        finally:
+            sup.stop()
     if sup.gave_up:
         print(f"imrisk up: gave up: {sup.gave_up}", file=sys.stderr, flush=True)
     return code

@@ -36,6 +36,7 @@ An unknown key is a ConfigError naming it and the nearest known one.
 from __future__ import annotations
 
 import collections
+import contextlib
 import difflib
 import json
 import logging
@@ -257,7 +258,7 @@ class Supervisor:
         router, rest = self.components[0], self.components[1:]
         self._spawn(router)
         deadline = time.monotonic() + router_timeout_s
-        while not _listening(self.cfg.listen):
+        while not _listening(self.cfg.listen) and not self._stop.is_set():  # (a signal: run stops them)
             if router.proc.poll() is not None or time.monotonic() > deadline:
                 self._reap(router)
                 why = router.last_error or f"exit code {router.proc.returncode}"
@@ -266,6 +267,8 @@ class Supervisor:
                                value=self.cfg.listen)
             time.sleep(0.05)
         for c in rest:
+            if self._stop.is_set():
+                break
             self._spawn(c)
         return self
 
@@ -335,23 +338,33 @@ class Supervisor:
                 restarted.append(c.name)
         return restarted
 
+    @contextlib.contextmanager
+    def stop_on_signals(self):
+        """From here on SIGINT/SIGTERM only ask this supervisor to stop (main thread). Held
+        around `start` too: a KeyboardInterrupt raised inside ``subprocess.Popen`` would
+        leave the child it was starting running, unknown to `stop`."""
+        stop = lambda *_: self._stop.set()  # noqa: E731
+        prev = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for s, h in prev.items():
+                signal.signal(s, h)
+
     def run(self, on_ready: Callable[[], None] | None = None) -> int:
         """Supervise until SIGINT/SIGTERM (0) or a component reaches its start limit (1).
         ``on_ready`` is called once the signal handlers are in place (a "ready" line printed
         before them would let a prompt Ctrl-C stop this process without its children)."""
-        stop = lambda *_: self._stop.set()  # noqa: E731
-        prev = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            if on_ready is not None:
-                on_ready()
-            while not self._stop.wait(0.1):
-                self.check()
-                if self.gave_up:
-                    break
-        finally:
-            self.stop()
-            for s, h in prev.items():
-                signal.signal(s, h)
+        with self.stop_on_signals():
+            try:
+                if on_ready is not None and not self._stop.is_set():
+                    on_ready()
+                while not self._stop.wait(0.1):
+                    self.check()
+                    if self.gave_up:
+                        break
+            finally:
+                self.stop()
         return 1 if self.gave_up else 0
 
     def stop(self) -> None:
