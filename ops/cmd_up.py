@@ -29,8 +29,8 @@ def run(args: argparse.Namespace) -> int:
                           twin=args.twin)
     sup = Supervisor(cfg)
     names = ", ".join(c.name for c in sup.components)
-    with sup.stop_on_signals():  # a Ctrl-C while it starts: the components started so far end too
-        try:
+    with sup.stop_on_signals():  # a Ctrl-C while it starts only asks it to stop (run then stops all)
+        try:  # and a start that fails midway still ends what it started
             sup.start()
             code = sup.run(on_ready=lambda: print(f"imrisk up: {names} on {cfg.listen} (Ctrl-C stops everything)",
                                                   flush=True))
