@@ -4,7 +4,7 @@ On a shared 2-core VM the same code's timings swing by a third from one run to t
 (docs/speed.md), so a 5 % gain cannot be told from noise by a clock. The instructions a
 path executes can: valgrind's cachegrind counts them (``I refs``), and with the
 background threads pinned (``OPENBLAS_NUM_THREADS=1``, Arrow's system allocator instead
-of jemalloc's threads, ``PYTHONHASHSEED=0``) a per-interaction count repeats to ~0.06 % at
+of its default pool, mimalloc in this pyarrow wheel, ``PYTHONHASHSEED=0``) a per-interaction count repeats to ~0.06 % at
 the default ``--n`` (one event a payload). Without the pinning it drifted by up to 25 %. A
 figure per payload of ``--rows 15`` rests on fewer payloads, so it resolves to ~0.6 %.
 
